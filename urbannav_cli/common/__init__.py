@@ -1,0 +1,1 @@
+"""Shared infrastructure: config profiles, errors, atomic outputs, progress bars, manifests."""

@@ -1,0 +1,1 @@
+"""``urbannav data verify / lineage / status``: checks over the manifest records (DESIGN §5)."""

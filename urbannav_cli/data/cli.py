@@ -1,0 +1,68 @@
+"""``urbannav data``: verify, lineage and status over ``data_manifest/<profile>/``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from ..common.errors import fail
+from ..common.progress import console
+from . import checks
+
+app = typer.Typer(help="Data versioning: verify hashes, show lineage, find stale stages.", no_args_is_help=True)
+
+ManifestOpt = typer.Option(Path("data_manifest"), "--manifest", help="Manifest root directory.")
+
+
+def _profile_dirs(manifest: Path, profile: str | None) -> list[Path]:
+    if not manifest.is_dir():
+        fail(f"{manifest}: manifest directory not found")
+    dirs = [manifest / profile] if profile else sorted(p for p in manifest.iterdir() if p.is_dir())
+    for d in dirs:
+        if not d.is_dir():
+            fail(f"{d}: no records for profile '{d.name}'")
+    return dirs
+
+
+@app.command()
+def verify(profile: str = typer.Option(None, help="Profile to check (default: all)."), manifest: Path = ManifestOpt):
+    """Re-hash every recorded output and name any file changed or removed after it was written."""
+    bad = 0
+    for d in _profile_dirs(manifest, profile):
+        n, problems = checks.verify(d)
+        for p in problems:
+            console.print(f"[red]FAIL[/] {d.name}/{p.line()}")
+        bad += len(problems)
+        console.print(f"verify {d.name}: {n} files, {len(problems)} problems")
+    raise typer.Exit(1 if bad else 0)
+
+
+@app.command()
+def lineage(path: Path, manifest: Path = ManifestOpt, as_json: bool = typer.Option(False, "--json")):
+    """Print the chain of stage records behind an output file or directory."""
+    chain = checks.lineage(_profile_dirs(manifest, None), path)
+    if not chain:
+        fail(f"{path}: not an output of any recorded stage")
+    if as_json:
+        print(json.dumps(chain, indent=2))
+        return
+    for depth, rec in enumerate(chain):
+        if "missing_record" in rec:
+            print(f"{'  ' * depth}<- {rec['stage']} (record {rec['missing_record'][:12]} no longer present)")
+            continue
+        outs = ", ".join(sorted({str(Path(o['path']).parent) for o in rec['outputs']}))[:120]
+        print(f"{'  ' * depth}{'<- ' if depth else ''}{rec['stage']} [{rec['profile']}] "
+              f"commit {str(rec.get('git_commit'))[:10]}: {len(rec['outputs'])} files in {outs}")
+
+
+@app.command()
+def status(profile: str = typer.Option(None, help="Profile to check (default: all)."), manifest: Path = ManifestOpt):
+    """Say which stages are stale (inputs or outputs changed, or upstream re-run)."""
+    stale = 0
+    for d in _profile_dirs(manifest, profile):
+        for stage, state in checks.status(d).items():
+            stale += state != "ok"
+            console.print(f"{d.name}/{stage}: {'[green]' if state == 'ok' else '[yellow]'}{state}[/]")
+    raise typer.Exit(1 if stale else 0)

@@ -1,0 +1,1 @@
+"""FlowField: u(x, y, z, t) by tricubic Catmull-Rom in space and cubic Catmull-Rom in time."""

@@ -1,0 +1,151 @@
+"""numba kernels for Catmull-Rom interpolation on a uniform grid (the query hot path).
+
+Data layout: ``data`` is float32 ``(T, nx, ny, nz, 3)`` (snapshots × grid points × (u, v, w)).
+The grid is uniform: point ``(i, j, k)`` sits at ``origin + (i, j, k) * spacing``; snapshot ``n``
+at time ``t0 + n * dt``. Positions are clamped to the grid box and stencil indices to the array
+(edge replication), so no query ever reads out of bounds (DESIGN §6).
+
+These functions are ``@njit`` and may be called from other numba code (the batched env calls
+:func:`velocity_at` inside its RK4 loop).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def catmull_rom_weights(s):
+    """Weights of points (-1, 0, 1, 2) for fractional offset ``s`` in [0, 1]. Exact for quadratics."""
+    s2 = s * s
+    s3 = s2 * s
+    return (
+        0.5 * (-s3 + 2.0 * s2 - s),
+        0.5 * (3.0 * s3 - 5.0 * s2 + 2.0),
+        0.5 * (-3.0 * s3 + 4.0 * s2 + s),
+        0.5 * (s3 - s2),
+    )
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _cell(coord, origin, spacing, n):
+    """Clamp ``coord`` to the axis, return (cell index i in [0, n-2], fraction s in [0, 1])."""
+    f = (coord - origin) / spacing
+    if f < 0.0:
+        f = 0.0
+    hi = n - 1.0
+    if f > hi:
+        f = hi
+    i = int(np.floor(f))
+    if i > n - 2:
+        i = n - 2
+    if i < 0:
+        i = 0
+    return i, f - i
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _clampi(i, n):
+    if i < 0:
+        return 0
+    if i > n - 1:
+        return n - 1
+    return i
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def tricubic_snapshot(grid, i, j, k, wx, wy, wz):
+    """Catmull-Rom tensor product on one snapshot ``grid`` (nx, ny, nz, 3) around cell (i, j, k)."""
+    nx, ny, nz = grid.shape[0], grid.shape[1], grid.shape[2]
+    u = 0.0
+    v = 0.0
+    w = 0.0
+    for a in range(4):
+        ia = _clampi(i - 1 + a, nx)
+        for b in range(4):
+            jb = _clampi(j - 1 + b, ny)
+            wab = wx[a] * wy[b]
+            for c in range(4):
+                kc = _clampi(k - 1 + c, nz)
+                wt = wab * wz[c]
+                u += wt * grid[ia, jb, kc, 0]
+                v += wt * grid[ia, jb, kc, 1]
+                w += wt * grid[ia, jb, kc, 2]
+    return u, v, w
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def time_bracket(t, t0, dt, n_times):
+    """Clamped Catmull-Rom time stencil: (i0, i1, i2, i3, alpha) as in the paper's Algorithm 1."""
+    if n_times == 1:
+        return 0, 0, 0, 0, 0.0
+    f = (t - t0) / dt
+    if f <= 0.0:
+        return 0, 0, 0, 0, 0.0
+    if f >= n_times - 1.0:
+        last = n_times - 1
+        return last, last, last, last, 0.0
+    i = int(np.floor(f))
+    alpha = f - i
+    return max(0, i - 1), i, i + 1, min(n_times - 1, i + 2), alpha
+
+
+@njit(**NUMBA_OPTS)
+def velocity_at(data, ox, oy, oz, hx, hy, hz, t0, dt, x, y, z, t):
+    """Tricubic-in-space, cubic-in-time velocity at one point. Returns (u, v, w) floats."""
+    nt, nx, ny, nz = data.shape[0], data.shape[1], data.shape[2], data.shape[3]
+    i, sx = _cell(x, ox, hx, nx)
+    j, sy = _cell(y, oy, hy, ny)
+    k, sz = _cell(z, oz, hz, nz)
+    wx = catmull_rom_weights(sx)
+    wy = catmull_rom_weights(sy)
+    wz = catmull_rom_weights(sz)
+    i0, i1, i2, i3, alpha = time_bracket(t, t0, dt, nt)
+    if alpha == 0.0 and i1 == i2 or nt == 1:
+        return tricubic_snapshot(data[i1], i, j, k, wx, wy, wz)
+    wt = catmull_rom_weights(alpha)
+    u0, v0, w0 = tricubic_snapshot(data[i0], i, j, k, wx, wy, wz)
+    u1, v1, w1 = tricubic_snapshot(data[i1], i, j, k, wx, wy, wz)
+    u2, v2, w2 = tricubic_snapshot(data[i2], i, j, k, wx, wy, wz)
+    u3, v3, w3 = tricubic_snapshot(data[i3], i, j, k, wx, wy, wz)
+    return (
+        wt[0] * u0 + wt[1] * u1 + wt[2] * u2 + wt[3] * u3,
+        wt[0] * v0 + wt[1] * v1 + wt[2] * v2 + wt[3] * v3,
+        wt[0] * w0 + wt[1] * w1 + wt[2] * w2 + wt[3] * w3,
+    )
+
+
+@njit(**NUMBA_OPTS)
+def velocity_at_trilinear(grid, ox, oy, oz, hx, hy, hz, x, y, z):
+    """Trilinear velocity on one frozen snapshot ``grid`` (nx, ny, nz, 3) (Zermelo's model)."""
+    nx, ny, nz = grid.shape[0], grid.shape[1], grid.shape[2]
+    i, sx = _cell(x, ox, hx, nx)
+    j, sy = _cell(y, oy, hy, ny)
+    k, sz = _cell(z, oz, hz, nz)
+    u = 0.0
+    v = 0.0
+    w = 0.0
+    for a in range(2):
+        wa = sx if a else 1.0 - sx
+        for b in range(2):
+            wb = wa * (sy if b else 1.0 - sy)
+            for c in range(2):
+                wgt = wb * (sz if c else 1.0 - sz)
+                u += wgt * grid[i + a, j + b, k + c, 0]
+                v += wgt * grid[i + a, j + b, k + c, 1]
+                w += wgt * grid[i + a, j + b, k + c, 2]
+    return u, v, w
+
+
+@njit(parallel=True, **NUMBA_OPTS)
+def velocity_batch(data, origin, spacing, t0, dt, points, times, out):
+    """Batched :func:`velocity_at`: ``points`` (n, 3), ``times`` (n,), writes ``out`` (n, 3)."""
+    for p in prange(points.shape[0]):
+        u, v, w = velocity_at(data, origin[0], origin[1], origin[2], spacing[0], spacing[1], spacing[2],
+                              t0, dt, points[p, 0], points[p, 1], points[p, 2], times[p])
+        out[p, 0] = u
+        out[p, 1] = v
+        out[p, 2] = w

@@ -1,0 +1,85 @@
+$schema: "http://json-schema.org/draft-07/schema#"
+description: urbannav profile (config/*.yaml merged over urbannav_cli/common/defaults.yaml)
+type: object
+required: [profile, paths, domain, snapshots, simulate, grid, blocks, flow, env, reward, agents, zermelo, evaluate]
+properties:
+  profile: {type: string, pattern: "^[A-Za-z0-9_-]+$"}
+  paths:
+    type: object
+    required: [data, results, manifest]
+    properties:
+      data: {type: string}
+      results: {type: string}
+      manifest: {type: string}
+      case: {type: string, description: "a user's Nek5000 series file; when set, simulate is skipped"}
+  domain:
+    type: object
+    required: [x, y, z, buildings]
+    properties:
+      x: {$ref: "#/definitions/interval"}
+      y: {$ref: "#/definitions/interval"}
+      z: {$ref: "#/definitions/interval"}
+      buildings:
+        type: array
+        items: {type: array, minItems: 3, maxItems: 3, items: {$ref: "#/definitions/interval"}}
+  snapshots:
+    type: object
+    required: [count, dt, train, test]
+    properties:
+      count: {type: integer, minimum: 4}
+      dt: {type: number, exclusiveMinimum: 0}
+      train: {$ref: "#/definitions/index_range"}
+      test: {$ref: "#/definitions/index_range"}
+  simulate:
+    type: object
+    properties:
+      cells_per_h: {type: integer, minimum: 2}
+      re_h: {type: number, exclusiveMinimum: 0}
+      u_lattice: {type: number, exclusiveMinimum: 0, maximum: 0.3}
+      spinup: {type: number, minimum: 0}
+      inflow_ti: {type: number, minimum: 0}
+      lx1: {type: integer, minimum: 2, maximum: 16}
+      element_cells: {type: integer, minimum: 1}
+  grid:
+    type: object
+    required: [shape]
+    properties:
+      shape: {type: array, minItems: 3, maxItems: 3, items: {type: integer, minimum: 4}}
+  blocks:
+    type: object
+    required: [size]
+    properties:
+      size: {type: integer, minimum: 2}
+  flow:
+    type: object
+    properties:
+      k_neighbors: {type: integer, minimum: 1}
+      cache_precision: {type: integer, minimum: 0}
+      pool_mb: {type: number, exclusiveMinimum: 0}
+      mode: {enum: [tricubic, trilinear]}
+  env:
+    type: object
+    properties:
+      substeps: {type: integer, minimum: 1}
+      max_steps: {type: integer, minimum: 1}
+      rays_elevation: {type: integer, minimum: 1}
+      rays_azimuth: {type: integer, minimum: 1}
+      flow_history: {type: integer, minimum: 1}
+      flow_patch_size: {type: integer, minimum: 1}
+  reward: {type: object, additionalProperties: {type: number}}
+  agents:
+    type: object
+    required: [seeds, ppo]
+    properties:
+      seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
+      ppo: {type: object}
+  zermelo: {type: object}
+  evaluate:
+    type: object
+    properties:
+      n_pairs: {type: integer, minimum: 1}
+      seed: {type: integer}
+  report: {type: object}
+definitions:
+  interval: {type: array, minItems: 2, maxItems: 2, items: {type: number}}
+  index_range: {type: array, minItems: 2, maxItems: 2, items: {type: integer, minimum: 0}}
