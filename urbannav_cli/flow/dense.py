@@ -1,0 +1,67 @@
+"""An in-memory, uniform space-time flow that numba consumers (the batched env, Zermelo) sample.
+
+A :class:`DenseFlow` is the plain-array form of a flow: it can be assembled from blocks by
+``FlowField.dense(...)``, from grid files, or from an analytic function (the env's demo flow).
+Sample it with :func:`urbannav_cli.flow.kernels.velocity_at` (numba) or :meth:`DenseFlow.velocity`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .kernels import velocity_batch
+
+
+class DenseFlow(NamedTuple):
+    data: np.ndarray  # float32 (T, nx, ny, nz, 3): velocity in U_inf
+    origin: np.ndarray  # float64 (3,): position of grid point (0, 0, 0), in h
+    spacing: np.ndarray  # float64 (3,): grid spacing, in h
+    t0: float  # time of data[0], in h/U_inf
+    dt: float  # time between snapshots, in h/U_inf
+    first_snapshot: int = 0  # global index of data[0] in the dataset
+
+    @property
+    def n_times(self) -> int:
+        return self.data.shape[0]
+
+    @property
+    def t_end(self) -> float:
+        return self.t0 + (self.n_times - 1) * self.dt
+
+    @property
+    def lower(self) -> np.ndarray:
+        return np.asarray(self.origin, dtype=np.float64)
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.lower + self.spacing * (np.array(self.data.shape[1:4]) - 1)
+
+    def velocity(self, points: np.ndarray, t) -> np.ndarray:
+        """Tricubic/cubic velocity at ``points`` (n, 3) and time(s) ``t`` (scalar or (n,)) → (n, 3)."""
+        points = np.ascontiguousarray(np.atleast_2d(points), dtype=np.float64)
+        times = np.broadcast_to(np.asarray(t, dtype=np.float64), (points.shape[0],)).copy()
+        out = np.empty((points.shape[0], 3), dtype=np.float64)
+        velocity_batch(self.data, np.asarray(self.origin, np.float64), np.asarray(self.spacing, np.float64),
+                       float(self.t0), float(self.dt), points, times, out)
+        return out
+
+
+def from_function(func, lower, upper, shape, times) -> DenseFlow:
+    """Sample ``func(x, y, z, t) -> (u, v, w)`` (numpy-broadcasting) on a uniform grid.
+
+    ``lower``/``upper``: box corners (3,), ``shape``: points per axis (3,), ``times``: uniform (T,).
+    """
+    lower = np.asarray(lower, np.float64)
+    upper = np.asarray(upper, np.float64)
+    axes = [np.linspace(lower[a], upper[a], shape[a]) for a in range(3)]
+    X, Y, Z = np.meshgrid(*axes, indexing="ij")
+    times = np.asarray(times, np.float64)
+    data = np.empty((len(times), *shape, 3), np.float32)
+    for n, t in enumerate(times):
+        u, v, w = func(X, Y, Z, t)
+        data[n, ..., 0], data[n, ..., 1], data[n, ..., 2] = u, v, w
+    spacing = (upper - lower) / (np.asarray(shape) - 1)
+    dt = float(times[1] - times[0]) if len(times) > 1 else 1.0
+    return DenseFlow(data, lower, spacing, float(times[0]), dt)
