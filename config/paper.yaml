@@ -7,6 +7,7 @@ paths:
   case: /path/to/your/case/urban.nek5000
 grid:
   shape: [250, 250, 250]
+  mpi_ranks: 32
 blocks:
   size: 10
 flow:

@@ -36,6 +36,7 @@ simulate:
 
 grid:
   shape: [113, 49, 33]        # points along x, y, z (h/16 spacing over the domain)
+  mpi_ranks: 2                # ranks for `mpiexec -n` in the Snakemake convert rule
 
 blocks:
   size: 10                    # cells per block edge (paper: 10)

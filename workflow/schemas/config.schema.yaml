@@ -1,4 +1,4 @@
-$schema: "http://json-schema.org/draft-07/schema#"
+$schema: "https://json-schema.org/draft/2020-12/schema"
 description: urbannav profile (config/*.yaml merged over urbannav_cli/common/defaults.yaml)
 type: object
 required: [profile, paths, domain, snapshots, simulate, grid, blocks, flow, env, reward, agents, zermelo, evaluate]

@@ -1,0 +1,25 @@
+# urbannav pipeline: simulate → convert → decompose → index → train ×3 / zermelo → evaluate → report.
+# Rules only call the `urbannav` CLI; all logic lives in the package (DESIGN §1).
+#   snakemake --cores 2                                   # default profile (config/config.yaml)
+#   snakemake --cores 2 --configfile config/smoke.yaml    # smoke profile (CI, minutes)
+#   snakemake --profile workflow/profiles/slurm --configfile config/paper.yaml   # cluster
+
+from snakemake.utils import min_version, validate
+
+min_version("8.0")
+
+configfile: "config/config.yaml"
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/flow.smk"
+include: "workflow/rules/train.smk"
+include: "workflow/rules/evaluate.smk"
+
+report: "workflow/report/workflow.rst"
+
+
+rule all:
+    input:
+        f"{RESULTS}/report.md",
+    default_target: True

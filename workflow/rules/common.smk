@@ -1,0 +1,30 @@
+# Shared settings: the resolved profile (defaults ← profile YAML), validated against the schema.
+import os
+
+from urbannav_cli.common.config import defaults, deep_merge
+
+# The profile file the CLI stages read: the last --configfile, else config/config.yaml.
+CFG_PATH = (list(workflow.overwrite_configfiles) or ["config/config.yaml"])[-1]
+CFG = deep_merge(defaults(), config)
+validate(CFG, "../schemas/config.schema.yaml")
+
+PROFILE = CFG["profile"]
+DATA = CFG["paths"]["data"]
+RESULTS = CFG["paths"]["results"]
+LOGS = f"logs/{PROFILE}"
+BENCH = f"{LOGS}/bench"
+VARIANTS = ["lstm", "gtrxl", "flow-gtrxl"]
+SEEDS = CFG["agents"]["seeds"]
+USER_CASE = CFG["paths"].get("case")  # a user's Nek5000 series: skips `simulate`
+CASE = USER_CASE if USER_CASE else f"{DATA}/case/urban.nek5000"
+CONVERT_RANKS = int(CFG["grid"].get("mpi_ranks", 1))
+ENV_YAML = "../envs/urbannav.yaml"
+
+
+def mpi_launch(ranks):
+    """Launcher prefix for MPI stages (`mpiexec -n N`, or `srun` under slurm)."""
+    if ranks <= 1:
+        return ""
+    if os.environ.get("SLURM_JOB_ID"):
+        return f"srun -n {ranks}"
+    return f"mpiexec -n {ranks}"

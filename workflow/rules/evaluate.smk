@@ -1,0 +1,125 @@
+# Zermelo plans, zero-shot evaluation of every method on the same fixed test pairs, the report.
+
+AGENT_TABLES = expand(f"{RESULTS}/eval/{{variant}}_s{{seed}}.csv", variant=VARIANTS, seed=SEEDS)
+BASELINE_TABLES = expand(f"{RESULTS}/eval/{{method}}.csv", method=["zermelo", "zermelo-mpc", "straight"])
+
+
+rule zermelo:
+    input:
+        index=f"{DATA}/index",
+    output:
+        plans=directory(f"{RESULTS}/zermelo_plans"),
+    params:
+        cfg=CFG_PATH,
+    log:
+        f"{LOGS}/zermelo.log",
+    benchmark:
+        f"{BENCH}/zermelo.tsv"
+    threads: workflow.cores
+    resources:
+        mem_mb=4000,
+        runtime=120,
+    conda:
+        ENV_YAML
+    shell:
+        "NUMBA_NUM_THREADS={threads} urbannav zermelo --config {params.cfg} --index {input.index}"
+        " --out {output.plans} > {log} 2>&1"
+
+
+rule evaluate_agent:
+    input:
+        index=f"{DATA}/index",
+        run=f"{RESULTS}/train/{{variant}}_s{{seed}}",
+    output:
+        table=f"{RESULTS}/eval/{{variant}}_s{{seed}}.csv",
+    wildcard_constraints:
+        variant="lstm|gtrxl|flow-gtrxl",
+        seed=r"\d+",
+    params:
+        cfg=CFG_PATH,
+    log:
+        f"{LOGS}/evaluate_{{variant}}_s{{seed}}.log",
+    benchmark:
+        f"{BENCH}/evaluate_{{variant}}_s{{seed}}.tsv"
+    threads: workflow.cores
+    resources:
+        mem_mb=4000,
+        runtime=60,
+    conda:
+        ENV_YAML
+    shell:
+        "urbannav evaluate --config {params.cfg} --method {wildcards.variant} --index {input.index}"
+        " --checkpoint {input.run}/checkpoint.pt --out {output.table} > {log} 2>&1"
+
+
+rule evaluate_zermelo:
+    input:
+        index=f"{DATA}/index",
+        plans=f"{RESULTS}/zermelo_plans",
+    output:
+        table=f"{RESULTS}/eval/{{method}}.csv",
+    wildcard_constraints:
+        method="zermelo|zermelo-mpc",
+    params:
+        cfg=CFG_PATH,
+    log:
+        f"{LOGS}/evaluate_{{method}}.log",
+    benchmark:
+        f"{BENCH}/evaluate_{{method}}.tsv"
+    threads: workflow.cores
+    resources:
+        mem_mb=4000,
+        runtime=60,
+    conda:
+        ENV_YAML
+    shell:
+        "urbannav evaluate --config {params.cfg} --method {wildcards.method} --index {input.index}"
+        " --plans {input.plans} --out {output.table} > {log} 2>&1"
+
+
+rule evaluate_straight:
+    input:
+        index=f"{DATA}/index",
+    output:
+        table=f"{RESULTS}/eval/straight.csv",
+    params:
+        cfg=CFG_PATH,
+    log:
+        f"{LOGS}/evaluate_straight.log",
+    benchmark:
+        f"{BENCH}/evaluate_straight.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=30,
+    conda:
+        ENV_YAML
+    shell:
+        "urbannav evaluate --config {params.cfg} --method straight --index {input.index}"
+        " --out {output.table} > {log} 2>&1"
+
+
+rule report:
+    input:
+        tables=AGENT_TABLES + BASELINE_TABLES,
+        runs=expand(f"{RESULTS}/train/{{variant}}_s{{seed}}", variant=VARIANTS, seed=SEEDS),
+    output:
+        md=report(f"{RESULTS}/report.md", category="Report"),
+        metrics=f"{RESULTS}/metrics.json",
+        curves=report(f"{RESULTS}/learning_curves.png", category="Figures"),
+    params:
+        cfg=CFG_PATH,
+        results=lambda w, output: os.path.dirname(output.md),
+        bench=BENCH,
+    log:
+        f"{LOGS}/report.log",
+    benchmark:
+        f"{BENCH}/report.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=20,
+    conda:
+        ENV_YAML
+    shell:
+        "urbannav report --config {params.cfg} --results {params.results} --bench-dir {params.bench} --out {params.results} > {log} 2>&1"

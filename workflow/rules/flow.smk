@@ -1,0 +1,89 @@
+# Data stages: the embedded simulation (unless the profile names a user case), SEM → grid,
+# blocks and the KD-tree index.
+
+if not USER_CASE:
+
+    rule simulate:
+        output:
+            case=directory(f"{DATA}/case"),
+        params:
+            cfg=CFG_PATH,
+        log:
+            f"{LOGS}/simulate.log",
+        benchmark:
+            f"{BENCH}/simulate.tsv"
+        threads: workflow.cores
+        resources:
+            mem_mb=4000,
+            runtime=60,
+        conda:
+            ENV_YAML
+        shell:
+            "NUMBA_NUM_THREADS={threads} urbannav simulate --config {params.cfg} --out {output.case} > {log} 2>&1"
+
+
+rule convert:
+    input:
+        case=CASE if USER_CASE else f"{DATA}/case",
+    output:
+        grid=directory(f"{DATA}/grid"),
+    params:
+        cfg=CFG_PATH,
+        series=CASE,
+        launch=mpi_launch(CONVERT_RANKS),
+    log:
+        f"{LOGS}/convert.log",
+    benchmark:
+        f"{BENCH}/convert.tsv"
+    threads: max(1, CONVERT_RANKS)
+    resources:
+        mem_mb=8000,
+        runtime=120,
+        tasks=max(1, CONVERT_RANKS),
+    conda:
+        ENV_YAML
+    shell:
+        "NUMBA_NUM_THREADS=1 {params.launch} urbannav convert --config {params.cfg} --case {params.series}"
+        " --out {output.grid} > {log} 2>&1"
+
+
+rule decompose:
+    input:
+        grid=f"{DATA}/grid",
+    output:
+        blocks=directory(f"{DATA}/blocks"),
+    params:
+        cfg=CFG_PATH,
+    log:
+        f"{LOGS}/decompose.log",
+    benchmark:
+        f"{BENCH}/decompose.tsv"
+    threads: 1
+    resources:
+        mem_mb=4000,
+        runtime=60,
+    conda:
+        ENV_YAML
+    shell:
+        "urbannav decompose --config {params.cfg} --grid {input.grid} --out {output.blocks} > {log} 2>&1"
+
+
+rule index:
+    input:
+        blocks=f"{DATA}/blocks",
+    output:
+        index=directory(f"{DATA}/index"),
+    params:
+        cfg=CFG_PATH,
+    log:
+        f"{LOGS}/index.log",
+    benchmark:
+        f"{BENCH}/index.tsv"
+    threads: 1
+    resources:
+        mem_mb=2000,
+        runtime=10,
+    conda:
+        ENV_YAML
+    shell:
+        "urbannav index --config {params.cfg} --blocks {input.blocks} --out {output.index} > {log} 2>&1"

@@ -1,0 +1,27 @@
+# One training rule instance per variant × seed (the paper profile trains >= 3 seeds).
+
+
+rule train:
+    input:
+        index=f"{DATA}/index",
+    output:
+        run=directory(f"{RESULTS}/train/{{variant}}_s{{seed}}"),
+    wildcard_constraints:
+        variant="lstm|gtrxl|flow-gtrxl",
+        seed=r"\d+",
+    params:
+        cfg=CFG_PATH,
+    log:
+        f"{LOGS}/train_{{variant}}_s{{seed}}.log",
+    benchmark:
+        f"{BENCH}/train_{{variant}}_s{{seed}}.tsv"
+    threads: workflow.cores
+    resources:
+        mem_mb=4000,
+        runtime=600,
+    conda:
+        ENV_YAML
+    shell:
+        "OMP_NUM_THREADS={threads} NUMBA_NUM_THREADS={threads} urbannav train --config {params.cfg}"
+        " --variant {wildcards.variant} --seed {wildcards.seed} --index {input.index}"
+        " --out {output.run} > {log} 2>&1"
