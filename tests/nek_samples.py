@@ -1,0 +1,14 @@
+"""Locations of the real Nek5000 sample files; tests that need them skip where they are absent."""
+
+from pathlib import Path
+
+import pytest
+
+SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "nek5000-samples"
+if not SAMPLES.is_dir():
+    SAMPLES = Path("/work/shared/nek5000-samples")
+IO_TEST = SAMPLES / "io_test"
+HEMI = SAMPLES / "hemi"
+OTHER = SAMPLES / "other"
+
+needs_samples = pytest.mark.skipif(not SAMPLES.is_dir(), reason=f"Nek5000 samples not found at {SAMPLES}")
