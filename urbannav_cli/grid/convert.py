@@ -1,0 +1,189 @@
+"""The ``convert`` stage: a Nek5000 series → one HDF5 grid file per snapshot + XDMF + plan.
+
+Runs serially or under ``mpiexec -n N`` (snapshots split in contiguous ranges across ranks). All
+ranks write into one temporary directory that rank 0 renames into place after every rank has
+finished; an error on any rank is gathered and raised on all ranks, and the temporary directory
+is removed, so a failure leaves nothing. Each grid point's value depends only on its own plan
+entry, so the output is bit-identical for any number of ranks or threads.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from ..common.errors import UrbannavError, fail
+from ..nek.reader import NekSeries, read_series
+from .io import GridSnapshot, snapshot_path, write_snapshot
+from .sem import InterpolationPlan, build_plan, evaluate, grid_axes, mesh_digest, plan_blocks
+from .xdmf import POINTS_FILE, write_points, write_xdmf
+
+PLAN_FILE = "plan.npz"
+XDMF_FILE = "grid.xdmf"
+MPI_ENV = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "MPI_LOCALNRANKS", "HYDI_CONTROL_FD")
+
+
+class SerialComm:
+    """Stand-in for an MPI communicator of one rank."""
+
+    rank, size = 0, 1
+
+    def allgather(self, value):
+        return [value]
+
+    def bcast(self, value, root=0):
+        return value
+
+    def Allreduce(self, send, recv, op=None):
+        recv[...] = send
+
+
+def world():
+    """``mpi4py.MPI.COMM_WORLD`` when launched by mpiexec with more than one rank, else a serial stand-in."""
+    if not any(k in os.environ for k in MPI_ENV):
+        return SerialComm()
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD if MPI.COMM_WORLD.Get_size() > 1 else SerialComm()
+
+
+def _sum_op():
+    from mpi4py import MPI
+
+    return MPI.SUM, MPI.MAX
+
+
+def collective(comm, func, *args):
+    """Run ``func`` on every rank; if it fails on any rank, raise the first failure on all ranks."""
+    result, error, local = None, None, None
+    try:
+        result = func(*args)
+    except UrbannavError as exc:
+        error = str(exc)
+    except Exception as exc:  # noqa: BLE001 - a bug: reported on all ranks, re-raised with traceback locally
+        error, local = f"rank {comm.rank}: {type(exc).__name__}: {exc}", exc
+    errors = [e for e in comm.allgather(error) if e]
+    if local is not None:
+        raise local
+    if errors:
+        raise UrbannavError(errors[0])
+    return result
+
+
+@dataclass
+class ConvertResult:
+    out: Path
+    files: list[Path]
+    plan: InterpolationPlan
+    plan_reused: bool
+    nsnap: int
+    ranks: int
+
+
+def _threads_per_rank(comm) -> None:
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count() or 1
+    numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, cores // comm.size)))
+
+
+def _check_bounds(plan: InterpolationPlan, case: Path, allow_outside: bool) -> None:
+    if plan.n_outside and not allow_outside:
+        fail(f"{case}: {plan.n_outside} of {plan.element.size} requested grid points lie outside the mesh's "
+             f"bounding box; fix --bounds or pass --allow-outside to mark them solid")
+
+
+def _get_plan(comm, series: NekSeries, axes, reuse: list[Path]) -> tuple[InterpolationPlan, bool]:
+    geo = series.read(series.geometry_step(), fields=("X",))
+    coords = geo.coords
+    if coords.ndim != 5 or coords.shape[1] != 3:
+        fail(f"{series.first.path}: 2D case (lz1 = 1); convert needs a 3D mesh")
+    digest = mesh_digest(coords)
+    for path in reuse:
+        if path is not None and Path(path).is_file():
+            plan = InterpolationPlan.load(Path(path))
+            if plan.matches(digest, axes):
+                return plan, True
+    _, nbtotal = plan_blocks([len(a) for a in axes])
+    mine = np.array_split(np.arange(nbtotal, dtype=np.int64), comm.size)[comm.rank]
+    plan = build_plan(coords, axes, blocks=mine, digest=digest)
+    if comm.size > 1:
+        SUM, MAX = _sum_op()
+        element, ref = np.empty_like(plan.element), np.empty_like(plan.ref)
+        comm.Allreduce(plan.element, element, op=MAX)
+        comm.Allreduce(plan.ref, ref, op=SUM)  # each point is set by one rank, zeros elsewhere: exact
+        plan.element, plan.ref = element, ref
+    return plan, False
+
+
+def convert_case(case: Path, out: Path, bounds, shape, allow_outside: bool = False, plan_path: Path | None = None,
+                 progress=None, comm=None) -> ConvertResult:
+    """Convert the series at ``case`` onto the grid ``bounds`` × ``shape``, written atomically to ``out``."""
+    comm = comm or world()
+    _threads_per_rank(comm)
+    case, out = Path(case), Path(out)
+    axes = grid_axes(bounds, shape)
+    series = collective(comm, read_series, case)
+    reuse = [plan_path, out / PLAN_FILE]
+    plan, reused = collective(comm, _get_plan, comm, series, axes, reuse)
+    collective(comm, _check_bounds, plan, case, allow_outside)
+
+    tmp = None
+    if comm.rank == 0:
+        tmp = collective(comm, _make_tmp, out)
+    else:
+        collective(comm, lambda: None)
+    tmp = Path(comm.bcast(str(tmp) if tmp else None, root=0))
+    try:
+        mine = np.array_split(np.arange(len(series)), comm.size)[comm.rank]
+        collective(comm, _convert_snapshots, series, plan, tmp, mine, progress)
+        if comm.rank == 0:
+            collective(comm, _finish, series, plan, tmp, out)
+        else:
+            collective(comm, lambda: None)
+    except BaseException:
+        if comm.rank == 0 and tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    files = [snapshot_path(out, i) for i in range(len(series))]
+    return ConvertResult(out, files, plan, reused, len(series), comm.size)
+
+
+def _make_tmp(out: Path) -> Path:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp-{uuid.uuid4().hex[:8]}")
+    tmp.mkdir()
+    return tmp
+
+
+def _convert_snapshots(series: NekSeries, plan: InterpolationPlan, tmp: Path, mine, progress) -> None:
+    solid = plan.solid
+    velocity = np.empty(plan.shape + (3,), np.float32)
+    task = progress.add_task("convert", total=len(mine)) if progress is not None else None
+    for i in mine:
+        snap = series.read(int(i), fields=("U",))
+        if snap.velocity is None:
+            fail(f"{series.steps[i][0].path}: rdcode '{series.steps[i][0].rdcode}' has no velocity (U)")
+        evaluate(plan, snap.velocity, out=velocity)
+        write_snapshot(snapshot_path(tmp, int(i)), GridSnapshot(
+            x=plan.x, y=plan.y, z=plan.z, velocity=velocity, solid=solid, time=snap.time, index=int(i),
+            source=series.steps[i][0].path.name))
+        if task is not None:
+            progress.advance(task)
+
+
+def _finish(series: NekSeries, plan: InterpolationPlan, tmp: Path, out: Path) -> None:
+    plan.save(tmp / PLAN_FILE)
+    write_points(tmp / POINTS_FILE, plan.x, plan.y, plan.z)
+    names = [snapshot_path(Path("."), i).name for i in range(len(series))]
+    write_xdmf(tmp / XDMF_FILE, names, [float(t) for t in series.times], plan.shape)
+    if out.exists():
+        shutil.rmtree(out)
+    os.replace(tmp, out)
