@@ -40,6 +40,7 @@ grid:
 
 blocks:
   size: 10                    # cells per block edge (paper: 10)
+  compression: null           # null | gzip | lzf (HDF5 filter; costs query-time I/O)
 
 flow:
   k_neighbors: 8
@@ -48,36 +49,40 @@ flow:
   pool_mb: 1024               # in-memory block pool bound (LRU)
   mode: tricubic              # tricubic | trilinear
 
-env:
-  dt: 0.0875
-  substeps: 40
-  max_steps: 100
-  rays_elevation: 9
-  rays_azimuth: 5
-  ray_max_distance: 2.0
-  target_radius: 0.2
-  speed_max: 2.0
-  turn_max: 0.7853981633974483
-  flow_history: 8             # L
-  flow_patch_channels: 3      # C (u, v, w)
-  flow_patch_size: 5          # P
-  flow_patch_spacing: 0.1
-  start_box: [[-1.8, -0.6], [0.1, 1.5], [-0.8, 0.8]]
-  target_box: [[2.2, 4.6], [0.1, 1.5], [-0.8, 0.8]]
+env:                          # UrbanFlowNav (urbannav_cli/env); lengths h, speeds U_inf, times h/U_inf, angles rad
+  dt: 0.0875                  # Δt of one env step (= the snapshot spacing, paper)
+  substeps: 40                # RK4 substeps per Δt; the flow is sampled at every RK4 stage (paper)
+  max_steps: 100              # episode length limit → truncation (outcome 4, timeout) (paper)
+  rays_elevation: 9           # ray elevations, evenly spaced over [-π/2, π/2] relative to the pitch (paper: 9)
+  rays_azimuth: 5             # ray azimuths, evenly spaced over the full circle, 0 = the heading (paper: 5)
+  ray_max_distance: 2.0       # sensor range; rays are reported as distance / this, in [0, 1]
+  target_radius: 0.2          # R_target: success when ‖x − x_target‖ <= this, checked every substep
+  speed_max: 2.0              # V_max: thrust V ∈ [-V_max, V_max] (paper)
+  turn_max: 0.7853981633974483  # Δψ, Δϑ ∈ [-π/4, π/4] per step (paper)
+  start_pitch_max: 0.5235987755982988  # start pitch uniform in ±this (π/6); start yaw uniform in [-π, π)
+  flow_history: 8             # L: flow vectors at the UAV in the dict observation's flow_obs
+  flow_patch_channels: 3      # C: components of (u, v, w) in flow_patch (first C of them)
+  flow_patch_size: 5          # P: flow_patch is a P × P horizontal slice through the UAV
+  flow_patch_spacing: 0.1     # spacing of the flow_patch points
+  flow_obs_clip: 5.0          # flow_obs / flow_patch values are clipped to ±this (the Box bounds)
+  start_box: [[-1.8, -0.6], [0.1, 1.5], [-0.8, 0.8]]   # start sampled uniformly here (before B1)
+  target_box: [[2.2, 4.6], [0.1, 1.5], [-0.8, 0.8]]    # target sampled uniformly here (after B2)
 
-reward:
-  sigma: 10.0
-  xi: 0.5
-  beta: 5.0
-  r_free: 0.05
-  best_direction_coef: 0.06
-  r_step: 0.05
-  prox_coef: 0.2
-  energy_coef: 0.2
-  target_bonus: 50.0
-  collision_penalty: -50.0
-  out_of_bounds_penalty: -50.0
-  near_target_bonus: 5.0
+reward:                       # the paper's "Reward function"; per-step terms unless marked terminal
+  sigma: 10.0                 # σ: r_trans = σ (d_{t-1} − d_t)
+  xi: 0.5                     # ξ: r_obs = −ξ exp(−β d_min), d_min the shortest ray (h)
+  beta: 5.0                   # β
+  r_free: 0.05                # R_free: r_free when the forward ray is unobstructed within the sensor range
+  best_direction_coef: 0.06   # r_best = −coef (|Δψ*| + |Δϑ*|), offsets of the best free ray, when forward is blocked (paper 0.06)
+  r_step: 0.05                # r_step = −this every step
+  prox_coef: 0.2              # r_prox = −coef ‖u_g‖ when d_target <= prox_radius (paper 0.2)
+  prox_radius: 1.0            # (paper 1)
+  energy_coef: 0.2            # r_energy = −coef ‖u_g − u_flow(x_t)‖ (paper 0.2)
+  target_bonus: 50.0          # terminal: target reached
+  collision_penalty: -50.0    # terminal: building or ground hit
+  out_of_bounds_penalty: -50.0  # terminal: left the domain
+  near_target_bonus: 5.0      # terminal, any episode end: | d_target − R_target | < near_target_band
+  near_target_band: 0.5       # (paper 0.5)
 
 agents:
   seeds: [0]

@@ -1,0 +1,177 @@
+"""The batched state of N UAVs and the calls into the numba kernels, shared by both env classes.
+
+:class:`UrbanFlowNav` is a :class:`BatchCore` with N = 1, :class:`UrbanFlowNavVec` one with N UAVs:
+both run the same kernels on the same arrays, so their trajectories agree to the last bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+from ..common.errors import fail
+from ..flow.dense import DenseFlow
+from . import kernels as K
+from .episodes import sample_episode
+from .params import EnvSpec
+
+OBS_MODES = ("flat", "dict")
+OUTCOME_NAMES = ("running", "success", "crash", "out_of_bounds", "timeout")
+
+
+def action_space(spec: EnvSpec) -> spaces.Box:
+    """Box (V, Δψ, Δϑ): V ∈ [-V_max, V_max], Δψ, Δϑ ∈ [-turn_max, turn_max]."""
+    high = np.array([spec.speed_max, spec.turn_max, spec.turn_max], np.float32)
+    return spaces.Box(-high, high, dtype=np.float32)
+
+
+def observation_space(spec: EnvSpec, obs_mode: str) -> spaces.Space:
+    """The flat Box (8 + n_rays,) or the Dict(main_obs, flow_obs (L, 3), flow_patch (C, P, P))."""
+    if obs_mode not in OBS_MODES:
+        fail(f"obs_mode: expected one of {OBS_MODES}, got {obs_mode!r}")
+    low = -np.ones(spec.obs_dim, np.float32)
+    low[4] = 0.0
+    low[K.N_PROPRIO:] = 0.0
+    main = spaces.Box(low, np.ones(spec.obs_dim, np.float32), dtype=np.float32)
+    if obs_mode == "flat":
+        return main
+    clip = float(spec.params[K.P_FLOW_CLIP])
+    return spaces.Dict({
+        "main_obs": main,
+        "flow_obs": spaces.Box(-clip, clip, (spec.flow_history, 3), np.float32),
+        "flow_patch": spaces.Box(-clip, clip, (spec.patch_channels, spec.patch_size, spec.patch_size), np.float32),
+    })
+
+
+class BatchCore:
+    """State, observation and per-step output arrays of N UAVs in one flow (see kernels.py for shapes)."""
+
+    def __init__(self, n: int, spec: EnvSpec, flow: DenseFlow, obs_mode: str):
+        self.n = int(n)
+        self.spec = spec
+        self.flow = flow
+        self.obs_mode = obs_mode
+        self.with_flow = obs_mode == "dict"
+        self.data = np.ascontiguousarray(flow.data, dtype=np.float32)
+        self.flow_geom = np.array([*flow.origin, *flow.spacing, flow.t0, flow.dt], np.float64)
+        self.snapshot_range = (int(flow.first_snapshot), int(flow.first_snapshot) + int(flow.n_times))
+        n, s = self.n, spec
+        self.state = np.zeros((n, 5))  # x, y, z, ψ, ϑ
+        self.ground_velocity = np.zeros((n, 3))
+        self.target = np.zeros((n, 3))
+        self.time = np.zeros(n)
+        self.steps = np.zeros(n, np.int64)
+        self.d_target = np.zeros(n)
+        self.rays = np.zeros((n, s.n_rays))
+        self.obs = np.zeros((n, s.obs_dim), np.float32)
+        hist = (n, s.flow_history, 3) if self.with_flow else (n, 1, 3)
+        patch = (n, s.patch_channels, s.patch_size, s.patch_size) if self.with_flow else (n, 1, 1, 1)
+        self.flow_hist = np.zeros(hist, np.float32)
+        self.patch = np.zeros(patch, np.float32)
+        self.active = np.zeros(n, np.bool_)
+        self.reward = np.zeros(n)
+        self.terms = np.zeros((n, K.N_TERMS))
+        self.outcome = np.zeros(n, np.int64)
+        self.energy = np.zeros(n)
+        self.path = np.zeros(n)
+        self.flow_now = np.zeros((n, 3))
+        self.snapshot = np.zeros(n, np.int64)
+        # per-episode totals
+        self.ep_return = np.zeros(n)
+        self.ep_energy = np.zeros(n)
+        self.ep_path = np.zeros(n)
+        self._act_low = np.array([-s.speed_max, -s.turn_max, -s.turn_max])
+        self._act_high = -self._act_low
+
+    # ---- episodes -------------------------------------------------------------------------------
+    def draw_episode(self, rng: np.random.Generator, options: dict | None, row: int | None) -> dict:
+        """Sample an episode from ``rng`` and override it with the fixed values in ``options``
+        (``row`` selects the per-env entry of batched options; None: unbatched)."""
+        episode = sample_episode(rng, self.spec, self.snapshot_range)
+        for key in ("start", "target", "snapshot", "heading"):
+            if options and options.get(key) is not None:
+                value = np.asarray(options[key])
+                episode[key] = value[row] if row is not None else value
+        return self._checked(episode)
+
+    def _checked(self, ep: dict) -> dict:
+        out = {}
+        for key, shape in (("start", (3,)), ("target", (3,)), ("heading", (2,))):
+            value = np.asarray(ep[key], np.float64)
+            if value.shape != shape or not np.all(np.isfinite(value)):
+                fail(f"reset options {key}: expected {shape} finite values, got {ep[key]!r}")
+            out[key] = value
+        for key in ("start", "target"):
+            p = out[key]
+            if np.any(p < self.spec.lower) or np.any(p > self.spec.upper):
+                fail(f"reset options {key}: {p.tolist()} is outside the domain")
+            if K.in_solid(p[0], p[1], p[2], self.spec.buildings):
+                fail(f"reset options {key}: {p.tolist()} is inside a building or the ground")
+        snap = ep["snapshot"]
+        if not float(snap).is_integer() or not self.snapshot_range[0] <= int(snap) < self.snapshot_range[1]:
+            lo, hi = self.snapshot_range
+            fail(f"reset options snapshot: {snap!r} is not a snapshot of this split [{lo}, {hi})")
+        out["snapshot"] = int(snap)
+        return out
+
+    def start_episodes(self, rows: np.ndarray, episodes: list[dict]) -> None:
+        """Put the UAVs ``rows`` at their episode's start and write their first observation."""
+        rows = np.asarray(rows, np.int64)
+        for i, ep in zip(rows, episodes):
+            yaw = K.wrap_angle(float(ep["heading"][0]))
+            pitch = float(np.clip(ep["heading"][1], -0.5 * np.pi, 0.5 * np.pi))
+            self.state[i] = (*ep["start"], yaw, pitch)
+            self.target[i] = ep["target"]
+            self.snapshot[i] = ep["snapshot"]
+            self.time[i] = self.flow.t0 + (ep["snapshot"] - self.snapshot_range[0]) * self.flow.dt
+        self.steps[rows] = 0
+        self.active[rows] = True
+        self.ep_return[rows] = 0.0
+        self.ep_energy[rows] = 0.0
+        self.ep_path[rows] = 0.0
+        self.outcome[rows] = K.RUNNING
+        K.reset_batch(rows, self.state, self.target, self.time, self.d_target, self.data, self.flow_geom,
+                      self.spec.buildings, self.spec.params, self.spec.elevations, self.spec.azimuths,
+                      self.rays, self.obs, self.flow_hist, self.patch, self.with_flow, self.flow_now)
+        self.ground_velocity[rows] = self.flow_now[rows]  # at rest relative to the air: u_g = u_flow
+
+    # ---- stepping -------------------------------------------------------------------------------
+    def checked_actions(self, actions) -> np.ndarray:
+        """(N, 3) float64 actions, clipped to the action box; NaN/Inf → UrbannavError naming the env."""
+        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 3)
+        if not K.all_finite(a):
+            bad = np.argwhere(~np.isfinite(a))[0]
+            fail(f"action: non-finite value {a[bad[0], bad[1]]!r} in component {bad[1]} "
+                 f"(V, dpsi, dtheta) of env {bad[0]}")
+        return np.clip(a, self._act_low, self._act_high)
+
+    def step(self, actions) -> None:
+        """Advance all active UAVs one Δt; results land in reward/terms/outcome/energy/path/flow_now."""
+        a = self.checked_actions(actions)
+        K.step_batch(self.active, a, self.state, self.ground_velocity, self.target, self.time, self.steps,
+                     self.d_target, self.data, self.flow_geom, self.spec.buildings, self.spec.params,
+                     self.spec.elevations, self.spec.azimuths, self.rays, self.obs, self.flow_hist,
+                     self.patch, self.with_flow, self.reward, self.terms, self.outcome, self.energy,
+                     self.path, self.flow_now)
+        self.ep_return += self.reward
+        self.ep_energy += self.energy
+        self.ep_path += self.path
+
+    def observation(self, rows=slice(None)):
+        """A copy of the observation of ``rows``: (k, D) float32, or the dict of arrays."""
+        if not self.with_flow:
+            return self.obs[rows].copy()
+        return {"main_obs": self.obs[rows].copy(), "flow_obs": self.flow_hist[rows].copy(),
+                "flow_patch": self.patch[rows].copy()}
+
+    def step_info(self) -> dict:
+        """Per-env arrays of this step: every reward term, outcome, energy, path_length, flow_next, d_target."""
+        info = {name: self.terms[:, k].copy() for k, name in enumerate(K.TERM_NAMES)}
+        info.update(outcome=self.outcome.copy(), energy=self.energy.copy(), path_length=self.path.copy(),
+                    flow_next=self.flow_now.copy(), d_target=self.d_target.copy())
+        return info
+
+    def episode_totals(self) -> dict:
+        """Per-env totals of the current episode: r (return), l (length), outcome, energy, path_length."""
+        return {"r": self.ep_return.copy(), "l": self.steps.copy(), "outcome": self.outcome.copy(),
+                "energy": self.ep_energy.copy(), "path_length": self.ep_path.copy()}

@@ -1,0 +1,388 @@
+"""numba kernels of the UrbanFlowNav env: RK4 point-mass dynamics, ray sensors, reward, observations.
+
+One call of :func:`step_batch` advances N UAVs by one env step Δt (``substeps`` RK4 substeps, the
+flow sampled with :func:`urbannav_cli.flow.kernels.velocity_at` at every RK4 stage), checks success,
+collision and leaving the domain after every substep, casts the rays, evaluates every reward term
+and writes the observations. The single env calls the same kernels with N = 1.
+
+Conventions (lengths in h, velocity in U_inf, time in h/U_inf, angles in rad):
+
+- y is vertical. Heading unit vector ``e(ψ, ϑ) = (cos ϑ cos ψ, sin ϑ, cos ϑ sin ψ)``: yaw ψ turns
+  about the vertical axis (ψ = 0 flies downstream, +x; ψ = π/2 flies towards +z), pitch ϑ > 0 climbs.
+- Ground velocity ``u_g = V e(ψ, ϑ) + u_flow(x, t)``; ``ψ̇ = Δψ/Δt``, ``ϑ̇ = Δϑ/Δt``.
+- Pitch is clipped to [-π/2, π/2] after every substep; yaw is wrapped to [-π, π).
+
+``params`` is a float64 vector; its slots are the ``P_*`` constants below (built by
+:func:`urbannav_cli.env.params.pack_params`). ``flow_geom`` is ``[ox, oy, oz, hx, hy, hz, t0, dt]``
+of the DenseFlow. ``buildings`` is ``(nb, 6)`` rows ``[x0, x1, y0, y1, z0, z1]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ..flow.kernels import velocity_at
+
+NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
+
+# slots of the params vector
+P_DT, P_SUBSTEPS, P_TARGET_RADIUS, P_SPEED_MAX, P_TURN_MAX = 0, 1, 2, 3, 4
+P_XLO, P_YLO, P_ZLO, P_XHI, P_YHI, P_ZHI = 5, 6, 7, 8, 9, 10
+P_RAY_MAX, P_SIGMA, P_XI, P_BETA, P_R_FREE, P_BEST_COEF, P_R_STEP = 11, 12, 13, 14, 15, 16, 17
+P_PROX_COEF, P_PROX_RADIUS, P_ENERGY_COEF = 18, 19, 20
+P_TARGET_BONUS, P_COLLISION, P_OOB, P_NEAR_BONUS, P_NEAR_BAND, P_MAX_STEPS = 21, 22, 23, 24, 25, 26
+P_PATCH_SPACING, P_FLOW_CLIP = 27, 28
+N_PARAMS = 29
+
+# columns of the reward-terms array, in info order
+TERM_NAMES = ("r_trans", "r_obs", "r_free", "r_best", "r_step", "r_prox", "r_energy", "r_terminal")
+N_TERMS = len(TERM_NAMES)
+
+# outcome codes
+RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = 0, 1, 2, 3, 4
+N_PROPRIO = 8
+
+HALF_PI = 0.5 * math.pi
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def heading_vector(psi, theta):
+    """Unit heading ``(cos ϑ cos ψ, sin ϑ, cos ϑ sin ψ)`` (y vertical)."""
+    c = math.cos(theta)
+    return c * math.cos(psi), math.sin(theta), c * math.sin(psi)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def wrap_angle(a):
+    """Wrap an angle to [-π, π)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def flow_at(data, fg, x, y, z, t):
+    """Local flow (u, v, w) at (x, y, z, t) from the DenseFlow arrays."""
+    return velocity_at(data, fg[0], fg[1], fg[2], fg[3], fg[4], fg[5], fg[6], fg[7], x, y, z, t)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def in_solid(x, y, z, buildings):
+    """True below/at the ground (y <= 0) or inside (or on the surface of) a building."""
+    if y <= 0.0:
+        return True
+    for b in range(buildings.shape[0]):
+        if (buildings[b, 0] <= x <= buildings[b, 1] and buildings[b, 2] <= y <= buildings[b, 3]
+                and buildings[b, 4] <= z <= buildings[b, 5]):
+            return True
+    return False
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def outside_domain(x, y, z, p):
+    return (x < p[P_XLO] or x > p[P_XHI] or y < p[P_YLO] or y > p[P_YHI]
+            or z < p[P_ZLO] or z > p[P_ZHI])
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _slab(o, d, lo, hi, tmin, tmax):
+    """Clip the ray parameter interval [tmin, tmax] by one slab lo <= o + t d <= hi."""
+    if abs(d) < 1e-12:  # parallel to the slab: inside it or never
+        if o < lo or o > hi:
+            return 1.0, 0.0
+        return tmin, tmax
+    t1 = (lo - o) / d
+    t2 = (hi - o) / d
+    if t1 > t2:
+        t1, t2 = t2, t1
+    return max(tmin, t1), min(tmax, t2)
+
+
+@njit(**NUMBA_OPTS)
+def ray_distance(px, py, pz, dx, dy, dz, buildings, p):
+    """Distance (h) along unit direction d to the first building, the ground or the domain wall, capped at ray_max."""
+    best = p[P_RAY_MAX]
+    # domain box, seen from inside: the exit distance (the ground is the domain's lower y wall)
+    for o, d, lo, hi in ((px, dx, p[P_XLO], p[P_XHI]), (py, dy, p[P_YLO], p[P_YHI]),
+                         (pz, dz, p[P_ZLO], p[P_ZHI])):
+        if d > 1e-12:
+            best = min(best, max(0.0, (hi - o) / d))
+        elif d < -1e-12:
+            best = min(best, max(0.0, (lo - o) / d))
+    for b in range(buildings.shape[0]):
+        tmin, tmax = 0.0, best
+        tmin, tmax = _slab(px, dx, buildings[b, 0], buildings[b, 1], tmin, tmax)
+        tmin, tmax = _slab(py, dy, buildings[b, 2], buildings[b, 3], tmin, tmax)
+        tmin, tmax = _slab(pz, dz, buildings[b, 4], buildings[b, 5], tmin, tmax)
+        if tmin <= tmax and tmin < best:
+            best = tmin
+    return best
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def sense(px, py, pz, psi, theta, buildings, p, elevations, azimuths, rays_out):
+    """Cast the ray fan (elevation-major) into ``rays_out`` (distances / ray_max in [0, 1]).
+
+    Returns (d_min in h, forward_free, best_dpsi, best_dtheta): the forward ray (the heading itself)
+    is free when nothing is within ray_max; the best free direction is the free ray with the
+    smallest |Δψ| + |Δϑ| offset from the heading (the longest ray when none is free).
+    """
+    ray_max = p[P_RAY_MAX]
+    d_min = ray_max
+    best_cost = 1e30
+    best_len = -1.0
+    best_dpsi = 0.0
+    best_dth = 0.0
+    any_free = False
+    na = azimuths.shape[0]
+    for i in range(elevations.shape[0]):
+        for j in range(na):
+            ex, ey, ez = heading_vector(psi + azimuths[j], theta + elevations[i])
+            dist = ray_distance(px, py, pz, ex, ey, ez, buildings, p)
+            rays_out[i * na + j] = dist / ray_max
+            d_min = min(d_min, dist)
+            cost = abs(azimuths[j]) + abs(elevations[i])
+            if dist >= ray_max:
+                if not any_free or cost < best_cost:
+                    any_free = True
+                    best_cost = cost
+                    best_dpsi = azimuths[j]
+                    best_dth = elevations[i]
+            elif not any_free and dist > best_len:
+                best_len = dist
+                best_dpsi = azimuths[j]
+                best_dth = elevations[i]
+    ex, ey, ez = heading_vector(psi, theta)
+    forward = ray_distance(px, py, pz, ex, ey, ez, buildings, p)
+    return d_min, forward >= ray_max, best_dpsi, best_dth
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def write_main_obs(obs_row, x, y, z, psi, theta, target, p, rays):
+    """Fill the flat observation row: 8 proprioceptive values (see the env docstring) then the rays."""
+    tx = target[0] - x
+    ty = target[1] - y
+    tz = target[2] - z
+    horiz = math.sqrt(tx * tx + tz * tz)
+    d = math.sqrt(tx * tx + ty * ty + tz * tz)
+    yaw_t = math.atan2(tz, tx)
+    pitch_t = math.atan2(ty, horiz)
+    lx = p[P_XHI] - p[P_XLO]
+    ly = p[P_YHI] - p[P_YLO]
+    lz = p[P_ZHI] - p[P_ZLO]
+    diag = math.sqrt(lx * lx + ly * ly + lz * lz)
+    obs_row[0] = wrap_angle(psi) / math.pi
+    obs_row[1] = theta / HALF_PI
+    obs_row[2] = wrap_angle(yaw_t - psi) / math.pi
+    obs_row[3] = (pitch_t - theta) / math.pi
+    obs_row[4] = min(d / diag, 1.0)
+    obs_row[5] = min(max(2.0 * (x - p[P_XLO]) / lx - 1.0, -1.0), 1.0)
+    obs_row[6] = min(max(2.0 * (y - p[P_YLO]) / ly - 1.0, -1.0), 1.0)
+    obs_row[7] = min(max(2.0 * (z - p[P_ZLO]) / lz - 1.0, -1.0), 1.0)
+    for r in range(rays.shape[0]):
+        obs_row[N_PROPRIO + r] = rays[r]
+    return d
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def write_flow_patch(patch, x, y, z, psi, t, data, fg, p):
+    """Fill ``patch`` (C, P, P) with the flow on a horizontal P×P slice through the UAV.
+
+    ``patch[c, a, b]``: component c of (u, v, w) (world frame, U_inf, clipped to ±flow_clip) at
+    ``x + (a - (P-1)/2) s f + (b - (P-1)/2) s l``, f = (cos ψ, 0, sin ψ) the horizontal heading,
+    l = (-sin ψ, 0, cos ψ) its left-hand normal, s = flow_patch_spacing.
+    """
+    n_ch = patch.shape[0]
+    size = patch.shape[1]
+    s = p[P_PATCH_SPACING]
+    clip = p[P_FLOW_CLIP]
+    fx = math.cos(psi)
+    fz = math.sin(psi)
+    half = 0.5 * (size - 1)
+    for a in range(size):
+        for b in range(size):
+            oa = (a - half) * s
+            ob = (b - half) * s
+            uvw = flow_at(data, fg, x + oa * fx - ob * fz, y, z + oa * fz + ob * fx, t)
+            for c in range(n_ch):
+                patch[c, a, b] = min(max(uvw[c], -clip), clip)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _rhs(x, y, z, psi, theta, t, speed, yaw_rate, pitch_rate, data, fg):
+    """State derivative and the propulsion speed ‖u_g − u_flow‖ at one RK4 stage."""
+    ex, ey, ez = heading_vector(psi, theta)
+    uf, vf, wf = flow_at(data, fg, x, y, z, t)
+    ax, ay, az = speed * ex, speed * ey, speed * ez
+    return ax + uf, ay + vf, az + wf, yaw_rate, pitch_rate, math.sqrt(ax * ax + ay * ay + az * az)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildings, p):
+    """Advance ``state`` = [x, y, z, ψ, ϑ] in place over one Δt with RK4 substeps.
+
+    Events are checked after every substep: success (inside the target sphere) keeps the substep;
+    a collision or leaving the domain discards it, so the UAV stops at its last free position (within
+    one substep, ≤ (V_max + |u|) Δt / substeps, of the wall) and never passes through.
+    Returns (outcome, time reached, energy ∫‖u_g − u_flow‖dt, path length).
+    """
+    n_sub = int(p[P_SUBSTEPS])
+    dt = p[P_DT]
+    h = dt / n_sub
+    yaw_rate = dpsi / dt
+    pitch_rate = dtheta / dt
+    radius = p[P_TARGET_RADIUS]
+    x, y, z, psi, th = state[0], state[1], state[2], state[3], state[4]
+    t = t_start
+    energy = 0.0
+    path = 0.0
+    outcome = RUNNING
+    for _ in range(n_sub):
+        k1 = _rhs(x, y, z, psi, th, t, speed, yaw_rate, pitch_rate, data, fg)
+        k2 = _rhs(x + 0.5 * h * k1[0], y + 0.5 * h * k1[1], z + 0.5 * h * k1[2], psi + 0.5 * h * k1[3],
+                  th + 0.5 * h * k1[4], t + 0.5 * h, speed, yaw_rate, pitch_rate, data, fg)
+        k3 = _rhs(x + 0.5 * h * k2[0], y + 0.5 * h * k2[1], z + 0.5 * h * k2[2], psi + 0.5 * h * k2[3],
+                  th + 0.5 * h * k2[4], t + 0.5 * h, speed, yaw_rate, pitch_rate, data, fg)
+        k4 = _rhs(x + h * k3[0], y + h * k3[1], z + h * k3[2], psi + h * k3[3], th + h * k3[4],
+                  t + h, speed, yaw_rate, pitch_rate, data, fg)
+        w6 = h / 6.0
+        nx = x + w6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        ny = y + w6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        nz = z + w6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        npsi = psi + w6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        nth = th + w6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        nth = min(max(nth, -HALF_PI), HALF_PI)
+        if in_solid(nx, ny, nz, buildings):
+            outcome = CRASH
+            break
+        if outside_domain(nx, ny, nz, p):
+            outcome = OUT_OF_BOUNDS
+            break
+        energy += w6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+        path += math.sqrt((nx - x) ** 2 + (ny - y) ** 2 + (nz - z) ** 2)
+        x, y, z, psi, th = nx, ny, nz, npsi, nth
+        t += h
+        tx = x - target[0]
+        ty = y - target[1]
+        tz = z - target[2]
+        if tx * tx + ty * ty + tz * tz <= radius * radius:
+            outcome = SUCCESS
+            break
+    state[0], state[1], state[2], state[3], state[4] = x, y, z, wrap_angle(psi), th
+    return outcome, t, energy, path
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azimuths,
+                rays, obs, flow_hist, patch, with_flow, fresh):
+    """Sense and write env i's observation; ``fresh`` (reset) fills the flow history with the current flow.
+
+    Returns (d_target, d_min, forward_free, best_dpsi, best_dtheta, uf, vf, wf)."""
+    x, y, z, psi, th = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4]
+    d_min, free, bpsi, bth = sense(x, y, z, psi, th, buildings, p, elevations, azimuths, rays[i])
+    d = write_main_obs(obs[i], x, y, z, psi, th, target[i], p, rays[i])
+    uf, vf, wf = flow_at(data, fg, x, y, z, time[i])
+    if with_flow:
+        clip = p[P_FLOW_CLIP]
+        n_hist = flow_hist.shape[1]
+        if fresh:
+            for k in range(n_hist):
+                flow_hist[i, k, 0], flow_hist[i, k, 1], flow_hist[i, k, 2] = uf, vf, wf
+        else:
+            for k in range(n_hist - 1):
+                for c in range(3):
+                    flow_hist[i, k, c] = flow_hist[i, k + 1, c]
+            flow_hist[i, n_hist - 1, 0], flow_hist[i, n_hist - 1, 1], flow_hist[i, n_hist - 1, 2] = uf, vf, wf
+        for k in range(n_hist):
+            for c in range(3):
+                flow_hist[i, k, c] = min(max(flow_hist[i, k, c], -clip), clip)
+        write_flow_patch(patch[i], x, y, z, psi, time[i], data, fg, p)
+    return d, d_min, free, bpsi, bth, uf, vf, wf
+
+
+@njit(parallel=True, **NUMBA_OPTS)
+def reset_batch(rows, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
+                rays, obs, flow_hist, patch, with_flow, flow_now):
+    """Write the first observation of the envs listed in ``rows`` (int64 (k,)) after their state was set."""
+    for r in prange(rows.shape[0]):
+        i = rows[r]
+        d, _, _, _, _, uf, vf, wf = observe_one(i, state, target, time, data, fg, buildings, p, elevations,
+                                                azimuths, rays, obs, flow_hist, patch, with_flow, True)
+        d_target[i] = d
+        flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
+
+
+@njit(parallel=True, **NUMBA_OPTS)
+def step_batch(active, action, state, ground_velocity, target, time, steps, d_target, data, fg, buildings, p,
+               elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
+               reward, terms, outcome, energy, path, flow_now):
+    """One env step for the UAVs with ``active`` (N,) set (in place); the others get zero reward, terms,
+    energy and path and keep their state and outcome. ``action`` (N, 3) must be finite and clipped.
+
+    Arrays: state (N, 5) [x, y, z, ψ, ϑ]; ground_velocity (N, 3); target (N, 3); time (N,) flow time;
+    steps (N,) int64; d_target (N,) distance before → after; rays (N, R); obs (N, 8 + R);
+    flow_hist (N, L, 3); patch (N, C, P, P); outputs reward (N,), terms (N, 8), outcome (N,) int64,
+    energy (N,), path (N,), flow_now (N, 3) = the flow at the UAV after the step.
+    """
+    for i in prange(action.shape[0]):
+        if not active[i]:
+            reward[i] = 0.0
+            energy[i] = 0.0
+            path[i] = 0.0
+            for k in range(N_TERMS):
+                terms[i, k] = 0.0
+            continue
+        speed, dpsi, dth = action[i, 0], action[i, 1], action[i, 2]
+        d_prev = d_target[i]
+        code, t_end, e, length = integrate_step(state[i], target[i], time[i], speed, dpsi, dth,
+                                                data, fg, buildings, p)
+        time[i] = t_end
+        steps[i] += 1
+        d, d_min, free, bpsi, bth, uf, vf, wf = observe_one(
+            i, state, target, time, data, fg, buildings, p, elevations, azimuths, rays, obs, flow_hist,
+            patch, with_flow, False)
+        ex, ey, ez = heading_vector(state[i, 3], state[i, 4])
+        ground_velocity[i, 0] = speed * ex + uf
+        ground_velocity[i, 1] = speed * ey + vf
+        ground_velocity[i, 2] = speed * ez + wf
+        g = ground_velocity[i]
+        g_norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+        if code == RUNNING and steps[i] >= int(p[P_MAX_STEPS]):
+            code = TIMEOUT
+        terms[i, 0] = p[P_SIGMA] * (d_prev - d)
+        terms[i, 1] = -p[P_XI] * math.exp(-p[P_BETA] * d_min)
+        terms[i, 2] = p[P_R_FREE] if free else 0.0
+        terms[i, 3] = 0.0 if free else -p[P_BEST_COEF] * (abs(bpsi) + abs(bth))
+        terms[i, 4] = -p[P_R_STEP]
+        terms[i, 5] = -p[P_PROX_COEF] * g_norm if d <= p[P_PROX_RADIUS] else 0.0
+        terms[i, 6] = -p[P_ENERGY_COEF] * math.sqrt((g[0] - uf) ** 2 + (g[1] - vf) ** 2 + (g[2] - wf) ** 2)
+        terminal = 0.0
+        if code == SUCCESS:
+            terminal += p[P_TARGET_BONUS]
+        elif code == CRASH:
+            terminal += p[P_COLLISION]
+        elif code == OUT_OF_BOUNDS:
+            terminal += p[P_OOB]
+        if code != RUNNING and abs(d - p[P_TARGET_RADIUS]) < p[P_NEAR_BAND]:
+            terminal += p[P_NEAR_BONUS]
+        terms[i, 7] = terminal
+        total = 0.0
+        for k in range(N_TERMS):
+            total += terms[i, k]
+        reward[i] = total
+        outcome[i] = code
+        energy[i] = e
+        path[i] = length
+        d_target[i] = d
+        flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
+
+
+@njit(**NUMBA_OPTS)
+def all_finite(a):
+    """True when every entry of ``a`` (2-D) is finite."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if not math.isfinite(a[i, j]):
+                return False
+    return True

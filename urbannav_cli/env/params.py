@@ -1,0 +1,116 @@
+"""The env's constants, read once from the config's ``domain``, ``env`` and ``reward`` sections."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..common.config import load_config
+from ..common.errors import fail
+from . import kernels as K
+
+REWARD_KEYS = {  # config key → params slot
+    "sigma": K.P_SIGMA, "xi": K.P_XI, "beta": K.P_BETA, "r_free": K.P_R_FREE,
+    "best_direction_coef": K.P_BEST_COEF, "r_step": K.P_R_STEP, "prox_coef": K.P_PROX_COEF,
+    "prox_radius": K.P_PROX_RADIUS, "energy_coef": K.P_ENERGY_COEF, "target_bonus": K.P_TARGET_BONUS,
+    "collision_penalty": K.P_COLLISION, "out_of_bounds_penalty": K.P_OOB,
+    "near_target_bonus": K.P_NEAR_BONUS, "near_target_band": K.P_NEAR_BAND,
+}
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Everything the kernels and the episode sampler need, as arrays (units: h, U_inf, h/U_inf, rad)."""
+
+    params: np.ndarray  # float64 (N_PARAMS,), slots P_* of kernels.py
+    buildings: np.ndarray  # float64 (nb, 6): [x0, x1, y0, y1, z0, z1]
+    lower: np.ndarray  # (3,) domain corner
+    upper: np.ndarray  # (3,)
+    elevations: np.ndarray  # (n_elev,) ray elevation offsets from the pitch, [-π/2, π/2]
+    azimuths: np.ndarray  # (n_azim,) ray azimuth offsets from the yaw, full circle, 0 = forward
+    start_box: np.ndarray  # (3, 2)
+    target_box: np.ndarray  # (3, 2)
+    start_pitch_max: float
+    max_steps: int
+    flow_history: int  # L
+    patch_channels: int  # C
+    patch_size: int  # P
+
+    @property
+    def n_rays(self) -> int:
+        return self.elevations.size * self.azimuths.size
+
+    @property
+    def obs_dim(self) -> int:
+        return K.N_PROPRIO + self.n_rays
+
+    @property
+    def speed_max(self) -> float:
+        return float(self.params[K.P_SPEED_MAX])
+
+    @property
+    def turn_max(self) -> float:
+        return float(self.params[K.P_TURN_MAX])
+
+
+def _positive(section: dict, key: str, where: str) -> float:
+    value = section.get(key)
+    if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        fail(f"{where}.{key}: expected a positive number, got {value!r}")
+    return float(value)
+
+
+def _box(value, where: str, lower, upper) -> np.ndarray:
+    box = np.asarray(value, dtype=np.float64)
+    if box.shape != (3, 2) or not np.all(box[:, 0] < box[:, 1]):
+        fail(f"{where}: expected [[x0, x1], [y0, y1], [z0, z1]] with x0 < x1, got {value!r}")
+    if np.any(box[:, 0] < lower) or np.any(box[:, 1] > upper):
+        fail(f"{where}: {value!r} leaves the domain {np.stack([lower, upper], 1).tolist()}")
+    return box
+
+
+def env_spec(cfg: dict | None = None) -> EnvSpec:
+    """Build the :class:`EnvSpec` of ``cfg`` (``None``: the packaged defaults); bad values → UrbannavError."""
+    if cfg is None:
+        cfg = load_config()
+    env = cfg["env"]
+    reward = cfg["reward"]
+    dom = cfg["domain"]
+    lower = np.array([dom["x"][0], dom["y"][0], dom["z"][0]], np.float64)
+    upper = np.array([dom["x"][1], dom["y"][1], dom["z"][1]], np.float64)
+    buildings = np.array([[b[0][0], b[0][1], b[1][0], b[1][1], b[2][0], b[2][1]] for b in dom["buildings"]],
+                         np.float64).reshape(-1, 6)
+    p = np.zeros(K.N_PARAMS, np.float64)
+    p[K.P_DT] = _positive(env, "dt", "env")
+    p[K.P_SUBSTEPS] = int(_positive(env, "substeps", "env"))
+    p[K.P_TARGET_RADIUS] = _positive(env, "target_radius", "env")
+    p[K.P_SPEED_MAX] = _positive(env, "speed_max", "env")
+    p[K.P_TURN_MAX] = _positive(env, "turn_max", "env")
+    p[K.P_XLO:K.P_ZLO + 1] = lower
+    p[K.P_XHI:K.P_ZHI + 1] = upper
+    p[K.P_RAY_MAX] = _positive(env, "ray_max_distance", "env")
+    p[K.P_MAX_STEPS] = int(_positive(env, "max_steps", "env"))
+    p[K.P_PATCH_SPACING] = _positive(env, "flow_patch_spacing", "env")
+    p[K.P_FLOW_CLIP] = _positive(env, "flow_obs_clip", "env")
+    for key, slot in REWARD_KEYS.items():
+        value = reward.get(key)
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            fail(f"reward.{key}: expected a finite number, got {value!r}")
+        p[slot] = float(value)
+    n_elev = int(_positive(env, "rays_elevation", "env"))
+    n_azim = int(_positive(env, "rays_azimuth", "env"))
+    elevations = np.linspace(-0.5 * np.pi, 0.5 * np.pi, n_elev) if n_elev > 1 else np.zeros(1)
+    azimuths = (np.arange(n_azim) - (n_azim - 1) / 2.0) * (2.0 * np.pi / n_azim)
+    channels = int(_positive(env, "flow_patch_channels", "env"))
+    if channels > 3:
+        fail(f"env.flow_patch_channels: at most 3 (u, v, w), got {channels}")
+    return EnvSpec(
+        params=p, buildings=buildings, lower=lower, upper=upper, elevations=elevations, azimuths=azimuths,
+        start_box=_box(env["start_box"], "env.start_box", lower, upper),
+        target_box=_box(env["target_box"], "env.target_box", lower, upper),
+        start_pitch_max=float(env.get("start_pitch_max", 0.0)), max_steps=int(p[K.P_MAX_STEPS]),
+        flow_history=int(_positive(env, "flow_history", "env")), patch_channels=channels,
+        patch_size=int(_positive(env, "flow_patch_size", "env")),
+    )

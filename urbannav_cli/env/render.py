@@ -1,0 +1,50 @@
+"""Offscreen pyvista picture of an episode: buildings, trajectory, target, streamwise-velocity slice."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..flow.dense import DenseFlow
+from . import kernels as K
+from .params import EnvSpec
+
+WINDOW_SIZE = (800, 450)
+
+
+def _snapshot_at(flow: DenseFlow, t: float) -> np.ndarray:
+    """The snapshot (nx, ny, nz, 3) nearest to time ``t`` (clamped to the split)."""
+    n = int(np.clip(np.rint((t - flow.t0) / flow.dt), 0, flow.n_times - 1))
+    return flow.data[n]
+
+
+def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: np.ndarray, t: float) -> np.ndarray:
+    """RGB image (H, W, 3) uint8: the streamwise velocity u on the vertical x-y slice through the UAV's
+    current z, the buildings, the trajectory so far (positions at step ends, (k, 3)) and the target."""
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    grid = pv.ImageData(dimensions=flow.data.shape[1:4], spacing=tuple(flow.spacing), origin=tuple(flow.origin))
+    snap = _snapshot_at(flow, t)
+    grid.point_data["u"] = snap[..., 0].ravel(order="F")
+    z_now = float(np.clip(trajectory[-1, 2], flow.lower[2], flow.upper[2])) if len(trajectory) else 0.0
+    plane = grid.slice(normal="z", origin=(0.0, 0.0, z_now))
+
+    plotter = pv.Plotter(off_screen=True, window_size=WINDOW_SIZE)
+    plotter.add_mesh(plane, scalars="u", cmap="coolwarm", clim=(-0.5, 1.2), opacity=0.85,
+                     scalar_bar_args={"title": "u / U_inf"})
+    for b in spec.buildings:
+        plotter.add_mesh(pv.Box(bounds=tuple(b)), color="lightgray", show_edges=True)
+    plotter.add_mesh(pv.Box(bounds=(spec.lower[0], spec.upper[0], spec.lower[1], spec.upper[1],
+                                    spec.lower[2], spec.upper[2])), style="wireframe", color="black")
+    plotter.add_mesh(pv.Sphere(radius=float(spec.params[K.P_TARGET_RADIUS]), center=tuple(target)), color="green")
+    if len(trajectory) >= 2:
+        plotter.add_mesh(pv.lines_from_points(np.asarray(trajectory, np.float64)), color="black", line_width=4)
+    if len(trajectory):
+        plotter.add_mesh(pv.Sphere(radius=0.06, center=tuple(trajectory[-1])), color="red")
+    plotter.camera_position = [(1.5, 4.5, 9.0), (1.5, 0.8, 0.0), (0.0, 1.0, 0.0)]
+    image = plotter.screenshot(return_img=True)
+    plotter.close()
+    return np.asarray(image[..., :3], dtype=np.uint8)
