@@ -1,0 +1,247 @@
+"""PPO agents: memory consistency, InfoNCE, gradients, learning, resume and bad input."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from urbannav_cli.agents import load_policy
+from urbannav_cli.agents.networks import ContrastiveFlowLoss, info_nce, lstm_segments, make_agent
+from urbannav_cli.agents.policy import env_config_hash
+from urbannav_cli.agents.ppo import PPO, gaussian_logprob_entropy
+from urbannav_cli.agents.standin import StandInNavVec
+from urbannav_cli.agents.train import train
+from urbannav_cli.common.config import deep_merge, load_config
+from urbannav_cli.common.errors import UrbannavError
+
+VARIANTS = ["lstm", "gtrxl", "flow-gtrxl"]
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config("config/smoke.yaml")
+
+
+def standin_factory(**kwargs):
+    def factory(cfg, variant, num_envs):
+        return StandInNavVec(num_envs, obs_mode="dict" if variant == "flow-gtrxl" else "flat",
+                             flow_history=cfg["env"]["flow_history"], **kwargs)
+    return factory
+
+
+def make_ppo(cfg, variant, num_envs=6, num_steps=24, max_steps=9, seed=0):
+    torch.manual_seed(seed)
+    env = standin_factory(max_steps=max_steps)(cfg, variant, num_envs)
+    space = env.single_observation_space
+    obs_dim = (space["main_obs"] if variant == "flow-gtrxl" else space).shape[0]
+    agent = make_agent(variant, obs_dim, 3, cfg)
+    ppo_cfg = dict(cfg["agents"]["ppo"], num_steps=num_steps, num_minibatches=2)
+    return PPO(agent, env, ppo_cfg, seed, env.single_action_space.high, total_iterations=10)
+
+
+def recompute(ppo, rollout, episode_starts=None, start_state=None):
+    agent = ppo.agent
+    envs = torch.arange(ppo.num_envs)
+    with torch.no_grad():
+        out = agent.forward_sequence(rollout.obs, rollout.episode_starts if episode_starts is None else episode_starts,
+                                     agent.select_state(rollout.start_state if start_state is None else start_state,
+                                                        envs), rollout.records)
+        logprob, _ = gaussian_logprob_entropy(out.mean, agent.heads.log_std, rollout.actions)
+    return logprob, out.value
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_update_recomputes_rollout_logprobs_and_values(cfg, variant):
+    """Episodes of ≤ 9 steps in 24-step rollouts: resets inside the rollout, and a carried-over
+    hidden state / memory window at step 0 of the second rollout."""
+    ppo = make_ppo(cfg, variant)
+    ppo.collect()
+    rollout, episodes = ppo.collect()
+    assert rollout.episode_starts[1:].any() and not rollout.episode_starts[0].all() and episodes
+    logprob, value = recompute(ppo, rollout)
+    torch.testing.assert_close(logprob, rollout.logprobs, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(value, rollout.values, atol=1e-5, rtol=1e-5)
+    # the test is sensitive: ignoring the resets, or the stored start state, changes the result
+    _, wrong_value = recompute(ppo, rollout, episode_starts=torch.zeros_like(rollout.episode_starts))
+    assert (wrong_value - rollout.values).abs().max() > 1e-3
+    empty = ppo.agent.initial_state(ppo.num_envs)
+    if variant != "lstm":  # an empty window at step 0 must also be visible
+        empty = (empty[0], rollout.start_state[1])
+    _, wrong_value = recompute(ppo, rollout, start_state=empty)
+    assert (wrong_value - rollout.values).abs().max() > 1e-3
+
+
+def test_lstm_segments_cut_at_episode_starts():
+    starts = torch.tensor([[False, True], [True, False], [False, False], [False, True]])  # (T=4, B=2)
+    segment, position, continues, count, longest = lstm_segments(starts)
+    # env 0: [0] [1,2,3]; env 1: [0,1,2] [3]
+    assert count == 4 and longest == 3
+    assert segment.T.tolist() == [[0, 1, 1, 1], [2, 2, 2, 3]]
+    assert position.T.tolist() == [[0, 0, 1, 2], [0, 1, 2, 0]]
+    assert continues.tolist() == [True, False, False, False]
+
+
+def test_info_nce_matches_hand_computation():
+    pred = torch.tensor([[1.0, 0.0], [0.6, 0.8]])
+    true = torch.tensor([[0.8, 0.6], [0.0, 1.0]])
+    tau = 0.5
+    s = [[(pred[i] @ true[j]).item() / tau for j in range(2)] for i in range(2)]
+    hand = -0.5 * sum(math.log(math.exp(s[i][i]) / (math.exp(s[i][0]) + math.exp(s[i][1]))) for i in range(2))
+    assert info_nce(pred, true, tau).item() == pytest.approx(hand, rel=1e-6)
+    # no negatives: -sim+
+    assert info_nce(pred[1:], true[1:], tau).item() == pytest.approx(-(0.8 / tau), rel=1e-6)
+
+
+def test_contrastive_loss_normalises_and_prefers_matching_pairs():
+    torch.manual_seed(0)
+    loss = ContrastiveFlowLoss(3, 8, 0.1)
+    flows = torch.randn(16, 3)
+    emb = loss.embed(flows)
+    torch.testing.assert_close(emb.norm(dim=-1), torch.ones(16))
+    matched = loss(flows, flows).item()
+    shuffled = loss(flows, flows[torch.randperm(16)]).item()
+    assert matched < shuffled
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_gradients_reach_every_parameter(cfg, variant):
+    ppo = make_ppo(cfg, variant)
+    ppo.collect()
+    rollout, _ = ppo.collect()
+    ppo.agent.zero_grad()
+    ppo.cfg = dict(ppo.cfg, ent_coef=0.01)
+    loss, stats = ppo.minibatch_loss(rollout, torch.arange(ppo.num_envs), ent_coef=0.01)
+    loss.backward()
+    missing = [name for name, p in ppo.agent.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert not missing, f"no gradient reaches {missing}"
+    if variant == "flow-gtrxl":
+        assert stats["aux_loss"] > 0
+
+
+def easy_cfg(cfg, total_iterations, variant="lstm"):
+    return deep_merge(cfg, {"agents": {"torch_threads": 1, "ppo": {
+        "num_envs": 16, "num_steps": 64, "total_timesteps": 16 * 64 * total_iterations, "checkpoint_every": 1000,
+        "learning_rate": 1e-3, "update_epochs": 4, "num_minibatches": 4}}})
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_short_run_learns_to_reach_a_close_target(cfg, tmp_path):
+    """Close targets, weak wind: success over the last 200 episodes beats the first 200 clearly."""
+    run_cfg = easy_cfg(cfg, 30)
+    train(run_cfg, "lstm", 0, tmp_path / "run", env_factory=standin_factory(target_distance=(0.5, 1.0), wind=0.1,
+                                                                              max_steps=40), show_progress=False)
+    episodes = read_csv(tmp_path / "run" / "episodes.csv")
+    success = np.array([int(e["success"]) for e in episodes])
+    assert len(success) > 600
+    first, last = success[:200].mean(), success[-200:].mean()
+    assert last > first + 0.3, (first, last)
+    rows = read_csv(tmp_path / "run" / "progress.csv")
+    assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
+    assert all(r["approx_kl"] and r["explained_variance"] for r in rows)
+
+
+class Interrupt(Exception):
+    pass
+
+
+def stop_after(iteration_to_stop):
+    def hook(iteration, row):
+        if iteration == iteration_to_stop:
+            raise Interrupt
+    return hook
+
+
+@pytest.mark.parametrize("variant", ["lstm", "flow-gtrxl"])
+def test_resume_after_kill_matches_uninterrupted_run(cfg, tmp_path, variant):
+    run_cfg = deep_merge(easy_cfg(cfg, 4), {"agents": {"ppo": {"num_envs": 4, "num_steps": 16,
+                                                               "total_timesteps": 4 * 16 * 4, "checkpoint_every": 2}}})
+    factory = standin_factory(max_steps=12)
+    train(run_cfg, variant, 3, tmp_path / "full", env_factory=factory, show_progress=False)
+    with pytest.raises(Interrupt):  # killed after iteration 3; the last checkpoint is iteration 2
+        train(run_cfg, variant, 3, tmp_path / "cut", env_factory=factory, on_iteration=stop_after(3),
+              show_progress=False)
+    assert not (tmp_path / "cut" / "checkpoint.pt").exists()
+    train(run_cfg, variant, 3, tmp_path / "cut", resume=True, env_factory=factory, show_progress=False)
+    volatile = {"wall_time", "sps"}
+    full, cut = read_csv(tmp_path / "full" / "progress.csv"), read_csv(tmp_path / "cut" / "progress.csv")
+    assert len(full) == len(cut) == 4
+    for a, b in zip(full, cut):
+        assert {k: v for k, v in a.items() if k not in volatile} == {k: v for k, v in b.items() if k not in volatile}
+    assert read_csv(tmp_path / "full" / "episodes.csv") == read_csv(tmp_path / "cut" / "episodes.csv")
+    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)["agent"]
+    b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["agent"]
+    for name in a:
+        torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
+
+
+@pytest.fixture(scope="module")
+def trained_run(cfg, tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("policy") / "run"
+    train(easy_cfg(cfg, 1), "flow-gtrxl", 0, run_dir, env_factory=standin_factory(), show_progress=False)
+    return run_dir
+
+
+def test_load_policy_acts_in_env_units(cfg, trained_run):
+    run_cfg = easy_cfg(cfg, 1)
+    policy = load_policy(trained_run / "checkpoint.pt", run_cfg)
+    assert policy.variant == "flow-gtrxl" and policy.obs_mode == "dict"
+    env = StandInNavVec(5, obs_mode="dict", flow_history=cfg["env"]["flow_history"])
+    obs, _ = env.reset(seed=1)
+    state = policy.initial_state(5)
+    start = np.ones(5, bool)
+    for _ in range(3):
+        actions, state = policy.act(obs, state, start)
+        assert actions.shape == (5, 3)
+        assert np.all(np.abs(actions) <= env.single_action_space.high + 1e-6)
+        obs, _, term, trunc, _ = env.step(actions)
+        start = term | trunc
+    again, _ = policy.act(obs, state, start)
+    np.testing.assert_array_equal(again, policy.act(obs, state, start)[0])  # deterministic
+
+
+def test_load_policy_rejects_missing_file_and_other_env_config(cfg, trained_run, tmp_path):
+    with pytest.raises(UrbannavError, match="nothere.pt: checkpoint not found"):
+        load_policy(tmp_path / "nothere.pt", cfg)
+    other = deep_merge(cfg, {"reward": {"target_bonus": 1.0}})
+    assert env_config_hash(other) != env_config_hash(cfg)
+    with pytest.raises(UrbannavError, match="checkpoint.pt: trained with env"):
+        load_policy(trained_run / "checkpoint.pt", other)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint")
+    with pytest.raises(UrbannavError, match="garbage.pt: not a readable checkpoint"):
+        load_policy(garbage, cfg)
+
+
+def test_resume_refuses_other_variant_and_missing_checkpoint(cfg, trained_run, tmp_path):
+    with pytest.raises(UrbannavError, match="checkpoints: --resume given but no checkpoint"):
+        train(cfg, "lstm", 0, tmp_path / "empty", resume=True, env_factory=standin_factory())
+    with pytest.raises(UrbannavError, match="checkpoint has variant='flow-gtrxl'"):
+        train(easy_cfg(cfg, 1), "gtrxl", 0, trained_run, resume=True, env_factory=standin_factory())
+    with pytest.raises(UrbannavError, match="already holds checkpoints"):
+        train(easy_cfg(cfg, 1), "flow-gtrxl", 0, trained_run, env_factory=standin_factory())
+
+
+def test_cli_bad_input_exits_nonzero_with_one_line_message(tmp_path):
+    from urbannav_cli.cli import app
+
+    runner = CliRunner()
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["train", "--config", "config/smoke.yaml", "--variant", "mlp", "--out", str(out)])
+    assert result.exit_code != 0 and "--variant" in str(result.exception)
+    assert not out.exists()
+    result = runner.invoke(app, ["train", "--config", str(tmp_path / "missing.yaml"), "--variant", "lstm",
+                                 "--out", str(out)])
+    assert result.exit_code != 0 and "missing.yaml" in str(result.exception)
+    result = runner.invoke(app, ["train", "--config", "config/smoke.yaml", "--variant", "lstm", "--out", str(out),
+                                 "--total-timesteps", "0"])
+    assert result.exit_code != 0 and "--total-timesteps" in str(result.exception)
+    assert not out.exists()

@@ -1,0 +1,32 @@
+"""``urbannav train``: train one PPO variant with one seed (train split only)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ..common.config import load_config
+from ..common.manifest import write_record
+from .networks import VARIANTS
+from .train import train
+
+
+def command(
+    config: Path = typer.Option(..., "--config", help="profile YAML (config/*.yaml)"),
+    variant: str = typer.Option(..., "--variant", help=f"one of {', '.join(VARIANTS)}"),
+    seed: int = typer.Option(0, "--seed", help="training seed"),
+    out: Path = typer.Option(..., "--out", help="run directory (checkpoint.pt, checkpoints/, progress.csv, episodes.csv)"),
+    index: Optional[Path] = typer.Option(None, "--index", help="flow index directory; omitted → packaged analytic flow"),
+    resume: bool = typer.Option(False, "--resume", help="continue from the last checkpoint in --out"),
+    total_timesteps: Optional[int] = typer.Option(None, "--total-timesteps", help="override agents.ppo.total_timesteps"),
+) -> None:
+    """Train PPO+LSTM, PPO+GTrXL or the flow-aware PPO+GTrXL on the train split."""
+    cfg = load_config(config)
+    result = train(cfg, variant, seed, out, index_dir=index, resume=resume, total_timesteps=total_timesteps)
+    write_record(cfg, f"train-{variant}-s{seed}",
+                 params={"variant": variant, "seed": seed, "total_timesteps": total_timesteps, "agents": cfg["agents"],
+                         "global_step": result.get("global_step")},
+                 inputs=[index] if index else [],
+                 outputs=[out / "checkpoint.pt", out / "progress.csv", out / "episodes.csv"])

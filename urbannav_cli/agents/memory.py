@@ -1,0 +1,57 @@
+"""Episodic memory windows for the GTrXL agents, shared by the rollout and the PPO update.
+
+The memory of a transformer layer is the layer's *input* at the previous ``M`` steps of the same
+episode (Transformer-XL style, no gradient through it). Both the rollout and the update obtain the
+window for step ``t`` from the same history array ``[memory at rollout start (M), entries of steps
+0..t-1]`` with the same mask, so the update recomputes exactly what the rollout computed.
+
+``age`` counts the previous steps of the current episode that are visible (capped at ``M``); window
+slot ``j`` (0 = oldest, ``M-1`` = the step just before) is valid iff ``j >= M - age``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def advance_age(age: torch.Tensor, episode_start: torch.Tensor, memory_length: int) -> torch.Tensor:
+    """Visible memory length for this step: 0 at an episode start, else ``min(age + 1, M)``.
+
+    ``age`` is the previous step's value (int64 ``(N,)``), ``episode_start`` bool ``(N,)``.
+    """
+    return torch.where(episode_start, torch.zeros_like(age), torch.clamp(age + 1, max=memory_length))
+
+
+def episode_ages(prev_age: torch.Tensor, episode_starts: torch.Tensor, memory_length: int) -> torch.Tensor:
+    """Ages for a whole rollout: ``prev_age`` (N,) before step 0, ``episode_starts`` (T, N) → (T, N)."""
+    ages = []
+    age = prev_age
+    for t in range(episode_starts.shape[0]):
+        age = advance_age(age, episode_starts[t], memory_length)
+        ages.append(age)
+    return torch.stack(ages)
+
+
+def window_mask(age: torch.Tensor, memory_length: int) -> torch.Tensor:
+    """Bool mask ``(..., M)`` of the valid window slots for ages of any shape ``(...)``."""
+    slots = torch.arange(memory_length, device=age.device)
+    return slots >= (memory_length - age.unsqueeze(-1))
+
+
+def push_memory(memory: torch.Tensor, entry: torch.Tensor) -> torch.Tensor:
+    """Roll the window ``(N, M, L, D)`` one step and append ``entry`` ``(N, L, D)`` as the newest slot."""
+    return torch.cat([memory[:, 1:], entry.unsqueeze(1)], dim=1)
+
+
+def rollout_windows(start_memory: torch.Tensor, entries: torch.Tensor) -> torch.Tensor:
+    """Rebuild every step's window for the update.
+
+    ``start_memory`` (B, M, L, D) is the window before step 0 and ``entries`` (T, B, L, D) the
+    memory entries written at steps 0..T-1. Returns (T, B, M, L, D): the window step ``t`` saw,
+    i.e. the ``M`` history slots just before it (identical to what :func:`push_memory` produced).
+    """
+    memory_length = start_memory.shape[1]
+    steps = entries.shape[0]
+    history = torch.cat([start_memory, entries.transpose(0, 1)], dim=1)  # (B, M+T, L, D)
+    index = torch.arange(steps).unsqueeze(1) + torch.arange(memory_length).unsqueeze(0)  # (T, M)
+    return history[:, index].transpose(0, 1)  # (T, B, M, L, D)

@@ -1,0 +1,394 @@
+"""The three recurrent actor-critics: PPO+LSTM, PPO+GTrXL and the flow-aware PPO+GTrXL.
+
+Every agent speaks the same interface to the PPO core (:mod:`.ppo`):
+
+- ``initial_state(n)`` → recurrent state for ``n`` episodes (tuple of tensors);
+- ``step(obs, state, episode_start)`` → ``(AgentOutput, new_state, record)`` for one step of ``N``
+  parallel envs (``obs``: dict of ``(N, ...)`` tensors). ``record`` is what the update needs to
+  rebuild the memory (``None`` for the LSTM);
+- ``forward_sequence(obs, episode_starts, start_state, records)`` → ``AgentOutput`` of shape
+  ``(T, B, ...)`` for ``B`` whole env sequences of a rollout, given their state at step 0;
+- ``select_state(state, env_index)``: the state of a subset of envs.
+
+Actions are Gaussian in normalised units; the env action is ``clip(a, -1, 1) * action_scale``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from . import memory as mem
+
+
+@dataclass
+class AgentOutput:
+    """Policy mean ``(..., A)`` (normalised units), value ``(...)``, flow prediction ``(..., 3)`` or None."""
+
+    mean: torch.Tensor
+    value: torch.Tensor
+    flow_pred: torch.Tensor | None = None
+
+
+def layer_init(layer: nn.Linear, gain: float = math.sqrt(2.0), bias: float = 0.0) -> nn.Linear:
+    """Orthogonal weights, constant bias (CleanRL's init)."""
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.constant_(layer.bias, bias)
+    return layer
+
+
+class ActorCriticHeads(nn.Module):
+    """Linear policy-mean and value heads plus a state-independent log std."""
+
+    def __init__(self, dim: int, action_dim: int, log_std_init: float = -0.5):
+        super().__init__()
+        self.actor = layer_init(nn.Linear(dim, action_dim), gain=0.01)
+        self.critic = layer_init(nn.Linear(dim, 1), gain=1.0)
+        self.log_std = nn.Parameter(torch.full((action_dim,), log_std_init))
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.actor(features), self.critic(features).squeeze(-1)
+
+
+def mlp_encoder(in_dim: int, dim: int) -> nn.Sequential:
+    """The observation encoder shared by all variants: two tanh layers, ``(…, in_dim) → (…, dim)``."""
+    return nn.Sequential(layer_init(nn.Linear(in_dim, dim)), nn.Tanh(), layer_init(nn.Linear(dim, dim)), nn.Tanh())
+
+
+# ---------------------------------------------------------------------------------------------
+# PPO + LSTM
+# ---------------------------------------------------------------------------------------------
+
+
+def lstm_segments(episode_starts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int, int]:
+    """Cut ``B`` rollout sequences ``(T, B)`` at episode starts into independent segments.
+
+    Returns ``segment`` (T, B) id of each step's segment, ``position`` (T, B) its index inside the
+    segment, ``first_of_rollout`` (S,) whether a segment begins at step 0 without an episode start
+    (so it continues the stored hidden state), the segment count ``S`` and the longest length.
+    """
+    steps, envs = episode_starts.shape
+    boundary = episode_starts.clone()
+    boundary[0] = True
+    flat = boundary.T.reshape(-1)  # env-major (B*T,)
+    segment_flat = torch.cumsum(flat.long(), 0) - 1
+    count = int(segment_flat[-1]) + 1
+    step_index = torch.arange(steps).repeat(envs)
+    seg_begin = torch.zeros(count, dtype=torch.long)
+    seg_begin[segment_flat[flat]] = step_index[flat]
+    position_flat = step_index - seg_begin[segment_flat]
+    segment = segment_flat.view(envs, steps).T
+    position = position_flat.view(envs, steps).T
+    continues = torch.zeros(count, dtype=torch.bool)
+    env_of_first = segment[0]
+    continues[env_of_first] = ~episode_starts[0]
+    return segment, position, continues, count, int(position.max()) + 1
+
+
+class LSTMAgent(nn.Module):
+    """PPO+LSTM on the flat observation; hidden state reset at every episode start."""
+
+    obs_mode = "flat"
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_size: int = 64, encoder_dim: int = 64):
+        super().__init__()
+        self.encoder = mlp_encoder(obs_dim, encoder_dim)
+        self.lstm = nn.LSTM(encoder_dim, hidden_size)
+        for name, param in self.lstm.named_parameters():
+            if "bias" in name:
+                nn.init.constant_(param, 0.0)
+            else:
+                nn.init.orthogonal_(param, 1.0)
+        self.heads = ActorCriticHeads(hidden_size, action_dim)
+        self.hidden_size = hidden_size
+
+    def initial_state(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(h, c)``, each (1, n, H)."""
+        zeros = torch.zeros(1, n, self.hidden_size)
+        return zeros, zeros.clone()
+
+    @staticmethod
+    def select_state(state, env_index):
+        return tuple(s[:, env_index] for s in state)
+
+    def step(self, obs: dict, state, episode_start: torch.Tensor):
+        keep = (~episode_start).float().view(1, -1, 1)
+        h, c = state[0] * keep, state[1] * keep
+        x = self.encoder(obs["main_obs"]).unsqueeze(0)
+        out, (h, c) = self.lstm(x, (h, c))
+        mean, value = self.heads(out[0])
+        return AgentOutput(mean, value), (h, c), None
+
+    def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records=None) -> AgentOutput:
+        """One padded ``nn.LSTM`` call over all episode segments of the ``(T, B)`` sequences."""
+        steps, envs = episode_starts.shape
+        x = self.encoder(obs["main_obs"])  # (T, B, E)
+        segment, position, continues, count, longest = lstm_segments(episode_starts)
+        padded = x.new_zeros(longest, count, x.shape[-1])
+        padded[position, segment] = x
+        h0 = x.new_zeros(1, count, self.hidden_size)
+        c0 = x.new_zeros(1, count, self.hidden_size)
+        first = segment[0]  # (B,) segment of each env's step 0
+        keep = continues[first].float().view(1, -1, 1)
+        h0[:, first] = start_state[0] * keep
+        c0[:, first] = start_state[1] * keep
+        out, _ = self.lstm(padded, (h0, c0))
+        features = out[position, segment]  # (T, B, H)
+        mean, value = self.heads(features)
+        return AgentOutput(mean, value)
+
+
+# ---------------------------------------------------------------------------------------------
+# GTrXL (Parisotto et al. 2019): pre-LayerNorm, GRU gating, causal attention over episodic memory
+# ---------------------------------------------------------------------------------------------
+
+
+class GRUGate(nn.Module):
+    """GTrXL's GRU-type gate ``g(x, y)``; ``bias`` > 0 starts the block near the identity."""
+
+    def __init__(self, dim: int, bias: float):
+        super().__init__()
+        self.w = nn.Linear(dim, 3 * dim, bias=False)
+        self.u_rz = nn.Linear(dim, 2 * dim, bias=False)
+        self.u_h = nn.Linear(dim, dim, bias=False)
+        self.gate_bias = nn.Parameter(torch.full((dim,), float(bias)))
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        wr, wz, wh = self.w(y).chunk(3, dim=-1)
+        ur, uz = self.u_rz(x).chunk(2, dim=-1)
+        r = torch.sigmoid(wr + ur)
+        z = torch.sigmoid(wz + uz - self.gate_bias)
+        h = torch.tanh(wh + self.u_h(r * x))
+        return (1.0 - z) * x + z * h
+
+
+class GTrXLBlock(nn.Module):
+    """One block: ``x ← g(x, relu(MHA(LN x, LN [memory; x])))``, ``x ← g(x, relu(FF(LN x)))``."""
+
+    def __init__(self, dim: int, num_heads: int, gate_bias: float, ff_mult: int = 2):
+        super().__init__()
+        if dim % num_heads:
+            raise ValueError(f"attention_dim {dim} is not divisible by attention_num_heads {num_heads}")
+        self.num_heads = num_heads
+        self.norm_attn = nn.LayerNorm(dim)
+        self.query = nn.Linear(dim, dim)
+        self.key_value = nn.Linear(dim, 2 * dim)
+        self.out = nn.Linear(dim, dim)
+        self.gate_attn = GRUGate(dim, gate_bias)
+        self.norm_ff = nn.LayerNorm(dim)
+        self.ff = nn.Sequential(nn.Linear(dim, ff_mult * dim), nn.ReLU(), nn.Linear(ff_mult * dim, dim))
+        self.gate_ff = GRUGate(dim, gate_bias)
+
+    def forward(self, x: torch.Tensor, memory: torch.Tensor, memory_mask: torch.Tensor) -> torch.Tensor:
+        """``x`` (B, S, D) this step's tokens, ``memory`` (B, M, D) with positions added, mask (B, M)."""
+        batch, tokens, dim = x.shape
+        heads = self.num_heads
+        context = self.norm_attn(torch.cat([memory, x], dim=1))  # (B, M+S, D)
+        q = self.query(context[:, -tokens:]).view(batch, tokens, heads, -1).transpose(1, 2)
+        k, v = self.key_value(context).view(batch, -1, 2, heads, dim // heads).permute(2, 0, 3, 1, 4)
+        visible = torch.cat([memory_mask, memory_mask.new_ones(batch, tokens)], dim=1)  # (B, M+S)
+        attn = F.scaled_dot_product_attention(q, k, v, attn_mask=visible[:, None, None, :])
+        y = self.out(attn.transpose(1, 2).reshape(batch, tokens, dim))
+        x = self.gate_attn(x, F.relu(y))
+        return self.gate_ff(x, F.relu(self.ff(self.norm_ff(x))))
+
+
+class GatedTransformerMemory(nn.Module):
+    """A stack of GTrXL blocks over this step's ``S`` tokens and an episodic memory of ``M`` steps.
+
+    The memory of layer ``l`` holds layer ``l``'s input for the last token (the observation
+    token) of each previous step. Learnable positional encodings: one per memory slot (relative
+    to the current step) and one per token of the step.
+    """
+
+    def __init__(self, dim: int, num_layers: int, num_heads: int, memory_length: int, tokens_per_step: int,
+                 gate_bias: float):
+        super().__init__()
+        self.blocks = nn.ModuleList(GTrXLBlock(dim, num_heads, gate_bias) for _ in range(num_layers))
+        self.memory_position = nn.Parameter(0.02 * torch.randn(memory_length, dim))
+        self.token_position = nn.Parameter(0.02 * torch.randn(tokens_per_step, dim))
+        self.memory_length, self.num_layers, self.dim = memory_length, num_layers, dim
+
+    def forward(self, tokens: torch.Tensor, memory: torch.Tensor, age: torch.Tensor):
+        """``tokens`` (B, S, D), ``memory`` (B, M, L, D), ``age`` (B,) → (out (B, S, D), entry (B, L, D))."""
+        mask = mem.window_mask(age, self.memory_length)
+        x = tokens + self.token_position
+        entry = []
+        for layer, block in enumerate(self.blocks):
+            entry.append(x[:, -1])
+            x = block(x, memory[:, :, layer] + self.memory_position, mask)
+        return x, torch.stack(entry, dim=1)
+
+
+class TransformerAgentBase(nn.Module):
+    """Memory bookkeeping shared by both GTrXL agents; subclasses define ``tokens`` and ``read_out``."""
+
+    def _init_core(self, cfg: dict, tokens_per_step: int):
+        self.core = GatedTransformerMemory(
+            dim=int(cfg["attention_dim"]), num_layers=int(cfg["num_transformer_units"]),
+            num_heads=int(cfg["attention_num_heads"]), memory_length=int(cfg["attention_memory_inference"]),
+            tokens_per_step=tokens_per_step, gate_bias=float(cfg["init_gru_gate_bias"]))
+
+    def initial_state(self, n: int):
+        """``(memory (n, M, L, D), age (n,))``: an empty window."""
+        core = self.core
+        return torch.zeros(n, core.memory_length, core.num_layers, core.dim), torch.zeros(n, dtype=torch.long)
+
+    @staticmethod
+    def select_state(state, env_index):
+        return state[0][env_index], state[1][env_index]
+
+    def step(self, obs: dict, state, episode_start: torch.Tensor):
+        memory, age = state
+        age = mem.advance_age(age, episode_start, self.core.memory_length)
+        out, entry = self.core(self.tokens(obs), memory, age)
+        return self.read_out(out), (mem.push_memory(memory, entry), age), entry
+
+    def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records: torch.Tensor):
+        """``records`` (T, B, L, D): the entries the rollout wrote; windows rebuilt by :mod:`.memory`."""
+        steps, envs = episode_starts.shape
+        windows = mem.rollout_windows(start_state[0], records)  # (T, B, M, L, D)
+        ages = mem.episode_ages(start_state[1], episode_starts, self.core.memory_length)
+        flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
+        out, _ = self.core(self.tokens(flat), windows.reshape(steps * envs, *windows.shape[2:]), ages.reshape(-1))
+        result = self.read_out(out)
+        return AgentOutput(*(None if t is None else t.reshape(steps, envs, *t.shape[1:])
+                             for t in (result.mean, result.value, result.flow_pred)))
+
+
+class GTrXLAgent(TransformerAgentBase):
+    """PPO+GTrXL on the flat observation: one token per step."""
+
+    obs_mode = "flat"
+
+    def __init__(self, obs_dim: int, action_dim: int, cfg: dict):
+        super().__init__()
+        dim = int(cfg["attention_dim"])
+        self.encoder = mlp_encoder(obs_dim, dim)
+        self._init_core(cfg, tokens_per_step=1)
+        self.heads = ActorCriticHeads(dim, action_dim)
+
+    def tokens(self, obs: dict) -> torch.Tensor:
+        return self.encoder(obs["main_obs"]).unsqueeze(1)
+
+    def read_out(self, out: torch.Tensor) -> AgentOutput:
+        return AgentOutput(*self.heads(out[:, -1]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Flow-aware GTrXL
+# ---------------------------------------------------------------------------------------------
+
+
+class FlowHistoryEncoder(nn.Module):
+    """(B, L, 3) flow history → (B, L, D): Conv1D k=3 and k=5, linear fuse, GRU, LayerNorm."""
+
+    def __init__(self, dim: int, flow_dim: int = 3):
+        super().__init__()
+        half = dim // 2
+        self.conv3 = nn.Conv1d(flow_dim, half, kernel_size=3, padding=1)
+        self.conv5 = nn.Conv1d(flow_dim, dim - half, kernel_size=5, padding=2)
+        self.fuse = nn.Linear(dim, dim)
+        self.gru = nn.GRU(dim, dim, batch_first=True)
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, flow: torch.Tensor) -> torch.Tensor:
+        x = flow.transpose(1, 2)  # (B, 3, L)
+        x = torch.cat([F.relu(self.conv3(x)), F.relu(self.conv5(x))], dim=1).transpose(1, 2)
+        x, _ = self.gru(F.relu(self.fuse(x)))
+        return self.norm(x)
+
+
+class FlowPatchEncoder(nn.Module):
+    """(B, C, P, P) local flow patch → (B, D): two 3×3 convolutions, global average pool, linear."""
+
+    def __init__(self, channels: int, dim: int, hidden: int = 16):
+        super().__init__()
+        self.conv = nn.Sequential(nn.Conv2d(channels, hidden, 3, padding=1), nn.ReLU(),
+                                  nn.Conv2d(hidden, hidden, 3, padding=1), nn.ReLU(), nn.AdaptiveAvgPool2d(1))
+        self.proj = nn.Linear(hidden, dim)
+
+    def forward(self, patch: torch.Tensor) -> torch.Tensor:
+        return self.proj(self.conv(patch).flatten(1))
+
+
+def info_nce(pred_embedding: torch.Tensor, true_embedding: torch.Tensor, temperature: float) -> torch.Tensor:
+    """InfoNCE over a batch of L2-normalised embeddings ``(B, h)``; row ``i``'s negatives are the
+    other rows' targets (other times and places). With ``B == 1`` (no negatives): ``-sim₊``."""
+    logits = pred_embedding @ true_embedding.T / temperature  # (B, B): sim_+ on the diagonal
+    if logits.shape[0] == 1:
+        return -logits[0, 0]
+    return F.cross_entropy(logits, torch.arange(logits.shape[0], device=logits.device))
+
+
+class ContrastiveFlowLoss(nn.Module):
+    """Projection φ (Linear-ReLU-Linear-LayerNorm), L2 normalisation, then :func:`info_nce`."""
+
+    def __init__(self, flow_dim: int, projection_dim: int, temperature: float):
+        super().__init__()
+        self.projection = nn.Sequential(nn.Linear(flow_dim, projection_dim), nn.ReLU(),
+                                        nn.Linear(projection_dim, projection_dim), nn.LayerNorm(projection_dim))
+        self.temperature = temperature
+
+    def embed(self, flow: torch.Tensor) -> torch.Tensor:
+        return F.normalize(self.projection(flow), dim=-1)
+
+    def forward(self, predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """``predicted``, ``target`` (B, 3) flow vectors (U∞) → scalar loss."""
+        return info_nce(self.embed(predicted), self.embed(target), self.temperature)
+
+
+class FlowGTrXLAgent(TransformerAgentBase):
+    """Flow-aware PPO+GTrXL: tokens [flow_1..flow_L, patch, obs]; policy/value read the obs token,
+    the flow-prediction head reads the last flow token and is trained with λ·InfoNCE."""
+
+    obs_mode = "dict"
+
+    def __init__(self, obs_dim: int, action_dim: int, cfg: dict, flow_history: int, patch_channels: int,
+                 flow_cfg: dict):
+        super().__init__()
+        dim = int(cfg["attention_dim"])
+        self.flow_history = flow_history
+        self.obs_encoder = mlp_encoder(obs_dim, dim)
+        self.flow_encoder = FlowHistoryEncoder(dim)
+        self.patch_encoder = FlowPatchEncoder(patch_channels, dim)
+        self._init_core(cfg, tokens_per_step=flow_history + 2)
+        self.heads = ActorCriticHeads(dim, action_dim)
+        self.flow_head = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 3))
+        self.contrastive = ContrastiveFlowLoss(3, int(flow_cfg["projection_dim"]), float(flow_cfg["temperature"]))
+        self.aux_coef = float(flow_cfg["aux_coef"])
+
+    def tokens(self, obs: dict) -> torch.Tensor:
+        flow = self.flow_encoder(obs["flow_obs"])  # (B, L, D)
+        patch = self.patch_encoder(obs["flow_patch"]).unsqueeze(1)
+        main = self.obs_encoder(obs["main_obs"]).unsqueeze(1)
+        return torch.cat([flow, patch, main], dim=1)
+
+    def read_out(self, out: torch.Tensor) -> AgentOutput:
+        mean, value = self.heads(out[:, -1])
+        return AgentOutput(mean, value, self.flow_head(out[:, self.flow_history - 1]))
+
+    def auxiliary_loss(self, predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        return self.contrastive(predicted.reshape(-1, 3), target.reshape(-1, 3))
+
+
+VARIANTS = ("lstm", "gtrxl", "flow-gtrxl")
+
+
+def make_agent(variant: str, obs_dim: int, action_dim: int, cfg: dict) -> nn.Module:
+    """Build the agent of ``variant`` from the full config (``agents.*`` and ``env.*`` sections)."""
+    agents = cfg["agents"]
+    if variant == "lstm":
+        return LSTMAgent(obs_dim, action_dim, int(agents["lstm"]["hidden_size"]),
+                         int(agents["lstm"].get("encoder_dim", 64)))
+    if variant == "gtrxl":
+        return GTrXLAgent(obs_dim, action_dim, agents["gtrxl"])
+    if variant == "flow-gtrxl":
+        env = cfg["env"]
+        return FlowGTrXLAgent(obs_dim, action_dim, agents["gtrxl"], int(env["flow_history"]),
+                              int(env["flow_patch_channels"]), agents["flow_gtrxl"])
+    raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")

@@ -1,0 +1,255 @@
+"""The one PPO core shared by the three variants (CleanRL-style, recurrent, sequence minibatches).
+
+One iteration = a rollout of ``num_steps`` steps in ``num_envs`` envs, GAE, then
+``update_epochs`` passes over ``num_minibatches`` minibatches of *whole env sequences*: each
+minibatch carries its envs' recurrent state at rollout start and, for the transformers, the
+memory entries the rollout wrote, so the update recomputes the rollout's log-probs and values.
+
+Losses: clipped surrogate, (optionally clipped) value loss, entropy bonus, plus the agent's
+auxiliary loss when it has one (flow-aware variant: λ·InfoNCE). Gradient-norm clipping, linear
+learning-rate and entropy-coefficient schedules, advantage normalisation, optional observation
+normalisation and reward scaling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from .normalize import ObservationNormalizer, RewardScaler, as_obs_dict
+
+OUTCOMES = {0: "running", 1: "success", 2: "crash", 3: "out_of_bounds", 4: "timeout"}
+
+
+@dataclass
+class Rollout:
+    """One iteration's data; leading axes (T, N)."""
+
+    obs: dict[str, torch.Tensor]
+    episode_starts: torch.Tensor  # bool: obs[t] is the first of an episode
+    actions: torch.Tensor  # (T, N, A) normalised units, unclipped sample
+    logprobs: torch.Tensor
+    values: torch.Tensor
+    rewards: torch.Tensor  # scaled
+    records: torch.Tensor | None  # (T, N, L, D) transformer memory entries
+    flow_targets: torch.Tensor | None  # (T, N, 3)
+    start_state: tuple
+    advantages: torch.Tensor | None = None
+    returns: torch.Tensor | None = None
+
+
+def compute_gae(rewards: torch.Tensor, values: torch.Tensor, episode_starts: torch.Tensor, next_value: torch.Tensor,
+                next_start: torch.Tensor, gamma: float, gae_lambda: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE(γ, λ). Step ``t`` is terminal iff obs ``t+1`` starts an episode. Returns (advantages, returns), (T, N)."""
+    steps = rewards.shape[0]
+    advantages = torch.zeros_like(rewards)
+    last = torch.zeros_like(next_value)
+    for t in reversed(range(steps)):
+        if t == steps - 1:
+            nonterminal, following = (~next_start).float(), next_value
+        else:
+            nonterminal, following = (~episode_starts[t + 1]).float(), values[t + 1]
+        delta = rewards[t] + gamma * following * nonterminal - values[t]
+        last = delta + gamma * gae_lambda * nonterminal * last
+        advantages[t] = last
+    return advantages, advantages + values
+
+
+def gaussian_logprob_entropy(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor):
+    """Diagonal Gaussian log-prob and entropy summed over the action axis."""
+    dist = torch.distributions.Normal(mean, log_std.exp().expand_as(mean))
+    return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1)
+
+
+def explained_variance(pred: np.ndarray, target: np.ndarray) -> float:
+    var = np.var(target)
+    return float("nan") if var == 0 else float(1.0 - np.var(target - pred) / var)
+
+
+def obs_to_tensors(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in obs.items()}
+
+
+class PPO:
+    """Trainer state: agent, optimiser, normalisers, RNGs and the live env state between iterations."""
+
+    def __init__(self, agent: nn.Module, venv, ppo_cfg: dict, seed: int, action_scale: np.ndarray,
+                 total_iterations: int):
+        self.agent, self.venv, self.cfg = agent, venv, ppo_cfg
+        self.num_envs, self.num_steps = venv.num_envs, int(ppo_cfg["num_steps"])
+        self.total_iterations = total_iterations
+        self.optimizer = torch.optim.Adam(agent.parameters(), lr=float(ppo_cfg["learning_rate"]), eps=1e-5)
+        self.action_scale = np.asarray(action_scale, np.float32)
+        obs, _ = venv.reset(seed=seed)
+        obs = as_obs_dict(obs)
+        self.normalizer = ObservationNormalizer(obs["main_obs"].shape[-1], bool(ppo_cfg["norm_obs"]))
+        self.reward_scaler = RewardScaler(self.num_envs, float(ppo_cfg["gamma"]), bool(ppo_cfg.get("norm_reward", True)))
+        self.generator = torch.Generator().manual_seed(seed)
+        self.np_random = np.random.default_rng(seed)
+        self.next_obs = obs
+        self.next_start = torch.ones(self.num_envs, dtype=torch.bool)
+        self.state = agent.initial_state(self.num_envs)
+        self.episode_return = np.zeros(self.num_envs)
+        self.episode_length = np.zeros(self.num_envs, np.int64)
+        self.iteration = 0
+        self.global_step = 0
+
+    # -- schedules -------------------------------------------------------------------------------
+    def progress_fraction(self) -> float:
+        """Fraction of training remaining at the current iteration (1 → 0)."""
+        return 1.0 - self.iteration / max(self.total_iterations, 1)
+
+    def entropy_coef(self) -> float:
+        start, end = float(self.cfg["ent_coef"]), float(self.cfg.get("ent_coef_final", self.cfg["ent_coef"]))
+        return end + (start - end) * self.progress_fraction()
+
+    # -- acting ----------------------------------------------------------------------------------
+    def env_action(self, action: torch.Tensor) -> np.ndarray:
+        """Normalised action (N, A) → env units, clipped to the action box."""
+        return np.clip(action.numpy(), -1.0, 1.0) * self.action_scale
+
+    @torch.no_grad()
+    def collect(self) -> tuple[Rollout, list[dict]]:
+        """Run ``num_steps`` steps in every env; returns the rollout and the finished episodes."""
+        agent, steps, n = self.agent, self.num_steps, self.num_envs
+        start_state = self.state
+        obs_steps, starts, actions, logprobs, values, rewards, records, targets = [], [], [], [], [], [], [], []
+        episodes = []
+        for _ in range(steps):
+            obs = obs_to_tensors(self.normalizer(self.next_obs, update=True))
+            out, self.state, record = agent.step(obs, self.state, self.next_start)
+            std = agent.heads.log_std.exp()
+            action = out.mean + std * torch.randn(out.mean.shape, generator=self.generator)
+            logprob, _ = gaussian_logprob_entropy(out.mean, agent.heads.log_std, action)
+            next_obs, reward, terminated, truncated, info = self.venv.step(self.env_action(action))
+            done = np.logical_or(terminated, truncated)
+            obs_steps.append(obs)
+            starts.append(self.next_start)
+            actions.append(action)
+            logprobs.append(logprob)
+            values.append(out.value)
+            rewards.append(torch.from_numpy(self.reward_scaler(np.asarray(reward, np.float64), done)))
+            if record is not None:
+                records.append(record)
+            if out.flow_pred is not None:
+                targets.append(torch.as_tensor(np.asarray(info["flow_next"], np.float32)))
+            self.global_step += n
+            episodes.extend(self._track_episodes(np.asarray(reward, np.float64), done, info))
+            self.next_obs = as_obs_dict(next_obs)
+            self.next_start = torch.from_numpy(done.copy())
+        rollout = Rollout(
+            obs={k: torch.stack([o[k] for o in obs_steps]) for k in obs_steps[0]},
+            episode_starts=torch.stack(starts), actions=torch.stack(actions), logprobs=torch.stack(logprobs),
+            values=torch.stack(values), rewards=torch.stack(rewards),
+            records=torch.stack(records) if records else None,
+            flow_targets=torch.stack(targets) if targets else None, start_state=start_state)
+        next_obs = obs_to_tensors(self.normalizer(self.next_obs))
+        next_value = agent.step(next_obs, self.state, self.next_start)[0].value
+        rollout.advantages, rollout.returns = compute_gae(
+            rollout.rewards, rollout.values, rollout.episode_starts, next_value, self.next_start,
+            float(self.cfg["gamma"]), float(self.cfg["gae_lambda"]))
+        return rollout, episodes
+
+    def _track_episodes(self, reward: np.ndarray, done: np.ndarray, info: dict) -> list[dict]:
+        self.episode_return += reward
+        self.episode_length += 1
+        finished = []
+        if done.any():
+            outcome = np.asarray(info.get("outcome", np.zeros(self.num_envs)), np.int64)
+            for i in np.flatnonzero(done):
+                finished.append({"global_step": self.global_step, "return": float(self.episode_return[i]),
+                                 "length": int(self.episode_length[i]), "outcome": int(outcome[i])})
+            self.episode_return[done] = 0.0
+            self.episode_length[done] = 0
+        return finished
+
+    # -- learning --------------------------------------------------------------------------------
+    def minibatch_loss(self, rollout: Rollout, env_index: torch.Tensor, ent_coef: float) -> tuple[torch.Tensor, dict]:
+        """PPO loss on the whole sequences of envs ``env_index``; returns (loss, scalar stats)."""
+        cfg, agent = self.cfg, self.agent
+        obs = {k: v[:, env_index] for k, v in rollout.obs.items()}
+        records = None if rollout.records is None else rollout.records[:, env_index]
+        out = agent.forward_sequence(obs, rollout.episode_starts[:, env_index],
+                                     agent.select_state(rollout.start_state, env_index), records)
+        logprob, entropy = gaussian_logprob_entropy(out.mean, agent.heads.log_std, rollout.actions[:, env_index])
+        log_ratio = logprob - rollout.logprobs[:, env_index]
+        ratio = log_ratio.exp()
+        advantages = rollout.advantages[:, env_index]
+        if cfg["norm_adv"]:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        clip = float(cfg["clip_coef"])
+        pg_loss = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip, 1 + clip)).mean()
+        returns, old_values = rollout.returns[:, env_index], rollout.values[:, env_index]
+        if cfg["clip_vloss"]:
+            clipped = old_values + (out.value - old_values).clamp(-clip, clip)
+            v_loss = 0.5 * torch.max((out.value - returns) ** 2, (clipped - returns) ** 2).mean()
+        else:
+            v_loss = 0.5 * ((out.value - returns) ** 2).mean()
+        entropy_loss = entropy.mean()
+        loss = pg_loss - ent_coef * entropy_loss + float(cfg["vf_coef"]) * v_loss
+        aux_loss = torch.zeros(())
+        if out.flow_pred is not None:
+            aux_loss = agent.auxiliary_loss(out.flow_pred, rollout.flow_targets[:, env_index])
+            loss = loss + agent.aux_coef * aux_loss
+        with torch.no_grad():
+            stats = {"pg_loss": pg_loss.item(), "v_loss": v_loss.item(), "entropy": entropy_loss.item(),
+                     "aux_loss": aux_loss.item(), "approx_kl": ((ratio - 1) - log_ratio).mean().item(),
+                     "clipfrac": ((ratio - 1.0).abs() > clip).float().mean().item()}
+        return loss, stats
+
+    def update(self, rollout: Rollout) -> dict:
+        """``update_epochs`` × ``num_minibatches`` gradient steps; returns mean stats of the last epoch."""
+        cfg = self.cfg
+        lr = float(cfg["learning_rate"]) * (self.progress_fraction() if cfg["anneal_lr"] else 1.0)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        ent_coef = self.entropy_coef()
+        minibatches = max(1, min(int(cfg["num_minibatches"]), self.num_envs))
+        all_stats = []
+        for _ in range(int(cfg["update_epochs"])):
+            order = torch.from_numpy(self.np_random.permutation(self.num_envs))
+            all_stats = []
+            for env_index in order.chunk(minibatches):
+                loss, stats = self.minibatch_loss(rollout, env_index, ent_coef)
+                self.optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.agent.parameters(), float(cfg["max_grad_norm"]))
+                self.optimizer.step()
+                all_stats.append(stats)
+        result = {k: float(np.mean([s[k] for s in all_stats])) for k in all_stats[0]}
+        result["explained_variance"] = explained_variance(rollout.values.numpy().ravel(), rollout.returns.numpy().ravel())
+        result["learning_rate"], result["ent_coef"] = lr, ent_coef
+        return result
+
+    def iterate(self) -> tuple[dict, list[dict]]:
+        """One rollout + update. Returns (loss stats, finished episodes)."""
+        self.agent.eval()
+        rollout, episodes = self.collect()
+        self.agent.train()
+        stats = self.update(rollout)
+        self.iteration += 1
+        return stats, episodes
+
+    # -- checkpointing ---------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything needed for an exact resume (the env's own state is saved by the caller)."""
+        return {"agent": self.agent.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "normalizer": self.normalizer.state_dict(), "reward_scaler": self.reward_scaler.state_dict(),
+                "generator": self.generator.get_state(), "np_random": self.np_random.bit_generator.state,
+                "next_obs": self.next_obs, "next_start": self.next_start, "state": self.state,
+                "episode_return": self.episode_return, "episode_length": self.episode_length,
+                "iteration": self.iteration, "global_step": self.global_step}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.agent.load_state_dict(state["agent"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.normalizer.load_state_dict(state["normalizer"])
+        self.reward_scaler.load_state_dict(state["reward_scaler"])
+        self.generator.set_state(state["generator"])
+        self.np_random.bit_generator.state = state["np_random"]
+        self.next_obs, self.next_start, self.state = state["next_obs"], state["next_start"], state["state"]
+        self.episode_return, self.episode_length = state["episode_return"].copy(), state["episode_length"].copy()
+        self.iteration, self.global_step = int(state["iteration"]), int(state["global_step"])

@@ -1,0 +1,244 @@
+"""``urbannav train``: build the env and agent from the config, run the PPO core, log and checkpoint.
+
+Run directory layout:
+- ``checkpoint.pt``: final policy (variant, model config, obs-normalisation stats, env-config hash);
+- ``checkpoints/iter_NNNNNN.pt``: periodic full trainer state (``--resume`` continues from the last);
+- ``progress.csv``: one row per iteration (:data:`PROGRESS_COLUMNS`);
+- ``episodes.csv``: one row per finished episode (:data:`EPISODE_COLUMNS`);
+- ``tb/``: TensorBoard events when tensorboard is importable.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..common.atomic import atomic_file
+from ..common.errors import fail
+from .networks import VARIANTS, make_agent
+from .policy import env_config_hash, model_config, read_checkpoint
+from .ppo import PPO
+
+PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", "return", "normalized_return",
+                    "success", "crash", "out_of_bounds", "timeout", "episode_length", "pg_loss", "v_loss",
+                    "entropy", "aux_loss", "approx_kl", "clipfrac", "explained_variance", "learning_rate",
+                    "ent_coef"]
+EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", "success", "crash", "out_of_bounds"]
+KEEP_CHECKPOINTS = 2
+
+
+def variant_obs_mode(variant: str) -> str:
+    return "dict" if variant == "flow-gtrxl" else "flat"
+
+
+def make_env(cfg: dict, variant: str, index_dir: Path | None, num_envs: int):
+    """The batched training env on the train split (analytic flow when ``index_dir`` is None)."""
+    from ..env import UrbanFlowNavVec, make_flow
+
+    flow = make_flow(cfg, index_dir=index_dir, split="train")
+    return UrbanFlowNavVec(num_envs, cfg=cfg, flow=flow, split="train", obs_mode=variant_obs_mode(variant),
+                           autoreset=True)
+
+
+def env_snapshot(venv) -> dict:
+    """The env's mutable episode state: its ``get_state()``, else its numpy arrays, RNGs and scalars."""
+    if hasattr(venv, "get_state"):
+        return {"get_state": venv.get_state()}
+    keep = (np.ndarray, np.random.Generator, int, float, bool, np.integer, np.floating)
+    return {"vars": {k: v for k, v in vars(venv).items() if isinstance(v, keep) and not k.startswith("__")}}
+
+
+def restore_env(venv, snapshot: dict) -> None:
+    if "get_state" in snapshot:
+        venv.set_state(snapshot["get_state"])
+    else:
+        vars(venv).update(snapshot["vars"])
+
+
+class EpisodeStats:
+    """Per-iteration episode aggregates; the normalised return uses the run's running min/max return
+    (the paper's ``(R - min R_all) / (max R_all - min R_all)``)."""
+
+    def __init__(self):
+        self.min_return, self.max_return = math.inf, -math.inf
+
+    def summarize(self, episodes: list[dict]) -> dict:
+        if not episodes:
+            return {k: float("nan") for k in ("return", "normalized_return", "success", "crash", "out_of_bounds",
+                                              "timeout", "episode_length")} | {"episodes": 0}
+        returns = np.array([e["return"] for e in episodes])
+        outcome = np.array([e["outcome"] for e in episodes])
+        self.min_return = min(self.min_return, float(returns.min()))
+        self.max_return = max(self.max_return, float(returns.max()))
+        span = self.max_return - self.min_return
+        normalized = (returns - self.min_return) / span if span > 0 else np.zeros_like(returns)
+        return {"episodes": len(episodes), "return": float(returns.mean()), "normalized_return": float(normalized.mean()),
+                "success": float(np.mean(outcome == 1)), "crash": float(np.mean(outcome == 2)),
+                "out_of_bounds": float(np.mean(outcome == 3)), "timeout": float(np.mean(outcome == 4)),
+                "episode_length": float(np.mean([e["length"] for e in episodes]))}
+
+
+class CsvLog:
+    """Append-only CSV with a header; on resume, rows past the checkpoint's iteration are dropped."""
+
+    def __init__(self, path: Path, columns: list[str], keep_until_iteration: int | None):
+        self.path, self.columns = path, columns
+        rows = []
+        if keep_until_iteration is not None and path.exists():
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= keep_until_iteration]
+        with atomic_file(path) as tmp:
+            with open(tmp, "w", newline="") as f:
+                writer = csv.DictWriter(f, columns)
+                writer.writeheader()
+                writer.writerows(rows)
+        self.file = open(path, "a", newline="")
+        self.writer = csv.DictWriter(self.file, columns, extrasaction="ignore")
+
+    def write(self, rows: list[dict]) -> None:
+        self.writer.writerows(rows)
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    found = sorted((run_dir / "checkpoints").glob("iter_*.pt"))
+    return found[-1] if found else None
+
+
+def _tensorboard(run_dir: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(run_dir / "tb"))
+
+
+def train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: str | Path | None = None,
+          resume: bool = False, total_timesteps: int | None = None, env_factory: Callable | None = None,
+          on_iteration: Callable[[int, dict], None] | None = None, show_progress: bool = True) -> dict:
+    """Train ``variant`` with ``seed`` into ``run_dir``; returns the final summary row.
+
+    ``env_factory(cfg, variant, num_envs)`` replaces the real env (tests, benchmarks).
+    ``on_iteration(iteration, row)`` is called after each logged iteration (tests use it to stop).
+    """
+    if variant not in VARIANTS:
+        fail(f"--variant: expected one of {', '.join(VARIANTS)}, got {variant!r}")
+    run_dir = Path(run_dir)
+    index_dir = None if index_dir is None else Path(index_dir)
+    ppo_cfg = cfg["agents"]["ppo"]
+    torch.set_num_threads(int(cfg["agents"].get("torch_threads", 1)))
+    num_envs, num_steps = int(ppo_cfg["num_envs"]), int(ppo_cfg["num_steps"])
+    total = int(total_timesteps if total_timesteps is not None else ppo_cfg["total_timesteps"])
+    if total <= 0:
+        fail(f"--total-timesteps: must be positive, got {total}")
+    iterations = max(1, total // (num_envs * num_steps))
+    env_hash = env_config_hash(cfg)
+
+    checkpoint_path = latest_checkpoint(run_dir) if resume else None
+    if resume and checkpoint_path is None:
+        fail(f"{run_dir / 'checkpoints'}: --resume given but no checkpoint found")
+    saved = read_checkpoint(checkpoint_path) if checkpoint_path else None
+    if saved is not None:
+        for key, value in (("variant", variant), ("env_hash", env_hash), ("seed", seed)):
+            if saved.get(key) != value:
+                fail(f"{checkpoint_path}: checkpoint has {key}={saved.get(key)!r}, this run has {value!r}")
+
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    venv = env_factory(cfg, variant, num_envs) if env_factory else make_env(cfg, variant, index_dir, num_envs)
+    obs_space = venv.single_observation_space
+    obs_dim = int((obs_space["main_obs"] if variant_obs_mode(variant) == "dict" else obs_space).shape[0])
+    action_dim = int(venv.single_action_space.shape[0])
+    action_scale = np.asarray(venv.single_action_space.high, np.float32)
+    agent = make_agent(variant, obs_dim, action_dim, cfg)
+    ppo = PPO(agent, venv, ppo_cfg, seed, action_scale, iterations)
+    stats = EpisodeStats()
+    wall_before = 0.0
+    if saved is not None:
+        ppo.load_state_dict(saved["ppo"])
+        restore_env(venv, saved["env"])
+        stats.min_return, stats.max_return = saved["return_range"]
+        wall_before = float(saved["wall_time"])
+    elif (run_dir / "checkpoints").exists() and any((run_dir / "checkpoints").iterdir()):
+        fail(f"{run_dir}: already holds checkpoints; pass --resume to continue or choose a new --out")
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "checkpoints").mkdir(exist_ok=True)
+    keep = ppo.iteration if saved is not None else None
+    progress_log = CsvLog(run_dir / "progress.csv", PROGRESS_COLUMNS, keep)
+    episode_log = CsvLog(run_dir / "episodes.csv", EPISODE_COLUMNS, keep)
+    writer = _tensorboard(run_dir)
+    meta = {"variant": variant, "seed": seed, "env_hash": env_hash, "model_cfg": model_config(cfg),
+            "obs_dim": obs_dim, "action_dim": action_dim, "action_scale": action_scale,
+            "obs_mode": variant_obs_mode(variant)}
+    checkpoint_every = max(1, int(ppo_cfg["checkpoint_every"]))
+    start = time.perf_counter()
+    row: dict = {}
+    recent: list[dict] = []
+
+    from rich.progress import TextColumn
+
+    from ..common.progress import make_progress, summary
+
+    with make_progress(TextColumn("{task.fields[metrics]}")) as bar:
+        task = bar.add_task(f"train {variant} s{seed}", total=iterations, completed=ppo.iteration, metrics="",
+                            visible=show_progress)
+        while ppo.iteration < iterations:
+            iter_start = time.perf_counter()
+            losses, episodes = ppo.iterate()
+            iteration_time = time.perf_counter() - iter_start
+            row = {"iteration": ppo.iteration, "global_step": ppo.global_step,
+                   "wall_time": wall_before + time.perf_counter() - start,
+                   "sps": num_envs * num_steps / iteration_time, **stats.summarize(episodes), **losses}
+            progress_log.write([row])
+            episode_log.write([{"iteration": ppo.iteration, **e, "success": int(e["outcome"] == 1),
+                                "crash": int(e["outcome"] == 2), "out_of_bounds": int(e["outcome"] == 3)}
+                               for e in episodes])
+            if writer is not None:
+                for key in PROGRESS_COLUMNS[3:]:
+                    if isinstance(row.get(key), float) and math.isfinite(row[key]):
+                        writer.add_scalar(f"train/{key}", row[key], ppo.global_step)
+            recent = (recent + episodes)[-200:]
+            if ppo.iteration % checkpoint_every == 0 or ppo.iteration == iterations:
+                save_checkpoint(run_dir, ppo, venv, stats, meta, wall_before + time.perf_counter() - start)
+            window = stats.summarize(recent) if recent else {"success": float("nan"), "return": float("nan")}
+            bar.update(task, completed=ppo.iteration,
+                       metrics=f"SPS {row['sps']:.0f}  success {window['success']:.2f}  return {window['return']:.1f}")
+            if on_iteration is not None:
+                on_iteration(ppo.iteration, row)
+    progress_log.close()
+    episode_log.close()
+    if writer is not None:
+        writer.close()
+
+    final = {**meta, "agent": agent.state_dict(), "normalizer": ppo.normalizer.state_dict(),
+             "iterations": ppo.iteration, "global_step": ppo.global_step}
+    with atomic_file(run_dir / "checkpoint.pt") as tmp:
+        torch.save(final, tmp)
+    window = stats.summarize(recent)
+    wall = wall_before + time.perf_counter() - start
+    summary("train", f"{variant} seed {seed}: {ppo.global_step} steps in {wall:.1f} s "
+            f"({ppo.global_step / max(wall, 1e-9):.0f} SPS overall), success over last {len(recent)} episodes "
+            f"{window['success']:.3f}, crash {window['crash']:.3f} → {run_dir / 'checkpoint.pt'}")
+    return {**row, "final_success": window["success"], "final_crash": window["crash"], "wall": wall}
+
+
+def save_checkpoint(run_dir: Path, ppo: PPO, venv, stats: EpisodeStats, meta: dict, wall_time: float) -> Path:
+    """Write ``checkpoints/iter_NNNNNN.pt`` atomically and prune all but the last few."""
+    path = run_dir / "checkpoints" / f"iter_{ppo.iteration:06d}.pt"
+    state = {**meta, "ppo": ppo.state_dict(), "env": env_snapshot(venv),
+             "return_range": (stats.min_return, stats.max_return), "wall_time": wall_time}
+    with atomic_file(path) as tmp:
+        torch.save(state, tmp)
+    for old in sorted((run_dir / "checkpoints").glob("iter_*.pt"))[:-KEEP_CHECKPOINTS]:
+        old.unlink()
+    return path
