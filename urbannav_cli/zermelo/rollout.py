@@ -27,7 +27,7 @@ with the flow frozen and trilinear (:func:`uav_rates`), as the paper's Zermelo p
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..env.kernels import heading_vector
 from ..flow.kernels import velocity_at_trilinear
@@ -209,12 +209,13 @@ def plan_cost_and_gradient(params, knots, state0, target, grid, origin, spacing,
     return j0
 
 
-@njit(parallel=True, **NUMBA)
+@njit(**NUMBA)
 def plan_costs_batch(params, knots, states, targets, grid, origin, spacing, buildings, lower, upper, weights,
                      out):
-    """J for many plans at once: ``params`` (m, 3n+1), ``states`` (m, 5), ``targets`` (m, 3) → ``out`` (m,)."""
+    """J for many plans at once: ``params`` (m, 3n+1), ``states`` (m, 5), ``targets`` (m, 3) → ``out`` (m,).
+    Serial: it runs inside the planner's worker threads."""
     max_steps = int(weights[W_T_MAX] / weights[W_DT] + 0.5)
-    for m in prange(params.shape[0]):
+    for m in range(params.shape[0]):
         path = np.empty((max_steps + 1, 3))
         out[m] = plan_cost(params[m], knots, states[m], targets[m], grid, origin, spacing, buildings,
                            lower, upper, weights, path)

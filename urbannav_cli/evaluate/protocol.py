@@ -1,0 +1,84 @@
+"""The evaluation protocol (DESIGN §3): the same ``evaluate.n_pairs`` pairs, drawn from
+``sample_pairs(cfg, n, evaluate.seed, split="test")``, for every method; deterministic controllers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..common.errors import fail
+from ..env.episodes import make_flow, sample_pairs
+from ..zermelo.planner import ZermeloProblem
+from ..zermelo.plans import plan_config_hash, read_plans
+from .controllers import OpenLoopController, PolicyController, RecedingHorizonController, StraightController
+from .runner import run_episodes
+
+AGENT_METHODS = ("lstm", "gtrxl", "flow-gtrxl")
+ZERMELO_METHODS = ("zermelo", "zermelo-mpc")
+METHODS = (*AGENT_METHODS, *ZERMELO_METHODS, "straight")
+
+
+def evaluation_pairs(cfg: dict) -> dict:
+    """The fixed pairs every method is evaluated on."""
+    return sample_pairs(cfg, int(cfg["evaluate"]["n_pairs"]), int(cfg["evaluate"]["seed"]), split="test")
+
+
+def checked_plans(cfg: dict, plans_dir: Path | None, pairs: dict) -> dict:
+    """The plan rows for ``pairs``; one-line errors naming the plans file when they do not match."""
+    if plans_dir is None:
+        fail("--plans: required for the zermelo methods (the output of `urbannav zermelo`)")
+    arrays, meta = read_plans(plans_dir)
+    where = Path(plans_dir) / "plans.npz"
+    if meta.get("config_hash") != plan_config_hash(cfg):
+        fail(f"{where}: planned with zermelo/env/domain/snapshots config hash {meta.get('config_hash')}, "
+             f"but this config has {plan_config_hash(cfg)}; re-run `urbannav zermelo`")
+    n = len(pairs["start"])
+    if len(arrays["pair_id"]) < n:
+        fail(f"{where}: holds {len(arrays['pair_id'])} plans, the evaluation needs {n}")
+    for key in ("start", "target", "heading"):
+        if not np.allclose(arrays[key][:n], pairs[key]):
+            fail(f"{where}: the planned pairs' {key} differ from the evaluation pairs "
+                 f"(evaluate.seed {cfg['evaluate']['seed']}); re-run `urbannav zermelo`")
+    return {k: v[:n] for k, v in arrays.items()}
+
+
+def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path | None, plans_dir: Path | None):
+    """(controller, obs_mode, extra manifest params) for ``method``."""
+    env = cfg["env"]
+    if method in AGENT_METHODS:
+        if checkpoint is None:
+            fail(f"--checkpoint: required for --method {method}")
+        from ..agents.policy import load_policy  # torch is imported only for the agents
+
+        policy = load_policy(checkpoint, cfg)
+        if getattr(policy, "variant", method) != method:
+            fail(f"{checkpoint}: a {policy.variant} checkpoint, but --method is {method}")
+        return PolicyController(policy), policy.obs_mode, {"checkpoint": str(checkpoint)}
+    if method == "straight":
+        return StraightController(env["speed_max"], env["turn_max"]), "flat", {}
+    plans = checked_plans(cfg, plans_dir, pairs)
+    problem = ZermeloProblem.from_config(cfg)
+    extra = {"plans": str(plans_dir), "plan_snapshots": np.unique(plans["plan_snapshot"]).tolist()}
+    if method == "zermelo":
+        actions = np.stack([problem.actions(p) for p in plans["params"]])
+        return OpenLoopController(actions), "flat", extra
+    replan_every = int(cfg["zermelo"]["replan_every"])
+    controller = RecedingHorizonController(problem, flow, plans["params"], replan_every,
+                                           threads=int(cfg["zermelo"].get("threads", 2)))
+    return controller, "flat", {**extra, "replan_every": replan_every}
+
+
+def evaluate_method(cfg: dict, method: str, checkpoint: Path | None = None, plans_dir: Path | None = None,
+                    index_dir: Path | None = None, on_step=None) -> tuple[dict, dict, dict]:
+    """(per-episode table, trajectories, extra manifest params) of ``method`` on the evaluation pairs."""
+    if method not in METHODS:
+        fail(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    pairs = evaluation_pairs(cfg)
+    flow = make_flow(cfg, index_dir, split="test")
+    controller, obs_mode, extra = make_controller(cfg, method, flow, pairs, checkpoint, plans_dir)
+    table, trajectories = run_episodes(cfg, flow, pairs, controller, obs_mode=obs_mode,
+                                       n_trajectories=int(cfg["evaluate"].get("n_trajectories", 8)), on_step=on_step)
+    if isinstance(controller, RecedingHorizonController):
+        extra = {**extra, "replans": controller.n_replans, "replan_seconds": controller.replan_seconds}
+    return table, trajectories, extra

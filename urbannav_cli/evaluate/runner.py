@@ -1,0 +1,94 @@
+"""Run all evaluation pairs at once in the batched env and tabulate every episode.
+
+``run_episodes(cfg, flow, pairs, controller)`` → ``(table, trajectories)``:
+
+- ``table``: dict of (N,) arrays, one entry per column of :data:`COLUMNS` (pair id, outcome, steps,
+  energy, path length, return, the sum of every reward term, ...).
+- ``trajectories``: positions of the first ``n_trajectories`` episodes, NaN-padded
+  (k, max_steps + 1, 3), plus a streamwise-velocity slice for the report's pictures.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from ..env import kernels as K
+from ..env.core import OUTCOME_NAMES
+from ..env.vector_env import UrbanFlowNavVec
+
+COLUMNS = ("pair_id", "outcome", "success", "crash", "out_of_bounds", "timeout", "steps", "energy",
+           "path_length", "return", *K.TERM_NAMES, "d_target_final", "start_snapshot")
+
+
+def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat", n_trajectories: int = 8,
+                 on_step=None) -> tuple[dict, dict]:
+    """Play one episode per pair (start, target, snapshot, heading arrays of ``pairs``) with
+    ``controller``; ``on_step(n_running)`` after each env step (progress bars)."""
+    n = len(pairs["start"])
+    venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False)
+    obs, _ = venv.reset(seed=0, options={k: pairs[k] for k in ("start", "target", "snapshot", "heading")})
+    max_steps = int(cfg["env"]["max_steps"])
+    k = min(int(n_trajectories), n)
+    positions = np.full((k, max_steps + 1, 3), np.nan)
+    positions[:, 0] = pairs["start"][:k]
+    term_sums = np.zeros((n, K.N_TERMS))
+    last = {"d_target": np.linalg.norm(pairs["target"] - pairs["start"], axis=1)}
+    controller.start(venv)
+    for step in range(max_steps):
+        actions = controller.act(venv, obs, step)
+        obs, _, _, _, info = venv.step(actions)
+        active = info["active"]
+        for t, name in enumerate(K.TERM_NAMES):
+            term_sums[active, t] += info[name][active]
+        last["d_target"] = np.where(active, info["d_target"], last["d_target"])
+        rows = np.flatnonzero(active[:k])
+        positions[rows, step + 1] = venv._core.state[rows, :3]
+        running = int(venv._core.active.sum())
+        if on_step is not None:
+            on_step(running)
+        if running == 0:
+            break
+    totals = venv._core.episode_totals()
+    outcome = totals["outcome"]
+    table = {
+        "pair_id": np.arange(n), "outcome": np.array([OUTCOME_NAMES[c] for c in outcome]),
+        "success": (outcome == K.SUCCESS).astype(int), "crash": (outcome == K.CRASH).astype(int),
+        "out_of_bounds": (outcome == K.OUT_OF_BOUNDS).astype(int), "timeout": (outcome == K.TIMEOUT).astype(int),
+        "steps": totals["l"], "energy": totals["energy"], "path_length": totals["path_length"],
+        "return": totals["r"], **{name: term_sums[:, t] for t, name in enumerate(K.TERM_NAMES)},
+        "d_target_final": last["d_target"], "start_snapshot": np.asarray(pairs["snapshot"]),
+    }
+    trajectories = {"positions": positions, "start": pairs["start"][:k], "target": pairs["target"][:k],
+                    "outcome": outcome[:k], "steps": totals["l"][:k], **streamwise_slice(flow, int(pairs["snapshot"][0]))}
+    return table, trajectories
+
+
+def streamwise_slice(flow, snapshot: int) -> dict:
+    """u (nx, ny) on the grid plane nearest z = 0 of ``snapshot`` (for the trajectory pictures)."""
+    i = int(np.clip(snapshot - flow.first_snapshot, 0, flow.n_times - 1))
+    k = int(np.clip(np.rint(-flow.origin[2] / flow.spacing[2]), 0, flow.data.shape[3] - 1))
+    return {"slice_u": np.asarray(flow.data[i, :, :, k, 0], np.float32), "slice_z": flow.origin[2] + k * flow.spacing[2],
+            "grid_origin": np.asarray(flow.origin, np.float64), "grid_spacing": np.asarray(flow.spacing, np.float64),
+            "slice_snapshot": snapshot}
+
+
+def write_table(path: Path, table: dict) -> None:
+    """CSV with a header of :data:`COLUMNS`, one row per episode (floats with 6 significant digits)."""
+    n = len(table["pair_id"])
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(COLUMNS)
+        for i in range(n):
+            row = []
+            for col in COLUMNS:
+                v = table[col][i]
+                row.append(f"{v:.6g}" if isinstance(v, (float, np.floating)) else v)
+            writer.writerow(row)
+
+
+def trajectories_path(table_path: Path) -> Path:
+    """``eval/lstm_s0.csv`` → ``eval/lstm_s0_trajectories.npz``."""
+    return table_path.with_name(table_path.stem + "_trajectories.npz")
