@@ -119,16 +119,25 @@ agents:
     projection_dim: 32
 
 zermelo:
-  n_control_points: 8
+  n_control_points: 8         # B-spline control points per control (yaw change, pitch change, thrust)
   control_weights: [0.01, 0.01, 0.01]   # diag(R) over (yaw rate, pitch rate, thrust)
-  obstacle_alpha: 1.0
+  obstacle_alpha: 1.0         # phi_obs = sum_i alpha exp(-beta d_i) over buildings and ground
   obstacle_beta: 8.0
-  kappa: 20.0
-  replan_every: 5
-  max_iterations: 60
+  kappa: 20.0                 # terminal cost weight
+  collision_weight: 1000.0    # penalty method: w (margin - d)^2 inside the margin / outside the domain
+  collision_margin: 0.05      # h
+  substeps: 4                 # RK4 substeps per env step in the planner's rollout (env: 40)
+  replan_every: 5             # zermelo-mpc: re-plan every k env steps
+  max_iterations: 40          # SLSQP iterations, cold start
+  warm_iterations: 10         # SLSQP iterations, warm-started re-plan (zermelo-mpc)
+  ftol: 1.0e-6
+  fd_step: 1.0e-6             # forward-difference step of the gradient (normalised variables)
+  seed: 0                     # draws the one frozen planning snapshot of each pair
+  threads: 2                  # plans solved in parallel
 
 evaluate:
   n_pairs: 1000
   seed: 12345
+  n_trajectories: 8           # episodes whose positions are saved for the report's pictures
 
 report: {}

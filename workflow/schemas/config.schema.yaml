@@ -73,12 +73,30 @@ properties:
     properties:
       seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
       ppo: {type: object}
-  zermelo: {type: object}
+  zermelo:
+    type: object
+    properties:
+      n_control_points: {type: integer, minimum: 4}
+      control_weights: {type: array, minItems: 3, maxItems: 3, items: {type: number, minimum: 0}}
+      obstacle_alpha: {type: number, minimum: 0}
+      obstacle_beta: {type: number, exclusiveMinimum: 0}
+      kappa: {type: number, exclusiveMinimum: 0}
+      collision_weight: {type: number, minimum: 0}
+      collision_margin: {type: number, minimum: 0}
+      substeps: {type: integer, minimum: 1}
+      replan_every: {type: integer, minimum: 1}
+      max_iterations: {type: integer, minimum: 1}
+      warm_iterations: {type: integer, minimum: 1}
+      ftol: {type: number, exclusiveMinimum: 0}
+      fd_step: {type: number, exclusiveMinimum: 0}
+      seed: {type: integer}
+      threads: {type: integer, minimum: 1}
   evaluate:
     type: object
     properties:
       n_pairs: {type: integer, minimum: 1}
       seed: {type: integer}
+      n_trajectories: {type: integer, minimum: 0}
   report: {type: object}
 definitions:
   interval: {type: array, minItems: 2, maxItems: 2, items: {type: number}}
