@@ -8,6 +8,7 @@ numbered C-order over (nx, ny, nz), so ``velocity.reshape(-1, 3)`` is (npts, 3).
 from __future__ import annotations
 
 import hashlib
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -256,10 +257,15 @@ class InterpolationPlan:
         return (self.element < 0).astype(np.uint8).reshape(self.shape)
 
     def save(self, path: Path) -> None:
-        with open(path, "wb") as f:
-            np.savez(f, x=self.x, y=self.y, z=self.z, element=self.element, ref=self.ref,
-                     meta=np.array([PLAN_VERSION, self.lx1, self.n_outside, self.n_affine, self.nelgt]),
-                     mesh_digest=np.array(self.mesh_digest))
+        """Write an ``.npz`` with fixed zip timestamps, so equal plans give equal bytes."""
+        arrays = dict(x=self.x, y=self.y, z=self.z, element=self.element, ref=self.ref,
+                      meta=np.array([PLAN_VERSION, self.lx1, self.n_outside, self.n_affine, self.nelgt]),
+                      mesh_digest=np.array(self.mesh_digest))
+        with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as zf:
+            for name, arr in arrays.items():
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                with zf.open(info, "w", force_zip64=True) as f:
+                    np.lib.format.write_array(f, np.asarray(arr), allow_pickle=False)
 
     @classmethod
     def load(cls, path: Path) -> "InterpolationPlan":
