@@ -5,6 +5,10 @@ The grid is uniform: point ``(i, j, k)`` sits at ``origin + (i, j, k) * spacing`
 at time ``t0 + n * dt``. Positions are clamped to the grid box and stencil indices to the array
 (edge replication), so no query ever reads out of bounds (DESIGN §6).
 
+The stencil core (:func:`stencil_sum_4t`) is shared with the block kernels of
+:mod:`urbannav_cli.flow.block_kernels`: the 64 spatial weights are formed once and reused for the
+4 time levels, and the (..., 3) velocity triplets are read contiguously.
+
 These functions are ``@njit`` and may be called from other numba code (the batched env calls
 :func:`velocity_at` inside its RK4 loop).
 """
@@ -28,6 +32,12 @@ def catmull_rom_weights(s):
         0.5 * (-3.0 * s3 + 4.0 * s2 + s),
         0.5 * (s3 - s2),
     )
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def linear_weights(s):
+    """Linear interpolation written on the Catmull-Rom stencil (-1, 0, 1, 2): (0, 1-s, s, 0)."""
+    return (0.0, 1.0 - s, s, 0.0)
 
 
 @njit(inline="always", **NUMBA_OPTS)
@@ -57,24 +67,75 @@ def _clampi(i, n):
 
 
 @njit(inline="always", **NUMBA_OPTS)
+def stencil_indices(i, n):
+    """The 4 Catmull-Rom stencil indices (i-1 .. i+2) of cell ``i``, clamped to [0, n-1]."""
+    return (_clampi(i - 1, n), _clampi(i, n), _clampi(i + 1, n), _clampi(i + 2, n))
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def stencil_sum_4t(g0, g1, g2, g3, ix, iy, iz, wx, wy, wz, wt):
+    """Σ_t wt[t] Σ_abc wx[a] wy[b] wz[c] g_t[ix[a], iy[b], iz[c], :] for 4 grids (nx, ny, nz, 3).
+
+    ``ix, iy, iz``: 4 indices per axis; ``wx, wy, wz, wt``: 4 weights each. Returns (u, v, w).
+    Spatial weights are computed once and shared by the 4 time levels.
+    """
+    u0 = v0 = w0 = 0.0
+    u1 = v1 = w1 = 0.0
+    u2 = v2 = w2 = 0.0
+    u3 = v3 = w3 = 0.0
+    for a in range(4):
+        ia = ix[a]
+        wa = wx[a]
+        for b in range(4):
+            jb = iy[b]
+            wab = wa * wy[b]
+            for c in range(4):
+                kc = iz[c]
+                wgt = wab * wz[c]
+                u0 += wgt * g0[ia, jb, kc, 0]
+                v0 += wgt * g0[ia, jb, kc, 1]
+                w0 += wgt * g0[ia, jb, kc, 2]
+                u1 += wgt * g1[ia, jb, kc, 0]
+                v1 += wgt * g1[ia, jb, kc, 1]
+                w1 += wgt * g1[ia, jb, kc, 2]
+                u2 += wgt * g2[ia, jb, kc, 0]
+                v2 += wgt * g2[ia, jb, kc, 1]
+                w2 += wgt * g2[ia, jb, kc, 2]
+                u3 += wgt * g3[ia, jb, kc, 0]
+                v3 += wgt * g3[ia, jb, kc, 1]
+                w3 += wgt * g3[ia, jb, kc, 2]
+    return (
+        wt[0] * u0 + wt[1] * u1 + wt[2] * u2 + wt[3] * u3,
+        wt[0] * v0 + wt[1] * v1 + wt[2] * v2 + wt[3] * v3,
+        wt[0] * w0 + wt[1] * w1 + wt[2] * w2 + wt[3] * w3,
+    )
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def stencil_sum_1t(g, ix, iy, iz, wx, wy, wz):
+    """Σ_abc wx[a] wy[b] wz[c] g[ix[a], iy[b], iz[c], :] on one grid (nx, ny, nz, 3) → (u, v, w)."""
+    u = v = w = 0.0
+    for a in range(4):
+        ia = ix[a]
+        wa = wx[a]
+        for b in range(4):
+            jb = iy[b]
+            wab = wa * wy[b]
+            for c in range(4):
+                kc = iz[c]
+                wgt = wab * wz[c]
+                u += wgt * g[ia, jb, kc, 0]
+                v += wgt * g[ia, jb, kc, 1]
+                w += wgt * g[ia, jb, kc, 2]
+    return u, v, w
+
+
+@njit(inline="always", **NUMBA_OPTS)
 def tricubic_snapshot(grid, i, j, k, wx, wy, wz):
     """Catmull-Rom tensor product on one snapshot ``grid`` (nx, ny, nz, 3) around cell (i, j, k)."""
     nx, ny, nz = grid.shape[0], grid.shape[1], grid.shape[2]
-    u = 0.0
-    v = 0.0
-    w = 0.0
-    for a in range(4):
-        ia = _clampi(i - 1 + a, nx)
-        for b in range(4):
-            jb = _clampi(j - 1 + b, ny)
-            wab = wx[a] * wy[b]
-            for c in range(4):
-                kc = _clampi(k - 1 + c, nz)
-                wt = wab * wz[c]
-                u += wt * grid[ia, jb, kc, 0]
-                v += wt * grid[ia, jb, kc, 1]
-                w += wt * grid[ia, jb, kc, 2]
-    return u, v, w
+    return stencil_sum_1t(grid, stencil_indices(i, nx), stencil_indices(j, ny), stencil_indices(k, nz),
+                          wx, wy, wz)
 
 
 @njit(inline="always", **NUMBA_OPTS)
@@ -103,19 +164,14 @@ def velocity_at(data, ox, oy, oz, hx, hy, hz, t0, dt, x, y, z, t):
     wx = catmull_rom_weights(sx)
     wy = catmull_rom_weights(sy)
     wz = catmull_rom_weights(sz)
+    ix = stencil_indices(i, nx)
+    iy = stencil_indices(j, ny)
+    iz = stencil_indices(k, nz)
     i0, i1, i2, i3, alpha = time_bracket(t, t0, dt, nt)
-    if alpha == 0.0 and i1 == i2 or nt == 1:
-        return tricubic_snapshot(data[i1], i, j, k, wx, wy, wz)
-    wt = catmull_rom_weights(alpha)
-    u0, v0, w0 = tricubic_snapshot(data[i0], i, j, k, wx, wy, wz)
-    u1, v1, w1 = tricubic_snapshot(data[i1], i, j, k, wx, wy, wz)
-    u2, v2, w2 = tricubic_snapshot(data[i2], i, j, k, wx, wy, wz)
-    u3, v3, w3 = tricubic_snapshot(data[i3], i, j, k, wx, wy, wz)
-    return (
-        wt[0] * u0 + wt[1] * u1 + wt[2] * u2 + wt[3] * u3,
-        wt[0] * v0 + wt[1] * v1 + wt[2] * v2 + wt[3] * v3,
-        wt[0] * w0 + wt[1] * w1 + wt[2] * w2 + wt[3] * w3,
-    )
+    if alpha == 0.0:
+        return stencil_sum_1t(data[i1], ix, iy, iz, wx, wy, wz)
+    return stencil_sum_4t(data[i0], data[i1], data[i2], data[i3], ix, iy, iz, wx, wy, wz,
+                          catmull_rom_weights(alpha))
 
 
 @njit(**NUMBA_OPTS)
@@ -143,9 +199,11 @@ def velocity_at_trilinear(grid, ox, oy, oz, hx, hy, hz, x, y, z):
 @njit(parallel=True, **NUMBA_OPTS)
 def velocity_batch(data, origin, spacing, t0, dt, points, times, out):
     """Batched :func:`velocity_at`: ``points`` (n, 3), ``times`` (n,), writes ``out`` (n, 3)."""
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    hx, hy, hz = spacing[0], spacing[1], spacing[2]
     for p in prange(points.shape[0]):
-        u, v, w = velocity_at(data, origin[0], origin[1], origin[2], spacing[0], spacing[1], spacing[2],
-                              t0, dt, points[p, 0], points[p, 1], points[p, 2], times[p])
+        u, v, w = velocity_at(data, ox, oy, oz, hx, hy, hz, t0, dt, points[p, 0], points[p, 1], points[p, 2],
+                              times[p])
         out[p, 0] = u
         out[p, 1] = v
         out[p, 2] = w

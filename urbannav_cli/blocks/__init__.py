@@ -1,0 +1,1 @@
+"""Overlapping block decomposition of the structured grid (``decompose``) and its index (``index``)."""

@@ -1,0 +1,139 @@
+"""``index``: block bounds and centers, time axis, train/test split and a cKDTree over block centers.
+
+``<index_dir>/index.json`` holds the layout, the blocks directory (absolute and relative to the
+index), the time axis, the splits and the sha256 of every block file; ``blocks.npz`` the block
+tables of :meth:`BlockLayout.block_table`; ``kdtree.pkl`` the pickled ``scipy.spatial.cKDTree``
+over block centers (one tree serves every snapshot: the layout is the same for all).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..common.atomic import atomic_dir
+from ..common.errors import fail
+from .layout import BlockLayout
+from .store import LAYOUT_FILE, read_layout
+
+INDEX_FILE = "index.json"
+
+
+def split_ranges(cfg: dict, n_snapshots: int) -> dict[str, list[int]]:
+    """``{"train": [a, b], "test": [c, d], "all": [0, N]}`` from ``cfg["snapshots"]``, checked against N."""
+    snaps = cfg["snapshots"]
+    out = {"all": [0, n_snapshots]}
+    for name in ("train", "test"):
+        a, b = (int(v) for v in snaps[name])
+        if not 0 <= a < b <= n_snapshots:
+            fail(f"config snapshots.{name}: range [{a}, {b}) does not fit the {n_snapshots} block snapshots")
+        out[name] = [a, b]
+    return out
+
+
+def build_index(cfg: dict, blocks_dir: Path, out_dir: Path) -> dict:
+    """Write the index of ``blocks_dir`` to ``out_dir``; returns the index metadata."""
+    layout, meta = read_layout(blocks_dir)
+    files = meta["files"]
+    indices = [int(f["index"]) for f in files]
+    if indices != list(range(len(files))):
+        fail(f"{Path(blocks_dir) / LAYOUT_FILE}: snapshot indices are not 0..{len(files) - 1}")
+    for f in files:
+        path = Path(blocks_dir) / f["name"]
+        if not path.exists():
+            fail(f"{path}: block file missing")
+        if path.stat().st_size != f["size"]:
+            fail(f"{path}: size {path.stat().st_size} differs from layout.json's {f['size']}")
+    times = np.array([float(f["time"]) for f in files])
+    if len(times) > 1:
+        dts = np.diff(times)
+        if not np.allclose(dts, dts[0], rtol=1e-6, atol=1e-9) or dts[0] <= 0:
+            fail(f"{blocks_dir}: snapshot times are not uniformly increasing (dt from {dts.min():g} to {dts.max():g})")
+    ints, floats = layout.block_table()
+    tree = cKDTree(floats[:, 6:9])
+    blocks_abs = Path(blocks_dir).resolve()
+    out_abs = Path(out_dir).resolve()
+    info = {
+        "blocks_dir": str(blocks_abs),
+        "blocks_dir_relative": os.path.relpath(blocks_abs, out_abs),
+        "layout": {"shape": list(layout.shape), "origin": list(layout.origin), "spacing": list(layout.spacing),
+                   "size": layout.size},
+        "compression": meta.get("compression"),
+        "n_blocks": layout.n_blocks,
+        "times": times.tolist(),
+        "splits": split_ranges(cfg, len(files)),
+        "block_files": [{"name": f["name"], "sha256": f["sha256"], "size": f["size"]} for f in files],
+    }
+    with atomic_dir(out_dir) as tmp:
+        (tmp / INDEX_FILE).write_text(json.dumps(info, indent=1) + "\n")
+        np.savez(tmp / "blocks.npz", block_int=ints, block_float=floats)
+        with open(tmp / "kdtree.pkl", "wb") as fh:
+            pickle.dump(tree, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    return info
+
+
+@dataclass
+class BlockIndex:
+    """A loaded, verified index: layout, block tables, tree, times, splits and its blocks directory."""
+
+    index_dir: Path
+    blocks_dir: Path
+    layout: BlockLayout
+    compression: str | None
+    block_int: np.ndarray  # int64 (nb, 6)
+    block_float: np.ndarray  # float64 (nb, 9)
+    tree: cKDTree
+    times: np.ndarray  # float64 (N,)
+    splits: dict
+
+    @property
+    def dt(self) -> float:
+        return float(self.times[1] - self.times[0]) if len(self.times) > 1 else 1.0
+
+
+def _locate_blocks(index_dir: Path, info: dict, blocks_dir: Path | None) -> Path:
+    if blocks_dir is not None:
+        return Path(blocks_dir)
+    rel = (index_dir / info["blocks_dir_relative"]).resolve()
+    return rel if rel.is_dir() else Path(info["blocks_dir"])
+
+
+def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
+    """Load ``index_dir`` and check it against its blocks directory (hashes, files, layout)."""
+    index_dir = Path(index_dir)
+    path = index_dir / INDEX_FILE
+    if not path.exists():
+        fail(f"{path}: index not found (is {index_dir} a `urbannav index` output?)")
+    try:
+        info = json.loads(path.read_text())
+        arrays = np.load(index_dir / "blocks.npz")
+        block_int, block_float = arrays["block_int"], arrays["block_float"]
+        with open(index_dir / "kdtree.pkl", "rb") as fh:
+            tree = pickle.load(fh)
+    except (OSError, ValueError, KeyError, pickle.UnpicklingError) as exc:
+        fail(f"{index_dir}: unreadable index ({exc})")
+    blocks = _locate_blocks(index_dir, info, blocks_dir)
+    layout, meta = read_layout(blocks)
+    recorded = {f["name"]: f["sha256"] for f in info["block_files"]}
+    actual = {f["name"]: f["sha256"] for f in meta["files"]}
+    if recorded != actual:
+        names = sorted(n for n in set(recorded) | set(actual) if recorded.get(n) != actual.get(n))
+        fail(f"{index_dir}: index does not match blocks {blocks} (hashes differ for {names[0]}"
+             f"{f' and {len(names) - 1} more' if len(names) > 1 else ''}); rerun `urbannav index`")
+    lay = info["layout"]
+    if (list(layout.shape), layout.size) != (lay["shape"], lay["size"]):
+        fail(f"{index_dir}: index layout {lay['shape']}/{lay['size']} differs from blocks {blocks}")
+    for f in info["block_files"]:
+        p = Path(blocks) / f["name"]
+        if not p.exists():
+            fail(f"{p}: block file missing")
+        if p.stat().st_size != f["size"]:
+            fail(f"{p}: size {p.stat().st_size} differs from the index's {f['size']} (blocks changed after indexing)")
+    return BlockIndex(index_dir, blocks, layout, info.get("compression"), block_int, block_float, tree,
+                      np.asarray(info["times"], np.float64), info["splits"])

@@ -1,0 +1,321 @@
+"""numba kernels of the block path: block lookup, tricubic/cubic evaluation, IDW blend, cache.
+
+Packed parameters (so the scalar call pays for few arguments):
+
+* ``fp`` float64: ``[ox, oy, oz, hx, hy, hz, t_first, dt, Q]`` — grid origin and spacing (h), time of
+  the split's first snapshot and snapshot spacing (h/U_inf), cache quantum ``Q = 10**precision``.
+* ``ip`` int64: ``[nx, ny, nz, nbx, nby, nbz, B, n_snap, linear, cache_on]``.
+* ``block_int`` (nb, 6) / ``block_float`` (nb, 9) / ``axis_bounds`` (2, 3, nbmax): see
+  :class:`urbannav_cli.blocks.layout.BlockLayout`.
+* ``slot_table`` int32 (n_snap, nb): pool slot of (split-local snapshot, block), -1 if not resident.
+
+Per-point status: 0 computed, 1 a needed block is not resident (nothing written), 2 cache hit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .kernels import NUMBA_OPTS, _cell, catmull_rom_weights, linear_weights, stencil_indices, \
+    stencil_sum_1t, stencil_sum_4t, time_bracket
+
+COMPUTED, MISSING, CACHE_HIT = 0, 1, 2
+MAX_KEYS = 32  # 8 containing blocks × 4 time levels
+EMPTY_KEY = np.iinfo(np.int64).min
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _clampf(v, lo, hi):
+    return lo if v < lo else (hi if v > hi else v)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _local(idx, start, count):
+    """Global stencil indices → block-local, clamped to the stored points."""
+    out0 = min(max(idx[0] - start, 0), count - 1)
+    out1 = min(max(idx[1] - start, 0), count - 1)
+    out2 = min(max(idx[2] - start, 0), count - 1)
+    out3 = min(max(idx[3] - start, 0), count - 1)
+    return (out0, out1, out2, out3)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def clamp_query(fp, ip, x, y, z, t):
+    """Clamp (x, y, z) to the grid box and t to the split; snap to the cache bucket if the cache is on.
+
+    Returns (x, y, z, t, qx, qy, qz, qt) with q* the integer bucket (0 when the cache is off).
+    """
+    n_snap = ip[7]
+    lo_t = fp[6]
+    hi_t = fp[6] + (n_snap - 1) * fp[7]
+    x = _clampf(x, fp[0], fp[0] + (ip[0] - 1) * fp[3])
+    y = _clampf(y, fp[1], fp[1] + (ip[1] - 1) * fp[4])
+    z = _clampf(z, fp[2], fp[2] + (ip[2] - 1) * fp[5])
+    t = _clampf(t, lo_t, hi_t)
+    qx = qy = qz = qt = 0
+    if ip[9]:
+        Q = fp[8]
+        qx = int(np.rint(x * Q))
+        qy = int(np.rint(y * Q))
+        qz = int(np.rint(z * Q))
+        qt = int(np.rint(t * Q))
+        x = _clampf(qx / Q, fp[0], fp[0] + (ip[0] - 1) * fp[3])
+        y = _clampf(qy / Q, fp[1], fp[1] + (ip[1] - 1) * fp[4])
+        z = _clampf(qz / Q, fp[2], fp[2] + (ip[2] - 1) * fp[5])
+        t = _clampf(qt / Q, lo_t, hi_t)
+    return x, y, z, t, qx, qy, qz, qt
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def cache_slot(qx, qy, qz, qt, size):
+    h = (qt * 73856093) ^ (qx * 19349663) ^ (qy * 83492791) ^ (qz * 2654435761)
+    return (h & 0x7FFFFFFFFFFFFFFF) % size
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _axis_candidates(f, coord, a, B, nb, axis_bounds):
+    """Blocks along axis ``a`` whose owned closed interval contains ``coord`` (at most 2): (c0, c1, n)."""
+    bi = min(int(f // B), nb - 1)
+    c0 = -1
+    c1 = -1
+    n = 0
+    for c in range(max(bi - 1, 0), min(bi + 2, nb)):
+        if axis_bounds[0, a, c] <= coord <= axis_bounds[1, a, c]:
+            if n == 0:
+                c0 = c
+            else:
+                c1 = c
+            n += 1
+    if n == 0:  # cannot happen for a clamped position; fall back to the arithmetic block
+        c0 = bi
+        n = 1
+    return c0, c1, n
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, wy, wz, s0, s1, s2, s3,
+                 wt, single):
+    """Evaluate block ``b`` at the 4 (or 1) time levels. Returns (u, v, w, ok)."""
+    lx = _local(ix, block_int[b, 0], block_int[b, 3])
+    ly = _local(iy, block_int[b, 1], block_int[b, 4])
+    lz = _local(iz, block_int[b, 2], block_int[b, 5])
+    if single:
+        k1 = slot_table[s1, b]
+        if k1 < 0:
+            return 0.0, 0.0, 0.0, False
+        stamps[k1] = stamp
+        u, v, w = stencil_sum_1t(pool[k1], lx, ly, lz, wx, wy, wz)
+        return u, v, w, True
+    k0 = slot_table[s0, b]
+    k1 = slot_table[s1, b]
+    k2 = slot_table[s2, b]
+    k3 = slot_table[s3, b]
+    if k0 < 0 or k1 < 0 or k2 < 0 or k3 < 0:
+        return 0.0, 0.0, 0.0, False
+    stamps[k0] = stamp
+    stamps[k1] = stamp
+    stamps[k2] = stamp
+    stamps[k3] = stamp
+    u, v, w = stencil_sum_4t(pool[k0], pool[k1], pool[k2], pool[k3], lx, ly, lz, wx, wy, wz, wt)
+    return u, v, w, True
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
+                   cand, nearest, use_tree, x, y, z, t, keys):
+    """Velocity at one clamped query (Algorithm 2 without the cache) → (u, v, w, status).
+
+    Containing blocks come from the regular layout (``use_tree`` False) or from ``cand`` (KD-tree
+    neighbours, sorted ascending, -1 padded; ``nearest`` is the tree's nearest block). Blocks are
+    visited in ascending id order on both paths, so both give identical numbers. If ``keys`` has
+    room (MAX_KEYS) the needed (snapshot * nb + block) keys are written to it instead of evaluating.
+    """
+    nx, ny, nz, B = ip[0], ip[1], ip[2], ip[6]
+    linear = ip[8] != 0
+    i, sx = _cell(x, fp[0], fp[3], nx)
+    j, sy = _cell(y, fp[1], fp[4], ny)
+    k, sz = _cell(z, fp[2], fp[5], nz)
+    if linear:
+        wx = linear_weights(sx)
+        wy = linear_weights(sy)
+        wz = linear_weights(sz)
+    else:
+        wx = catmull_rom_weights(sx)
+        wy = catmull_rom_weights(sy)
+        wz = catmull_rom_weights(sz)
+    ix = stencil_indices(i, nx)
+    iy = stencil_indices(j, ny)
+    iz = stencil_indices(k, nz)
+    s0, s1, s2, s3, alpha = time_bracket(t, fp[6], fp[7], ip[7])
+    single = alpha == 0.0
+    wt = linear_weights(alpha) if linear else catmull_rom_weights(alpha)
+    collect = keys.shape[0] >= MAX_KEYS
+    nb_total = block_int.shape[0]
+
+    n_found = 0
+    u1 = v1 = w1 = 0.0
+    su = sv = sw = swt = 0.0
+    # enumerate containing blocks in ascending id order
+    if use_tree:
+        n_iter = cand.shape[0]
+    else:
+        fx = (x - fp[0]) / fp[3]
+        fy = (y - fp[1]) / fp[4]
+        fz = (z - fp[2]) / fp[5]
+        ax0, ax1, nax = _axis_candidates(fx, x, 0, B, ip[3], axis_bounds)
+        ay0, ay1, nay = _axis_candidates(fy, y, 1, B, ip[4], axis_bounds)
+        az0, az1, naz = _axis_candidates(fz, z, 2, B, ip[5], axis_bounds)
+        n_iter = nax * nay * naz
+    fallback = False
+    m = 0
+    while m < n_iter or fallback:
+        if fallback:
+            b = nearest
+        elif use_tree:
+            b = cand[m]
+            if b < 0 or b >= nb_total:
+                m += 1
+                if m == n_iter and n_found == 0:
+                    fallback = True
+                continue
+            if not (block_float[b, 0] <= x <= block_float[b, 3] and block_float[b, 1] <= y <= block_float[b, 4]
+                    and block_float[b, 2] <= z <= block_float[b, 5]):
+                m += 1
+                if m == n_iter and n_found == 0:
+                    fallback = True
+                continue
+        else:
+            ia = m // (nay * naz)
+            ib = (m // naz) % nay
+            ic = m % naz
+            bx = ax0 if ia == 0 else ax1
+            by = ay0 if ib == 0 else ay1
+            bz = az0 if ic == 0 else az1
+            b = (bx * ip[4] + by) * ip[5] + bz
+        if collect:
+            base = n_found * 4
+            keys[base] = s0 * nb_total + b
+            keys[base + 1] = s1 * nb_total + b
+            keys[base + 2] = s2 * nb_total + b
+            keys[base + 3] = s3 * nb_total + b
+            ok = True
+            u = v = w = 0.0
+        else:
+            u, v, w, ok = _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, wy, wz,
+                                       s0, s1, s2, s3, wt, single)
+            if not ok:
+                return 0.0, 0.0, 0.0, MISSING
+        if n_found == 0:
+            u1, v1, w1 = u, v, w
+        dx = x - block_float[b, 6]
+        dy = y - block_float[b, 7]
+        dz = z - block_float[b, 8]
+        inv = 1.0 / (np.sqrt(dx * dx + dy * dy + dz * dz) + 1e-12)
+        su += inv * u
+        sv += inv * v
+        sw += inv * w
+        swt += inv
+        n_found += 1
+        if fallback:
+            break
+        m += 1
+        if use_tree and m == n_iter and n_found == 0:
+            fallback = True
+    if n_found == 1:
+        return u1, v1, w1, COMPUTED
+    return su / swt, sv / swt, sw / swt, COMPUTED
+
+
+@njit(parallel=True, **NUMBA_OPTS)
+def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
+                   cand, nearest, use_tree, ckeys, cvals, points, times, todo, out, status):
+    """Evaluate the points ``todo`` (int64 indices) of ``points`` (n, 3), ``times`` (n,) into ``out``.
+
+    Writes ``status`` per point (COMPUTED / MISSING / CACHE_HIT). Cache reads only (see cache_insert).
+    """
+    no_keys = np.empty(0, np.int64)
+    csize = ckeys.shape[0]
+    for q in prange(todo.shape[0]):
+        p = todo[q]
+        x, y, z, t, qx, qy, qz, qt = clamp_query(fp, ip, points[p, 0], points[p, 1], points[p, 2], times[p])
+        if ip[9]:
+            c = cache_slot(qx, qy, qz, qt, csize)
+            if ckeys[c, 0] == qt and ckeys[c, 1] == qx and ckeys[c, 2] == qy and ckeys[c, 3] == qz:
+                out[p, 0] = cvals[c, 0]
+                out[p, 1] = cvals[c, 1]
+                out[p, 2] = cvals[c, 2]
+                status[p] = CACHE_HIT
+                continue
+        row = cand[q] if use_tree else cand[0]
+        nr = nearest[q] if use_tree else -1
+        u, v, w, st = point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
+                                     row, nr, use_tree, x, y, z, t, no_keys)
+        status[p] = st
+        if st == COMPUTED:
+            out[p, 0] = u
+            out[p, 1] = v
+            out[p, 2] = w
+
+
+@njit(parallel=True, **NUMBA_OPTS)
+def needed_keys(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo, keys):
+    """(snapshot * nb + block) keys needed by the points ``todo`` → ``keys`` (len(todo), MAX_KEYS), -1 padded."""
+    dummy_pool = np.empty((1, 1, 1, 1, 3), np.float32)
+    dummy_slots = np.empty((1, 1), np.int32)
+    dummy_stamps = np.empty(1, np.int64)
+    for q in prange(todo.shape[0]):
+        p = todo[q]
+        x, y, z, t, _, _, _, _ = clamp_query(fp, ip, points[p, 0], points[p, 1], points[p, 2], times[p])
+        keys[q, :] = -1
+        row = cand[q] if use_tree else cand[0]
+        nr = nearest[q] if use_tree else -1
+        point_velocity(dummy_pool, dummy_slots, dummy_stamps, 0, block_int, block_float, axis_bounds, fp, ip,
+                       row, nr, use_tree, x, y, z, t, keys[q])
+
+
+@njit(**NUMBA_OPTS)
+def cache_insert(ckeys, cvals, fp, ip, points, times, out, status):
+    """Store the freshly computed values (status COMPUTED) under their (t, position) bucket. Serial."""
+    csize = ckeys.shape[0]
+    for p in range(points.shape[0]):
+        if status[p] != COMPUTED:
+            continue
+        _, _, _, _, qx, qy, qz, qt = clamp_query(fp, ip, points[p, 0], points[p, 1], points[p, 2], times[p])
+        c = cache_slot(qx, qy, qz, qt, csize)
+        ckeys[c, 0] = qt
+        ckeys[c, 1] = qx
+        ckeys[c, 2] = qy
+        ckeys[c, 3] = qz
+        cvals[c, 0] = out[p, 0]
+        cvals[c, 1] = out[p, 1]
+        cvals[c, 2] = out[p, 2]
+
+
+@njit(**NUMBA_OPTS)
+def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip, ckeys, cvals,
+                 counters, x, y, z, t):
+    """Scalar query with the cache (regular block lookup) → (u, v, w, status). ``counters``: [hits, lookups]."""
+    x, y, z, t, qx, qy, qz, qt = clamp_query(fp, ip, x, y, z, t)
+    c = 0
+    if ip[9]:
+        counters[1] += 1
+        c = cache_slot(qx, qy, qz, qt, ckeys.shape[0])
+        if ckeys[c, 0] == qt and ckeys[c, 1] == qx and ckeys[c, 2] == qy and ckeys[c, 3] == qz:
+            counters[0] += 1
+            return cvals[c, 0], cvals[c, 1], cvals[c, 2], CACHE_HIT
+    no_keys = np.empty(0, np.int64)
+    no_cand = np.empty(0, np.int64)
+    u, v, w, st = point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
+                                 no_cand, -1, False, x, y, z, t, no_keys)
+    if st == COMPUTED and ip[9]:
+        ckeys[c, 0] = qt
+        ckeys[c, 1] = qx
+        ckeys[c, 2] = qy
+        ckeys[c, 3] = qz
+        cvals[c, 0] = u
+        cvals[c, 1] = v
+        cvals[c, 2] = w
+    if st == MISSING and ip[9]:
+        counters[1] -= 1
+    return u, v, w, st
