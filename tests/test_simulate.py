@@ -1,0 +1,203 @@
+"""urbannav simulate: LBM physics checks, the smoke case as a Nek5000 series, blow-up, resume, bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from urbannav_cli.cli import app
+from urbannav_cli.common.config import load_config
+from urbannav_cli.common.errors import UrbannavError
+from urbannav_cli.nek.reader import read_series
+from urbannav_cli.simulate import lattice as lbm
+from urbannav_cli.simulate.inflow import TurbulentInflow
+from urbannav_cli.simulate.run import partial_dir, simulate_case
+from urbannav_cli.simulate.solver import BlowUpError, LatticeSpec, LBMRun, lattice_spec, make_inflow
+
+SMOKE = Path(__file__).resolve().parents[1] / "config" / "smoke.yaml"
+
+
+class _ShearWaveInlet:
+    """Inlet for the half-channel decay test: u_z(y, t) = A sin(k y) e^{-ν k² t}, lattice units."""
+
+    def __init__(self, y, nz, amplitude, k, nu):
+        self.mean = np.zeros_like(y)
+        self.profile, self.nz, self.amplitude, self.k, self.nu = np.sin(k * y), nz, amplitude, k, nu
+
+    def velocity(self, t, out):
+        out[:] = 0.0
+        out[:, :, 2] = (self.amplitude * np.exp(-self.nu * self.k ** 2 * t) * self.profile)[:, None]
+        return out
+
+
+def test_half_channel_shear_wave_matches_analytic_decay():
+    """Ground no-slip (bounce-back), free-slip top, periodic span: the channel's fundamental mode
+    u_z = A sin(π y / 2H) decays as exp(-ν (π/2H)² t). Checks viscosity, walls and periodicity."""
+    ny, nx, nz = 16, 8, 4
+    tau = 0.8
+    nu = (tau - 0.5) / 3.0
+    spec = LatticeSpec(lower=np.zeros(3), cells_per_h=1, shape=(nx, ny, nz),
+                       solid=np.zeros(nx * ny * nz, np.uint8), u_lattice=1.0, steps_per_snapshot=1,
+                       re_h=1.0 / nu, smagorinsky=0.0)
+    assert spec.tau0 == pytest.approx(tau)
+    y = np.arange(ny) + 0.5                          # walls at y = 0 (no slip) and y = ny (free slip)
+    k = np.pi / (2 * ny)
+    amplitude = 0.05
+    run = LBMRun(spec, _ShearWaveInlet(y, nz, amplitude, k, nu))
+    u0 = np.zeros((nz, nx, ny, 3), np.float32)
+    u0[..., 2] = amplitude * np.sin(k * y)
+    lbm.fill_equilibrium(run.f, spec.ncell, np.ones(spec.ncell, np.float32), u0.reshape(-1, 3))
+    steps = 700
+    run.advance(steps)
+    run.update_macroscopic()
+    uz = run.u.reshape(nz, nx, ny, 3)[:, :, :, 2].mean(axis=(0, 1))
+    exact = amplitude * np.exp(-nu * k ** 2 * steps) * np.sin(k * y)
+    assert exact.max() < 0.6 * amplitude               # the mode really decayed
+    l2 = np.linalg.norm(uz - exact) / np.linalg.norm(exact)
+    assert l2 < 0.02, f"L2 error {l2:.4f}"
+
+
+def test_inflow_turbulence_intensity_and_profile():
+    y = (np.arange(48) + 0.5) / 16
+    z = -1 + (np.arange(32) + 0.5) / 16
+    inflow = TurbulentInflow(y, z, ti=0.08, exponent=1 / 7, delta=1.5, length_scale=0.5, span=2.0,
+                             seed=0, dx=1 / 16)
+    u = np.stack([inflow.velocity(t) for t in np.arange(0, 40, 0.05)])   # (T, ny, nz, 3)
+    above = y > 0.5
+    ti = u[:, above, :, 0].std(axis=0).mean()
+    assert ti >= 0.05
+    mean = u[:, :, :, 0].mean(axis=(0, 2))
+    np.testing.assert_allclose(mean[above], np.clip(y[above] / 1.5, 0, 1) ** (1 / 7), atol=0.03)
+    assert np.all(u[:, 0, :, 0].std(axis=0) < u[:, above, :, 0].std(axis=0).mean())  # damped at the wall
+
+
+@pytest.fixture(scope="module")
+def smoke_case(tmp_path_factory):
+    cfg = load_config(SMOKE)
+    out = tmp_path_factory.mktemp("sim") / "case"
+    result = simulate_case(cfg, out, show_progress=False)
+    return cfg, out, result
+
+
+def test_smoke_case_is_a_readable_nek5000_series(smoke_case):
+    cfg, out, result = smoke_case
+    series = read_series(out / "urban.nek5000")
+    count = cfg["snapshots"]["count"]
+    assert len(series) == count and not partial_dir(out).exists()
+    assert sorted(p.name for p in out.iterdir()) == ["urban.nek5000"] + [f"urban0.f{i:05d}" for i in range(1, count + 1)]
+    np.testing.assert_allclose(np.diff(series.times), cfg["snapshots"]["dt"], rtol=1e-9)
+    assert series.times[0] == pytest.approx(cfg["simulate"]["spinup"], abs=0.05)
+    assert series.geometry_step() == 0
+    assert all(not h.has("X") for step in series.steps[1:] for h in step)     # geometry only in file 1
+    first = series.read(0, fields=("X", "U", "P"))
+    last = series.read(count - 1, fields=("U", "P"))
+    assert np.isfinite(last.velocity).all() and np.isfinite(last.pressure).all()
+    # Element count: all 0.25 h elements of the domain minus those inside B1 (2x4x2) and B2 (2x2x2).
+    assert series.nelgt == 28 * 12 * 8 - 16 - 8
+    # Elements are axis-aligned cubes of 0.25 h, and no GLL point lies strictly inside a building.
+    xyz = first.coords
+    extent = xyz.reshape(series.nelgt, 3, -1)
+    np.testing.assert_allclose(extent.max(axis=2) - extent.min(axis=2), 0.25, atol=1e-6)
+    pts = xyz.transpose(0, 2, 3, 4, 1).reshape(-1, 3)
+    for box in cfg["domain"]["buildings"]:
+        inside = np.all([(pts[:, a] > box[a][0] + 1e-6) & (pts[:, a] < box[a][1] - 1e-6) for a in range(3)], axis=0)
+        assert not inside.any()
+    # Velocity in U∞: bulk streamwise flow of order 1 and the ground is slow.
+    u = last.velocity[:, 0]
+    assert 0.5 < np.median(u) < 1.3
+
+
+def test_smoke_flow_recirculates_behind_b1(smoke_case):
+    cfg, out, _ = smoke_case
+    series = read_series(out / "urban.nek5000")
+    xyz = series.read(0, fields=("X",)).coords.transpose(0, 2, 3, 4, 1).reshape(-1, 3)
+    wake = (xyz[:, 0] > 0.3) & (xyz[:, 0] < 0.7) & (xyz[:, 1] > 0.2) & (xyz[:, 1] < 0.7) & (np.abs(xyz[:, 2]) < 0.2)
+    free = (xyz[:, 1] > 2.0)
+    u_mean = np.mean([series.read(i).velocity[:, 0].reshape(-1) for i in range(len(series))], axis=0)
+    assert u_mean[wake].mean() < 0.0                       # reversed flow behind B1
+    assert u_mean[free].mean() > 0.8
+
+
+def test_density_stays_bounded_on_smoke():
+    cfg = load_config(SMOKE)
+    spec = lattice_spec(cfg)
+    run = LBMRun(spec, make_inflow(cfg, spec))
+    run.advance(150)
+    run.update_macroscopic()
+    run.check()
+    fluid = spec.solid == 0
+    assert np.abs(run.rho[fluid] - 1).max() < 0.05
+
+
+def test_blow_up_names_step_and_location():
+    cfg = load_config(SMOKE)
+    spec = lattice_spec(cfg)
+    run = LBMRun(spec, make_inflow(cfg, spec))
+    run.advance(3)
+    nx, ny, nz = spec.shape
+    cell = 5 * nx * ny + 20 * ny + 7                      # node (i=20, j=7, k=5)
+    run.f[3 * spec.ncell + cell] = np.nan
+    run.update_macroscopic()
+    with pytest.raises(BlowUpError, match=r"step 3 .*i=20, j=7, k=5"):
+        run.check()
+
+
+def test_blow_up_through_cli_leaves_no_case(tmp_path, monkeypatch):
+    original = LBMRun.advance
+
+    def poisoned(self, steps):
+        original(self, steps)
+        if self.step_count >= 20:
+            self.f[self.spec.ncell * 2 + 100] = np.inf
+
+    monkeypatch.setattr(LBMRun, "advance", poisoned)
+    out = tmp_path / "case"
+    res = CliRunner().invoke(app, ["simulate", "--config", str(SMOKE), "--out", str(out)])
+    assert res.exit_code == 1, res.output
+    assert "blew up at step" in str(res.exception) and str(out) in str(res.exception)
+    assert not out.exists() and not partial_dir(out).exists()
+
+
+def test_resume_reproduces_uninterrupted_run(smoke_case, tmp_path):
+    cfg, reference, _ = smoke_case
+    out = tmp_path / "case"
+    assert simulate_case(cfg, out, show_progress=False, stop_after_steps=140) is None
+    assert not out.exists() and (partial_dir(out) / "restart.npz").exists()
+    written_before = len(list(partial_dir(out).glob("urban0.f*")))
+    assert 0 < written_before < cfg["snapshots"]["count"]
+    result = simulate_case(cfg, out, resume=True, show_progress=False)
+    assert result.resumed_from_step == 140
+    for ref in sorted(reference.iterdir()):
+        assert (out / ref.name).read_bytes() == ref.read_bytes(), ref.name
+
+
+def test_resume_with_other_config_is_refused(tmp_path):
+    cfg = load_config(SMOKE)
+    out = tmp_path / "case"
+    simulate_case(cfg, out, show_progress=False, stop_after_steps=10)
+    other = load_config(SMOKE, overrides={"simulate": {"re_h": 500.0}})
+    with pytest.raises(UrbannavError, match="restart.npz: restart was written with a different"):
+        simulate_case(other, out, resume=True, show_progress=False)
+
+
+@pytest.mark.parametrize("override, message", [
+    ({"simulate": {"cells_per_h": 6}}, "does not lie on an element face"),
+    ({"simulate": {"cells_per_h": 8, "element_cells": 3}}, "not a multiple of element_cells"),
+    ({"domain": {"x": [-2.0, 5.03]}}, "not a whole number of cells"),
+])
+def test_bad_geometry_config_fails_with_file_and_key(tmp_path, override, message):
+    import yaml
+
+    profile = yaml.safe_load(SMOKE.read_text())
+    for section, values in override.items():
+        profile.setdefault(section, {}).update(values)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(profile))
+    out = tmp_path / "case"
+    res = CliRunner().invoke(app, ["simulate", "--config", str(bad), "--out", str(out)])
+    assert res.exit_code == 1
+    assert message in str(res.exception) and str(bad) in str(res.exception)
+    assert not out.exists() and not partial_dir(out).exists()

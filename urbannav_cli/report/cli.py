@@ -1,0 +1,78 @@
+"""``urbannav report``: Table 1, learning curves, trajectory pictures, metrics.json, report.md/html."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ..common.atomic import atomic_dir
+from ..common.config import load_config
+from ..common.errors import fail
+from ..common.manifest import write_record
+from ..common.progress import summary
+from . import document, figures
+from .metrics import evaluation_metrics, learning_curves, learning_logs, stage_times
+
+OUTPUTS = ("report.md", "report.html", "metrics.json")
+
+
+def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = None) -> dict:
+    """Write the report files into ``out`` (an existing directory); returns the metrics dict."""
+    window = int(cfg.get("report", {}).get("moving_average", 200))
+    evaluation = evaluation_metrics(results)
+    curves = learning_curves(learning_logs(results), window)
+    times = stage_times(bench_dir)
+    made = {}
+    if curves:
+        figures.plot_learning_curves(curves, out / "learning_curves.png", window)
+        made["learning_curves"] = "learning_curves.png"
+    for method, m in evaluation["methods"].items():
+        for seed, table in sorted(m["tables"].items()):
+            npz = Path(table).with_name(Path(table).stem + "_trajectories.npz")
+            if npz.is_file():  # one picture per method: its first seed's table
+                name = f"trajectories_{method}.png"
+                figures.plot_trajectories(npz, cfg["domain"], out / name, m["display"])
+                made[f"trajectories_{method}"] = name
+                break
+    parts = document.sections(cfg, evaluation, times, made, window)
+    (out / "report.md").write_text(document.render_markdown(parts))
+    (out / "report.html").write_text(document.render_html(parts))
+    metrics = {"profile": cfg.get("profile"), "n_pairs": cfg["evaluate"]["n_pairs"],
+               "evaluate_seed": cfg["evaluate"]["seed"], **evaluation, "findings": document.findings(evaluation),
+               "stage_seconds": times, "figures": sorted(made.values()),
+               "constants": {s: cfg.get(s) for s in ("env", "reward", "zermelo")}}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True, default=float) + "\n")
+    return metrics
+
+
+def command(
+    config: Path = typer.Option(..., "--config", help="Profile YAML (config/*.yaml)."),
+    results: Path = typer.Option(..., "--results", help="Results directory with eval/ and train/."),
+    out: Path = typer.Option(..., "--out", help="Report directory (may be RESULTS itself)."),
+    bench_dir: Optional[Path] = typer.Option(None, "--bench-dir", help="Snakemake benchmark files (*.tsv)."),
+) -> None:
+    """Write OUT/report.md, report.html, metrics.json, learning_curves.png and trajectories_<method>.png."""
+    cfg = load_config(config)
+    if not results.is_dir():
+        fail(f"{results}: results directory not found")
+    tic = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    staging = out / ".report-staging"
+    with atomic_dir(staging) as tmp:  # build everything aside, then move the files in
+        metrics = build_report(cfg, results, tmp, bench_dir)
+        written = sorted(p.name for p in tmp.iterdir())
+        for name in written:
+            shutil.move(str(tmp / name), str(out / name))
+    shutil.rmtree(staging, ignore_errors=True)
+    inputs = [config, results / "eval", *sorted((results / "train").glob("*/episodes.csv"))]
+    write_record(cfg, "report", params={"window": int(cfg.get("report", {}).get("moving_average", 200)),
+                                        "methods": list(metrics["methods"])},
+                 inputs=[p for p in inputs if p.exists()] + ([bench_dir] if bench_dir and bench_dir.is_dir() else []),
+                 outputs=[out / name for name in written])
+    summary("report", f"{len(metrics['methods'])} methods, {len(written)} files, "
+                      f"{time.perf_counter() - tic:.1f} s → {out}")

@@ -1,0 +1,158 @@
+"""report.md and report.html from the computed metrics (one structure, two renderings)."""
+
+from __future__ import annotations
+
+import html
+import math
+
+from .metrics import DISPLAY, PAPER
+
+AGENTS = ("flow-gtrxl", "gtrxl", "lstm")
+PAPER_ORDER = ("flow-gtrxl", "gtrxl", "lstm", "zermelo")  # the paper's ranking by success rate
+
+
+def fmt(stat: dict, digits: int = 1) -> str:
+    """'mean ± sd' (sd omitted with one seed), '–' when undefined."""
+    mean, sd = stat["mean"], stat["sd"]
+    if not math.isfinite(mean):
+        return "–"
+    return f"{mean:.{digits}f}" + (f" ± {sd:.{digits}f}" if math.isfinite(sd) else "")
+
+
+def table1(evaluation: dict) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of Table 1: our numbers beside the paper's, one row per method."""
+    header = ["Method", "Success % (paper)", "Success % (ours)", "Crash % (paper)", "Crash % (ours)",
+              "Out of bounds %", "Timeout %", "Steps to target", "Energy", "Path length", "Norm. return", "Seeds"]
+    rows = []
+    for method, m in evaluation["methods"].items():
+        a, paper = m["aggregate"], PAPER.get(method)
+        rows.append([m["display"], f"{paper['success']:.1f}" if paper else "–", fmt(a["success"]),
+                     f"{paper['crash']:.1f}" if paper else "–", fmt(a["crash"]), fmt(a["out_of_bounds"]),
+                     fmt(a["timeout"]), fmt(a["steps_to_target"]), fmt(a["energy"], 2), fmt(a["path_length"], 2),
+                     fmt(a["normalised_return"], 3), str(a["success"]["n_seeds"])])
+    return header, rows
+
+
+def findings(evaluation: dict) -> list[str]:
+    """Plain statements comparing our ranking with the paper's (no spin)."""
+    methods = evaluation["methods"]
+    success = {m: v["aggregate"]["success"]["mean"] for m, v in methods.items()}
+    lines = []
+    if "zermelo" in success:
+        agents = {m: success[m] for m in AGENTS if m in success}
+        for m, s in agents.items():
+            verdict = "beats" if s > success["zermelo"] else "does NOT beat"
+            lines.append(f"{DISPLAY[m]} ({s:.1f}% success) {verdict} open-loop Zermelo ({success['zermelo']:.1f}%).")
+        if not agents:
+            lines.append("No trained agent was evaluated, so the paper's main comparison cannot be made here.")
+    if "zermelo" in success and "zermelo-mpc" in success:
+        diff = success["zermelo-mpc"] - success["zermelo"]
+        if success["zermelo"] >= 100.0:
+            lines.append("Open-loop Zermelo already succeeds on every pair, so this run cannot test the paper's "
+                         "open-loop explanation.")
+        else:
+                lines.append(f"Re-planning every few steps on the current snapshot changes Zermelo's success by {diff:+.1f} "
+                         "points: " + ("this supports the paper's claim that Zermelo fails because it runs open-loop."
+                                       if diff > 0 else "this does not support the paper's open-loop explanation."))
+    if "straight" in success:
+        better = [DISPLAY[m] for m in methods if m != "straight" and success[m] > success["straight"]]
+        lines.append(f"The straight-line baseline succeeds in {success['straight']:.1f}% of the pairs; methods above it: "
+                     + (", ".join(better) if better else "none") + ".")
+    ours = [m for m in PAPER_ORDER if m in success]
+    if len(ours) >= 2:
+        ranked = sorted(ours, key=lambda m: -success[m])
+        same = ranked == ours
+        lines.append("Ranking by success: " + " > ".join(DISPLAY[m] for m in ranked) + (
+            " (the same order as the paper)." if same else
+            f" — this DIFFERS from the paper's order ({' > '.join(DISPLAY[m] for m in ours)})."))
+    return lines
+
+
+def constants_rows(cfg: dict) -> list[list[str]]:
+    rows = []
+    for section in ("env", "reward", "zermelo"):
+        for key, value in cfg.get(section, {}).items():
+            rows.append([f"{section}.{key}", str(value)])
+    return rows
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def html_table(header: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def sections(cfg: dict, evaluation: dict, times: dict, figures: dict, window: int) -> list[tuple]:
+    """[(kind, payload)]: kind in title/heading/para/list/table/image."""
+    n_pairs = cfg["evaluate"]["n_pairs"]
+    out = [("title", f"urbannav report — profile {cfg.get('profile', 'default')}"),
+           ("para", f"All methods ran on the same {n_pairs} start–goal pairs (seed {cfg['evaluate']['seed']}, "
+                    "test-split snapshots). Agents act deterministically (distribution mean). Rates are % of episodes; "
+                    "steps to target are over successful episodes; energy is ∫‖u_g − u_flow‖dt; the normalised return "
+                    "is (R − min R_all)/(max R_all − min R_all) over every evaluated episode of every method "
+                    f"(range {evaluation['return_range'][0]:.1f} … {evaluation['return_range'][1]:.1f}). "
+                    "Mean ± s.d. over training seeds (s.d. omitted with one seed)."),
+           ("heading", "Table 1: our results beside the paper's"),
+           ("table", table1(evaluation)),
+           ("heading", "What the numbers say"),
+           ("list", findings(evaluation))]
+    if "learning_curves" in figures:
+        out += [("heading", "Learning curves (paper Figure 1)"),
+                ("para", f"{window}-episode moving averages of the normalised training return, success and crash "
+                         "rates against training iteration: PPO+LSTM blue, GTrXL orange, Flow-GTrXL green."),
+                ("image", figures["learning_curves"])]
+    traj = {k: v for k, v in figures.items() if k.startswith("trajectories_")}
+    if traj:
+        out.append(("heading", "Trajectories"))
+        for key, name in traj.items():
+            out += [("para", DISPLAY.get(key[len("trajectories_"):], key)), ("image", name)]
+    if times:
+        rows = [[stage, f"{s:.1f}"] for stage, s in times.items()] + [["total", f"{sum(times.values()):.1f}"]]
+        out += [("heading", "Wall time per stage (Snakemake benchmarks)"), ("table", (["stage", "seconds"], rows))]
+    out += [("heading", "Env, reward and Zermelo constants used"), ("table", (["key", "value"], constants_rows(cfg)))]
+    return out
+
+
+def render_markdown(parts: list[tuple]) -> str:
+    text = []
+    for kind, payload in parts:
+        if kind == "title":
+            text.append(f"# {payload}")
+        elif kind == "heading":
+            text.append(f"## {payload}")
+        elif kind == "para":
+            text.append(payload)
+        elif kind == "list":
+            text.append("\n".join(f"- {line}" for line in payload))
+        elif kind == "table":
+            text.append(markdown_table(*payload))
+        elif kind == "image":
+            text.append(f"![{payload}]({payload})")
+    return "\n\n".join(text) + "\n"
+
+
+def render_html(parts: list[tuple]) -> str:
+    body = []
+    for kind, payload in parts:
+        if kind == "title":
+            body.append(f"<h1>{html.escape(payload)}</h1>")
+        elif kind == "heading":
+            body.append(f"<h2>{html.escape(payload)}</h2>")
+        elif kind == "para":
+            body.append(f"<p>{html.escape(payload)}</p>")
+        elif kind == "list":
+            body.append("<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in payload) + "</ul>")
+        elif kind == "table":
+            body.append(html_table(*payload))
+        elif kind == "image":
+            body.append(f'<img src="{html.escape(payload)}" alt="{html.escape(payload)}" style="max-width:100%">')
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse}"
+             "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}th{background:#eee}")
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>urbannav report</title>"
+            f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n")

@@ -1,0 +1,163 @@
+"""Read the evaluation tables, training logs and stage benchmarks; compute Table 1 and its metrics.
+
+- ``RESULTS/eval/<method>.csv`` or ``<method>_s<seed>.csv``: per-episode tables of ``urbannav evaluate``.
+- ``RESULTS/train/<variant>_s<seed>/episodes.csv``: per-episode training log (learning curves).
+- ``BENCH_DIR/*.tsv``: Snakemake benchmark files (first column ``s``: wall seconds of the rule).
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..common.errors import fail
+
+METHOD_ORDER = ("zermelo", "zermelo-mpc", "straight", "flow-gtrxl", "gtrxl", "lstm")
+DISPLAY = {"zermelo": "Zermelo", "zermelo-mpc": "Zermelo, receding horizon", "straight": "Straight line",
+           "flow-gtrxl": "Flow-GTrXL", "gtrxl": "GTrXL", "lstm": "PPO+LSTM"}
+# Table 1 of Tonti & Vinuesa 2025: success and crash rates (%) on 1000 start-goal pairs
+PAPER = {"zermelo": {"success": 61.3, "crash": 38.7}, "flow-gtrxl": {"success": 97.6, "crash": 0.2},
+         "gtrxl": {"success": 95.7, "crash": 0.4}, "lstm": {"success": 86.7, "crash": 0.5}}
+METRICS = ("success", "crash", "out_of_bounds", "timeout", "steps_to_target", "energy", "path_length",
+           "normalised_return")
+RATE_COLUMNS = ("success", "crash", "out_of_bounds", "timeout")
+TABLE_NAME = re.compile(r"^(?P<method>[a-z][a-z0-9-]*?)(?:_s(?P<seed>\d+))?$")
+EVAL_COLUMNS = ("outcome", "success", "crash", "out_of_bounds", "timeout", "steps", "energy", "path_length",
+                "return")
+
+
+def read_csv(path: Path, required: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Columns of a CSV file as arrays (numeric where possible); one-line error naming the file."""
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError as exc:
+        fail(f"{path}: cannot read ({exc.strerror})")
+    header = rows[0].keys() if rows else []
+    missing = [c for c in required if c not in header]
+    if not rows or missing:
+        fail(f"{path}: {'no rows' if not rows else 'missing columns ' + ', '.join(missing)}")
+    out = {}
+    for col in header:
+        values = [r[col] for r in rows]
+        try:
+            out[col] = np.array(values, dtype=np.float64)
+        except ValueError:
+            out[col] = np.array(values)
+    return out
+
+
+def find_eval_tables(results: Path) -> dict[str, dict[int | None, Path]]:
+    """``{method: {seed or None: path}}`` from ``results/eval/*.csv``."""
+    tables: dict[str, dict] = {}
+    for path in sorted((results / "eval").glob("*.csv")):
+        match = TABLE_NAME.match(path.stem)
+        if not match or match.group("method") not in DISPLAY:
+            fail(f"{path}: not an evaluation table name (expected <method>.csv or <method>_s<seed>.csv, "
+                 f"method one of {', '.join(DISPLAY)})")
+        seed = match.group("seed")
+        tables.setdefault(match.group("method"), {})[None if seed is None else int(seed)] = path
+    if not tables:
+        fail(f"{results / 'eval'}: no evaluation tables (*.csv)")
+    return tables
+
+
+def table_metrics(table: dict, r_min: float, r_max: float) -> dict:
+    """Rates in %, mean steps of the successful episodes, mean energy and path length, mean normalised return."""
+    success = table["success"].astype(bool)
+    span = max(r_max - r_min, 1e-12)
+    out = {c: 100.0 * float(np.mean(table[c])) for c in RATE_COLUMNS}
+    out["steps_to_target"] = float(np.mean(table["steps"][success])) if success.any() else float("nan")
+    out["energy"] = float(np.mean(table["energy"]))
+    out["path_length"] = float(np.mean(table["path_length"]))
+    out["normalised_return"] = float(np.mean((table["return"] - r_min) / span))
+    out["episodes"] = int(len(success))
+    return out
+
+
+def aggregate(per_seed: list[dict]) -> dict:
+    """{metric: {"mean", "sd", "n_seeds"}} over seeds (sd = sample s.d., NaN with one seed)."""
+    out = {}
+    for m in METRICS:
+        values = np.array([d[m] for d in per_seed], float)
+        finite = values[np.isfinite(values)]
+        out[m] = {"mean": float(finite.mean()) if finite.size else float("nan"),
+                  "sd": float(finite.std(ddof=1)) if finite.size > 1 else float("nan"),
+                  "n_seeds": int(len(values))}
+    return out
+
+
+def evaluation_metrics(results: Path) -> dict:
+    """Per method: its tables, per-seed metrics and the aggregate; the return range used to normalise."""
+    found = find_eval_tables(results)
+    tables = {m: {s: read_csv(p, EVAL_COLUMNS) for s, p in seeds.items()} for m, seeds in found.items()}
+    returns = np.concatenate([t["return"] for seeds in tables.values() for t in seeds.values()])
+    r_min, r_max = float(returns.min()), float(returns.max())
+    methods = {}
+    for method in sorted(tables, key=lambda m: METHOD_ORDER.index(m) if m in METHOD_ORDER else 99):
+        per_seed = {s: table_metrics(t, r_min, r_max) for s, t in tables[method].items()}
+        methods[method] = {"display": DISPLAY[method], "tables": {str(s): str(found[method][s]) for s in per_seed},
+                           "per_seed": {str(s): v for s, v in per_seed.items()},
+                           "aggregate": aggregate(list(per_seed.values())), "paper": PAPER.get(method)}
+    return {"methods": methods, "return_range": [r_min, r_max]}
+
+
+def learning_logs(results: Path) -> dict[str, dict[int, dict]]:
+    """``{variant: {seed: episodes.csv columns}}`` from ``results/train/<variant>_s<seed>/``."""
+    logs: dict[str, dict] = {}
+    for run in sorted((results / "train").glob("*_s*")):
+        match = TABLE_NAME.match(run.name)
+        if not run.is_dir() or not match or match.group("seed") is None:
+            continue
+        path = run / "episodes.csv"
+        if not path.is_file():
+            fail(f"{path}: training episode log not found")
+        logs.setdefault(match.group("method"), {})[int(match.group("seed"))] = read_csv(
+            path, ("iteration", "return", "success", "crash"))
+    return logs
+
+
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average over ``window`` samples (shorter at the start)."""
+    c = np.cumsum(np.insert(np.asarray(values, float), 0, 0.0))
+    n = np.arange(1, len(values) + 1)
+    lo = np.maximum(n - window, 0)
+    return (c[n] - c[lo]) / (n - lo)
+
+
+def learning_curves(logs: dict, window: int = 200) -> dict:
+    """Per variant and seed: iteration and the ``window``-episode moving averages of the normalised
+    return (min/max over every variant's training episodes), success and crash."""
+    if not logs:
+        return {}
+    returns = np.concatenate([log["return"] for seeds in logs.values() for log in seeds.values()])
+    r_min, r_max = float(returns.min()), float(returns.max())
+    span = max(r_max - r_min, 1e-12)
+    curves = {}
+    for variant, seeds in logs.items():
+        curves[variant] = {}
+        for seed, log in seeds.items():
+            curves[variant][seed] = {
+                "iteration": log["iteration"],
+                "return": moving_average((log["return"] - r_min) / span, window),
+                "success": moving_average(log["success"], window),
+                "crash": moving_average(log["crash"], window),
+            }
+    return curves
+
+
+def stage_times(bench_dir: Path | None) -> dict[str, float]:
+    """Wall seconds per Snakemake rule from ``bench_dir/*.tsv`` (empty when absent)."""
+    if bench_dir is None or not Path(bench_dir).is_dir():
+        return {}
+    times = {}
+    for path in sorted(Path(bench_dir).glob("*.tsv")):
+        with open(path) as f:
+            rows = list(csv.DictReader(f, delimiter="\t"))
+        if not rows or "s" not in rows[0]:
+            fail(f"{path}: not a Snakemake benchmark file (no 's' column)")
+        times[path.stem] = float(np.mean([float(r["s"]) for r in rows]))
+    return times

@@ -1,0 +1,274 @@
+"""D3Q19 lattice-Boltzmann kernels (float32, numba): regularised collision with Smagorinsky LES.
+
+Memory layout: populations ``f`` are one flat float32 array of ``19 * nz * nx * ny`` values,
+index ``q * ncell + z * plane + x * ny + y`` with ``plane = nx * ny`` (y fastest, z slowest).
+The lattice is cell-centred: node (i, j, k) sits at ``lower + (i + 0.5) * dx``; walls (ground,
+buildings) lie half-way between a fluid node and a solid node (half-way bounce-back).
+
+A step is a fused pull (stream from ``x - c_q``, then collide), done in two passes:
+
+* :func:`stream_collide_bulk` — one long branch-free inner loop over each z plane (z periodic
+  by plane wrap). It computes garbage at boundary cells, which the second pass overwrites.
+* :func:`stream_collide_boundary` — the cells of ``boundary_cells`` (domain faces and cells next to
+  a building): bounce-back at ground and buildings, free-slip (specular) top, equilibrium inlet,
+  zero-gradient outlet. Solid cells are reset to rest equilibrium.
+
+``f`` always holds post-collision populations.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+from numba import prange
+
+Q = 19
+# Velocity set: rest, 6 faces, 12 edges; each q followed by its opposite.
+C = np.array([(0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1),
+              (1, 1, 0), (-1, -1, 0), (1, -1, 0), (-1, 1, 0), (1, 0, 1), (-1, 0, -1),
+              (1, 0, -1), (-1, 0, 1), (0, 1, 1), (0, -1, -1), (0, 1, -1), (0, -1, 1)], dtype=np.int64)
+W = np.array([1 / 3] + [1 / 18] * 6 + [1 / 36] * 12, dtype=np.float32)
+OPPOSITE = np.array([int(np.flatnonzero((C == -c).all(axis=1))[0]) for c in C], dtype=np.int64)
+MIRROR_Y = np.array([int(np.flatnonzero((C == c * (1, -1, 1)).all(axis=1))[0]) for c in C], dtype=np.int64)
+
+_JIT = dict(cache=True, error_model="numpy", fastmath={"nsz", "arcp", "contract", "reassoc"})
+_F32 = np.float32
+_ONE, _TWO, _THIRD, _HALF = _F32(1.0), _F32(2.0), _F32(1.0 / 3.0), _F32(0.5)
+_W0, _W1, _W2 = _F32(1.0 / 3.0), _F32(1.0 / 18.0), _F32(1.0 / 36.0)
+_THREE, _FOURHALF, _ONEHALF = _F32(3.0), _F32(4.5), _F32(1.5)
+_SMAG_K = _F32(18.0 * np.sqrt(2.0))
+
+
+def tau_from_viscosity(nu_lattice: float) -> float:
+    """BGK relaxation time for lattice viscosity ``nu_lattice`` (cs² = 1/3, Δt = Δx = 1)."""
+    return 3.0 * nu_lattice + 0.5
+
+
+@nb.njit(inline="always", **_JIT)
+def _feq_term(r, base1, cu):
+    return r * (base1 + _THREE * cu + _FOURHALF * cu * cu)
+
+
+@nb.njit(inline="always", **_JIT)
+def collide(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18,
+            tau0, smag2):
+    """Regularised BGK + Smagorinsky on one cell's 19 pre-collision populations (float32).
+
+    ``tau0``: molecular relaxation time; ``smag2``: Smagorinsky constant squared. The eddy viscosity
+    comes from the non-equilibrium stress (Hou et al. 1996): τ = (τ0 + √(τ0² + 18√2 Cs² |Π|/ρ))/2.
+    Returns the 19 post-collision populations as a tuple.
+    """
+    rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18
+    jx = f1 - f2 + f7 - f8 + f9 - f10 + f11 - f12 + f13 - f14
+    jy = f3 - f4 + f7 - f8 - f9 + f10 + f15 - f16 + f17 - f18
+    jz = f5 - f6 + f11 - f12 - f13 + f14 + f15 - f16 - f17 + f18
+    inv_rho = _ONE / rho
+    ux, uy, uz = jx * inv_rho, jy * inv_rho, jz * inv_rho
+    p_third = rho * _THIRD
+    # Non-equilibrium second moment Π_ab - ρ u_a u_b - ρ cs² δ_ab.
+    pxx = f1 + f2 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 - jx * ux - p_third
+    pyy = f3 + f4 + f7 + f8 + f9 + f10 + f15 + f16 + f17 + f18 - jy * uy - p_third
+    pzz = f5 + f6 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18 - jz * uz - p_third
+    pxy = f7 + f8 - f9 - f10 - jx * uy
+    pxz = f11 + f12 - f13 - f14 - jx * uz
+    pyz = f15 + f16 - f17 - f18 - jy * uz
+    pi_norm = np.sqrt(pxx * pxx + pyy * pyy + pzz * pzz + _TWO * (pxy * pxy + pxz * pxz + pyz * pyz))
+    tau = _HALF * (tau0 + np.sqrt(tau0 * tau0 + _SMAG_K * smag2 * pi_norm * inv_rho))
+    k = (_ONE - _ONE / tau) * _FOURHALF
+    tr3 = (pxx + pyy + pzz) * _THIRD
+    ax, ay, az = pxx - tr3, pyy - tr3, pzz - tr3
+    axy, axz, ayz = ax + pyy, ax + pzz, ay + pzz
+    usq = _ONEHALF * (ux * ux + uy * uy + uz * uz)
+    r0, r1, r2 = rho * _W0, rho * _W1, rho * _W2
+    k1, k2 = k * _W1, k * _W2
+    base1 = _ONE - usq
+    feq = _feq_term
+    return (r0 * base1 - k * _W0 * tr3,
+            feq(r1, base1, ux) + k1 * ax, feq(r1, base1, -ux) + k1 * ax,
+            feq(r1, base1, uy) + k1 * ay, feq(r1, base1, -uy) + k1 * ay,
+            feq(r1, base1, uz) + k1 * az, feq(r1, base1, -uz) + k1 * az,
+            feq(r2, base1, ux + uy) + k2 * (axy + _TWO * pxy), feq(r2, base1, -ux - uy) + k2 * (axy + _TWO * pxy),
+            feq(r2, base1, ux - uy) + k2 * (axy - _TWO * pxy), feq(r2, base1, uy - ux) + k2 * (axy - _TWO * pxy),
+            feq(r2, base1, ux + uz) + k2 * (axz + _TWO * pxz), feq(r2, base1, -ux - uz) + k2 * (axz + _TWO * pxz),
+            feq(r2, base1, ux - uz) + k2 * (axz - _TWO * pxz), feq(r2, base1, uz - ux) + k2 * (axz - _TWO * pxz),
+            feq(r2, base1, uy + uz) + k2 * (ayz + _TWO * pyz), feq(r2, base1, -uy - uz) + k2 * (ayz + _TWO * pyz),
+            feq(r2, base1, uy - uz) + k2 * (ayz - _TWO * pyz), feq(r2, base1, uz - uy) + k2 * (ayz - _TWO * pyz))
+
+
+@nb.njit(inline="always", **_JIT)
+def equilibrium(q, rho, ux, uy, uz):
+    """Second-order equilibrium population ``q`` at density ``rho`` and velocity (ux, uy, uz)."""
+    cu = _F32(C[q, 0]) * ux + _F32(C[q, 1]) * uy + _F32(C[q, 2]) * uz
+    return W[q] * rho * (_ONE + _THREE * cu + _FOURHALF * cu * cu - _ONEHALF * (ux * ux + uy * uy + uz * uz))
+
+
+@nb.njit(inline="always", **_JIT)
+def _store(f_out, ncell, cell, t):
+    for q in range(Q):
+        f_out[np.uint64(q * ncell + cell)] = t[q]
+
+
+@nb.njit(parallel=True, **_JIT)
+def stream_collide_bulk(f_in, f_out, nx, ny, nz, tau0, smag2):
+    """Pull-stream and collide every cell of every z plane (boundary cells get overwritten later).
+
+    ``f_in``/``f_out``: flat float32 (19·nz·nx·ny,). Inner loop: in-plane index m, unsigned.
+    """
+    plane = nx * ny
+    ncell = plane * nz
+    lo, hi = np.uint64(ny + 1), np.uint64(plane - ny - 1)
+    for z in prange(nz):
+        zb = (z + nz - 1) % nz   # source plane for c_z = +1 (pull from z - 1)
+        zf = (z + 1) % nz        # source plane for c_z = -1
+        here, back, front = z * plane, zb * plane, zf * plane
+        # base_q = q·ncell + source_plane·plane - (c_x·ny + c_y); all >= 0 for m >= lo.
+        b0 = np.uint64(here)
+        b1 = np.uint64(1 * ncell + here - ny)
+        b2 = np.uint64(2 * ncell + here + ny)
+        b3 = np.uint64(3 * ncell + here - 1)
+        b4 = np.uint64(4 * ncell + here + 1)
+        b5 = np.uint64(5 * ncell + back)
+        b6 = np.uint64(6 * ncell + front)
+        b7 = np.uint64(7 * ncell + here - ny - 1)
+        b8 = np.uint64(8 * ncell + here + ny + 1)
+        b9 = np.uint64(9 * ncell + here - ny + 1)
+        b10 = np.uint64(10 * ncell + here + ny - 1)
+        b11 = np.uint64(11 * ncell + back - ny)
+        b12 = np.uint64(12 * ncell + front + ny)
+        b13 = np.uint64(13 * ncell + front - ny)
+        b14 = np.uint64(14 * ncell + back + ny)
+        b15 = np.uint64(15 * ncell + back - 1)
+        b16 = np.uint64(16 * ncell + front + 1)
+        b17 = np.uint64(17 * ncell + front - 1)
+        b18 = np.uint64(18 * ncell + back + 1)
+        o = np.uint64(here)
+        s = np.uint64(ncell)
+        for m in range(lo, hi):
+            t = collide(f_in[b0 + m], f_in[b1 + m], f_in[b2 + m], f_in[b3 + m], f_in[b4 + m],
+                        f_in[b5 + m], f_in[b6 + m], f_in[b7 + m], f_in[b8 + m], f_in[b9 + m],
+                        f_in[b10 + m], f_in[b11 + m], f_in[b12 + m], f_in[b13 + m], f_in[b14 + m],
+                        f_in[b15 + m], f_in[b16 + m], f_in[b17 + m], f_in[b18 + m], tau0, smag2)
+            i = o + m
+            f_out[i] = t[0]
+            f_out[i + s] = t[1]
+            f_out[i + 2 * s] = t[2]
+            f_out[i + 3 * s] = t[3]
+            f_out[i + 4 * s] = t[4]
+            f_out[i + 5 * s] = t[5]
+            f_out[i + 6 * s] = t[6]
+            f_out[i + 7 * s] = t[7]
+            f_out[i + 8 * s] = t[8]
+            f_out[i + 9 * s] = t[9]
+            f_out[i + 10 * s] = t[10]
+            f_out[i + 11 * s] = t[11]
+            f_out[i + 12 * s] = t[12]
+            f_out[i + 13 * s] = t[13]
+            f_out[i + 14 * s] = t[14]
+            f_out[i + 15 * s] = t[15]
+            f_out[i + 16 * s] = t[16]
+            f_out[i + 17 * s] = t[17]
+            f_out[i + 18 * s] = t[18]
+
+
+@nb.njit(inline="always", **_JIT)
+def _pull(q, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u):
+    """Population ``q`` streaming into boundary cell (x, y, z) from ``x - c_q``, with wall rules."""
+    plane = nx * ny
+    ncell = plane * nz
+    sx, sy, sz = x - C[q, 0], y - C[q, 1], (z - C[q, 2] + nz) % nz
+    if sy < 0:  # ground: half-way bounce-back
+        return f_in[OPPOSITE[q] * ncell + cell]
+    if sy >= ny:  # top: free slip (specular reflection)
+        rx = min(max(sx, 0), nx - 1)
+        return f_in[MIRROR_Y[q] * ncell + sz * plane + rx * ny + y]
+    if sx < 0:  # inlet ghost: equilibrium at rho = 1
+        return equilibrium(q, _ONE, inlet_u[sy, sz, 0], inlet_u[sy, sz, 1], inlet_u[sy, sz, 2])
+    if sx >= nx:  # outlet ghost: zero gradient
+        return f_in[q * ncell + sz * plane + (nx - 1) * ny + sy]
+    src = sz * plane + sx * ny + sy
+    if solid[src]:  # building: half-way bounce-back
+        return f_in[OPPOSITE[q] * ncell + cell]
+    return f_in[q * ncell + src]
+
+
+@nb.njit(parallel=True, **_JIT)
+def stream_collide_boundary(f_in, f_out, nx, ny, nz, solid, boundary_cells, inlet_u, tau0, smag2):
+    """Redo the step at ``boundary_cells`` (int64 flat cell ids) with the boundary rules.
+
+    ``solid``: uint8 (ncell,) 1 inside buildings. ``inlet_u``: float32 (ny, nz, 3) inlet velocity
+    in lattice units (equilibrium at ρ = 1 in the ghost plane x = -1). Top: specular reflection.
+    Outlet ghost plane x = nx copies x = nx - 1 (zero gradient).
+    """
+    plane = nx * ny
+    ncell = plane * nz
+    for n in prange(boundary_cells.size):
+        cell = boundary_cells[n]
+        if solid[cell]:
+            for q in range(Q):
+                f_out[q * ncell + cell] = W[q]
+            continue
+        z = cell // plane
+        x = (cell - z * plane) // ny
+        y = cell - z * plane - x * ny
+        t = collide(_pull(0, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(1, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(2, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(3, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(4, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(5, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(6, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(7, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(8, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(9, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(10, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(11, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(12, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(13, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(14, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(15, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(16, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(17, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
+                    _pull(18, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u), tau0, smag2)
+        _store(f_out, ncell, cell, t)
+
+
+@nb.njit(parallel=True, **_JIT)
+def macroscopic(f, ncell, rho_out, u_out):
+    """Density (ncell,) and velocity (ncell, 3) in lattice units from populations ``f``."""
+    for cell in prange(ncell):
+        rho = _F32(0.0)
+        jx = _F32(0.0)
+        jy = _F32(0.0)
+        jz = _F32(0.0)
+        for q in range(Q):
+            v = f[q * ncell + cell]
+            rho += v
+            jx += _F32(C[q, 0]) * v
+            jy += _F32(C[q, 1]) * v
+            jz += _F32(C[q, 2]) * v
+        rho_out[cell] = rho
+        u_out[cell, 0] = jx / rho
+        u_out[cell, 1] = jy / rho
+        u_out[cell, 2] = jz / rho
+
+
+@nb.njit(cache=True)
+def first_bad_cell(rho, u, solid, u_max):
+    """Flat id of the first fluid cell with non-finite ρ or u, or |u| > ``u_max``; -1 if none."""
+    lim2 = u_max * u_max
+    for cell in range(rho.size):
+        if solid[cell]:
+            continue
+        r = rho[cell]
+        s = u[cell, 0] * u[cell, 0] + u[cell, 1] * u[cell, 1] + u[cell, 2] * u[cell, 2]
+        if not (np.isfinite(r) and np.isfinite(s)) or s > lim2 or r <= 0.0:
+            return cell
+    return -1
+
+
+@nb.njit(parallel=True, **_JIT)
+def fill_equilibrium(f, ncell, rho, u):
+    """Set ``f`` to the equilibrium of ``rho`` (ncell,) and ``u`` (ncell, 3)."""
+    for cell in prange(ncell):
+        for q in range(Q):
+            f[q * ncell + cell] = equilibrium(q, rho[cell], u[cell, 0], u[cell, 1], u[cell, 2])

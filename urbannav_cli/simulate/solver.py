@@ -1,0 +1,205 @@
+"""The urban-flow LBM run: lattice set-up from the config, time stepping, blow-up detection.
+
+Units: the lattice spacing is ``dx = 1 / cells_per_h`` (h); U∞ is ``u_lattice`` lattice units per
+step, so one step is ``dt_step = u_lattice * dx`` h/U∞. ``u_lattice`` is adjusted (down, by at most
+a few %) so that a snapshot interval Δt_s is a whole number of steps:
+``steps_per_snapshot = ceil(Δt_s / (u_lattice_requested * dx))``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..common.errors import fail
+from . import lattice as lbm
+from .inflow import TurbulentInflow
+
+U_MAX_LATTICE = 0.35   # |u| above this (lattice units, Mach ≈ 0.6) counts as a blow-up
+
+
+@dataclass
+class LatticeSpec:
+    """Lattice geometry and time step derived from the config (all lengths in h, times in h/U∞)."""
+
+    lower: np.ndarray          # (3,) domain lower corner
+    cells_per_h: int
+    shape: tuple               # (nx, ny, nz)
+    solid: np.ndarray          # uint8 (nz, nx, ny) flattened order: 1 inside a building
+    u_lattice: float           # U∞ in lattice units (adjusted)
+    steps_per_snapshot: int
+    re_h: float
+    smagorinsky: float
+    buildings: list = field(default_factory=list)
+
+    @property
+    def dx(self) -> float:
+        return 1.0 / self.cells_per_h
+
+    @property
+    def dt_step(self) -> float:
+        """Physical time of one lattice step, h/U∞."""
+        return self.u_lattice * self.dx
+
+    @property
+    def tau0(self) -> float:
+        return lbm.tau_from_viscosity(self.u_lattice * self.cells_per_h / self.re_h)
+
+    @property
+    def ncell(self) -> int:
+        return int(np.prod(self.shape))
+
+    def node_coords(self, axis: int) -> np.ndarray:
+        """Cell-centre coordinates (h) along ``axis``."""
+        return self.lower[axis] + (np.arange(self.shape[axis]) + 0.5) * self.dx
+
+    def cell_location(self, cell: int) -> str:
+        """``"node (i, j, k) at (x, y, z) h"`` for flat cell id ``cell``."""
+        nx, ny, nz = self.shape
+        k, rest = divmod(int(cell), nx * ny)
+        i, j = divmod(rest, ny)
+        x, y, z = (self.lower + (np.array([i, j, k]) + 0.5) * self.dx)
+        return f"lattice node (i={i}, j={j}, k={k}) at (x={x:.3f}, y={y:.3f}, z={z:.3f}) h"
+
+
+def _cells_along(lo: float, hi: float, cells_per_h: int, what: str) -> int:
+    n = (hi - lo) * cells_per_h
+    if abs(n - round(n)) > 1e-6 or round(n) < 1:
+        fail(f"config simulate.cells_per_h={cells_per_h}: {what} = {hi - lo:g} h is not a whole number of cells")
+    return int(round(n))
+
+
+def lattice_spec(cfg: dict, snapshot_dt: float | None = None) -> LatticeSpec:
+    """Build the :class:`LatticeSpec` for ``cfg``; buildings must sit on whole element faces."""
+    sim, dom = cfg["simulate"], cfg["domain"]
+    n = int(sim["cells_per_h"])
+    element = int(sim["element_cells"])
+    lower = np.array([dom["x"][0], dom["y"][0], dom["z"][0]], float)
+    upper = np.array([dom["x"][1], dom["y"][1], dom["z"][1]], float)
+    shape = tuple(_cells_along(lower[a], upper[a], n, f"domain.{'xyz'[a]} length") for a in range(3))
+    for a, size in enumerate(shape):
+        if size % element:
+            fail(f"config simulate.element_cells={element}: domain.{'xyz'[a]} has {size} cells, "
+                 f"not a multiple of element_cells")
+    if min(shape) < 4:
+        fail(f"config simulate.cells_per_h={n}: lattice {shape} is too small (need >= 4 cells per axis)")
+    nx, ny, nz = shape
+    # solid[k, i, j] in flat (z, x, y) order.
+    centres = [lower[a] + (np.arange(shape[a]) + 0.5) / n for a in range(3)]
+    solid = np.zeros((nz, nx, ny), np.uint8)
+    for b, box in enumerate(dom["buildings"]):
+        for a in range(3):
+            for face in box[a]:
+                cells = (face - lower[a]) * n / element
+                if abs(cells - round(cells)) > 1e-6:
+                    fail(f"config domain.buildings[{b}]: face {'xyz'[a]} = {face:g} does not lie on an element "
+                         f"face (simulate.cells_per_h={n}, element_cells={element})")
+        inside = [(centres[a] > box[a][0]) & (centres[a] < box[a][1]) for a in range(3)]
+        solid |= (inside[2][:, None, None] & inside[0][None, :, None] & inside[1][None, None, :]).astype(np.uint8)
+    dt_s = float(snapshot_dt if snapshot_dt is not None else cfg["snapshots"]["dt"])
+    steps = max(1, math.ceil(dt_s * n / float(sim["u_lattice"]) - 1e-9))
+    return LatticeSpec(lower=lower, cells_per_h=n, shape=shape, solid=solid.ravel(),
+                       u_lattice=dt_s * n / steps, steps_per_snapshot=steps, re_h=float(sim["re_h"]),
+                       smagorinsky=float(sim["smagorinsky"]), buildings=[list(map(list, b)) for b in dom["buildings"]])
+
+
+def boundary_cell_ids(spec: LatticeSpec) -> np.ndarray:
+    """Flat ids (int64) of cells the bulk pass gets wrong: domain faces (x, y), solid cells and
+    fluid cells with a solid neighbour."""
+    nx, ny, nz = spec.shape
+    solid = spec.solid.reshape(nz, nx, ny).astype(bool)
+    mark = solid.copy()
+    mark[:, [0, -1], :] = True
+    mark[:, :, [0, -1]] = True
+    for cx, cy, cz in lbm.C[1:]:
+        neighbour_solid = np.roll(solid, shift=(cz, cx, cy), axis=(0, 1, 2))  # solid at x - c
+        mark |= neighbour_solid
+    return np.flatnonzero(mark.ravel()).astype(np.int64)
+
+
+class BlowUpError(Exception):
+    """Raised by :meth:`LBMRun.check` with the step and lattice location in the message."""
+
+
+class LBMRun:
+    """State of one run: populations, inlet, step counter. ``t`` is in h/U∞ since the start."""
+
+    def __init__(self, spec: LatticeSpec, inflow: TurbulentInflow):
+        self.spec = spec
+        self.inflow = inflow
+        nx, ny, nz = spec.shape
+        n = spec.ncell
+        self.f = np.empty(lbm.Q * n, np.float32)
+        self.f_next = np.empty_like(self.f)
+        self.rho = np.empty(n, np.float32)
+        self.u = np.empty((n, 3), np.float32)
+        self.boundary = boundary_cell_ids(spec)
+        self.inlet_u = np.empty((ny, nz, 3), np.float32)
+        self.step_count = 0
+        self.tau0 = np.float32(spec.tau0)
+        self.smag2 = np.float32(spec.smagorinsky ** 2)
+        self.initialise()
+
+    @property
+    def t(self) -> float:
+        return self.step_count * self.spec.dt_step
+
+    def initialise(self) -> None:
+        """Equilibrium at ρ = 1 with the mean inlet profile everywhere, at rest inside buildings."""
+        nx, ny, nz = self.spec.shape
+        u = np.zeros((nz, nx, ny, 3), np.float32)
+        u[..., 0] = (self.inflow.mean * self.spec.u_lattice)[None, None, :]
+        u = u.reshape(-1, 3)
+        u[self.spec.solid.astype(bool)] = 0.0
+        lbm.fill_equilibrium(self.f, self.spec.ncell, np.ones(self.spec.ncell, np.float32), u)
+        self.step_count = 0
+
+    def advance(self, steps: int) -> None:
+        """Advance ``steps`` lattice steps (inlet updated every step)."""
+        nx, ny, nz = self.spec.shape
+        ul = np.float32(self.spec.u_lattice)
+        for _ in range(steps):
+            self.inflow.velocity(self.t, out=self.inlet_u)
+            self.inlet_u *= ul
+            lbm.stream_collide_bulk(self.f, self.f_next, nx, ny, nz, self.tau0, self.smag2)
+            lbm.stream_collide_boundary(self.f, self.f_next, nx, ny, nz, self.spec.solid, self.boundary,
+                                        self.inlet_u, self.tau0, self.smag2)
+            self.f, self.f_next = self.f_next, self.f
+            self.step_count += 1
+
+    def update_macroscopic(self) -> None:
+        """Fill ``rho`` and ``u`` (lattice units) from the current populations."""
+        lbm.macroscopic(self.f, self.spec.ncell, self.rho, self.u)
+
+    def check(self) -> None:
+        """Raise :class:`BlowUpError` naming the step and lattice node if the flow is non-finite or
+        faster than ``U_MAX_LATTICE``. Call after :meth:`update_macroscopic`."""
+        bad = lbm.first_bad_cell(self.rho, self.u, self.spec.solid, np.float32(U_MAX_LATTICE))
+        if bad >= 0:
+            speed = float(np.linalg.norm(self.u[bad])) / self.spec.u_lattice
+            raise BlowUpError(f"simulation blew up at step {self.step_count} (t = {self.t:.4f} h/U∞): "
+                              f"rho = {self.rho[bad]:.4g}, |u| = {speed:.4g} U∞ at {self.spec.cell_location(bad)}")
+
+    def velocity_field(self) -> np.ndarray:
+        """Velocity in U∞ as (nx, ny, nz, 3) float32 (call after :meth:`update_macroscopic`)."""
+        nx, ny, nz = self.spec.shape
+        return (self.u.reshape(nz, nx, ny, 3) / np.float32(self.spec.u_lattice)).transpose(1, 2, 0, 3)
+
+    def pressure_field(self) -> np.ndarray:
+        """Kinematic pressure p/(ρ U∞²) = cs²(ρ - 1)/u_lattice², (nx, ny, nz) float32."""
+        nx, ny, nz = self.spec.shape
+        p = (self.rho.reshape(nz, nx, ny) - np.float32(1.0)) / np.float32(3.0 * self.spec.u_lattice ** 2)
+        return p.transpose(1, 2, 0)
+
+
+def make_inflow(cfg: dict, spec: LatticeSpec) -> TurbulentInflow:
+    """The turbulent inflow of ``cfg['simulate']`` on the inlet nodes of ``spec``."""
+    sim = cfg["simulate"]
+    return TurbulentInflow(spec.node_coords(1) - spec.lower[1], spec.node_coords(2), ti=float(sim["inflow_ti"]),
+                           exponent=float(sim["boundary_layer_exponent"]),
+                           delta=float(sim.get("boundary_layer_delta", 1.5)),
+                           length_scale=float(sim.get("inflow_length_scale", 0.5)),
+                           span=float(cfg["domain"]["z"][1] - cfg["domain"]["z"][0]),
+                           seed=int(sim["seed"]), dx=spec.dx)
