@@ -9,9 +9,9 @@ snapshots:
   train: [0, 8]
   test: [8, 12]
 simulate:
-  cells_per_h: 6
+  cells_per_h: 8             # building faces must sit on lattice/element faces (0.25 h)
   spinup: 1.0
-  element_cells: 3
+  element_cells: 2
   lx1: 4
 grid:
   shape: [43, 19, 13]

@@ -22,13 +22,15 @@ snapshots:
   test: [200, 300]
 
 simulate:
-  cells_per_h: 16             # lattice resolution; see README for the choice
+  cells_per_h: 16             # lattice resolution (h/16: 112x48x32); see docs/simulate.md
   re_h: 1000.0
   u_lattice: 0.08             # U_inf in lattice units
   smagorinsky: 0.15
   spinup: 10.0                # h/U_inf before the first saved snapshot
   inflow_ti: 0.08             # target turbulence intensity at the inlet
   boundary_layer_exponent: 0.142857   # 1/7 power law
+  boundary_layer_delta: 1.5   # h: thickness of the inlet power-law layer
+  inflow_length_scale: 0.5    # h: integral length of the inlet Fourier modes
   lx1: 4                      # GLL points per element edge in the written case
   element_cells: 4            # lattice cells per element edge
   restart_every: 2000         # lattice steps between restart files

@@ -40,6 +40,12 @@ properties:
       inflow_ti: {type: number, minimum: 0}
       lx1: {type: integer, minimum: 2, maximum: 16}
       element_cells: {type: integer, minimum: 1}
+      smagorinsky: {type: number, minimum: 0}
+      boundary_layer_exponent: {type: number, exclusiveMinimum: 0}
+      boundary_layer_delta: {type: number, exclusiveMinimum: 0}
+      inflow_length_scale: {type: number, exclusiveMinimum: 0}
+      restart_every: {type: integer, minimum: 1}
+      seed: {type: integer, minimum: 0}
   grid:
     type: object
     required: [shape]
