@@ -126,7 +126,7 @@ zermelo:
   obstacle_alpha: 1.0         # phi_obs = sum_i alpha exp(-beta d_i) over buildings and ground
   obstacle_beta: 8.0
   kappa: 20.0                 # terminal cost weight
-  collision_weight: 1000.0    # penalty method: w (margin - d)^2 inside the margin / outside the domain
+  collision_weight: 10000.0   # penalty method: w (margin - d)^2 inside the margin / outside the domain
   collision_margin: 0.05      # h
   substeps: 4                 # RK4 substeps per env step in the planner's rollout (env: 40)
   replan_every: 5             # zermelo-mpc: re-plan every k env steps

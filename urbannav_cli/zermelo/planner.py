@@ -58,7 +58,7 @@ class ZermeloProblem:
         weights[ro.W_ALPHA] = z["obstacle_alpha"]
         weights[ro.W_BETA] = z["obstacle_beta"]
         weights[ro.W_KAPPA] = z["kappa"]
-        weights[ro.W_COLLISION] = z.get("collision_weight", 1000.0)
+        weights[ro.W_COLLISION] = z.get("collision_weight", 1.0e4)
         weights[ro.W_MARGIN] = z.get("collision_margin", 0.05)
         weights[ro.W_DT] = env["dt"]
         weights[ro.W_SUBSTEPS] = z.get("substeps", 4)
