@@ -1,0 +1,137 @@
+"""evaluate: the fixed-pair protocol, the per-episode table, every method's controller, bad input."""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from urbannav_cli.cli import app
+from urbannav_cli.common.config import load_config
+from urbannav_cli.common.errors import UrbannavError
+from urbannav_cli.env import kernels as K
+from urbannav_cli.evaluate.protocol import evaluate_method, evaluation_pairs
+from urbannav_cli.evaluate.runner import COLUMNS
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_zermelo import smoke_yaml  # noqa: E402
+
+N_PAIRS = 6
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    """A smoke config with 6 pairs, its Zermelo plans, and the straight and zermelo tables."""
+    tmp = tmp_path_factory.mktemp("evaluate")
+    cfg_path = smoke_yaml(tmp, evaluate={"n_pairs": N_PAIRS, "n_trajectories": 3})
+    runner = CliRunner()
+    plans = tmp / "plans"
+    assert runner.invoke(app, ["zermelo", "--config", str(cfg_path), "--out", str(plans)]).exit_code == 0
+    tables = {}
+    for method in ("straight", "zermelo"):
+        out = tmp / "eval" / f"{method}.csv"
+        result = runner.invoke(app, ["evaluate", "--config", str(cfg_path), "--method", method,
+                                     "--plans", str(plans), "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        with open(out) as f:
+            tables[method] = list(csv.DictReader(f))
+    return {"tmp": tmp, "cfg_path": cfg_path, "cfg": load_config(cfg_path), "plans": plans, "tables": tables}
+
+
+def test_table_has_every_column_and_terms_sum_to_the_return(setup):
+    for method, rows in setup["tables"].items():
+        assert len(rows) == N_PAIRS
+        assert tuple(rows[0].keys()) == COLUMNS
+        for r in rows:
+            terms = sum(float(r[name]) for name in K.TERM_NAMES)
+            assert terms == pytest.approx(float(r["return"]), rel=1e-4, abs=1e-3)
+            flags = [int(r[c]) for c in ("success", "crash", "out_of_bounds", "timeout")]
+            assert sum(flags) == 1 and r["outcome"] in ("success", "crash", "out_of_bounds", "timeout")
+            assert 1 <= int(r["steps"]) <= setup["cfg"]["env"]["max_steps"]
+            if r["outcome"] == "success":
+                assert float(r["d_target_final"]) <= setup["cfg"]["env"]["target_radius"] + 1e-6
+                assert float(r["r_terminal"]) >= setup["cfg"]["reward"]["target_bonus"]
+
+
+def test_every_method_gets_the_same_test_pairs(setup):
+    cfg = setup["cfg"]
+    pairs = evaluation_pairs(cfg)
+    lo, hi = cfg["snapshots"]["test"]
+    assert np.all((pairs["snapshot"] >= lo) & (pairs["snapshot"] < hi))
+    columns = [[int(r["start_snapshot"]) for r in rows] for rows in setup["tables"].values()]
+    assert all(c == pairs["snapshot"].tolist() for c in columns)
+    np.testing.assert_array_equal(evaluation_pairs(cfg)["start"], pairs["start"])
+
+
+def test_trajectories_are_saved_beside_the_table(setup):
+    with np.load(setup["tmp"] / "eval" / "zermelo_trajectories.npz") as f:
+        positions, steps = f["positions"], f["steps"]
+        assert positions.shape == (3, setup["cfg"]["env"]["max_steps"] + 1, 3)
+        for pos, n in zip(positions, steps):
+            assert np.isfinite(pos[:n + 1]).all() and np.isnan(pos[n + 1:]).all()
+        assert f["slice_u"].shape == tuple(setup["cfg"]["grid"]["shape"][:2])
+
+
+def test_open_loop_replay_is_deterministic_and_receding_horizon_replans(setup):
+    cfg = setup["cfg"]
+    again, _, _ = evaluate_method(cfg, "zermelo", plans_dir=setup["plans"])
+    assert [str(o) for o in again["outcome"]] == [r["outcome"] for r in setup["tables"]["zermelo"]]
+    table, _, extra = evaluate_method(cfg, "zermelo-mpc", plans_dir=setup["plans"])
+    assert extra["replans"] >= N_PAIRS  # at least the first re-plan of every pair
+    assert len(table["pair_id"]) == N_PAIRS
+
+
+def test_straight_line_flies_at_full_thrust_toward_the_target(setup):
+    rows = setup["tables"]["straight"]
+    # full thrust: propulsion energy speed_max * dt per full step (the ending step may be cut short)
+    per_step = setup["cfg"]["env"]["speed_max"] * setup["cfg"]["env"]["dt"]
+    for r in rows:
+        steps, energy = int(r["steps"]), float(r["energy"])
+        assert (steps - 1) * per_step - 1e-6 <= energy <= steps * per_step + 1e-6
+
+
+def test_refuses_training_snapshots(setup, tmp_path):
+    out = tmp_path / "t.csv"
+    result = CliRunner().invoke(app, ["evaluate", "--config", str(setup["cfg_path"]), "--method", "straight",
+                                      "--split", "train", "--out", str(out)])
+    assert result.exit_code != 0 and "training snapshots" in str(result.exception)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--method", "lstm", "--checkpoint", "MISSING/checkpoint.pt"], "MISSING/checkpoint.pt: checkpoint not found"),
+    (["--method", "lstm"], "--checkpoint"),
+    (["--method", "zermelo"], "--plans"),
+    (["--method", "zermelo", "--plans", "NOPLANS"], "NOPLANS/plans.npz"),
+    (["--method", "dqn"], "--method 'dqn'"),
+])
+def test_bad_inputs_name_the_problem(setup, tmp_path, args, message):
+    out = tmp_path / "t.csv"
+    result = CliRunner().invoke(app, ["evaluate", "--config", str(setup["cfg_path"]), "--out", str(out), *args])
+    assert isinstance(result.exception, UrbannavError), result.output
+    assert message in str(result.exception)
+    assert not out.exists()
+
+
+def test_plans_from_another_config_are_refused(setup, tmp_path):
+    other = smoke_yaml(tmp_path, evaluate={"n_pairs": N_PAIRS}, zermelo={"kappa": 3.0})
+    with pytest.raises(UrbannavError, match="plans.npz: planned with .* config hash"):
+        evaluate_method(load_config(other), "zermelo", plans_dir=setup["plans"])
+    more = smoke_yaml(tmp_path, evaluate={"n_pairs": N_PAIRS + 2})
+    with pytest.raises(UrbannavError, match=f"holds {N_PAIRS} plans"):
+        evaluate_method(load_config(more), "zermelo", plans_dir=setup["plans"])
+
+
+def test_checkpoint_from_another_env_config_is_refused(setup, tmp_path):
+    torch = pytest.importorskip("torch")
+    from urbannav_cli.agents.policy import env_config_hash
+
+    ckpt = tmp_path / "checkpoint.pt"
+    torch.save({"variant": "lstm", "agent": {}, "env_hash": "0" * 16, "normalizer": {}, "model_cfg": {}}, ckpt)
+    assert env_config_hash(setup["cfg"]) != "0" * 16
+    with pytest.raises(UrbannavError, match=f"{ckpt}: trained with .*config hash"):
+        evaluate_method(setup["cfg"], "lstm", checkpoint=ckpt)
