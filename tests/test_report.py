@@ -1,0 +1,116 @@
+"""report: Table 1 numbers from the tables, mean ± s.d. over seeds, honest findings, figures, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from urbannav_cli.cli import app
+from urbannav_cli.common.errors import UrbannavError
+from urbannav_cli.env import kernels as K
+from urbannav_cli.evaluate.runner import COLUMNS
+from urbannav_cli.report.metrics import find_eval_tables, moving_average
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_zermelo import smoke_yaml  # noqa: E402
+
+
+def write_eval(path: Path, success: np.ndarray, rng) -> None:
+    n = len(success)
+    outcome = np.where(success, "success", "crash")
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS)
+        for i in range(n):
+            terms = rng.normal(size=K.N_TERMS)
+            w.writerow([i, outcome[i], int(success[i]), int(not success[i]), 0, 0, 10 + i, 1.5, 3.0,
+                        terms.sum(), *terms, 0.1, 8])
+
+
+@pytest.fixture
+def results(tmp_path):
+    rng = np.random.default_rng(0)
+    res = tmp_path / "results"
+    (res / "eval").mkdir(parents=True)
+    write_eval(res / "eval" / "zermelo.csv", np.arange(10) < 6, rng)
+    write_eval(res / "eval" / "lstm_s0.csv", np.arange(10) < 4, rng)
+    write_eval(res / "eval" / "lstm_s1.csv", np.arange(10) < 5, rng)
+    run = res / "train" / "lstm_s0"
+    run.mkdir(parents=True)
+    with open(run / "episodes.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["iteration", "global_step", "return", "length", "outcome", "success", "crash", "out_of_bounds"])
+        for i in range(300):
+            s = i % 3 == 0
+            w.writerow([i // 10, i * 20, 50.0 if s else -50.0, 20, 1 if s else 2, int(s), int(not s), 0])
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    (bench / "zermelo.tsv").write_text("s\th:m:s\tmax_rss\n12.5\t0:00:12\t100\n")
+    return res, bench
+
+
+def test_report_numbers_and_findings(tmp_path, results):
+    res, bench = results
+    cfg = smoke_yaml(tmp_path)
+    result = CliRunner().invoke(app, ["report", "--config", str(cfg), "--results", str(res), "--out", str(res),
+                                      "--bench-dir", str(bench)])
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((res / "metrics.json").read_text())
+    lstm = metrics["methods"]["lstm"]["aggregate"]["success"]
+    assert lstm["mean"] == pytest.approx(45.0) and lstm["sd"] == pytest.approx(np.std([40, 50], ddof=1))
+    assert metrics["methods"]["zermelo"]["aggregate"]["success"]["mean"] == pytest.approx(60.0)
+    assert metrics["stage_seconds"] == {"zermelo": 12.5}
+    md = (res / "report.md").read_text()
+    assert "61.3" in md and "86.7" in md  # the paper's numbers beside ours
+    assert "45.0 ± 7.1" in md
+    assert "PPO+LSTM (45.0% success) does NOT beat open-loop Zermelo (60.0%)" in md
+    assert "DIFFERS from the paper's order" in md
+    assert (res / "report.html").read_text().startswith("<!DOCTYPE html>")
+    assert (res / "learning_curves.png").stat().st_size > 10_000
+    assert (tmp_path / "manifest" / "smoke" / "report.json").is_file()
+
+
+def test_trajectory_picture_from_evaluate_output(tmp_path):
+    cfg = smoke_yaml(tmp_path, evaluate={"n_pairs": 3, "n_trajectories": 3})
+    res = tmp_path / "results"
+    runner = CliRunner()
+    result = runner.invoke(app, ["evaluate", "--config", str(cfg), "--method", "straight",
+                                 "--out", str(res / "eval" / "straight.csv")])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["report", "--config", str(cfg), "--results", str(res), "--out", str(tmp_path / "rep")])
+    assert result.exit_code == 0, result.output
+    png = tmp_path / "rep" / "trajectories_straight.png"
+    assert png.stat().st_size > 20_000
+    assert not (tmp_path / "rep" / "learning_curves.png").exists()  # no training logs → no curves
+
+
+def test_moving_average_is_exact():
+    x = np.random.default_rng(1).normal(size=500)
+    ma = moving_average(x, 200)
+    np.testing.assert_allclose(ma[199:], np.convolve(x, np.ones(200) / 200, mode="valid"))
+    np.testing.assert_allclose(ma[:5], np.cumsum(x[:5]) / np.arange(1, 6))
+
+
+def test_bad_inputs(tmp_path, results):
+    res, _ = results
+    cfg = smoke_yaml(tmp_path)
+    runner = CliRunner()
+    result = runner.invoke(app, ["report", "--config", str(cfg), "--results", str(tmp_path / "none"),
+                                 "--out", str(tmp_path / "o")])
+    assert isinstance(result.exception, UrbannavError) and "none: results directory not found" in str(result.exception)
+    (res / "eval" / "weird name.csv").write_text("x\n1\n")
+    with pytest.raises(UrbannavError, match="weird name.csv: not an evaluation table name"):
+        find_eval_tables(res)
+    (res / "eval" / "weird name.csv").unlink()
+    (res / "eval" / "straight.csv").write_text("pair_id,outcome\n0,success\n")
+    out = tmp_path / "o"
+    result = runner.invoke(app, ["report", "--config", str(cfg), "--results", str(res), "--out", str(out)])
+    assert isinstance(result.exception, UrbannavError)
+    assert "straight.csv: missing columns" in str(result.exception)
+    assert not (out / "report.md").exists()
