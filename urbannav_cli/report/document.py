@@ -51,7 +51,7 @@ def findings(evaluation: dict) -> list[str]:
             lines.append("Open-loop Zermelo already succeeds on every pair, so this run cannot test the paper's "
                          "open-loop explanation.")
         else:
-                lines.append(f"Re-planning every few steps on the current snapshot changes Zermelo's success by {diff:+.1f} "
+            lines.append(f"Re-planning every few steps on the current snapshot changes Zermelo's success by {diff:+.1f} "
                          "points: " + ("this supports the paper's claim that Zermelo fails because it runs open-loop."
                                        if diff > 0 else "this does not support the paper's open-loop explanation."))
     if "straight" in success:
