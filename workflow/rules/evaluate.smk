@@ -88,7 +88,7 @@ rule evaluate_straight:
         f"{LOGS}/evaluate_straight.log",
     benchmark:
         f"{BENCH}/evaluate_straight.tsv"
-    threads: 1
+    threads: 2
     resources:
         mem_mb=2000,
         runtime=30,
@@ -107,6 +107,11 @@ rule report:
         md=report(f"{RESULTS}/report.md", category="Report"),
         metrics=f"{RESULTS}/metrics.json",
         curves=report(f"{RESULTS}/learning_curves.png", category="Figures"),
+        html=f"{RESULTS}/report.html",
+        trajectories=report(
+            expand(f"{RESULTS}/trajectories_{{method}}.png", method=VARIANTS + ["zermelo", "zermelo-mpc", "straight"]),
+            category="Figures",
+        ),
     params:
         cfg=CFG_PATH,
         results=lambda w, output: os.path.dirname(output.md),
