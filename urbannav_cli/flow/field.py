@@ -176,10 +176,10 @@ class FlowField:
         if len(unique) <= pool.n_slots:
             pool.ensure(unique)
             self._evaluate(points, times, retry, out, status)
-        else:  # working set larger than the pool: halve until each chunk fits
-            half = len(retry) // 2
-            self._evaluate(points, times, retry[:half], out, status)
-            self._evaluate(points, times, retry[half:], out, status)
+        else:  # working set larger than the pool: chunks expected to fit (each splits again if not)
+            n_chunks = min(len(retry), max(2, -(-2 * len(unique) // pool.n_slots)))
+            for chunk in np.array_split(retry, n_chunks):
+                self._evaluate(points, times, chunk, out, status)
 
     def velocity_at(self, x: float, y: float, z: float, t: float) -> np.ndarray:
         """Velocity (3,) at one point: the scalar convenience call (regular lookup, cache)."""
