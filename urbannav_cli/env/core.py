@@ -44,10 +44,15 @@ def observation_space(spec: EnvSpec, obs_mode: str) -> spaces.Space:
 
 
 class BatchCore:
-    """State, observation and per-step output arrays of N UAVs in one flow (see kernels.py for shapes)."""
+    """State, observation and per-step output arrays of N UAVs in one flow (see kernels.py for shapes).
 
-    def __init__(self, n: int, spec: EnvSpec, flow: DenseFlow, obs_mode: str):
+    ``parallel``: numba threads over the UAVs (``numba.set_num_threads`` bounds them); else one thread.
+    """
+
+    def __init__(self, n: int, spec: EnvSpec, flow: DenseFlow, obs_mode: str, parallel: bool = False):
         self.n = int(n)
+        self._step_kernel = K.step_batch if parallel else K.step_batch_serial
+        self._reset_kernel = K.reset_batch if parallel else K.reset_batch_serial
         self.spec = spec
         self.flow = flow
         self.obs_mode = obs_mode
@@ -130,7 +135,7 @@ class BatchCore:
         self.ep_energy[rows] = 0.0
         self.ep_path[rows] = 0.0
         self.outcome[rows] = K.RUNNING
-        K.reset_batch(rows, self.state, self.target, self.time, self.d_target, self.data, self.flow_geom,
+        self._reset_kernel(rows, self.state, self.target, self.time, self.d_target, self.data, self.flow_geom,
                       self.spec.buildings, self.spec.params, self.spec.elevations, self.spec.azimuths,
                       self.rays, self.obs, self.flow_hist, self.patch, self.with_flow, self.flow_now)
         self.ground_velocity[rows] = self.flow_now[rows]  # at rest relative to the air: u_g = u_flow
@@ -141,14 +146,14 @@ class BatchCore:
         a = np.asarray(actions, dtype=np.float64).reshape(self.n, 3)
         if not K.all_finite(a):
             bad = np.argwhere(~np.isfinite(a))[0]
-            fail(f"action: non-finite value {a[bad[0], bad[1]]!r} in component {bad[1]} "
+            fail(f"action: non-finite value {float(a[bad[0], bad[1]])} in component {bad[1]} "
                  f"(V, dpsi, dtheta) of env {bad[0]}")
         return np.clip(a, self._act_low, self._act_high)
 
     def step(self, actions) -> None:
         """Advance all active UAVs one Δt; results land in reward/terms/outcome/energy/path/flow_now."""
         a = self.checked_actions(actions)
-        K.step_batch(self.active, a, self.state, self.ground_velocity, self.target, self.time, self.steps,
+        self._step_kernel(self.active, a, self.state, self.ground_velocity, self.target, self.time, self.steps,
                      self.d_target, self.data, self.flow_geom, self.spec.buildings, self.spec.params,
                      self.spec.elevations, self.spec.azimuths, self.rays, self.obs, self.flow_hist,
                      self.patch, self.with_flow, self.reward, self.terms, self.outcome, self.energy,

@@ -301,16 +301,88 @@ def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azim
     return d, d_min, free, bpsi, bth, uf, vf, wf
 
 
+@njit(**NUMBA_OPTS)
+def _reset_row(i, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
+               rays, obs, flow_hist, patch, with_flow, flow_now):
+    d, _, _, _, _, uf, vf, wf = observe_one(i, state, target, time, data, fg, buildings, p, elevations,
+                                            azimuths, rays, obs, flow_hist, patch, with_flow, True)
+    d_target[i] = d
+    flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
+
+
 @njit(parallel=True, **NUMBA_OPTS)
 def reset_batch(rows, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                 rays, obs, flow_hist, patch, with_flow, flow_now):
-    """Write the first observation of the envs listed in ``rows`` (int64 (k,)) after their state was set."""
+    """Write the first observation of the envs listed in ``rows`` (int64 (k,)) after their state was set
+    (threads over rows)."""
     for r in prange(rows.shape[0]):
-        i = rows[r]
-        d, _, _, _, _, uf, vf, wf = observe_one(i, state, target, time, data, fg, buildings, p, elevations,
-                                                azimuths, rays, obs, flow_hist, patch, with_flow, True)
-        d_target[i] = d
-        flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
+        _reset_row(rows[r], state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
+                   rays, obs, flow_hist, patch, with_flow, flow_now)
+
+
+@njit(**NUMBA_OPTS)
+def reset_batch_serial(rows, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
+                       rays, obs, flow_hist, patch, with_flow, flow_now):
+    """:func:`reset_batch` on the calling thread (the single env: no thread-pool launch)."""
+    for r in range(rows.shape[0]):
+        _reset_row(rows[r], state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
+                   rays, obs, flow_hist, patch, with_flow, flow_now)
+
+
+@njit(**NUMBA_OPTS)
+def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_target, data, fg, buildings, p,
+              elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
+              reward, terms, outcome, energy, path, flow_now):
+    if not active[i]:
+        reward[i] = 0.0
+        energy[i] = 0.0
+        path[i] = 0.0
+        for k in range(N_TERMS):
+            terms[i, k] = 0.0
+        return
+    speed, dpsi, dth = action[i, 0], action[i, 1], action[i, 2]
+    d_prev = d_target[i]
+    code, t_end, e, length = integrate_step(state[i], target[i], time[i], speed, dpsi, dth,
+                                            data, fg, buildings, p)
+    time[i] = t_end
+    steps[i] += 1
+    d, d_min, free, bpsi, bth, uf, vf, wf = observe_one(
+        i, state, target, time, data, fg, buildings, p, elevations, azimuths, rays, obs, flow_hist,
+        patch, with_flow, False)
+    ex, ey, ez = heading_vector(state[i, 3], state[i, 4])
+    ground_velocity[i, 0] = speed * ex + uf
+    ground_velocity[i, 1] = speed * ey + vf
+    ground_velocity[i, 2] = speed * ez + wf
+    g = ground_velocity[i]
+    g_norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+    if code == RUNNING and steps[i] >= int(p[P_MAX_STEPS]):
+        code = TIMEOUT
+    terms[i, 0] = p[P_SIGMA] * (d_prev - d)
+    terms[i, 1] = -p[P_XI] * math.exp(-p[P_BETA] * d_min)
+    terms[i, 2] = p[P_R_FREE] if free else 0.0
+    terms[i, 3] = 0.0 if free else -p[P_BEST_COEF] * (abs(bpsi) + abs(bth))
+    terms[i, 4] = -p[P_R_STEP]
+    terms[i, 5] = -p[P_PROX_COEF] * g_norm if d <= p[P_PROX_RADIUS] else 0.0
+    terms[i, 6] = -p[P_ENERGY_COEF] * math.sqrt((g[0] - uf) ** 2 + (g[1] - vf) ** 2 + (g[2] - wf) ** 2)
+    terminal = 0.0
+    if code == SUCCESS:
+        terminal += p[P_TARGET_BONUS]
+    elif code == CRASH:
+        terminal += p[P_COLLISION]
+    elif code == OUT_OF_BOUNDS:
+        terminal += p[P_OOB]
+    if code != RUNNING and abs(d - p[P_TARGET_RADIUS]) < p[P_NEAR_BAND]:
+        terminal += p[P_NEAR_BONUS]
+    terms[i, 7] = terminal
+    total = 0.0
+    for k in range(N_TERMS):
+        total += terms[i, k]
+    reward[i] = total
+    outcome[i] = code
+    energy[i] = e
+    path[i] = length
+    d_target[i] = d
+    flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
 
 
 @njit(parallel=True, **NUMBA_OPTS)
@@ -326,56 +398,20 @@ def step_batch(active, action, state, ground_velocity, target, time, steps, d_ta
     energy (N,), path (N,), flow_now (N, 3) = the flow at the UAV after the step.
     """
     for i in prange(action.shape[0]):
-        if not active[i]:
-            reward[i] = 0.0
-            energy[i] = 0.0
-            path[i] = 0.0
-            for k in range(N_TERMS):
-                terms[i, k] = 0.0
-            continue
-        speed, dpsi, dth = action[i, 0], action[i, 1], action[i, 2]
-        d_prev = d_target[i]
-        code, t_end, e, length = integrate_step(state[i], target[i], time[i], speed, dpsi, dth,
-                                                data, fg, buildings, p)
-        time[i] = t_end
-        steps[i] += 1
-        d, d_min, free, bpsi, bth, uf, vf, wf = observe_one(
-            i, state, target, time, data, fg, buildings, p, elevations, azimuths, rays, obs, flow_hist,
-            patch, with_flow, False)
-        ex, ey, ez = heading_vector(state[i, 3], state[i, 4])
-        ground_velocity[i, 0] = speed * ex + uf
-        ground_velocity[i, 1] = speed * ey + vf
-        ground_velocity[i, 2] = speed * ez + wf
-        g = ground_velocity[i]
-        g_norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-        if code == RUNNING and steps[i] >= int(p[P_MAX_STEPS]):
-            code = TIMEOUT
-        terms[i, 0] = p[P_SIGMA] * (d_prev - d)
-        terms[i, 1] = -p[P_XI] * math.exp(-p[P_BETA] * d_min)
-        terms[i, 2] = p[P_R_FREE] if free else 0.0
-        terms[i, 3] = 0.0 if free else -p[P_BEST_COEF] * (abs(bpsi) + abs(bth))
-        terms[i, 4] = -p[P_R_STEP]
-        terms[i, 5] = -p[P_PROX_COEF] * g_norm if d <= p[P_PROX_RADIUS] else 0.0
-        terms[i, 6] = -p[P_ENERGY_COEF] * math.sqrt((g[0] - uf) ** 2 + (g[1] - vf) ** 2 + (g[2] - wf) ** 2)
-        terminal = 0.0
-        if code == SUCCESS:
-            terminal += p[P_TARGET_BONUS]
-        elif code == CRASH:
-            terminal += p[P_COLLISION]
-        elif code == OUT_OF_BOUNDS:
-            terminal += p[P_OOB]
-        if code != RUNNING and abs(d - p[P_TARGET_RADIUS]) < p[P_NEAR_BAND]:
-            terminal += p[P_NEAR_BONUS]
-        terms[i, 7] = terminal
-        total = 0.0
-        for k in range(N_TERMS):
-            total += terms[i, k]
-        reward[i] = total
-        outcome[i] = code
-        energy[i] = e
-        path[i] = length
-        d_target[i] = d
-        flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
+        _step_row(i, active, action, state, ground_velocity, target, time, steps, d_target, data, fg,
+                  buildings, p, elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
+                  reward, terms, outcome, energy, path, flow_now)
+
+
+@njit(**NUMBA_OPTS)
+def step_batch_serial(active, action, state, ground_velocity, target, time, steps, d_target, data, fg,
+                      buildings, p, elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
+                      reward, terms, outcome, energy, path, flow_now):
+    """:func:`step_batch` on the calling thread (the single env: no thread-pool launch)."""
+    for i in range(action.shape[0]):
+        _step_row(i, active, action, state, ground_velocity, target, time, steps, d_target, data, fg,
+                  buildings, p, elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
+                  reward, terms, outcome, energy, path, flow_now)
 
 
 @njit(**NUMBA_OPTS)

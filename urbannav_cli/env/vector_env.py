@@ -35,6 +35,9 @@ class UrbanFlowNavVec(VectorEnv):
     r_prox, r_energy, r_terminal, outcome, energy, path_length, flow_next, d_target, each with a
     ``_key`` mask.
 
+    ``parallel=True`` steps the UAVs on numba's threads (bounded by ``numba.set_num_threads``);
+    ``False`` on the calling thread (better when the cores are already busy, e.g. torch training).
+
     ``reset(seed=s, options=...)``: ``seed`` an int (env i gets s + i) or a list of N ints; options
     ``start`` (N, 3), ``target`` (N, 3), ``snapshot`` (N,), ``heading`` (N, 2) fix the episodes
     (evaluation, Zermelo replay), ``reset_mask`` (N,) bool resets only those envs.
@@ -43,7 +46,7 @@ class UrbanFlowNavVec(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int, cfg: dict | None = None, flow=None, split: str = "train",
-                 obs_mode: str = "flat", autoreset: bool = True, index_dir=None):
+                 obs_mode: str = "flat", autoreset: bool = True, index_dir=None, parallel: bool = True):
         if int(num_envs) < 1:
             fail(f"num_envs: expected a positive integer, got {num_envs!r}")
         self.cfg = load_config() if cfg is None else cfg
@@ -60,7 +63,7 @@ class UrbanFlowNavVec(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = None
-        self._core = BatchCore(self.num_envs, self.nav_spec, self.flow, obs_mode)
+        self._core = BatchCore(self.num_envs, self.nav_spec, self.flow, obs_mode, parallel=parallel)
         self._rngs: list[np.random.Generator] | None = None
         self._all = np.ones(self.num_envs, np.bool_)
 

@@ -1,0 +1,364 @@
+"""UrbanFlowNav: physics (straight flight, drift, turn rates, energy, walls), sensors, reward terms,
+episodes and the split rule, batched == single, bad input, gymnasium/SB3 checkers, rendering."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import urbannav_cli.env as uenv
+from urbannav_cli.common.config import deep_merge, load_config
+from urbannav_cli.common.errors import UrbannavError
+from urbannav_cli.env import UrbanFlowNav, UrbanFlowNavVec, make_flow, sample_pairs
+from urbannav_cli.env import kernels as K
+from urbannav_cli.env.analytic_flow import analytic_velocity
+from urbannav_cli.flow.dense import from_function
+
+
+@pytest.fixture(scope="module")
+def cfg(repo):
+    return load_config(repo / "config" / "smoke.yaml")
+
+
+def uniform_flow(cfg, velocity, split="train"):
+    """A DenseFlow of constant ``velocity`` over the domain, on the split's snapshots."""
+    lo, hi = cfg["snapshots"][split]
+    u, v, w = velocity
+    dom = cfg["domain"]
+    flow = from_function(lambda x, y, z, t: (np.full_like(x, u), np.full_like(x, v), np.full_like(x, w)),
+                         [dom["x"][0], dom["y"][0], dom["z"][0]], [dom["x"][1], dom["y"][1], dom["z"][1]],
+                         (8, 6, 5), np.arange(lo, hi) * cfg["snapshots"]["dt"])
+    return flow._replace(first_snapshot=lo)
+
+
+def fixed(start, heading=(0.0, 0.0), target=(4.0, 2.5, 0.9), snapshot=0):
+    return {"start": np.array(start, float), "target": np.array(target, float), "snapshot": snapshot,
+            "heading": np.array(heading, float)}
+
+
+DT = 0.0875
+
+
+# ---------------------------------------------------------------- physics
+def test_zero_flow_constant_thrust_flies_straight_at_speed_v(cfg):
+    env = UrbanFlowNav(cfg, flow=uniform_flow(cfg, (0.0, 0.0, 0.0)))
+    yaw, pitch, speed = 0.3, 0.2, 1.5
+    start = np.array([-1.8, 1.6, -0.5])
+    env.reset(seed=0, options=fixed(start, (yaw, pitch)))
+    e = np.array([math.cos(pitch) * math.cos(yaw), math.sin(pitch), math.cos(pitch) * math.sin(yaw)])
+    for k in range(1, 6):
+        _, _, term, trunc, info = env.step(np.array([speed, 0.0, 0.0], np.float32))
+        assert not term and not trunc
+        np.testing.assert_allclose(env.uav_state[:3], start + speed * k * DT * e, atol=1e-12)
+        np.testing.assert_allclose(env.uav_state[3:6], speed * e, atol=1e-12)  # u_g = V e
+        assert info["path_length"] == pytest.approx(speed * DT, abs=1e-12)
+        assert info["energy"] == pytest.approx(speed * DT, abs=1e-12)
+
+
+def test_uniform_flow_drift_is_exact(cfg):
+    wind = np.array([0.75, -0.125, 0.375])  # float32-exact
+    env = UrbanFlowNav(cfg, flow=uniform_flow(cfg, wind))
+    start = np.array([-1.8, 2.0, 0.0])
+    env.reset(seed=0, options=fixed(start, (1.0, -0.3)))
+    for k in range(1, 5):
+        _, _, _, _, info = env.step(np.zeros(3, np.float32))
+        np.testing.assert_allclose(env.uav_state[:3], start + wind * k * DT, atol=1e-12)
+        np.testing.assert_allclose(info["flow_next"], wind, atol=1e-12)
+        assert info["energy"] == 0.0 and info["r_energy"] == 0.0
+    np.testing.assert_allclose(env.uav_state[3:6], wind, atol=1e-12)
+
+
+def test_yaw_and_pitch_follow_turn_rates_and_trace_the_exact_arc(cfg):
+    env = UrbanFlowNav(cfg, flow=uniform_flow(cfg, (0.0, 0.0, 0.0)))
+    psi0, speed, dpsi = -0.4, 1.2, 0.5
+    start = np.array([-1.5, 2.0, 0.0])
+    env.reset(seed=0, options=fixed(start, (psi0, 0.0)))
+    env.step(np.array([speed, dpsi, 0.0], np.float32))
+    omega = dpsi / DT
+    x = start[0] + speed / omega * (math.sin(psi0 + omega * DT) - math.sin(psi0))
+    z = start[2] - speed / omega * (math.cos(psi0 + omega * DT) - math.cos(psi0))
+    np.testing.assert_allclose(env.uav_state[[0, 1, 2]], [x, start[1], z], atol=1e-10)
+    assert env.uav_state[6] == pytest.approx(psi0 + dpsi, abs=1e-12)
+    env.step(np.array([0.0, 0.0, -0.25], np.float32))
+    assert env.uav_state[7] == pytest.approx(-0.25, abs=1e-12)
+    assert env.uav_state[6] == pytest.approx(psi0 + dpsi, abs=1e-12)
+
+
+def test_energy_term_is_the_papers_definition(cfg):
+    flow = make_flow(cfg)  # the unsteady analytic flow
+    env = UrbanFlowNav(cfg, flow=flow)
+    env.reset(seed=3, options=fixed([-1.2, 0.8, 0.2], (0.1, 0.0), snapshot=2))
+    speed = -1.25
+    _, _, _, _, info = env.step(np.array([speed, 0.2, 0.1], np.float32))
+    state = env.uav_state
+    t_now = flow.t0 + 2 * flow.dt + DT
+    u_flow = flow.velocity(state[None, :3], t_now)[0]
+    np.testing.assert_allclose(info["flow_next"], u_flow, atol=1e-12)
+    propulsion = np.linalg.norm(state[3:6] - u_flow)
+    assert propulsion == pytest.approx(abs(speed), abs=1e-12)
+    assert info["r_energy"] == pytest.approx(-cfg["reward"]["energy_coef"] * propulsion, abs=1e-12)
+    assert info["energy"] == pytest.approx(abs(speed) * DT, abs=1e-12)  # ∫‖u_g − u_flow‖dt
+
+
+@pytest.mark.parametrize("wind", [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0)])
+def test_full_speed_into_a_wall_is_caught_at_the_wall(cfg, wind):
+    env = UrbanFlowNav(cfg, flow=uniform_flow(cfg, wind))
+    env.reset(seed=0, options=fixed([-1.0, 0.5, 0.0], (0.0, 0.0)))  # B1's upstream face is x = -0.25
+    for _ in range(10):
+        _, reward, term, _, info = env.step(np.array([2.0, 0.0, 0.0], np.float32))
+        if term:
+            break
+    assert term and info["outcome"] == K.CRASH
+    substep = (2.0 + wind[0]) * DT / cfg["env"]["substeps"]
+    assert -0.25 - substep <= env.uav_state[0] < -0.25
+    assert info["r_terminal"] == cfg["reward"]["collision_penalty"]
+    with pytest.raises(UrbannavError, match="episode has ended"):
+        env.step(np.zeros(3, np.float32))
+
+
+def test_ground_and_domain_wall_end_the_episode_inside_the_domain(cfg):
+    env = UrbanFlowNav(cfg, flow=uniform_flow(cfg, (0.0, 0.0, 0.0)))
+    env.reset(seed=0, options=fixed([-1.5, 0.3, 0.0], (0.0, -math.pi / 2)))
+    for _ in range(3):
+        _, _, term, _, info = env.step(np.array([2.0, 0.0, 0.0], np.float32))
+        if term:
+            break
+    assert term and info["outcome"] == K.CRASH and 0.0 < env.uav_state[1] < 0.01
+    env.reset(seed=0, options=fixed([-1.7, 1.0, 0.0], (math.pi, 0.0)))
+    for _ in range(5):
+        _, _, term, _, info = env.step(np.array([2.0, 0.0, 0.0], np.float32))
+        if term:
+            break
+    assert info["outcome"] == K.OUT_OF_BOUNDS and -2.0 <= env.uav_state[0] < -2.0 + 0.01
+    assert info["r_terminal"] == cfg["reward"]["out_of_bounds_penalty"]
+
+
+def test_reaching_the_target_succeeds_with_bonus(cfg):
+    env = UrbanFlowNav(cfg, flow=uniform_flow(cfg, (0.0, 0.0, 0.0)))
+    env.reset(seed=0, options=fixed([2.0, 1.0, 0.0], (0.0, 0.0), target=(2.6, 1.0, 0.0)))
+    for _ in range(5):
+        _, _, term, _, info = env.step(np.array([2.0, 0.0, 0.0], np.float32))
+        if term:
+            break
+    assert info["outcome"] == K.SUCCESS
+    assert np.linalg.norm(env.uav_state[:3] - [2.6, 1.0, 0.0]) <= cfg["env"]["target_radius"] + 1e-12
+    rw = cfg["reward"]
+    assert info["r_terminal"] == rw["target_bonus"] + rw["near_target_bonus"]
+    assert info["episode"]["outcome"] == K.SUCCESS and info["episode"]["l"] == 3
+
+
+# ---------------------------------------------------------------- sensors and reward terms
+def test_rays_and_proprioceptive_observation(cfg):
+    env = UrbanFlowNav(cfg, flow=uniform_flow(cfg, (0.0, 0.0, 0.0)))
+    obs, info = env.reset(seed=0, options=fixed([-1.0, 0.5, 0.0], (0.0, 0.0), target=(3.0, 0.5, 0.0)))
+    ne, na, ray_max = 9, 5, cfg["env"]["ray_max_distance"]
+    rays = obs[8:].reshape(ne, na)
+    assert rays[4, 2] == pytest.approx(0.75 / ray_max, abs=1e-6)  # forward: B1 face at x = -0.25
+    assert rays[0, 2] == pytest.approx(0.5 / ray_max, abs=1e-6)  # straight down: the ground
+    assert rays[8, 2] == pytest.approx(1.0)  # straight up: 2.5 h to the lid > ray_max
+    assert np.all((rays >= 0) & (rays <= 1))
+    assert obs[2] == pytest.approx(0.0, abs=1e-7) and obs[3] == pytest.approx(0.0, abs=1e-7)
+    assert info["d_target"] == pytest.approx(4.0)
+    np.testing.assert_allclose(obs[5:8], [2 * 1.0 / 7 - 1, 2 * 0.5 / 3 - 1, 0.0], atol=1e-6)
+    # forward blocked → no r_free, r_best = −c(|Δψ*|+|Δϑ*|) of the closest free ray; r_obs from d_min
+    _, _, _, _, info = env.step(np.zeros(3, np.float32))
+    rw = cfg["reward"]
+    assert info["r_free"] == 0.0
+    assert info["r_obs"] == pytest.approx(-rw["xi"] * math.exp(-rw["beta"] * 0.5), rel=1e-9)
+    assert info["r_best"] < 0 and info["r_step"] == -rw["r_step"]
+    assert info["r_trans"] == 0.0 and info["r_prox"] == 0.0
+
+
+def test_free_forward_and_proximity_terms(cfg):
+    env = UrbanFlowNav(cfg, flow=uniform_flow(cfg, (0.0, 0.0, 0.0)))
+    env.reset(seed=0, options=fixed([2.2, 1.5, 0.0], (0.0, 0.0), target=(3.0, 1.5, 0.0)))
+    _, reward, _, _, info = env.step(np.array([1.0, 0.0, 0.0], np.float32))
+    rw = cfg["reward"]
+    assert info["r_free"] == rw["r_free"] and info["r_best"] == 0.0
+    assert info["r_trans"] == pytest.approx(rw["sigma"] * DT, abs=1e-12)
+    assert info["r_prox"] == pytest.approx(-rw["prox_coef"] * 1.0, abs=1e-12)
+    assert reward == pytest.approx(sum(info[name] for name in uenv.TERM_NAMES), abs=1e-12)
+
+
+# ---------------------------------------------------------------- episodes and splits
+def test_sample_pairs_deterministic_clear_of_buildings_and_equal_to_reset(cfg):
+    a = sample_pairs(cfg, 200, seed=7, split="test")
+    b = sample_pairs(cfg, 200, seed=7, split="test")
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+    lo, hi = cfg["snapshots"]["test"]
+    assert a["snapshot"].min() >= lo and a["snapshot"].max() < hi
+    assert np.all(a["start"][:, 0] < -0.25) and np.all(a["target"][:, 0] > 1.75)
+    for p in np.concatenate([a["start"], a["target"]]):
+        assert not K.in_solid(p[0], p[1], p[2], uenv.env_spec(cfg).buildings)
+    env = UrbanFlowNav(cfg, split="test")
+    _, info = env.reset(seed=7)
+    np.testing.assert_array_equal(info["start"], a["start"][0])
+    assert info["snapshot"] == a["snapshot"][0]
+
+
+def test_split_rule_test_flow_holds_only_test_snapshots_and_clamps(cfg):
+    flow = make_flow(cfg, split="test")
+    lo, hi = cfg["snapshots"]["test"]
+    assert flow.first_snapshot == lo and flow.n_times == hi - lo
+    assert flow.t0 == pytest.approx(lo * cfg["snapshots"]["dt"])
+    p = np.array([[1.0, 1.2, 0.1]])
+    past = flow.velocity(p, flow.t_end + 5.0)
+    np.testing.assert_allclose(past, flow.velocity(p, flow.t_end), atol=1e-12)
+    env = UrbanFlowNav(cfg, flow=flow)
+    with pytest.raises(UrbannavError, match="snapshot"):
+        env.reset(options={"snapshot": lo - 1})
+
+
+def test_analytic_flow_zero_in_solids_and_divergence_free_away_from_walls(cfg):
+    buildings = cfg["domain"]["buildings"]
+    u, v, w = analytic_velocity(np.array([0.0, 1.5, 2.0]), np.array([0.5, 0.25, 0.0]), np.zeros(3), 1.3, buildings)
+    np.testing.assert_array_equal(np.stack([u, v, w]), 0.0)  # inside B1, inside B2, at the ground
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-1.9, 1.3, -0.9], [4.9, 2.9, 0.9], (200, 3))
+    eps = 1e-5
+    div = 0.0
+    for axis, comp in ((0, 0), (1, 1), (2, 2)):
+        d = np.zeros(3)
+        d[axis] = eps
+        plus = analytic_velocity(*(pts + d).T, 0.7, buildings)[comp]
+        minus = analytic_velocity(*(pts - d).T, 0.7, buildings)[comp]
+        div = div + (plus - minus) / (2 * eps)
+    assert np.max(np.abs(div)) < 1e-4
+    speed = np.sqrt(sum(c**2 for c in analytic_velocity(*pts.T, 0.7, buildings)))
+    assert 0.5 < speed.mean() < 1.5  # a real wind, not a degenerate field
+
+
+# ---------------------------------------------------------------- batched == single
+@pytest.mark.parametrize("obs_mode", ["flat", "dict"])
+def test_batched_env_matches_single_envs_across_autoresets(cfg, obs_mode):
+    n, steps = 4, 60
+    flow = make_flow(cfg)
+    venv = UrbanFlowNavVec(n, cfg, flow=flow, obs_mode=obs_mode)
+    singles = [UrbanFlowNav(cfg, flow=flow, obs_mode=obs_mode) for _ in range(n)]
+    vobs, _ = venv.reset(seed=11)
+    sobs = [env.reset(seed=11 + i)[0] for i, env in enumerate(singles)]
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(steps):
+        actions = rng.uniform(venv.action_space.low, venv.action_space.high).astype(np.float32)
+        actions[:, 0] = np.abs(actions[:, 0])
+        vobs, vrew, vterm, vtrunc, vinfo = venv.step(actions)
+        for i, env in enumerate(singles):
+            obs, rew, term, trunc, info = env.step(actions[i])
+            assert rew == vrew[i] and term == vterm[i] and trunc == vtrunc[i]
+            assert info["outcome"] == vinfo["outcome"][i] and info["energy"] == vinfo["energy"][i]
+            if term or trunc:
+                ends += 1
+                final = vinfo["final_obs"] if obs_mode == "flat" else vinfo["final_obs"]["main_obs"]
+                ref = obs if obs_mode == "flat" else obs["main_obs"]
+                np.testing.assert_array_equal(final[i], ref)
+                assert vinfo["episode"]["r"][i] == info["episode"]["r"]
+                obs, _ = env.reset()
+            if obs_mode == "flat":
+                np.testing.assert_array_equal(obs, vobs[i])
+            else:
+                for key in obs:
+                    np.testing.assert_array_equal(obs[key], vobs[key][i])
+    assert ends >= 2  # the comparison crossed autoresets
+
+
+def test_vector_env_fixed_episodes_and_disabled_autoreset(cfg):
+    pairs = sample_pairs(cfg, 3, seed=5, split="train")
+    venv = UrbanFlowNavVec(3, cfg, autoreset=False)
+    obs, info = venv.reset(seed=0, options=pairs)
+    np.testing.assert_array_equal(info["snapshot"], pairs["snapshot"])
+    np.testing.assert_allclose(info["d_target"], np.linalg.norm(pairs["start"] - pairs["target"], axis=1))
+    done = np.zeros(3, bool)
+    for _ in range(cfg["env"]["max_steps"]):
+        _, rew, term, trunc, info = venv.step(np.tile([2.0, 0.0, 0.0], (3, 1)))
+        assert np.all(rew[done] == 0.0) and not np.any((term | trunc)[done])
+        done |= term | trunc
+        if done.all():
+            break
+    assert done.all()
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.DISABLED
+
+
+# ---------------------------------------------------------------- bad input
+def test_nan_and_inf_actions_are_rejected(cfg):
+    env = UrbanFlowNav(cfg)
+    env.reset(seed=0)
+    with pytest.raises(UrbannavError, match="non-finite value nan in component 1"):
+        env.step(np.array([1.0, np.nan, 0.0], np.float32))
+    venv = UrbanFlowNavVec(2, cfg)
+    venv.reset(seed=0)
+    with pytest.raises(UrbannavError, match="inf in component 0 .* of env 1"):
+        venv.step(np.array([[1.0, 0.0, 0.0], [np.inf, 0.0, 0.0]]))
+
+
+def test_out_of_range_actions_are_clipped(cfg):
+    flow = uniform_flow(cfg, (0.25, 0.0, 0.0))
+    results = []
+    for action in ([5.0, 2.0, -3.0], [2.0, math.pi / 4, -math.pi / 4]):
+        env = UrbanFlowNav(cfg, flow=flow)
+        env.reset(seed=0, options=fixed([-1.8, 1.5, 0.0]))
+        env.step(np.array(action))
+        results.append(env.uav_state)
+    np.testing.assert_array_equal(results[0], results[1])
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"start": [0.0, 0.5, 0.0]}, "inside a building"),
+    ({"target": [9.0, 0.5, 0.0]}, "outside the domain"),
+    ({"heading": [np.nan, 0.0]}, "heading"),
+    ({"start": [1.0, 2.0]}, "start"),
+])
+def test_bad_reset_options(cfg, options, match):
+    env = UrbanFlowNav(cfg)
+    with pytest.raises(UrbannavError, match=match):
+        env.reset(seed=0, options=options)
+
+
+def test_bad_config_and_arguments(cfg):
+    with pytest.raises(UrbannavError, match="env.ray_max_distance"):
+        UrbanFlowNav(deep_merge(cfg, {"env": {"ray_max_distance": -1.0}}))
+    with pytest.raises(UrbannavError, match="env.start_box"):
+        UrbanFlowNav(deep_merge(cfg, {"env": {"start_box": [[-9.0, -1.0], [0.1, 1.0], [-0.5, 0.5]]}}))
+    with pytest.raises(UrbannavError, match="reward.sigma"):
+        UrbanFlowNav(deep_merge(cfg, {"reward": {"sigma": float("nan")}}))
+    with pytest.raises(UrbannavError, match="obs_mode"):
+        UrbanFlowNav(cfg, obs_mode="pixels")
+    with pytest.raises(UrbannavError, match="split"):
+        make_flow(cfg, split="validation")
+    with pytest.raises(UrbannavError, match="no_such_index"):
+        make_flow(cfg, index_dir="/nonexistent/no_such_index")
+    with pytest.raises(UrbannavError, match="reset options start: expected 2 rows"):
+        UrbanFlowNavVec(2, cfg).reset(seed=0, options={"start": np.zeros((3, 3))})
+
+
+# ---------------------------------------------------------------- clients of the API
+@pytest.mark.parametrize("obs_mode", ["flat", "dict"])
+def test_gymnasium_and_sb3_checkers_pass(cfg, obs_mode):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with pytest.warns(UserWarning):  # both checkers only advise a [-1, 1] action box
+        check_env(UrbanFlowNav(cfg, obs_mode=obs_mode, render_mode="rgb_array"), skip_render_check=True)
+        sb3_check_env(UrbanFlowNav(cfg, obs_mode=obs_mode))
+
+
+def test_gym_make_registered_id(cfg):
+    env = gym.make(uenv.ENV_ID, cfg=cfg, obs_mode="dict")
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    obs, *_ = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+
+
+def test_render_rgb_array_shows_the_scene(cfg):
+    env = UrbanFlowNav(cfg, render_mode="rgb_array")
+    env.reset(seed=2)
+    for _ in range(5):
+        env.step(np.array([1.5, 0.0, 0.0], np.float32))
+    image = env.render()
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # buildings, slice colours, trajectory
