@@ -46,19 +46,49 @@ def make_env(cfg: dict, variant: str, index_dir: Path | None, num_envs: int):
                            autoreset=True)
 
 
+_SCALARS = (int, float, bool, np.integer, np.floating)
+
+
+def _mutable_state(obj, depth: int) -> dict:
+    """Writable numpy arrays, RNGs (alone or in lists) and scalars of ``obj``, recursing ``depth``
+    levels into plain helper objects. Read-only arrays (the flow data) are constants and skipped."""
+    state = {}
+    for key, value in vars(obj).items():
+        if isinstance(value, np.ndarray):
+            if value.flags.writeable:
+                state[key] = value.copy()
+        elif isinstance(value, (np.random.Generator, *_SCALARS)):
+            state[key] = value
+        elif isinstance(value, list) and value and all(isinstance(v, np.random.Generator) for v in value):
+            state[key] = value
+        elif depth > 0 and hasattr(value, "__dict__") and not isinstance(value, type) \
+                and type(value).__module__.startswith(("urbannav_cli.env", "urbannav_cli.agents")):
+            state[key] = {"__nested__": _mutable_state(value, depth - 1)}
+    return state
+
+
+def _restore_state(obj, state: dict) -> None:
+    for key, value in state.items():
+        if isinstance(value, dict) and "__nested__" in value:
+            _restore_state(getattr(obj, key), value["__nested__"])
+        elif isinstance(value, np.ndarray):
+            setattr(obj, key, value.copy())
+        else:
+            setattr(obj, key, value)
+
+
 def env_snapshot(venv) -> dict:
-    """The env's mutable episode state: its ``get_state()``, else its numpy arrays, RNGs and scalars."""
+    """The env's mutable episode state: its ``get_state()`` if it has one, else :func:`_mutable_state`."""
     if hasattr(venv, "get_state"):
         return {"get_state": venv.get_state()}
-    keep = (np.ndarray, np.random.Generator, int, float, bool, np.integer, np.floating)
-    return {"vars": {k: v for k, v in vars(venv).items() if isinstance(v, keep) and not k.startswith("__")}}
+    return {"vars": _mutable_state(venv, depth=1)}
 
 
 def restore_env(venv, snapshot: dict) -> None:
     if "get_state" in snapshot:
         venv.set_state(snapshot["get_state"])
     else:
-        vars(venv).update(snapshot["vars"])
+        _restore_state(venv, snapshot["vars"])
 
 
 class EpisodeStats:

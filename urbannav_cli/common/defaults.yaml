@@ -88,6 +88,7 @@ reward:                       # the paper's "Reward function"; per-step terms un
 
 agents:
   seeds: [0]
+  torch_threads: 1           # torch CPU threads per training run (the env's numba uses the rest)
   ppo:
     num_envs: 32
     num_steps: 128
@@ -106,6 +107,7 @@ agents:
     max_grad_norm: 0.5
     norm_adv: true
     norm_obs: true
+    norm_reward: true         # divide rewards by the running std of the discounted return
     checkpoint_every: 10
   lstm:
     hidden_size: 64

@@ -81,6 +81,7 @@ properties:
     properties:
       seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
       ppo: {type: object}
+      torch_threads: {type: integer, minimum: 1}
   zermelo:
     type: object
     properties:

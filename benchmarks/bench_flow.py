@@ -1,0 +1,184 @@
+"""FlowField benchmarks: every figure is a ratio against a reference measured in the same run.
+
+    .venv/bin/python benchmarks/bench_flow.py [--paper-snapshots 4] [--skip-paper]
+
+1. batched in memory (default 113×49×33 grid): space-time queries/s of FlowField and DenseFlow;
+   spatial-only at 64³ against scipy RegularGridInterpolator (cubic incl. its build, and linear);
+2. the scalar call ``velocity_at``: µs per query;
+3. trajectory-like streams vs random points, with the cache hit rate;
+4. paper-sized pool (250³ grid, blocks on disk, 1 GB pool, run in a subprocess): queries/s along
+   trajectories and the peak RSS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from flow_fixtures import LOWER, UPPER, build_dataset, smooth_field  # noqa: E402
+
+from urbannav_cli.common.config import load_config  # noqa: E402
+from urbannav_cli.flow import FlowField  # noqa: E402
+from urbannav_cli.flow.dense import from_function  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def best_rate(fn, n, repeat=3):
+    fn()
+    best = min(_timed(fn) for _ in range(repeat))
+    return n / best, best
+
+
+def _timed(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def trajectories(rng, n_paths, n_steps, ds=0.004):
+    """Smooth random-walk paths (n_steps, n_paths, 3) like UAVs at ~1 h/U_inf sampled every RK4 stage."""
+    pos = rng.uniform(LOWER + 0.5, UPPER - 0.5, (n_paths, 3))
+    heading = rng.normal(size=(n_paths, 3))
+    out = np.empty((n_steps, n_paths, 3))
+    for s in range(n_steps):
+        heading += 0.1 * rng.normal(size=heading.shape)
+        heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+        pos = np.clip(pos + ds * heading, LOWER, UPPER)
+        out[s] = pos
+    return out
+
+
+def section_memory(cfg, tmp: Path, n_snap: int):
+    from scipy.interpolate import RegularGridInterpolator
+
+    rng = np.random.default_rng(0)
+    index = build_dataset(tmp / "default", cfg, shape=(113, 49, 33), n_snap=n_snap, func=smooth_field)
+    ff = FlowField.open(index, "all", cfg=cfg, pool_mb=4096, cache=False)
+    dense = ff.dense()
+    n = 2_000_000
+    pts = rng.uniform(LOWER, UPPER, (n, 3))
+    ts = rng.uniform(0.0, (n_snap - 1) * 0.0875, n)
+    ff.velocity(pts, ts)  # fill the pool
+    r_ff, _ = best_rate(lambda: ff.velocity(pts, ts), n)
+    r_dense, _ = best_rate(lambda: dense.velocity(pts, ts), n)
+    print(f"[1] space-time, 113x49x33 x {n_snap} snapshots, {n} random points, 2 threads:")
+    print(f"    FlowField (blocks) {r_ff / 1e6:6.2f} M q/s   DenseFlow {r_dense / 1e6:6.2f} M q/s   "
+          f"target 4 M q/s: FlowField x{r_ff / 4e6:.2f}")
+
+    N = 64
+    flow = from_function(smooth_field, [0, 0, 0], [1, 1, 1], (N, N, N), [0.0])
+    axes = [np.linspace(0, 1, N)] * 3
+    grid = flow.data[0]
+    m = 100_000
+    q = rng.uniform(0, 1, (m, 3))
+    t_build = time.perf_counter()
+    rgi_cubic = RegularGridInterpolator(axes, grid, method="cubic")
+    t_build = time.perf_counter() - t_build
+    t_query = _timed(lambda: rgi_cubic(q[:20000])) * m / 20000
+    rgi_lin = RegularGridInterpolator(axes, grid, method="linear")
+    r_lin, _ = best_rate(lambda: rgi_lin(q), m)
+    r_ours, t_ours = best_rate(lambda: flow.velocity(q, 0.0), m)
+    print(f"[1] spatial only, 64^3, {m} points: ours {r_ours / 1e6:.2f} M q/s;")
+    print(f"    scipy cubic build {t_build:.2f} s + query {t_query:.2f} s → ours is x{(t_build + t_query) / t_ours:.0f} "
+          f"faster (query only x{t_query / t_ours:.0f});  scipy linear {r_lin / 1e6:.2f} M q/s → x{r_ours / r_lin:.1f}")
+    return ff, index
+
+
+def section_scalar_and_streams(cfg, index, n_snap):
+    rng = np.random.default_rng(1)
+    ff = FlowField.open(index, "all", cfg=cfg, pool_mb=4096, cache=False)
+    ffc = FlowField.open(index, "all", cfg=cfg, pool_mb=4096)
+    pts = rng.uniform(LOWER, UPPER, (20000, 3))
+    ts = rng.uniform(0.0, (n_snap - 1) * 0.0875, 20000)
+    ff.velocity(pts, ts)
+    ffc.velocity(pts, ts)
+    m = 20000
+    va = ff.velocity_at
+
+    def scalar():
+        for p in range(m):
+            va(pts[p, 0], pts[p, 1], pts[p, 2], ts[p])
+    _, t = best_rate(scalar, m)
+    print(f"[2] scalar velocity_at: {t / m * 1e6:.2f} µs/query (target ≤ 5 µs; paper-style Python path ~250 µs "
+          f"→ x{250 / (t / m * 1e6):.0f})")
+
+    n_paths, n_steps = 64, 2000
+    paths = trajectories(rng, n_paths, n_steps)
+    times = (np.arange(n_steps) * 0.0875 / 40 / 4)[:, None].repeat(n_paths, 1) + rng.uniform(0, 0.3, n_paths)
+    flat_p, flat_t = paths.reshape(-1, 3), times.reshape(-1)
+    rnd_p = rng.uniform(LOWER, UPPER, flat_p.shape)
+    def stream(field, P, T):
+        for s in range(n_steps):
+            field.velocity(P[s * n_paths:(s + 1) * n_paths], T[s * n_paths:(s + 1) * n_paths])
+    for name, field in (("no cache", ff), ("cache", ffc)):
+        r_traj, _ = best_rate(lambda: stream(field, flat_p, flat_t), len(flat_t), repeat=1)
+        r_rand, _ = best_rate(lambda: stream(field, rnd_p, flat_t), len(flat_t), repeat=1)
+        print(f"[3] {n_paths} paths x {n_steps} stages, batches of {n_paths} ({name}): trajectories "
+              f"{r_traj / 1e6:.2f} M q/s, random {r_rand / 1e6:.2f} M q/s (x{r_traj / r_rand:.2f})"
+              + (f", cache hit rate {field.cache_hit_rate:.2f}" if field is ffc else ""))
+
+
+def section_paper(n_snap: int, pool_mb: float):
+    cfg = load_config(REPO / "config" / "paper.yaml", overrides={"snapshots": {"train": [0, n_snap - 1],
+                                                                                "test": [n_snap - 1, n_snap]}})
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        index = build_dataset(Path(tmp), cfg, shape=(250, 250, 250), n_snap=n_snap, func=smooth_field)
+        build_s = time.perf_counter() - t
+        for f in Path(tmp, "grid").glob("*.h5"):
+            f.unlink()
+        disk = sum(f.stat().st_size for f in Path(tmp, "blocks").glob("*.h5"))
+        ff = FlowField.open(index, "all", cfg=cfg, pool_mb=pool_mb, cache=False)
+        rng = np.random.default_rng(2)
+        n_paths, n_steps = 256, 400
+        paths = trajectories(rng, n_paths, n_steps, ds=0.01)
+        times = np.linspace(0, (n_snap - 1) * 0.0875, n_steps)[:, None].repeat(n_paths, 1)
+        t = time.perf_counter()
+        for s in range(n_steps):
+            ff.velocity(paths[s], times[s])
+        cold = time.perf_counter() - t
+        t = time.perf_counter()
+        for s in range(n_steps):
+            ff.velocity(paths[s], times[s])
+        warm = time.perf_counter() - t
+        n = n_paths * n_steps
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
+        print(f"[4] paper-sized: 250^3 x {n_snap} snapshots, {disk / 1e9:.2f} GB of blocks on disk (built in "
+              f"{build_s:.0f} s), pool {pool_mb:.0f} MB ({ff.pool.n_slots} blocks): {n_paths} trajectories x {n_steps}"
+              f" steps: cold {n / cold / 1e6:.3f} M q/s ({ff.pool.loads} block loads), warm {n / warm / 1e6:.2f} M q/s;"
+              f" peak RSS {rss:.2f} GB (target ≤ 4 GB)")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--snapshots", type=int, default=40)
+    ap.add_argument("--paper-snapshots", type=int, default=4)
+    ap.add_argument("--pool-mb", type=float, default=1024)
+    ap.add_argument("--skip-paper", action="store_true")
+    ap.add_argument("--paper-only", action="store_true")
+    args = ap.parse_args()
+    if args.paper_only:
+        section_paper(args.paper_snapshots, args.pool_mb)
+        return
+    cfg = load_config(REPO / "config" / "config.yaml",
+                      overrides={"snapshots": {"train": [0, args.snapshots - 4], "test": [args.snapshots - 4,
+                                                                                          args.snapshots]}})
+    with tempfile.TemporaryDirectory() as tmp:
+        _, index = section_memory(cfg, Path(tmp), args.snapshots)
+        section_scalar_and_streams(cfg, index, args.snapshots)
+    if not args.skip_paper:  # own process, so its peak RSS is its own
+        subprocess.run([sys.executable, __file__, "--paper-only", "--paper-snapshots", str(args.paper_snapshots),
+                        "--pool-mb", str(args.pool_mb)], check=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,116 @@
+"""Training speed and learning of our PPO core against sb3-contrib's RecurrentPPO, same run.
+
+Both train on the same batched stand-in env (``urbannav_cli.agents.standin``; pass ``--real-env``
+for UrbanFlowNavVec on the analytic flow) with the same LSTM size, rollout size, epochs and
+minibatches. Prints SPS for each of our variants, RecurrentPPO's SPS, the speed ratio, and the
+success rate over the last 200 episodes after the same budget. Asserts nothing about time.
+
+    .venv/bin/python benchmarks/bench_ppo.py [--steps 16384] [--real-env]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+from urbannav_cli.agents.standin import StandInNavVec
+from urbannav_cli.agents.train import train
+from urbannav_cli.common.config import deep_merge, load_config
+
+
+def sb3_vec_env(venv):
+    """Wrap a SAME_STEP-autoreset gymnasium vector env as a stable-baselines3 VecEnv."""
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+    class Adapter(VecEnv):
+        def __init__(self):
+            super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
+            self.successes: list[int] = []
+
+        def reset(self):
+            return venv.reset(seed=0)[0]
+
+        def step_async(self, actions):
+            self._actions = actions
+
+        def step_wait(self):
+            obs, reward, term, trunc, info = venv.step(self._actions)
+            done = term | trunc
+            infos = [{} for _ in range(self.num_envs)]
+            for i in np.flatnonzero(done):
+                infos[i]["TimeLimit.truncated"] = bool(trunc[i])
+                self.successes.append(int(info["outcome"][i] == 1))
+            return obs, reward.astype(np.float32), done, infos
+
+        def close(self):
+            pass
+
+        def get_attr(self, name, indices=None):
+            return [getattr(venv, name, None)] * self.num_envs
+
+        def set_attr(self, name, value, indices=None):
+            pass
+
+        def env_method(self, name, *args, indices=None, **kwargs):
+            return [None] * self.num_envs
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * self.num_envs
+
+        def seed(self, seed=None):
+            return [None] * self.num_envs
+
+    return Adapter()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--steps", type=int, default=16384)
+    parser.add_argument("--real-env", action="store_true")
+    args = parser.parse_args()
+    cfg = load_config("config/config.yaml")
+    ppo = cfg["agents"]["ppo"]
+    hidden = int(cfg["agents"]["lstm"]["hidden_size"])
+    n_envs, n_steps = int(ppo["num_envs"]), int(ppo["num_steps"])
+    torch.set_num_threads(int(cfg["agents"].get("torch_threads", 1)))
+
+    def make(variant, num_envs):
+        if args.real_env:
+            from urbannav_cli.agents.train import make_env
+            return make_env(cfg, variant, None, num_envs)
+        return StandInNavVec(num_envs, obs_mode="dict" if variant == "flow-gtrxl" else "flat", max_steps=60)
+
+    ours = {}
+    for variant in ("lstm", "gtrxl", "flow-gtrxl"):
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            result = train(cfg, variant, 0, f"{tmp}/run", total_timesteps=args.steps,
+                           env_factory=lambda c, v, n: make(v, n), show_progress=False)
+            ours[variant] = (result["global_step"] / (time.perf_counter() - start), result["final_success"])
+
+    from sb3_contrib import RecurrentPPO
+
+    vec = sb3_vec_env(make("lstm", n_envs))
+    model = RecurrentPPO("MlpLstmPolicy", vec, n_steps=n_steps, batch_size=n_envs * n_steps // int(ppo["num_minibatches"]),
+                         n_epochs=int(ppo["update_epochs"]), learning_rate=float(ppo["learning_rate"]),
+                         policy_kwargs={"lstm_hidden_size": hidden, "net_arch": [64]}, seed=0, verbose=0, device="cpu")
+    start = time.perf_counter()
+    model.learn(total_timesteps=args.steps)
+    sb3_sps = args.steps / (time.perf_counter() - start)
+    sb3_success = float(np.mean(vec.successes[-200:])) if vec.successes else float("nan")
+
+    env_name = "UrbanFlowNavVec (analytic flow)" if args.real_env else "stand-in env"
+    print(f"env: {env_name}; {args.steps} steps; {n_envs} envs x {n_steps} steps; LSTM {hidden}; "
+          f"{ppo['update_epochs']} epochs x {ppo['num_minibatches']} minibatches")
+    for variant, (sps, success) in ours.items():
+        print(f"  ours {variant:<11} {sps:8.0f} SPS   success(last 200) {success:.3f}")
+    print(f"  sb3 RecurrentPPO {sb3_sps:8.0f} SPS   success(last 200) {sb3_success:.3f}")
+    print(f"  speed ratio ours-lstm / RecurrentPPO: {ours['lstm'][0] / sb3_sps:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
