@@ -21,6 +21,15 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 from numba import prange
+from numba.core import cpu as _numba_cpu
+from numba.core import options as _numba_options
+
+# Numba has a compiler flag that marks every pointer argument LLVM ``noalias`` (Flags.noalias) but
+# no public jit option for it. Without it LLVM's vectoriser gives up on the bulk kernel: it cannot
+# rule out overlaps between its 19 output streams. Exposed here as the jit option ``noalias``;
+# sound for the kernels that use it, whose array arguments never share memory.
+if not hasattr(_numba_cpu.CPUTargetOptions, "noalias"):
+    _numba_cpu.CPUTargetOptions.noalias = _numba_options._mapping("noalias")
 
 Q = 19
 # Velocity set: rest, 6 faces, 12 edges; each q followed by its opposite.
@@ -108,12 +117,23 @@ def _store(f_out, ncell, cell, t):
         f_out[np.uint64(q * ncell + cell)] = t[q]
 
 
-@nb.njit(parallel=True, **_JIT)
-def stream_collide_bulk(f_in, f_out, nx, ny, nz, tau0, smag2):
+def output_views(f: np.ndarray) -> tuple:
+    """The 19 per-population slices (ncell,) of flat populations ``f`` (arguments of the bulk kernel)."""
+    n = f.size // Q
+    return tuple(f[q * n:(q + 1) * n] for q in range(Q))
+
+
+def stream_collide_bulk(f_in, f_out_views, nx, ny, nz, tau0, smag2):
     """Pull-stream and collide every cell of every z plane (boundary cells get overwritten later).
 
-    ``f_in``/``f_out``: flat float32 (19·nz·nx·ny,). Inner loop: in-plane index m, unsigned.
+    ``f_in``: flat float32 (19·nz·nx·ny,); ``f_out_views``: :func:`output_views` of the output.
     """
+    _bulk_kernel(f_in, *f_out_views, nx, ny, nz, tau0, smag2)
+
+
+@nb.njit(parallel=True, noalias=True, **_JIT)
+def _bulk_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g13, g14, g15, g16, g17, g18, nx, ny, nz, tau0, smag2):
+    """The bulk pass; ``g0..g18``: output population q (ncell,). Inner loop: in-plane index m, unsigned."""
     plane = nx * ny
     ncell = plane * nz
     lo, hi = np.uint64(ny + 1), np.uint64(plane - ny - 1)
@@ -122,6 +142,7 @@ def stream_collide_bulk(f_in, f_out, nx, ny, nz, tau0, smag2):
         zf = (z + 1) % nz        # source plane for c_z = -1
         here, back, front = z * plane, zb * plane, zf * plane
         # base_q = q·ncell + source_plane·plane - (c_x·ny + c_y); all >= 0 for m >= lo.
+        h = np.uint64(here)
         b0 = np.uint64(here)
         b1 = np.uint64(1 * ncell + here - ny)
         b2 = np.uint64(2 * ncell + here + ny)
@@ -141,94 +162,78 @@ def stream_collide_bulk(f_in, f_out, nx, ny, nz, tau0, smag2):
         b16 = np.uint64(16 * ncell + front + 1)
         b17 = np.uint64(17 * ncell + front - 1)
         b18 = np.uint64(18 * ncell + back + 1)
-        o = np.uint64(here)
-        s = np.uint64(ncell)
         for m in range(lo, hi):
             t = collide(f_in[b0 + m], f_in[b1 + m], f_in[b2 + m], f_in[b3 + m], f_in[b4 + m],
                         f_in[b5 + m], f_in[b6 + m], f_in[b7 + m], f_in[b8 + m], f_in[b9 + m],
                         f_in[b10 + m], f_in[b11 + m], f_in[b12 + m], f_in[b13 + m], f_in[b14 + m],
                         f_in[b15 + m], f_in[b16 + m], f_in[b17 + m], f_in[b18 + m], tau0, smag2)
-            i = o + m
-            f_out[i] = t[0]
-            f_out[i + s] = t[1]
-            f_out[i + 2 * s] = t[2]
-            f_out[i + 3 * s] = t[3]
-            f_out[i + 4 * s] = t[4]
-            f_out[i + 5 * s] = t[5]
-            f_out[i + 6 * s] = t[6]
-            f_out[i + 7 * s] = t[7]
-            f_out[i + 8 * s] = t[8]
-            f_out[i + 9 * s] = t[9]
-            f_out[i + 10 * s] = t[10]
-            f_out[i + 11 * s] = t[11]
-            f_out[i + 12 * s] = t[12]
-            f_out[i + 13 * s] = t[13]
-            f_out[i + 14 * s] = t[14]
-            f_out[i + 15 * s] = t[15]
-            f_out[i + 16 * s] = t[16]
-            f_out[i + 17 * s] = t[17]
-            f_out[i + 18 * s] = t[18]
+            g0[h + m] = t[0]
+            g1[h + m] = t[1]
+            g2[h + m] = t[2]
+            g3[h + m] = t[3]
+            g4[h + m] = t[4]
+            g5[h + m] = t[5]
+            g6[h + m] = t[6]
+            g7[h + m] = t[7]
+            g8[h + m] = t[8]
+            g9[h + m] = t[9]
+            g10[h + m] = t[10]
+            g11[h + m] = t[11]
+            g12[h + m] = t[12]
+            g13[h + m] = t[13]
+            g14[h + m] = t[14]
+            g15[h + m] = t[15]
+            g16[h + m] = t[16]
+            g17[h + m] = t[17]
+            g18[h + m] = t[18]
 
 
 @nb.njit(inline="always", **_JIT)
-def _pull(q, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u):
-    """Population ``q`` streaming into boundary cell (x, y, z) from ``x - c_q``, with wall rules."""
-    plane = nx * ny
-    ncell = plane * nz
-    sx, sy, sz = x - C[q, 0], y - C[q, 1], (z - C[q, 2] + nz) % nz
-    if sy < 0:  # ground: half-way bounce-back
-        return f_in[OPPOSITE[q] * ncell + cell]
-    if sy >= ny:  # top: free slip (specular reflection)
-        rx = min(max(sx, 0), nx - 1)
-        return f_in[MIRROR_Y[q] * ncell + sz * plane + rx * ny + y]
-    if sx < 0:  # inlet ghost: equilibrium at rho = 1
-        return equilibrium(q, _ONE, inlet_u[sy, sz, 0], inlet_u[sy, sz, 1], inlet_u[sy, sz, 2])
-    if sx >= nx:  # outlet ghost: zero gradient
-        return f_in[q * ncell + sz * plane + (nx - 1) * ny + sy]
-    src = sz * plane + sx * ny + sy
-    if solid[src]:  # building: half-way bounce-back
-        return f_in[OPPOSITE[q] * ncell + cell]
-    return f_in[q * ncell + src]
+def _pull(q, f_in, links, n, inlet_u):
+    """Population ``q`` streaming into boundary cell ``n``: ``links[n, q] >= 0`` is the flat index in
+    ``f_in`` to read; ``-1 - j`` means the inlet ghost node j (equilibrium at ρ = 1, velocity inlet_u[j])."""
+    src = links[n, q]
+    if src >= 0:
+        return f_in[src]
+    j = -1 - src
+    return equilibrium(q, _ONE, inlet_u[j, 0], inlet_u[j, 1], inlet_u[j, 2])
 
 
 @nb.njit(parallel=True, **_JIT)
-def stream_collide_boundary(f_in, f_out, nx, ny, nz, solid, boundary_cells, inlet_u, tau0, smag2):
+def stream_collide_boundary(f_in, f_out, ncell, boundary_cells, links, is_solid, inlet_u, tau0, smag2):
     """Redo the step at ``boundary_cells`` (int64 flat cell ids) with the boundary rules.
 
-    ``solid``: uint8 (ncell,) 1 inside buildings. ``inlet_u``: float32 (ny, nz, 3) inlet velocity
-    in lattice units (equilibrium at ρ = 1 in the ghost plane x = -1). Top: specular reflection.
-    Outlet ghost plane x = nx copies x = nx - 1 (zero gradient).
+    ``links`` (nb, 19) int64: where each incoming population comes from (see :func:`_pull`; built by
+    ``solver.boundary_links``: bounce-back at ground and buildings, specular top, inlet ghost, outlet
+    copy). ``is_solid`` (nb,) uint8: cell inside a building, reset to rest equilibrium.
+    ``inlet_u``: float32 (ny·nz, 3) inlet velocity in lattice units.
     """
-    plane = nx * ny
-    ncell = plane * nz
     for n in prange(boundary_cells.size):
         cell = boundary_cells[n]
-        if solid[cell]:
+        if is_solid[n]:
             for q in range(Q):
                 f_out[q * ncell + cell] = W[q]
             continue
-        z = cell // plane
-        x = (cell - z * plane) // ny
-        y = cell - z * plane - x * ny
-        t = collide(_pull(0, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(1, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(2, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(3, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(4, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(5, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(6, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(7, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(8, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(9, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(10, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(11, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(12, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(13, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(14, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(15, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(16, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(17, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u),
-                    _pull(18, f_in, x, y, z, cell, nx, ny, nz, solid, inlet_u), tau0, smag2)
+        t = collide(
+                    _pull(0, f_in, links, n, inlet_u),
+                    _pull(1, f_in, links, n, inlet_u),
+                    _pull(2, f_in, links, n, inlet_u),
+                    _pull(3, f_in, links, n, inlet_u),
+                    _pull(4, f_in, links, n, inlet_u),
+                    _pull(5, f_in, links, n, inlet_u),
+                    _pull(6, f_in, links, n, inlet_u),
+                    _pull(7, f_in, links, n, inlet_u),
+                    _pull(8, f_in, links, n, inlet_u),
+                    _pull(9, f_in, links, n, inlet_u),
+                    _pull(10, f_in, links, n, inlet_u),
+                    _pull(11, f_in, links, n, inlet_u),
+                    _pull(12, f_in, links, n, inlet_u),
+                    _pull(13, f_in, links, n, inlet_u),
+                    _pull(14, f_in, links, n, inlet_u),
+                    _pull(15, f_in, links, n, inlet_u),
+                    _pull(16, f_in, links, n, inlet_u),
+                    _pull(17, f_in, links, n, inlet_u),
+                    _pull(18, f_in, links, n, inlet_u), tau0, smag2)
         _store(f_out, ncell, cell, t)
 
 

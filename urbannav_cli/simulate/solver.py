@@ -119,6 +119,33 @@ def boundary_cell_ids(spec: LatticeSpec) -> np.ndarray:
     return np.flatnonzero(mark.ravel()).astype(np.int64)
 
 
+def boundary_links(spec: LatticeSpec, cells: np.ndarray) -> np.ndarray:
+    """Link table (ncells, 19) int64 for :func:`lattice.stream_collide_boundary`.
+
+    Entry q: flat index into the populations of the value that streams into the cell along c_q,
+    or ``-1 - (j·nz + k)`` for the inlet ghost node (j, k). Rules, in priority order: ground
+    (half-way bounce-back), top (specular reflection, free slip), inlet ghost, outlet ghost
+    (copy of the last plane: zero gradient), building (half-way bounce-back), plain pull.
+    """
+    nx, ny, nz = spec.shape
+    plane, ncell = nx * ny, spec.ncell
+    z, rest = np.divmod(cells, plane)
+    x, y = np.divmod(rest, ny)
+    links = np.empty((cells.size, lbm.Q), np.int64)
+    for q, (cx, cy, cz) in enumerate(lbm.C):
+        sx, sy, sz = x - cx, y - cy, (z - cz) % nz
+        inside = (sx >= 0) & (sx < nx) & (sy >= 0) & (sy < ny)
+        src_cell = sz * plane + np.clip(sx, 0, nx - 1) * ny + np.clip(sy, 0, ny - 1)
+        link = q * ncell + src_cell                                            # plain pull / outlet copy
+        link = np.where(inside & (spec.solid[src_cell] == 1), lbm.OPPOSITE[q] * ncell + cells, link)
+        link = np.where(sx < 0, -1 - (np.clip(sy, 0, ny - 1) * nz + sz), link)
+        top = lbm.MIRROR_Y[q] * ncell + sz * plane + np.clip(sx, 0, nx - 1) * ny + y
+        link = np.where(sy >= ny, top, link)
+        link = np.where(sy < 0, lbm.OPPOSITE[q] * ncell + cells, link)
+        links[:, q] = link
+    return links
+
+
 class BlowUpError(Exception):
     """Raised by :meth:`LBMRun.check` with the step and lattice location in the message."""
 
@@ -133,9 +160,12 @@ class LBMRun:
         n = spec.ncell
         self.f = np.empty(lbm.Q * n, np.float32)
         self.f_next = np.empty_like(self.f)
+        self._views = {id(a): lbm.output_views(a) for a in (self.f, self.f_next)}
         self.rho = np.empty(n, np.float32)
         self.u = np.empty((n, 3), np.float32)
         self.boundary = boundary_cell_ids(spec)
+        self.links = boundary_links(spec, self.boundary)
+        self.boundary_solid = spec.solid[self.boundary].copy()
         self.inlet_u = np.empty((ny, nz, 3), np.float32)
         self.step_count = 0
         self.tau0 = np.float32(spec.tau0)
@@ -163,9 +193,10 @@ class LBMRun:
         for _ in range(steps):
             self.inflow.velocity(self.t, out=self.inlet_u)
             self.inlet_u *= ul
-            lbm.stream_collide_bulk(self.f, self.f_next, nx, ny, nz, self.tau0, self.smag2)
-            lbm.stream_collide_boundary(self.f, self.f_next, nx, ny, nz, self.spec.solid, self.boundary,
-                                        self.inlet_u, self.tau0, self.smag2)
+            lbm.stream_collide_bulk(self.f, self._views[id(self.f_next)], nx, ny, nz, self.tau0, self.smag2)
+            lbm.stream_collide_boundary(self.f, self.f_next, self.spec.ncell, self.boundary, self.links,
+                                        self.boundary_solid, self.inlet_u.reshape(ny * nz, 3),
+                                        self.tau0, self.smag2)
             self.f, self.f_next = self.f_next, self.f
             self.step_count += 1
 

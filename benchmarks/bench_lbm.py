@@ -1,0 +1,76 @@
+"""LBM speed against the machine's memory bandwidth, measured in the same run (prints, asserts nothing).
+
+For the default lattice (h/16, 112x48x32) and a DRAM-sized one (h/32, 224x96x64) it prints the
+MLUPS of the bulk kernel alone and of a full step (inlet + bulk + boundary pass), and the ratio to
+the bandwidth bound  copy_bandwidth / (19 * 4 B * 2)  (each update reads and writes 19 float32).
+
+    .venv/bin/python benchmarks/bench_lbm.py [--steps 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from urbannav_cli.common.config import load_config
+from urbannav_cli.simulate import lattice as lbm
+from urbannav_cli.simulate.solver import LBMRun, lattice_spec, make_inflow
+
+BYTES_PER_UPDATE = lbm.Q * 4 * 2
+
+
+def copy_bandwidth(nbytes: int, repeats: int = 5) -> float:
+    """Best-of ``repeats`` numpy copy bandwidth in B/s (read + write counted)."""
+    src = np.ones(nbytes // 4, np.float32)
+    dst = np.empty_like(src)
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        np.copyto(dst, src)
+        best = min(best, time.perf_counter() - t)
+    return 2 * nbytes / best
+
+
+def best_time(fn, steps: int, repeats: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn(steps)
+        best = min(best, (time.perf_counter() - t) / steps)
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--steps", type=int, default=30)
+    args = parser.parse_args()
+    for cells_per_h in (16, 32):
+        cfg = load_config(None, overrides={"simulate": {"cells_per_h": cells_per_h}})
+        spec = lattice_spec(cfg)
+        run = LBMRun(spec, make_inflow(cfg, spec))
+        run.advance(2)  # compile
+        nx, ny, nz = spec.shape
+        working_set = 2 * run.f.nbytes
+        bandwidth = copy_bandwidth(max(working_set, 1 << 28))
+        bound = bandwidth / BYTES_PER_UPDATE / 1e6
+
+        def bulk(steps):
+            for _ in range(steps):
+                lbm.stream_collide_bulk(run.f, lbm.output_views(run.f_next), nx, ny, nz, run.tau0, run.smag2)
+
+        t_bulk = best_time(bulk, args.steps)
+        t_full = best_time(run.advance, args.steps)
+        mlups_bulk, mlups_full = spec.ncell / t_bulk / 1e6, spec.ncell / t_full / 1e6
+        print(f"lattice {nx}x{ny}x{nz} (h/{cells_per_h}, working set {working_set / 2**20:.0f} MiB): "
+              f"copy bandwidth {bandwidth / 1e9:.1f} GB/s -> bound {bound:.0f} MLUPS at {BYTES_PER_UPDATE} B/update")
+        print(f"  bulk kernel {mlups_bulk:7.1f} MLUPS  ratio to bound {mlups_bulk / bound:.2f}")
+        print(f"  full step   {mlups_full:7.1f} MLUPS  ratio to bound {mlups_full / bound:.2f}  "
+              f"(boundary + inlet share {1 - t_bulk / t_full:.0%})")
+        steps_default = round(10.0 / spec.dt_step) + 299 * spec.steps_per_snapshot
+        print(f"  -> {steps_default} steps for spin-up + 300 snapshots ≈ {steps_default * t_full:.0f} s of solver time")
+
+
+if __name__ == "__main__":
+    main()
