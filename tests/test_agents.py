@@ -245,3 +245,24 @@ def test_cli_bad_input_exits_nonzero_with_one_line_message(tmp_path):
                                  "--total-timesteps", "0"])
     assert result.exit_code != 0 and "--total-timesteps" in str(result.exception)
     assert not out.exists()
+
+
+def test_resume_with_the_real_env_matches_uninterrupted_run(cfg, tmp_path):
+    """UrbanFlowNavVec (packaged analytic flow): its episode state survives a checkpoint."""
+    pytest.importorskip("urbannav_cli.env")
+    run_cfg = deep_merge(cfg, {"agents": {"ppo": {"num_envs": 4, "num_steps": 32, "total_timesteps": 4 * 32 * 3,
+                                                  "checkpoint_every": 1}}})
+    train(run_cfg, "gtrxl", 1, tmp_path / "full", show_progress=False)
+    with pytest.raises(Interrupt):
+        train(run_cfg, "gtrxl", 1, tmp_path / "cut", on_iteration=stop_after(2), show_progress=False)
+    train(run_cfg, "gtrxl", 1, tmp_path / "cut", resume=True, show_progress=False)
+    # the env itself repeats only to ~1e-9 between two identical runs, so floats get a tolerance
+    full, cut = read_csv(tmp_path / "full" / "episodes.csv"), read_csv(tmp_path / "cut" / "episodes.csv")
+    assert len(full) == len(cut) > 0 and any(int(r["iteration"]) == 3 for r in cut)
+    for a, b in zip(full, cut):
+        assert float(a.pop("return")) == pytest.approx(float(b.pop("return")), rel=1e-6, abs=1e-6)
+        assert a == b
+    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)["agent"]
+    b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["agent"]
+    for name in a:
+        torch.testing.assert_close(a[name], b[name], atol=1e-4, rtol=1e-4)

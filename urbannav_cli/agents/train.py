@@ -11,6 +11,7 @@ Run directory layout:
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -51,7 +52,7 @@ _SCALARS = (int, float, bool, np.integer, np.floating)
 
 def _mutable_state(obj, depth: int) -> dict:
     """Writable numpy arrays, RNGs (alone or in lists) and scalars of ``obj``, recursing ``depth``
-    levels into plain helper objects. Read-only arrays (the flow data) are constants and skipped."""
+    levels into plain helper objects (not dataclasses: those are settings). Read-only arrays (the flow data) are constants and skipped."""
     state = {}
     for key, value in vars(obj).items():
         if isinstance(value, np.ndarray):
@@ -62,6 +63,7 @@ def _mutable_state(obj, depth: int) -> dict:
         elif isinstance(value, list) and value and all(isinstance(v, np.random.Generator) for v in value):
             state[key] = value
         elif depth > 0 and hasattr(value, "__dict__") and not isinstance(value, type) \
+                and not dataclasses.is_dataclass(value) \
                 and type(value).__module__.startswith(("urbannav_cli.env", "urbannav_cli.agents")):
             state[key] = {"__nested__": _mutable_state(value, depth - 1)}
     return state
