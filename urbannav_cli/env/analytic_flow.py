@@ -3,14 +3,16 @@
 It is not a Navier-Stokes solution; it has the features a navigation policy must cope with:
 
 - a 1/7 power-law boundary layer ``U(y) = min(1, (y/δ)^(1/7))`` (streamwise, in U_inf);
-- a recirculating wake behind B1 and B2: a spanwise vortex whose centre sits one half building
-  height behind the lee face, with reverse flow near the ground, pulsing in strength and swaying
-  spanwise (vortex shedding);
+- a wake behind B1 and B2: a sheltered zone (the boundary-layer speed reduced by up to 85 % over
+  and behind the building, decaying over 3 building heights) and a recirculating spanwise vortex
+  behind the lee face with reverse flow near the ground, pulsing in strength and swaying spanwise
+  (vortex shedding);
 - travelling gusts: a train of spanwise vortices (x-y plane) and vertical-axis vortices (x-z plane)
   advected downstream at 0.8 U_inf.
 
-Every perturbation is the curl of a stream function, so before masking the flow is exactly
-divergence-free. The whole field is then multiplied by a smooth solid mask ``1 - exp(-(d/ε)²)``,
+The vortices and gusts are curls of stream functions (exactly divergence-free); the sheltered
+zone is a multiplicative deficit, so the field is divergence-free upstream of the buildings and
+divergence-light in the wakes. The whole field is then multiplied by a smooth solid mask ``1 - exp(-(d/ε)²)``,
 ``d`` the distance to the nearest building or the ground, so the velocity is zero inside the
 buildings and at the ground (divergence-light near walls). Lengths in h, velocity in U_inf,
 time in h/U_inf.
@@ -23,7 +25,9 @@ import numpy as np
 BOUNDARY_LAYER_DEPTH = 1.5  # δ, in h
 BOUNDARY_LAYER_EXPONENT = 1.0 / 7.0
 MASK_LENGTH = 0.08  # ε, in h: thickness of the no-slip layer of the solid mask
-WAKE_CIRCULATION = 0.22  # Γ of a wake vortex, per unit building height (U_inf h)
+WAKE_CIRCULATION = 0.35  # Γ of a wake vortex, per unit building height (U_inf h)
+WAKE_DEFICIT = 0.85  # fraction of the boundary-layer speed removed in the sheltered zone behind a building
+WAKE_LENGTH = 3.0  # decay length of the deficit behind the lee face, in building heights
 WAKE_PULSE = 0.3  # relative amplitude of the shedding pulsation
 WAKE_FREQUENCY = 1.3  # rad per h/U_inf
 GUST_SPEED = 0.8  # convection speed of the gusts, in U_inf
@@ -54,22 +58,40 @@ def _gaussian_vortex(x, y, xc, yc, radius, circulation):
     return g * 2.0 * (y - yc) / radius**2, -g * 2.0 * (x - xc) / radius**2
 
 
-def analytic_velocity(x, y, z, t, buildings):
-    """Velocity (u, v, w) in U_inf at points ``x, y, z`` (h, broadcasting arrays) and time ``t`` (h/U_inf)."""
+def steady_part(x, y, z, buildings):
+    """Time-independent parts at points (h): (sheltered boundary-layer u, solid mask), both arrays."""
+    x, y, z = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in (x, y, z)))
+    u = np.minimum(1.0, (np.maximum(y, 0.0) / BOUNDARY_LAYER_DEPTH) ** BOUNDARY_LAYER_EXPONENT)
+    for box in buildings:
+        (x0, x1), (y0, y1), (z0, z1) = box
+        height = y1 - y0
+        span = np.exp(-(((z - 0.5 * (z0 + z1)) / (0.8 * (z1 - z0))) ** 4))  # as wide as the building
+        ramp = 1.0 - np.exp(-np.maximum(x - x0, 0.0) / 0.1)  # sheltered from the windward face on
+        decay = np.exp(-np.maximum(x - x1, 0.0) / (WAKE_LENGTH * height))
+        shelter = np.exp(-((np.maximum(y - y0, 0.0) / (1.1 * height)) ** 4))
+        u = u * (1.0 - WAKE_DEFICIT * ramp * decay * shelter * span)
+    return u, solid_mask(x, y, z, buildings)
+
+
+def analytic_velocity(x, y, z, t, buildings, steady=None):
+    """Velocity (u, v, w) in U_inf at points ``x, y, z`` (h, broadcasting arrays) and time ``t`` (h/U_inf).
+
+    ``steady``: :func:`steady_part` of the same points, when already computed (it does not depend on t).
+    """
     x, y, z = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in (x, y, z)))
     yp = np.maximum(y, 0.0)
-    u = np.minimum(1.0, (yp / BOUNDARY_LAYER_DEPTH) ** BOUNDARY_LAYER_EXPONENT)
+    u_base, mask = steady_part(x, y, z, buildings) if steady is None else steady
+    u = u_base.copy()
     v = np.zeros_like(u)
     w = np.zeros_like(u)
-
     for n, box in enumerate(buildings):
         (x0, x1), (y0, y1), (z0, z1) = box
         height = y1 - y0
         half_width = 0.5 * (z1 - z0)
         zc = 0.5 * (z0 + z1) + 0.25 * half_width * np.sin(0.7 * WAKE_FREQUENCY * t + n)
         strength = WAKE_CIRCULATION * height * (1.0 + WAKE_PULSE * np.sin(WAKE_FREQUENCY * t + 1.7 * n))
-        span = np.exp(-(((z - zc) / (1.6 * half_width)) ** 4))  # wake as wide as the building
-        du, dv = _gaussian_vortex(x, y, x1 + 0.9 * height, y0 + 0.5 * height, 0.6 * height, strength)
+        span = np.exp(-(((z - zc) / (1.6 * half_width)) ** 4))
+        du, dv = _gaussian_vortex(x, y, x1 + 0.7 * height, y0 + 0.45 * height, 0.55 * height, strength)
         u += du * span
         v += dv * span
 
@@ -86,5 +108,4 @@ def analytic_velocity(x, y, z, t, buildings):
     u += GUST_AMPLITUDE * np.sin(phase2) * hy * fz * (-2.0 * (z - 0.3 * np.sin(0.4 * t)) / 0.25)
     w += -GUST_AMPLITUDE * k * np.cos(phase2) * hy * fz
 
-    mask = solid_mask(x, y, z, buildings)
     return u * mask, v * mask, w * mask

@@ -16,7 +16,7 @@ import numpy as np
 from ..common.config import load_config
 from ..common.errors import fail
 from ..flow.dense import DenseFlow, from_function
-from .analytic_flow import analytic_velocity
+from .analytic_flow import analytic_velocity, steady_part
 from .params import EnvSpec, env_spec
 
 SPLITS = ("train", "test")
@@ -36,8 +36,14 @@ def _analytic_flow_cached(key: str) -> DenseFlow:
     spec = json.loads(key)
     lo, hi = spec["range"]
     times = np.arange(lo, hi) * spec["dt"]
-    flow = from_function(lambda x, y, z, t: analytic_velocity(x, y, z, t, spec["buildings"]),
-                         spec["lower"], spec["upper"], spec["shape"], times)
+    steady: dict = {}  # the time-independent part, computed once for the grid
+
+    def velocity(x, y, z, t):
+        if "part" not in steady:
+            steady["part"] = steady_part(x, y, z, spec["buildings"])
+        return analytic_velocity(x, y, z, t, spec["buildings"], steady["part"])
+
+    flow = from_function(velocity, spec["lower"], spec["upper"], spec["shape"], times)
     flow.data.setflags(write=False)
     return flow._replace(first_snapshot=lo, dt=float(spec["dt"]))
 

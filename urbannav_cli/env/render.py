@@ -33,7 +33,7 @@ def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: n
     plane = grid.slice(normal="z", origin=(0.0, 0.0, z_now))
 
     plotter = pv.Plotter(off_screen=True, window_size=WINDOW_SIZE)
-    plotter.add_mesh(plane, scalars="u", cmap="coolwarm", clim=(-0.5, 1.2), opacity=0.85,
+    plotter.add_mesh(plane, scalars="u", cmap="coolwarm", clim=(-0.5, 1.2), opacity=0.7,
                      scalar_bar_args={"title": "u / U_inf"})
     for b in spec.buildings:
         plotter.add_mesh(pv.Box(bounds=tuple(b)), color="lightgray", show_edges=True)

@@ -1,0 +1,152 @@
+"""Env steps per second: the natively batched UrbanFlowNavVec against gymnasium's SyncVectorEnv.
+
+Both run 64 UAVs with full physics (40 RK4 substeps with the flow at every stage, 45 rays) on the
+default config's dataset-sized DenseFlow (113×49×33 points × 200 train snapshots). Without a
+pipeline index (``--index DIR``) that DenseFlow is the packaged analytic flow. Prints the ratios
+and a profile of where one batched step's time goes (flow queries, rays, the rest, Python).
+Asserts nothing about time.
+
+    .venv/bin/python benchmarks/bench_env.py [--envs 64] [--steps 200] [--index DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numba
+import numpy as np
+from numba import njit
+
+from urbannav_cli.common.config import load_config
+from urbannav_cli.env import UrbanFlowNav, UrbanFlowNavVec, make_flow
+from urbannav_cli.env import kernels as K
+from urbannav_cli.flow.kernels import velocity_at
+
+
+def steps_per_second(venv, actions, repeats=1) -> float:
+    """Best env steps (UAV-steps) per second over ``repeats`` passes of ``actions`` (steps, N, 3)."""
+    venv.step(actions[0])
+    best = 0.0
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for a in actions:
+            venv.step(a)
+        best = max(best, actions.shape[0] * actions.shape[1] / (time.perf_counter() - t))
+    return best
+
+
+def seconds_per_call(fn, reps) -> float:
+    fn()
+    t = time.perf_counter()
+    for _ in range(reps):
+        fn()
+    return (time.perf_counter() - t) / reps
+
+
+@njit
+def flow_queries(data, fg, points, times, out):
+    for q in range(points.shape[0]):
+        out[q, 0], out[q, 1], out[q, 2] = velocity_at(data, fg[0], fg[1], fg[2], fg[3], fg[4], fg[5], fg[6],
+                                                      fg[7], points[q, 0], points[q, 1], points[q, 2], times[q])
+
+
+@njit
+def cast_all_rays(state, buildings, p, elevations, azimuths, rays):
+    for i in range(state.shape[0]):
+        K.sense(state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], buildings, p, elevations,
+                azimuths, rays[i])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--envs", type=int, default=64)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--index", default=None, help="pipeline index dir (default: the analytic flow)")
+    args = ap.parse_args()
+
+    cfg = load_config()
+    t = time.perf_counter()
+    flow = make_flow(cfg, args.index, "train")
+    source = "pipeline index" if args.index else "analytic flow (no dataset given)"
+    print(f"flow: {source}, {flow.data.shape[1:4]} points x {flow.n_times} snapshots, "
+          f"{flow.data.nbytes / 2**20:.0f} MiB, built in {time.perf_counter() - t:.1f} s")
+    n = args.envs
+    rng = np.random.default_rng(0)
+    venv = UrbanFlowNavVec(n, cfg, flow=flow)
+    low, high = venv.single_action_space.low, venv.single_action_space.high
+    actions = rng.uniform(low, high, (args.steps, n, 3)).astype(np.float32)
+    actions[..., 0] = np.abs(actions[..., 0])  # mostly forward: episodes of realistic length
+
+    threads = numba.get_num_threads()
+    venv.reset(seed=0)
+    batched = steps_per_second(venv, actions, repeats=2)
+    serial = UrbanFlowNavVec(n, cfg, flow=flow, parallel=False)
+    serial.reset(seed=0)
+    batched_serial = steps_per_second(serial, actions, repeats=2)
+
+    sync = gym.vector.SyncVectorEnv([lambda: UrbanFlowNav(cfg, flow=flow) for _ in range(n)],
+                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    sync.reset(seed=0)
+    reference = steps_per_second(sync, actions[:max(20, args.steps // 4)])
+
+    print(f"UrbanFlowNavVec({n}), {threads} numba threads : {batched:9.0f} env steps/s")
+    print(f"UrbanFlowNavVec({n}), parallel=False    : {batched_serial:9.0f} env steps/s")
+    print(f"SyncVectorEnv({n} x UrbanFlowNav)        : {reference:9.0f} env steps/s")
+    print(f"ratio batched ({threads} threads) / SyncVectorEnv : {batched / reference:6.1f} x  (target >= 10 x)")
+    print(f"ratio batched (1 thread) / SyncVectorEnv  : {batched_serial / reference:6.1f} x")
+    print(f"best batched / 20k env steps/s target     : {max(batched, batched_serial) / 20000:6.2f}")
+
+    # ---- profile of one step of n UAVs, all active, on one thread --------------------------------
+    core = serial._core
+    serial.reset(seed=1)
+    a = core.checked_actions(actions[0])
+    fields = ("state", "time", "steps", "d_target", "active")
+    saved = {f: getattr(core, f).copy() for f in fields}
+
+    def restore():
+        for f in fields:
+            getattr(core, f)[...] = saved[f]
+
+    def full_step():
+        restore()
+        core.step(a)
+
+    def kernel_only():
+        restore()
+        core._step_kernel(core.active, a, core.state, core.ground_velocity, core.target, core.time,
+                          core.steps, core.d_target, core.data, core.flow_geom, core.spec.buildings,
+                          core.spec.params, core.spec.elevations, core.spec.azimuths, core.rays, core.obs,
+                          core.flow_hist, core.patch, False, core.reward, core.terms, core.outcome,
+                          core.energy, core.path, core.flow_now)
+
+    per_uav = 4 * int(cfg["env"]["substeps"]) + 1
+    queries = n * per_uav
+    # the same number of queries along straight 2 U_inf paths from each UAV, in time order (the
+    # access pattern of the RK4 loop)
+    frac = np.tile(np.arange(per_uav) / per_uav, n)
+    step_len = 2.0 * float(cfg["env"]["dt"])
+    qpts = np.repeat(saved["state"][:, :3], per_uav, axis=0) + step_len * frac[:, None] * np.array([1.0, 0.0, 0.0])
+    qt = np.repeat(saved["time"], per_uav) + frac * float(cfg["env"]["dt"])
+    out = np.empty((queries, 3))
+    t_restore = seconds_per_call(restore, 200)
+    t_flow = seconds_per_call(lambda: flow_queries(core.data, core.flow_geom, qpts, qt, out), 20)
+    rays = np.empty((n, core.spec.n_rays))
+    t_rays = seconds_per_call(lambda: cast_all_rays(saved["state"], core.spec.buildings, core.spec.params,
+                                                    core.spec.elevations, core.spec.azimuths, rays), 50)
+    t_kernel = seconds_per_call(kernel_only, 20) - t_restore
+    t_step = seconds_per_call(full_step, 20) - t_restore
+    print(f"profile: one step of {n} UAVs on 1 thread = {t_step * 1e3:.2f} ms")
+    print(f"  flow queries ({queries} = {n} x (4 RK4 stages x {cfg['env']['substeps']} substeps + 1)): "
+          f"{t_flow * 1e3:.2f} ms ({100 * t_flow / t_step:.0f} %)")
+    print(f"  rays ({n} x {core.spec.n_rays} + forward): {t_rays * 1e3:.3f} ms ({100 * t_rays / t_step:.1f} %)")
+    rest = max(t_kernel - t_flow - t_rays, 0.0)
+    print(f"  rest of the kernel (RK4 algebra, events, reward, obs): {rest * 1e3:.2f} ms "
+          f"({100 * rest / t_step:.0f} %)")
+    print(f"  Python around the kernel (action checks, totals): {(t_step - t_kernel) * 1e3:.3f} ms "
+          f"({100 * (t_step - t_kernel) / t_step:.1f} %)")
+
+
+if __name__ == "__main__":
+    main()
