@@ -1,19 +1,27 @@
 """Benchmark of SEM → grid conversion (prints numbers; asserts nothing about time).
 
-1. A synthetic axis-aligned mesh of realistic size at lx1 = 8 (default 40×20×16 elements over the
-   urban domain): plan build time, per-snapshot evaluation throughput (grid points/s) against
-   scipy's RegularGridInterpolator (trilinear, same points) as the same-run reference, numba
-   threads 1 vs all, and peak RSS vs one snapshot in + one grid out.
-2. The real hemi mesh (2042 elements, 328 curved, lx1 = 5): plan build and evaluation.
-3. 1 vs 2 MPI ranks of the full ``urbannav convert`` on a synthetic series (subprocess).
-4. The projected wall time of the paper profile (250³ × 300 snapshots) for N ranks.
+1. A synthetic axis-aligned mesh at lx1 = 8 (40×20×16 elements over the urban domain) on the
+   default grid 113×49×33 and on a 1.2 M-point grid: plan build and schedule time, per-snapshot
+   evaluation throughput (best of repeats, all threads and 1 thread) against two references run
+   in the same process: the previous implementation (per-point Lagrange, commit 9232527, copied
+   below) and scipy's RegularGridInterpolator (trilinear). Also the per-point path alone (what
+   deformed elements use) and the largest difference from the previous implementation.
+2. Peak memory (ru_maxrss) of a fresh process that builds the plan and converts one snapshot of
+   the 1.2 M grid, against one snapshot in + one grid out.
+3. The real hemi mesh (2042 elements, 328 curved, lx1 = 5): plan build and evaluation.
+4. The full stage on a synthetic series: 1 rank × 1 thread, 1 rank × 2 threads, 2 ranks × 1 thread
+   (mpiexec), through the ``urbannav convert`` console script and through a lean launcher of the
+   same command (without the CLI's imports of every other stage).
+5. The projected paper-profile wall time (250³ × 300 snapshots) for N ranks.
 
 Usage: python benchmarks/bench_convert.py [--quick]
 """
 
 from __future__ import annotations
 
+import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -21,14 +29,55 @@ import time
 from pathlib import Path
 
 import numba
+import numba as nb
 import numpy as np
-from scipy.interpolate import RegularGridInterpolator
 
-from urbannav_cli.grid.sem import build_plan, evaluate, grid_axes
+from urbannav_cli.grid.io import GridSnapshot, write_snapshot
+from urbannav_cli.grid.sem import build_plan, eval_schedule, evaluate, grid_axes, lagrange_tables, _basis
 from urbannav_cli.nek import gll_points, read_series, write_series, write_std
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = "--quick" in sys.argv
+BOUNDS = [(-2.0, 5.0), (0.0, 3.0), (-1.0, 1.0)]
+LX1 = 8
+MESH = (40, 20, 16)
+BIG_GRID = (200, 96, 64)
+LEAN = ("import sys, typer; from urbannav_cli.grid.cli import command; sys.argv[0] = 'convert'; "
+        "typer.run(command)")
+
+
+@nb.njit(parallel=True, fastmath=True, cache=True)
+def _previous_evaluate(field, element, ref, nodes, inv_denom, out):
+    """The previous implementation (commit 9232527), kept as the same-run reference."""
+    n = nodes.size
+    ncomp = field.shape[1]
+    npts = element.size
+    nchunks = (npts + 2047) // 2048
+    for chunk in nb.prange(nchunks):
+        lr64 = np.empty(n)
+        ls64 = np.empty(n)
+        lt64 = np.empty(n)
+        lr = np.empty(n, np.float32)
+        for p in range(chunk * 2048, min(npts, (chunk + 1) * 2048)):
+            e = element[p]
+            if e < 0:
+                for c in range(ncomp):
+                    out[p, c] = 0.0
+                continue
+            _basis(np.float64(ref[p, 0]), nodes, inv_denom, lr64)
+            _basis(np.float64(ref[p, 1]), nodes, inv_denom, ls64)
+            _basis(np.float64(ref[p, 2]), nodes, inv_denom, lt64)
+            for i in range(n):
+                lr[i] = lr64[i]
+            for c in range(ncomp):
+                acc = np.float32(0.0)
+                for k in range(n):
+                    for j in range(n):
+                        a = np.float32(0.0)
+                        for i in range(n):
+                            a += lr[i] * field[e, c, k, j, i]
+                        acc += np.float32(lt64[k] * ls64[j]) * a
+                out[p, c] = acc
 
 
 def box_mesh(nex, ney, nez, n, bounds):
@@ -37,11 +86,11 @@ def box_mesh(nex, ney, nez, n, bounds):
     edges = [np.linspace(b[0], b[1], k + 1) for b, k in zip(bounds, (nex, ney, nez))]
     ex, ey, ez = np.meshgrid(np.arange(nex), np.arange(ney), np.arange(nez), indexing="ij")
     ex, ey, ez = ex.ravel(), ey.ravel(), ez.ravel()
+
     def axis(e, k):
         return edges[k][e][:, None] + np.diff(edges[k])[e][:, None] * g[None, :]
     X, Y, Z = axis(ex, 0), axis(ey, 1), axis(ez, 2)
-    nel = ex.size
-    coords = np.empty((nel, 3, n, n, n), np.float32)
+    coords = np.empty((ex.size, 3, n, n, n), np.float32)
     coords[:, 0] = X[:, None, None, :]
     coords[:, 1] = Y[:, None, :, None]
     coords[:, 2] = Z[:, :, None, None]
@@ -50,102 +99,203 @@ def box_mesh(nex, ney, nez, n, bounds):
     return coords, vel
 
 
-def timed(func, *args, repeat=3, **kw):
+def best_time(func, *args, repeat=5):
     best = np.inf
     for _ in range(repeat):
         t = time.perf_counter()
-        out = func(*args, **kw)
+        func(*args)
         best = min(best, time.perf_counter() - t)
-    return best, out
+    return best
 
 
 def peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def main():
-    bounds = [(-2.0, 5.0), (0.0, 3.0), (-1.0, 1.0)]
-    nelem = (20, 10, 8) if QUICK else (40, 20, 16)
-    shape = (113, 49, 33) if QUICK else (250, 120, 80)
-    n = 8
-    coords, vel = box_mesh(*nelem, n, bounds)
-    axes = grid_axes(bounds, shape)
+def synthetic(coords, vel, shape, threads):
+    """Section 1 for one grid; returns (eval rate points/s, plan rate points/s, read+write s per point)."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    axes = grid_axes(BOUNDS, shape)
     npts = int(np.prod(shape))
-    print(f"[synthetic] {coords.shape[0]} affine elements, lx1 = {n}, grid {shape} = {npts / 1e6:.2f} M points, "
-          f"{numba.get_num_threads()} numba threads (machine shared: timings are noisy)")
-    build_plan(coords[:8], grid_axes([(-2, -1.6), (0, 0.3), (-1, -0.75)], (4, 4, 4)))  # compile
-    t_plan, plan = timed(build_plan, coords, axes, repeat=1)
-    print(f"  plan build: {t_plan:.2f} s ({npts / t_plan / 1e6:.2f} M points/s), solid = {int((plan.element < 0).sum())}")
-    out = np.empty(shape + (3,), np.float32)
-    evaluate(plan, vel, out=out)
-    t_eval, _ = timed(evaluate, plan, vel, out=out)
-    rate = npts / t_eval
-    print(f"  evaluation, all threads: {t_eval * 1e3:.1f} ms/snapshot = {rate / 1e6:.2f} M points/s (target >= 5)")
-    threads = numba.get_num_threads()
+    t_plan = best_time(build_plan, coords, axes, repeat=1)
+    plan = build_plan(coords, axes)
+    t = time.perf_counter()
+    sched = eval_schedule(plan)
+    t_sched = time.perf_counter() - t
+    out = evaluate(plan, vel)
+    t_eval = best_time(evaluate, plan, vel, out)
     numba.set_num_threads(1)
-    t1, _ = timed(evaluate, plan, vel, out=out)
+    t_eval1 = best_time(evaluate, plan, vel, out)
     numba.set_num_threads(threads)
-    print(f"  evaluation, 1 thread: {npts / t1 / 1e6:.2f} M points/s; speed-up {threads} threads / 1 = {t1 / t_eval:.2f}x")
-    # reference: scipy RegularGridInterpolator (trilinear) on the same number of points
-    ref_grid = [np.linspace(b[0], b[1], k * (n - 1) + 1) for b, k in zip(bounds, nelem)]
+    nodes, inv_denom, _ = lagrange_tables(LX1)
+    prev = np.empty_like(out)
+    args = (vel, plan.element, plan.ref, nodes, inv_denom, prev.reshape(-1, 3))
+    _previous_evaluate(*args)
+    t_prev = best_time(_previous_evaluate, *args, repeat=3)
+    # the per-point path alone, over every point (deformed/curved elements take it)
+    from urbannav_cli.grid.sem import _evaluate_points
+    allpts = np.arange(npts, dtype=np.int64)
+    pts_out = np.empty_like(out)
+    pargs = (vel.reshape(vel.shape[0], 3, LX1, LX1 * LX1), plan.element, plan.ref, allpts, nodes, inv_denom,
+             pts_out.reshape(-1, 3))
+    _evaluate_points(*pargs)
+    t_pts = best_time(_evaluate_points, *pargs, repeat=3)
+    ref_grid = [np.linspace(b[0], b[1], k * (LX1 - 1) + 1) for b, k in zip(BOUNDS, MESH)]
     data = np.random.default_rng(0).standard_normal(tuple(len(a) for a in ref_grid) + (3,)).astype(np.float32)
     rgi = RegularGridInterpolator(ref_grid, data)
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    sub = pts[:: max(1, npts // 2_000_000)]
-    t_ref, _ = timed(rgi, sub, repeat=1)
-    ref_rate = sub.shape[0] / t_ref
-    print(f"  reference scipy RegularGridInterpolator (trilinear!): {ref_rate / 1e6:.2f} M points/s; "
-          f"ratio ours (degree-{n - 1} Lagrange) / scipy = {rate / ref_rate:.1f}x")
-    snap_in = vel.nbytes / 2**20
-    grid_out = (out.nbytes + npts) / 2**20
-    plan_mb = (plan.element.nbytes + plan.ref.nbytes) / 2**20
-    print(f"  memory: one snapshot in {snap_in:.0f} MB, one grid out {grid_out:.0f} MB, plan {plan_mb:.0f} MB, "
-          f"mesh coords {coords.nbytes / 2**20:.0f} MB; peak RSS of this process so far {peak_rss_mb():.0f} MB "
-          f"= {peak_rss_mb() / (snap_in + grid_out):.1f}x (snapshot in + grid out), interpreter and libraries included")
-    del pts, sub, rgi, data
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)[:: max(1, npts // 500_000)]
+    t_rgi = best_time(rgi, pts, repeat=2)
+    rate, rgi_rate = npts / t_eval, pts.shape[0] / t_rgi
+    print(f"  grid {shape[0]}x{shape[1]}x{shape[2]} = {npts / 1e6:.2f} M points "
+          f"({npts / coords.shape[0]:.1f} per element; {sched.n_box_points} on the box path, "
+          f"{sched.points.size} per-point)")
+    print(f"    plan build {t_plan:.2f} s ({npts / t_plan / 1e6:.2f} M points/s), schedule {t_sched * 1e3:.0f} ms "
+          f"(once per plan, {sched.nbytes / 2**20:.1f} MB)")
+    print(f"    evaluation {t_eval * 1e3:.1f} ms/snapshot = {rate / 1e6:.2f} M points/s on {threads} threads "
+          f"(target >= 5), {npts / t_eval1 / 1e6:.2f} M points/s on 1 thread ({t_eval1 / t_eval:.2f}x)")
+    print(f"    previous implementation {npts / t_prev / 1e6:.2f} M points/s -> new / previous = "
+          f"{t_prev / t_eval:.1f}x; max |new - previous| = {np.abs(out - prev).max():.1e} "
+          f"(max |u| {np.abs(prev).max():.1f})")
+    print(f"    per-point path alone {npts / t_pts / 1e6:.2f} M points/s; scipy RegularGridInterpolator "
+          f"(trilinear) {rgi_rate / 1e6:.2f} M points/s -> new / scipy = {rate / rgi_rate:.1f}x")
+    # serial per-snapshot I/O of the stage at this size: one HDF5 write (the read is a memmap copy)
+    with tempfile.TemporaryDirectory() as tmp:
+        snap = GridSnapshot(x=plan.x, y=plan.y, z=plan.z, velocity=out, solid=plan.solid, time=0.0, index=0)
+        t_write = best_time(write_snapshot, Path(tmp) / "g.h5", snap, repeat=3)
+    print(f"    one HDF5 snapshot write {t_write * 1e3:.1f} ms ({out.nbytes / t_write / 2**20:.0f} MB/s)")
+    return rate, npts / t_plan, t_write / npts
 
-    hemi = ROOT.parent / "shared" / "nek5000-samples" / "hemi" / "hemi.nek5000"
-    if not hemi.exists():
-        hemi = Path("/work/shared/nek5000-samples/hemi/hemi.nek5000")
-    if hemi.exists():
-        series = read_series(hemi)
-        hx = series.read(0, fields=("X",)).coords
-        hv = series.read(10, fields=("U",)).velocity
-        haxes = grid_axes([(-3.2, 15.0), (-3.2, 3.2), (0.0, 3.25)], (160, 60, 40) if QUICK else (250, 90, 50))
-        hn = int(np.prod([len(a) for a in haxes]))
-        t_hp, hplan = timed(build_plan, hx, haxes, repeat=1)
-        evaluate(hplan, hv)
-        t_he, _ = timed(evaluate, hplan, hv)
-        print(f"[hemi] 2042 elements ({hplan.n_affine} affine), lx1 = 5, grid {hn / 1e6:.2f} M points: plan "
-              f"{t_hp:.2f} s, evaluation {hn / t_he / 1e6:.2f} M points/s, solid {int((hplan.element < 0).sum())}")
 
-    # 1 vs 2 MPI ranks of the whole stage on a synthetic series
-    nsnap = 8 if QUICK else 16
+def memory_child(mode, folder):
+    """Section 2 in a fresh process: ``plan`` builds and saves the big grid's plan; ``snapshot``
+    loads it and converts one snapshot as the stage does (read, evaluate, write)."""
+    from urbannav_cli.grid.convert import _convert_snapshots
+    from urbannav_cli.grid.sem import InterpolationPlan
+
+    folder = Path(folder)
+    base = peak_rss_mb()
+    if mode == "plan":
+        coords = np.load(folder / "coords.npy")
+        plan = build_plan(coords, grid_axes(BOUNDS, BIG_GRID))
+        plan.save(folder / "plan.npz")
+        print(f"  plan build: peak RSS {peak_rss_mb():.0f} MB ({base:.0f} MB after imports; mesh coords "
+              f"{coords.nbytes / 2**20:.0f} MB)")
+        return
+    plan = InterpolationPlan.load(folder / "plan.npz")
+    series = read_series(folder / "m.nek5000")
+    _convert_snapshots(series, plan, folder, [0], None)
+    sched = eval_schedule(plan)
+    snap_in = series.nelgt * 3 * LX1 ** 3 * 4 / 2**20
+    grid_out = plan.element.size * 13 / 2**20
+    plan_mb = (plan.element.nbytes + plan.ref.nbytes + sched.nbytes) / 2**20
+    print(f"  one snapshot (plan reused): peak RSS {peak_rss_mb():.0f} MB ({base:.0f} MB after imports); one "
+          f"snapshot in {snap_in:.0f} MB + one grid out {grid_out:.0f} MB = {snap_in + grid_out:.0f} MB; plan + "
+          f"schedule {plan_mb:.0f} MB; (peak - imports) / (in + out) = {(peak_rss_mb() - base) / (snap_in + grid_out):.1f}x")
+
+
+def memory_section():
+    print(f"[memory] fresh processes, {MESH[0] * MESH[1] * MESH[2]} elements lx1 = {LX1}, grid "
+          f"{BIG_GRID[0]}x{BIG_GRID[1]}x{BIG_GRID[2]}:")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        c2, v2 = box_mesh(16, 8, 6, n, bounds)
+        coords, vel = box_mesh(*MESH, LX1, BOUNDS)
+        np.save(tmp / "coords.npy", coords)
+        write_std(tmp / "m0.f00001", lx1=LX1, ly1=LX1, lz1=LX1, time=0.1, istep=1,
+                  element_ids=np.arange(1, coords.shape[0] + 1), coords=coords, velocity=vel)
+        write_series(tmp / "m.nek5000", "m%01d.f%05d", 1, 1)
+        del coords, vel
+        for mode in ("plan", "snapshot"):
+            res = subprocess.run([sys.executable, __file__, "--memory-child", mode, str(tmp)], capture_output=True,
+                                 text=True, check=True)
+            print(res.stdout.rstrip())
+
+
+def hemi_section():
+    hemi = Path("/work/shared/nek5000-samples/hemi/hemi.nek5000")
+    if not hemi.exists():
+        print("[hemi] samples not found, skipped")
+        return
+    series = read_series(hemi)
+    hx = series.read(0, fields=("X",)).coords
+    hv = series.read(10, fields=("U",)).velocity
+    haxes = grid_axes([(-3.2, 15.0), (-3.2, 3.2), (0.0, 3.25)], (160, 60, 40) if QUICK else (250, 90, 50))
+    hn = int(np.prod([len(a) for a in haxes]))
+    t_hp = best_time(build_plan, hx, haxes, repeat=1)
+    hplan = build_plan(hx, haxes)
+    evaluate(hplan, hv)
+    t_he = best_time(evaluate, hplan, hv)
+    sched = eval_schedule(hplan)
+    print(f"[hemi] 2042 elements ({hplan.n_affine} affine), lx1 = 5, grid {hn / 1e6:.2f} M points: plan "
+          f"{t_hp:.2f} s, evaluation {hn / t_he / 1e6:.2f} M points/s ({sched.n_box_points} box-path points, "
+          f"{sched.points.size} per-point incl. {int((hplan.element < 0).sum())} solid)")
+
+
+def stage_section():
+    nsnap = 8 if QUICK else 24
+    shape = ("160", "70", "48") if QUICK else ("250", "120", "80")
+    exe = Path(sys.executable).parent
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        c2, v2 = box_mesh(*((16, 8, 6) if QUICK else (24, 12, 8)), LX1, BOUNDS)
         for s in range(1, nsnap + 1):
-            write_std(tmp / f"b0.f{s:05d}", lx1=n, ly1=n, lz1=n, time=0.1 * s, istep=s,
+            write_std(tmp / f"b0.f{s:05d}", lx1=LX1, ly1=LX1, lz1=LX1, time=0.1 * s, istep=s,
                       element_ids=np.arange(1, c2.shape[0] + 1), coords=c2 if s == 1 else None, velocity=v2 * s)
         write_series(tmp / "b.nek5000", "b%01d.f%05d", 1, nsnap)
-        exe = Path(sys.executable).parent
-        args = [str(exe / "urbannav"), "convert", "--config", str(ROOT / "config" / "smoke.yaml"), "--case",
-                str(tmp / "b.nek5000"), "--shape", "160", "70", "48"]
-        times = {}
-        for ranks in (1, 2):
-            cmd = ([str(exe / "mpiexec"), "-n", str(ranks)] if ranks > 1 else []) + args + ["--out", str(tmp / f"g{ranks}")]
-            t = time.perf_counter()
-            subprocess.run(cmd, check=True, capture_output=True, cwd=tmp)
-            times[ranks] = time.perf_counter() - t
-        print(f"[mpi] convert {nsnap} snapshots of 160x70x48 (incl. start-up, plan, HDF5 writes): 1 rank "
-              f"{times[1]:.2f} s, 2 ranks {times[2]:.2f} s, speed-up {times[1] / times[2]:.2f}x (target >= 1.7)")
+        args = ["--config", str(ROOT / "config" / "smoke.yaml"), "--case", str(tmp / "b.nek5000"), "--shape", *shape]
+        launchers = {"urbannav convert": [str(exe / "urbannav"), "convert"],
+                     "lean launcher": [sys.executable, "-c", LEAN]}
+        runs = [(1, 1), (1, 2), (2, 1)]
+        print(f"[stage] convert {nsnap} snapshots, {c2.shape[0]} elements lx1 = {LX1} -> {'x'.join(shape)} "
+              f"(start-up, plan build, reads, evaluation, HDF5 writes; best of 2):")
+        for name, launcher in launchers.items():
+            times = {}
+            for ranks, threads in runs:
+                env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
+                mpi = [str(exe / "mpiexec"), "-n", str(ranks)] if ranks > 1 else []
+                best = np.inf
+                for rep in range(2):  # a fresh --out each time, so the plan is built every run
+                    out = tmp / f"g{ranks}x{threads}-{rep}"
+                    t = time.perf_counter()
+                    subprocess.run(mpi + launcher + args + ["--out", str(out)], check=True, capture_output=True,
+                                   cwd=tmp, env=env)
+                    best = min(best, time.perf_counter() - t)
+                    if (ranks, threads, rep) == (2, 1, 0):
+                        same = all((tmp / "g1x1-0" / f).read_bytes() == (out / f).read_bytes()
+                                   for f in os.listdir(tmp / "g1x1-0"))
+                    if (ranks, threads, rep) != (1, 1, 0):
+                        shutil.rmtree(out)
+                times[(ranks, threads)] = best
+            shutil.rmtree(tmp / "g1x1-0")
+            print(f"  {name}: 1 rank x 1 thread {times[(1, 1)]:.2f} s, 1 rank x 2 threads {times[(1, 2)]:.2f} s, "
+                  f"2 ranks x 1 thread {times[(2, 1)]:.2f} s -> 2 ranks / 1 rank (1 thread) = "
+                  f"{times[(1, 1)] / times[(2, 1)]:.2f}x (target >= 1.7), 2 ranks / 1 rank (2 threads) = "
+                  f"{times[(1, 2)] / times[(2, 1)]:.2f}x; output identical 1 vs 2 ranks: {same}")
 
-    paper_pts = 250 ** 3
-    per_snap = paper_pts / rate
-    print(f"[paper projection] 250^3 x 300 at lx1 = 8 with {rate / 1e6:.2f} M points/s per {threads}-core rank "
-          f"(evaluation only, plus plan ~{paper_pts / (npts / t_plan):.0f} s once):")
+
+def main():
+    if "--memory-child" in sys.argv:
+        k = sys.argv.index("--memory-child")
+        memory_child(sys.argv[k + 1], sys.argv[k + 2])
+        return
+    threads = numba.get_num_threads()
+    coords, vel = box_mesh(*MESH, LX1, BOUNDS)
+    print(f"[synthetic] {coords.shape[0]} affine elements, lx1 = {LX1}, {threads} numba threads "
+          f"(machine shared with other jobs: timings are noisy; best of repeats)")
+    build_plan(coords[:8], grid_axes([(-2, -1.6), (0, 0.3), (-1, -0.75)], (4, 4, 4)))  # compile
+    synthetic(coords, vel, (113, 49, 33), threads)
+    rate, plan_rate, write_per_pt = synthetic(coords, vel, BIG_GRID if not QUICK else (150, 72, 48), threads)
+    del coords, vel
+    memory_section()
+    hemi_section()
+    stage_section()
+    paper = 250 ** 3
+    per_snap = paper / rate + paper * write_per_pt
+    print(f"[paper projection] 250^3 x 300 snapshots at lx1 = 8: evaluation at {rate / 1e6:.2f} M points/s + "
+          f"HDF5 write at the measured rate = {per_snap:.1f} s per snapshot per {threads}-core rank, plan "
+          f"~{paper / plan_rate:.0f} s once (split across ranks):")
     for ranks in (1, 2, 8, 32):
-        print(f"  {ranks:3d} ranks of {threads} cores: {300 * per_snap / ranks / 60:.1f} min")
+        print(f"  {ranks:3d} ranks of {threads} cores: {(300 * per_snap + paper / plan_rate) / ranks / 60:.1f} min")
 
 
 if __name__ == "__main__":

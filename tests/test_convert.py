@@ -11,7 +11,10 @@ import pytest
 from typer.testing import CliRunner
 
 from urbannav_cli.cli import app
+from urbannav_cli.common.errors import UrbannavError
+from urbannav_cli.grid.convert import SerialComm, convert_case
 from urbannav_cli.grid.io import read_snapshot, to_pyvista
+from urbannav_cli.grid.sem import _evaluate_points, build_plan, eval_schedule, evaluate, grid_axes, lagrange_tables
 from urbannav_cli.nek import gll_points, write_series, write_std
 
 from nek_samples import HEMI, IO_TEST, needs_samples
@@ -164,6 +167,101 @@ def test_plan_is_reused_when_mesh_and_grid_match(tmp_path):
     other = run_convert(tmp_path, case, tmp_path / "g3", "--plan", str(tmp_path / "g" / "plan.npz"),
                         "--shape", "8", "9", "9", "--bounds", "0", "1", "0", "1", "0", "1")
     assert "plan built" in flat(other.output)
+
+
+# ------------------------------------------------------------- evaluation paths (sem.evaluate)
+
+def box_elements(nel_xyz, n, lower=(0.0, 0.0, 0.0), upper=(1.0, 1.0, 1.0)):
+    """Axis-aligned elements (nel, 3, n, n, n) of a box split nel_xyz times (GLL nodes in each)."""
+    g = (gll_points(n) + 1) / 2
+    edges = [np.linspace(a, b, k + 1) for a, b, k in zip(lower, upper, nel_xyz)]
+    out = []
+    for x0, x1 in zip(edges[0][:-1], edges[0][1:]):
+        for y0, y1 in zip(edges[1][:-1], edges[1][1:]):
+            for z0, z1 in zip(edges[2][:-1], edges[2][1:]):
+                Z, Y, X = np.meshgrid(z0 + (z1 - z0) * g, y0 + (y1 - y0) * g, x0 + (x1 - x0) * g, indexing="ij")
+                out.append(np.stack([X, Y, Z]))
+    return np.array(out)
+
+
+def polynomial(x, y, z):
+    """Four components of degree <= 5 per axis: reproduced exactly by lx1 = 6 Lagrange interpolation."""
+    return np.stack([x ** 5 - 2 * x * y ** 2 * z ** 3, y ** 4 * z - x ** 2, z ** 5 + x * y * z, x * y ** 3 + 1.0], axis=1)
+
+
+def test_box_path_reproduces_polynomials_and_matches_per_point_path():
+    n = 6
+    coords = box_elements((3, 2, 2), n, upper=(1.5, 1.0, 0.8))
+    field = polynomial(coords[:, 0], coords[:, 1], coords[:, 2]).astype(np.float32)
+    axes = grid_axes([(0, 1.5), (0, 1), (0, 0.8)], (19, 13, 11))  # points on element faces included
+    plan = build_plan(coords.astype(np.float32), axes)
+    sched = eval_schedule(plan)
+    assert sched.boxes.shape[0] == 12 and sched.n_box_points == plan.element.size and sched.points.size == 0
+    got = evaluate(plan, field)
+    x, y, z = np.meshgrid(*axes, indexing="ij")
+    exact = np.moveaxis(polynomial(x[:, None], y[:, None], z[:, None])[:, :, 0], 1, -1)
+    assert np.abs(got - exact).max() < 2e-5
+    nodes, inv_denom, _ = lagrange_tables(n)
+    per_point = np.empty_like(got)
+    _evaluate_points(field.reshape(12, 4, n, n * n), plan.element, plan.ref,
+                     np.arange(plan.element.size, dtype=np.int64), nodes, inv_denom, per_point.reshape(-1, 4))
+    assert np.abs(per_point - got).max() < 1e-5
+    # one component at a time gives the same values as all four in one pass
+    assert np.abs(evaluate(plan, field[:, 3:]) - got[..., 3:]).max() < 1e-6
+
+
+def test_partial_box_falls_back_to_per_point_path_and_zeroes_solid_points():
+    n = 6
+    coords = box_elements((2, 2, 2), n)
+    field = polynomial(coords[:, 0], coords[:, 1], coords[:, 2]).astype(np.float32)
+    plan = build_plan(coords.astype(np.float32), grid_axes([(0, 1)] * 3, (9, 9, 9)))
+    full = evaluate(plan, field)
+    holed = build_plan(coords.astype(np.float32), grid_axes([(0, 1)] * 3, (9, 9, 9)))
+    hole = (2 * 9 + 3) * 9 + 1  # grid point (2, 3, 1) in element 0 becomes solid
+    owner = holed.element[hole]
+    holed.element[hole] = -1
+    sched = eval_schedule(holed)
+    assert owner not in sched.boxes[:, 0] and sched.boxes.shape[0] == 7
+    assert sched.points[0] == hole and sched.points.size == (plan.element == owner).sum()
+    got = evaluate(holed, field).reshape(-1, 4)
+    assert np.all(got[hole] == 0)
+    keep = np.arange(got.shape[0]) != hole
+    assert np.abs(got[keep] - full.reshape(-1, 4)[keep]).max() < 1e-5
+
+
+def test_evaluation_does_not_depend_on_thread_count():
+    import numba
+
+    n = 6
+    coords = box_elements((2, 3, 2), n)
+    field = polynomial(coords[:, 0], coords[:, 1], coords[:, 2]).astype(np.float32)
+    plan = build_plan(coords.astype(np.float32), grid_axes([(0, 1)] * 3, (21, 17, 9)))
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = evaluate(plan, field)
+    finally:
+        numba.set_num_threads(threads)
+    assert np.array_equal(one, evaluate(plan, field))
+
+
+@needs_samples
+def test_pressure_is_interpolated_in_the_same_pass(tmp_path):
+    out = tmp_path / "grid"
+    convert_case(io_series(tmp_path, "m22io_test", 1), out, [(0.1, 2), (0.1, 1), (0.1, 1)], (21, 11, 11),
+                 comm=SerialComm(), pressure=True)
+    snap = read_snapshot(out / "grid_00000.h5")
+    x, y, z = grid_points(snap)
+    u, p = io_test_fields(x, y, z)[:2]
+    assert np.abs(snap.velocity - np.moveaxis(u, 1, -1)).max() < 1.5e-3
+    assert np.abs(snap.pressure - x * y * z).max() < 1e-4
+
+
+def test_pressure_missing_fails_cleanly(tmp_path):
+    out = tmp_path / "g"
+    with pytest.raises(UrbannavError, match="def0.f00001: rdcode 'XU' has no pressure"):
+        convert_case(deformed_case(tmp_path, n=4), out, [(0, 1)] * 3, (5, 5, 5), comm=SerialComm(), pressure=True)
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".g.tmp")]
 
 
 # ------------------------------------------------------------------------------------ bad input

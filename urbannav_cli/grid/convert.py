@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import shutil
 import uuid
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -124,8 +125,11 @@ def _get_plan(comm, series: NekSeries, axes, reuse: list[Path]) -> tuple[Interpo
 
 
 def convert_case(case: Path, out: Path, bounds, shape, allow_outside: bool = False, plan_path: Path | None = None,
-                 progress=None, comm=None) -> ConvertResult:
-    """Convert the series at ``case`` onto the grid ``bounds`` × ``shape``, written atomically to ``out``."""
+                 progress=None, comm=None, pressure: bool = False) -> ConvertResult:
+    """Convert the series at ``case`` onto the grid ``bounds`` × ``shape``, written atomically to ``out``.
+
+    ``pressure``: also interpolate P (in the same pass as U) into each file's ``pressure`` dataset.
+    """
     comm = comm or world()
     _threads_per_rank(comm)
     case, out = Path(case), Path(out)
@@ -143,7 +147,7 @@ def convert_case(case: Path, out: Path, bounds, shape, allow_outside: bool = Fal
     tmp = Path(comm.bcast(str(tmp) if tmp else None, root=0))
     try:
         mine = np.array_split(np.arange(len(series)), comm.size)[comm.rank]
-        collective(comm, _convert_snapshots, series, plan, tmp, mine, progress)
+        collective(comm, _convert_snapshots, series, plan, tmp, mine, progress, pressure)
         if comm.rank == 0:
             collective(comm, _finish, series, plan, tmp, out)
         else:
@@ -163,20 +167,46 @@ def _make_tmp(out: Path) -> Path:
     return tmp
 
 
-def _convert_snapshots(series: NekSeries, plan: InterpolationPlan, tmp: Path, mine, progress) -> None:
+def _read_field(series: NekSeries, i: int, pressure: bool) -> np.ndarray:
+    """Snapshot ``i`` as one (nel, 3 or 4, n, n, n) array: velocity, then pressure if asked for."""
+    snap = series.read(i, fields=("U", "P") if pressure else ("U",))
+    if snap.velocity is None:
+        fail(f"{series.steps[i][0].path}: rdcode '{series.steps[i][0].rdcode}' has no velocity (U)")
+    if not pressure:
+        return snap.velocity
+    if snap.pressure is None:
+        fail(f"{series.steps[i][0].path}: rdcode '{series.steps[i][0].rdcode}' has no pressure (P)")
+    return np.concatenate([snap.velocity, snap.pressure[:, None]], axis=1)
+
+
+def _convert_snapshots(series: NekSeries, plan: InterpolationPlan, tmp: Path, mine, progress,
+                       pressure: bool = False) -> None:
+    """Read, evaluate and write the snapshots ``mine``. A writer thread writes snapshot i while the
+    (GIL-free) evaluation of snapshot i + 1 runs; two output buffers alternate."""
     solid = plan.solid
-    velocity = np.empty(plan.shape + (3,), np.float32)
+    ncomp = 4 if pressure else 3
+    buffers = [np.empty(plan.shape + (ncomp,), np.float32) for _ in range(2)]
+    pending: list[Future | None] = [None, None]
     task = progress.add_task("convert", total=len(mine)) if progress is not None else None
-    for i in mine:
-        snap = series.read(int(i), fields=("U",))
-        if snap.velocity is None:
-            fail(f"{series.steps[i][0].path}: rdcode '{series.steps[i][0].rdcode}' has no velocity (U)")
-        evaluate(plan, snap.velocity, out=velocity)
-        write_snapshot(snapshot_path(tmp, int(i)), GridSnapshot(
-            x=plan.x, y=plan.y, z=plan.z, velocity=velocity, solid=solid, time=snap.time, index=int(i),
-            source=series.steps[i][0].path.name))
-        if task is not None:
-            progress.advance(task)
+
+    def wait(slot):
+        if pending[slot] is not None:
+            pending[slot].result()
+            pending[slot] = None
+            if task is not None:
+                progress.advance(task)
+
+    with ThreadPoolExecutor(max_workers=1) as writer:
+        for count, i in enumerate(mine):
+            slot = count % 2
+            wait(slot)
+            field = _read_field(series, int(i), pressure)
+            out = evaluate(plan, field, out=buffers[slot])
+            pending[slot] = writer.submit(write_snapshot, snapshot_path(tmp, int(i)), GridSnapshot(
+                x=plan.x, y=plan.y, z=plan.z, velocity=out[..., :3], solid=solid, time=series.steps[i][0].time,
+                index=int(i), source=series.steps[i][0].path.name, pressure=out[..., 3] if pressure else None))
+        wait(len(mine) % 2)
+        wait((len(mine) + 1) % 2)
 
 
 def _finish(series: NekSeries, plan: InterpolationPlan, tmp: Path, out: Path) -> None:

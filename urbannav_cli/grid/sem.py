@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field as dc_field
 from pathlib import Path
 
 import numba as nb
@@ -246,6 +246,7 @@ class InterpolationPlan:
     n_outside: int  # points outside the mesh's bounding box (solid)
     n_affine: int = 0
     nelgt: int = 0
+    schedule: "EvalSchedule | None" = dc_field(default=None, repr=False, compare=False)  # see eval_schedule
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -343,52 +344,277 @@ def build_plan(coords: np.ndarray, axes, blocks: np.ndarray | None = None, diges
 
 
 # ------------------------------------------------------------------------------------ evaluation
+#
+# Each snapshot is evaluated from an :class:`EvalSchedule` derived once from the plan:
+#
+# * "box" elements: the grid points an element holds form a full index box (i0:i0+px, j0:j0+py,
+#   k0:k0+pz) and their reference coordinates are separable (r depends only on i, s on j, t on k:
+#   exactly so for axis-aligned elements). They are evaluated by sum factorisation, contracting
+#   x, then y, then z with 1D Lagrange weights stored per box: ncomp (n³ px + n² px py + n px py pz)
+#   multiply-adds per element instead of ncomp n³ per point.
+# * every other point (deformed/curved elements, partial boxes) goes through a per-point
+#   tensor-product path, its points sorted by element so the element's data stays in cache;
+#   solid points (element -1) are zeroed on the same path.
+#
+# Both paths compute each grid point from its own plan entry only, in a fixed order, so the
+# result does not depend on the number of threads or MPI ranks.
 
-EVAL_CHUNK = 2048
+BOX_MAX_PLANE = 1 << 16  # px * py above this: the element's scratch would be large; use the per-point path
+BOX_CHUNK = 8  # boxes per parallel work item (scratch is allocated once per item)
+POINT_CHUNK = 2048  # per-point path: points per parallel work item
 
 
-@nb.njit(parallel=True, fastmath=True, cache=True)
-def _evaluate(field, element, ref, nodes, inv_denom, out):
-    """out[p, c] = sum_{kji} field[e, c, k, j, i] l_i(r) l_j(s) l_k(t) (0 where element[p] < 0)."""
+@nb.njit(cache=True)
+def _element_extents(element, shape, nel):
+    """Per element: index bounding box lo/hi (nel, 3) and point count (nel,)."""
+    ny, nz = shape[1], shape[2]
+    lo = np.full((nel, 3), np.iinfo(np.int64).max, np.int64)
+    hi = np.full((nel, 3), -1, np.int64)
+    count = np.zeros(nel, np.int64)
+    for p in range(element.size):
+        e = element[p]
+        if e < 0:
+            continue
+        i, j, k = p // (ny * nz), (p // nz) % ny, p % nz
+        lo[e, 0], hi[e, 0] = min(lo[e, 0], i), max(hi[e, 0], i)
+        lo[e, 1], hi[e, 1] = min(lo[e, 1], j), max(hi[e, 1], j)
+        lo[e, 2], hi[e, 2] = min(lo[e, 2], k), max(hi[e, 2], k)
+        count[e] += 1
+    return lo, hi, count
+
+
+@nb.njit(cache=True)
+def _separable(e, lo, hi, element, ref, shape):
+    """True if every point of the index box lo..hi belongs to ``e`` with r = r(i), s = s(j), t = t(k)."""
+    ny, nz = shape[1], shape[2]
+    i0, j0, k0 = lo[0], lo[1], lo[2]
+    for i in range(lo[0], hi[0] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            for k in range(lo[2], hi[2] + 1):
+                p = (i * ny + j) * nz + k
+                if (element[p] != e or ref[p, 0] != ref[(i * ny + j0) * nz + k0, 0]
+                        or ref[p, 1] != ref[(i0 * ny + j) * nz + k0, 1]
+                        or ref[p, 2] != ref[(i0 * ny + j0) * nz + k, 2]):
+                    return False
+    return True
+
+
+@nb.njit(cache=True)
+def _build_schedule(element, ref, shape, nel, nodes, inv_denom):
+    """Split the plan into box elements (boxes (nbox, 7): e, i0, j0, k0, px, py, pz; offsets
+    (nbox, 3) into the 1D weight tables w (sum p, n) float32 per axis) and the remaining points,
+    sorted by element with solid points first (points (m,) int64)."""
     n = nodes.size
+    ny, nz = shape[1], shape[2]
+    lo, hi, count = _element_extents(element, shape, nel)
+    is_box = np.zeros(nel, np.bool_)
+    nbox = 0
+    tot = np.zeros(3, np.int64)
+    for e in range(nel):
+        if count[e] == 0:
+            continue
+        ext = hi[e] - lo[e] + 1
+        if ext[0] * ext[1] * ext[2] != count[e] or ext[0] * ext[1] > BOX_MAX_PLANE:
+            continue
+        if _separable(e, lo[e], hi[e], element, ref, shape):
+            is_box[e] = True
+            nbox += 1
+            tot += ext
+    boxes = np.empty((nbox, 7), np.int64)
+    offsets = np.empty((nbox, 3), np.int64)
+    wx = np.empty((tot[0], n), np.float32)
+    wy = np.empty((tot[1], n), np.float32)
+    wz = np.empty((tot[2], n), np.float32)
+    basis = np.empty(n)
+    b = 0
+    off = np.zeros(3, np.int64)
+    for e in range(nel):
+        if not is_box[e]:
+            continue
+        i0, j0, k0 = lo[e, 0], lo[e, 1], lo[e, 2]
+        ext = hi[e] - lo[e] + 1
+        boxes[b, 0] = e
+        boxes[b, 1:4] = lo[e]
+        boxes[b, 4:7] = ext
+        offsets[b] = off
+        for q in range(ext[0]):
+            _basis(np.float64(ref[((i0 + q) * ny + j0) * nz + k0, 0]), nodes, inv_denom, basis)
+            wx[off[0] + q] = basis
+        for q in range(ext[1]):
+            _basis(np.float64(ref[(i0 * ny + j0 + q) * nz + k0, 1]), nodes, inv_denom, basis)
+            wy[off[1] + q] = basis
+        for q in range(ext[2]):
+            _basis(np.float64(ref[(i0 * ny + j0) * nz + k0 + q, 2]), nodes, inv_denom, basis)
+            wz[off[2] + q] = basis
+        off += ext
+        b += 1
+    # counting sort of the other points by element + 1 (solid first)
+    start = np.zeros(nel + 2, np.int64)
+    for p in range(element.size):
+        e = element[p]
+        if e < 0 or not is_box[e]:
+            start[e + 2] += 1
+    for e in range(nel + 1):
+        start[e + 1] += start[e]
+    points = np.empty(start[-1], np.int64)
+    for p in range(element.size):
+        e = element[p]
+        if e < 0 or not is_box[e]:
+            points[start[e + 1]] = p
+            start[e + 1] += 1
+    return boxes, offsets, wx, wy, wz, points
+
+
+@nb.njit(parallel=True, fastmath=True, error_model="numpy", nogil=True, cache=True)
+def _evaluate_boxes(field, boxes, offsets, wx, wy, wz, shape, out):
+    """Sum factorisation over the box elements; ``field`` (nel, ncomp, n, n*n) float32, out (npts, ncomp).
+
+    Contracts the outermost axis first, so the two big contractions run over contiguous rows:
+    A[c, iz, j, i] = Σ_k wz[iz, k] f[c, k, j, i];  B[c, iz, iy, i] = Σ_j wy[iy, j] A[c, iz, j, i];
+    out[ix, iy, iz, c] = Σ_i wx[ix, i] B[c, iz, iy, i].
+    """
     ncomp = field.shape[1]
-    npts = element.size
-    nchunks = (npts + EVAL_CHUNK - 1) // EVAL_CHUNK
+    n = field.shape[2]
+    nn = n * n
+    ny, nz = shape[1], shape[2]
+    nbox = boxes.shape[0]
+    pym = 1
+    pzm = 1
+    for b in range(nbox):
+        pym = max(pym, boxes[b, 5])
+        pzm = max(pzm, boxes[b, 6])
+    nchunks = (nbox + BOX_CHUNK - 1) // BOX_CHUNK
     for chunk in nb.prange(nchunks):
-        lr64 = np.empty(n)
-        ls64 = np.empty(n)
-        lt64 = np.empty(n)
+        A = np.empty((ncomp, pzm, nn), np.float32)
+        B = np.empty((ncomp, pzm, pym, n), np.float32)
+        for b in range(chunk * BOX_CHUNK, min(nbox, (chunk + 1) * BOX_CHUNK)):
+            e = boxes[b, 0]
+            i0, j0, k0 = boxes[b, 1], boxes[b, 2], boxes[b, 3]
+            px, py, pz = boxes[b, 4], boxes[b, 5], boxes[b, 6]
+            ox, oy, oz = offsets[b, 0], offsets[b, 1], offsets[b, 2]
+            for c in range(ncomp):
+                for iz in range(pz):
+                    w = wz[oz + iz, 0]
+                    for t in range(nn):
+                        A[c, iz, t] = w * field[e, c, 0, t]
+                    for k in range(1, n):
+                        w = wz[oz + iz, k]
+                        for t in range(nn):
+                            A[c, iz, t] += w * field[e, c, k, t]
+                    for iy in range(py):
+                        w = wy[oy + iy, 0]
+                        for i in range(n):
+                            B[c, iz, iy, i] = w * A[c, iz, i]
+                        for j in range(1, n):
+                            w = wy[oy + iy, j]
+                            for i in range(n):
+                                B[c, iz, iy, i] += w * A[c, iz, j * n + i]
+            for ix in range(px):
+                for iy in range(py):
+                    row = ((i0 + ix) * ny + j0 + iy) * nz + k0
+                    for iz in range(pz):
+                        for c in range(ncomp):
+                            acc = np.float32(0.0)
+                            for i in range(n):
+                                acc += wx[ox + ix, i] * B[c, iz, iy, i]
+                            out[row + iz, c] = acc
+
+
+@nb.njit(parallel=True, fastmath=True, error_model="numpy", nogil=True, cache=True)
+def _evaluate_points(field, element, ref, points, nodes, inv_denom, out):
+    """Per-point tensor-product evaluation of ``points`` (0 where element < 0); ``field``
+    (nel, ncomp, n, n*n) float32, out (npts, ncomp)."""
+    n = nodes.size
+    nn = n * n
+    ncomp = field.shape[1]
+    m = points.size
+    nchunks = (m + POINT_CHUNK - 1) // POINT_CHUNK
+    for chunk in nb.prange(nchunks):
+        basis = np.empty(n)
         lr = np.empty(n, np.float32)
-        for p in range(chunk * EVAL_CHUNK, min(npts, (chunk + 1) * EVAL_CHUNK)):
+        ls = np.empty(n, np.float32)
+        lt = np.empty(n, np.float32)
+        a = np.empty(nn, np.float32)
+        for q in range(chunk * POINT_CHUNK, min(m, (chunk + 1) * POINT_CHUNK)):
+            p = points[q]
             e = element[p]
             if e < 0:
                 for c in range(ncomp):
                     out[p, c] = 0.0
                 continue
-            _basis(np.float64(ref[p, 0]), nodes, inv_denom, lr64)
-            _basis(np.float64(ref[p, 1]), nodes, inv_denom, ls64)
-            _basis(np.float64(ref[p, 2]), nodes, inv_denom, lt64)
+            _basis(np.float64(ref[p, 0]), nodes, inv_denom, basis)
             for i in range(n):
-                lr[i] = lr64[i]
+                lr[i] = basis[i]
+            _basis(np.float64(ref[p, 1]), nodes, inv_denom, basis)
+            for i in range(n):
+                ls[i] = basis[i]
+            _basis(np.float64(ref[p, 2]), nodes, inv_denom, basis)
+            for i in range(n):
+                lt[i] = basis[i]
             for c in range(ncomp):
+                w = lt[0]
+                for t in range(nn):
+                    a[t] = w * field[e, c, 0, t]
+                for k in range(1, n):
+                    w = lt[k]
+                    for t in range(nn):
+                        a[t] += w * field[e, c, k, t]
                 acc = np.float32(0.0)
-                for k in range(n):
-                    for j in range(n):
-                        a = np.float32(0.0)
-                        for i in range(n):
-                            a += lr[i] * field[e, c, k, j, i]
-                        acc += np.float32(lt64[k] * ls64[j]) * a
+                for j in range(n):
+                    row = np.float32(0.0)
+                    for i in range(n):
+                        row += lr[i] * a[j * n + i]
+                    acc += ls[j] * row
                 out[p, c] = acc
 
 
+@dataclass
+class EvalSchedule:
+    """Derived from a plan once (see the comment above): box elements and their 1D weights, the
+    other points sorted by element."""
+
+    boxes: np.ndarray  # int64 (nbox, 7): element, i0, j0, k0, px, py, pz
+    offsets: np.ndarray  # int64 (nbox, 3): first row of each box in wx, wy, wz
+    wx: np.ndarray  # float32 (Σ px, n)
+    wy: np.ndarray
+    wz: np.ndarray
+    points: np.ndarray  # int64 (m,): grid points of the per-point path (solid first, then by element)
+
+    @property
+    def n_box_points(self) -> int:
+        return int((self.boxes[:, 4] * self.boxes[:, 5] * self.boxes[:, 6]).sum())
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.boxes, self.offsets, self.wx, self.wy, self.wz, self.points))
+
+
+def eval_schedule(plan: InterpolationPlan) -> EvalSchedule:
+    """The plan's evaluation schedule, built on first use and kept on the plan."""
+    if plan.schedule is None:
+        nodes, inv_denom, _ = lagrange_tables(plan.lx1)
+        plan.schedule = EvalSchedule(*_build_schedule(plan.element, plan.ref, np.array(plan.shape, np.int64),
+                                                      plan.nelgt, nodes, inv_denom))
+    return plan.schedule
+
+
 def evaluate(plan: InterpolationPlan, field: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """Interpolate ``field`` (nel, ncomp, n, n, n) onto the grid → float32 (nx, ny, nz, ncomp)."""
+    """Interpolate ``field`` (nel, ncomp, n, n, n) onto the grid → float32 (nx, ny, nz, ncomp).
+
+    All ``ncomp`` components (e.g. u, v, w and p stacked) are evaluated in one pass.
+    """
     n = plan.lx1
     if field.ndim != 5 or field.shape[2:] != (n, n, n) or field.shape[0] != plan.nelgt:
         fail(f"field of shape {field.shape} does not match the plan's mesh ({plan.nelgt} elements, lx1 = {n})")
     field = np.ascontiguousarray(field, dtype=np.float32)
-    nodes, inv_denom, _ = lagrange_tables(n)
+    ncomp = field.shape[1]
     if out is None:
-        out = np.empty(plan.shape + (field.shape[1],), np.float32)
-    _evaluate(field, plan.element, plan.ref, nodes, inv_denom, out.reshape(-1, field.shape[1]))
+        out = np.empty(plan.shape + (ncomp,), np.float32)
+    sched = eval_schedule(plan)
+    flat = out.reshape(-1, ncomp)
+    nodes, inv_denom, _ = lagrange_tables(n)
+    shape = np.array(plan.shape, np.int64)
+    rows = field.reshape(field.shape[0], ncomp, n, n * n)
+    _evaluate_boxes(rows, sched.boxes, sched.offsets, sched.wx, sched.wy, sched.wz, shape, flat)
+    _evaluate_points(rows, plan.element, plan.ref, sched.points, nodes, inv_denom, flat)
     return out
