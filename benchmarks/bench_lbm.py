@@ -1,7 +1,7 @@
 """LBM speed against the machine's memory bandwidth, measured in the same run (prints, asserts nothing).
 
 For the default lattice (h/16, 112x48x32) and a DRAM-sized one (h/32, 224x96x64) it prints the
-MLUPS of the bulk kernel alone and of a full step (inlet + bulk + boundary pass), and the ratio to
+MLUPS of the bulk pass alone and of a full step (inlet + bulk + boundary pass), and the ratio to
 the bandwidth bound  copy_bandwidth / (19 * 4 B * 2)  (each update reads and writes 19 float32).
 
     .venv/bin/python benchmarks/bench_lbm.py [--steps 30]
@@ -56,16 +56,21 @@ def main() -> None:
         bandwidth = copy_bandwidth(max(working_set, 1 << 28))
         bound = bandwidth / BYTES_PER_UPDATE / 1e6
 
-        def bulk(steps):
+        views = lbm.output_views(run.f_next)
+        no_cells, no_links = np.zeros(0, np.int64), np.zeros((0, lbm.Q), np.int64)
+        no_planes = np.zeros(nz + 1, np.int64)
+
+        def bulk(steps):  # the bulk pass alone: same kernel, empty boundary list
             for _ in range(steps):
-                lbm.stream_collide_bulk(run.f, lbm.output_views(run.f_next), nx, ny, nz, run.tau0, run.smag2)
+                lbm.stream_collide(run.f, views, nx, ny, nz, run.tau0, run.smag2, no_cells, no_planes,
+                                   no_links, np.zeros(0, np.uint8), run.inlet_u.reshape(-1, 3))
 
         t_bulk = best_time(bulk, args.steps)
         t_full = best_time(run.advance, args.steps)
         mlups_bulk, mlups_full = spec.ncell / t_bulk / 1e6, spec.ncell / t_full / 1e6
         print(f"lattice {nx}x{ny}x{nz} (h/{cells_per_h}, working set {working_set / 2**20:.0f} MiB): "
               f"copy bandwidth {bandwidth / 1e9:.1f} GB/s -> bound {bound:.0f} MLUPS at {BYTES_PER_UPDATE} B/update")
-        print(f"  bulk kernel {mlups_bulk:7.1f} MLUPS  ratio to bound {mlups_bulk / bound:.2f}")
+        print(f"  bulk pass   {mlups_bulk:7.1f} MLUPS  ratio to bound {mlups_bulk / bound:.2f}")
         print(f"  full step   {mlups_full:7.1f} MLUPS  ratio to bound {mlups_full / bound:.2f}  "
               f"(boundary + inlet share {1 - t_bulk / t_full:.0%})")
         steps_default = round(10.0 / spec.dt_step) + 299 * spec.steps_per_snapshot

@@ -7,11 +7,13 @@ buildings) lie half-way between a fluid node and a solid node (half-way bounce-b
 
 A step is a fused pull (stream from ``x - c_q``, then collide), done in two passes:
 
-* :func:`stream_collide_bulk` — one long branch-free inner loop over each z plane (z periodic
-  by plane wrap). It computes garbage at boundary cells, which the second pass overwrites.
-* :func:`stream_collide_boundary` — the cells of ``boundary_cells`` (domain faces and cells next to
-  a building): bounce-back at ground and buildings, free-slip (specular) top, equilibrium inlet,
-  zero-gradient outlet. Solid cells are reset to rest equilibrium.
+* bulk — one long branch-free inner loop over each z plane (z periodic by plane wrap). It computes
+  garbage at boundary cells, which the second pass overwrites;
+* boundary — the plane's cells of ``boundary_cells`` (domain faces and cells next to a building):
+  bounce-back at ground and buildings, free-slip (specular) top, equilibrium inlet, zero-gradient
+  outlet, through a precomputed link table. Solid cells are reset to rest equilibrium.
+
+Both passes run in one parallel region (:func:`stream_collide`, prange over z planes).
 
 ``f`` always holds post-collision populations.
 """
@@ -111,29 +113,29 @@ def equilibrium(q, rho, ux, uy, uz):
     return W[q] * rho * (_ONE + _THREE * cu + _FOURHALF * cu * cu - _ONEHALF * (ux * ux + uy * uy + uz * uz))
 
 
-@nb.njit(inline="always", **_JIT)
-def _store(f_out, ncell, cell, t):
-    for q in range(Q):
-        f_out[np.uint64(q * ncell + cell)] = t[q]
-
-
 def output_views(f: np.ndarray) -> tuple:
     """The 19 per-population slices (ncell,) of flat populations ``f`` (arguments of the bulk kernel)."""
     n = f.size // Q
     return tuple(f[q * n:(q + 1) * n] for q in range(Q))
 
 
-def stream_collide_bulk(f_in, f_out_views, nx, ny, nz, tau0, smag2):
-    """Pull-stream and collide every cell of every z plane (boundary cells get overwritten later).
+def stream_collide(f_in, f_out_views, nx, ny, nz, tau0, smag2, boundary_cells, plane_start, links, is_solid, inlet_u):
+    """One full step: pull-stream and collide every cell, then redo the boundary cells, plane by plane.
 
     ``f_in``: flat float32 (19·nz·nx·ny,); ``f_out_views``: :func:`output_views` of the output.
+    ``boundary_cells`` (nb,) int64 sorted flat ids; ``plane_start`` (nz + 1,) int64: boundary cells of
+    plane z are ``boundary_cells[plane_start[z]:plane_start[z + 1]]``. ``links`` (nb, 19) int64 (see
+    :func:`_pull`; built by ``solver.boundary_links``); ``is_solid`` (nb,) uint8: cell inside a
+    building, reset to rest equilibrium; ``inlet_u`` float32 (ny·nz, 3), lattice units.
+    With an empty ``boundary_cells`` (and ``plane_start`` zeros) it is the bulk pass alone.
     """
-    _bulk_kernel(f_in, *f_out_views, nx, ny, nz, tau0, smag2)
+    _step_kernel(f_in, *f_out_views, nx, ny, nz, tau0, smag2, boundary_cells, plane_start, links, is_solid, inlet_u)
 
 
 @nb.njit(parallel=True, noalias=True, **_JIT)
-def _bulk_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g13, g14, g15, g16, g17, g18, nx, ny, nz, tau0, smag2):
-    """The bulk pass; ``g0..g18``: output population q (ncell,). Inner loop: in-plane index m, unsigned."""
+def _step_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g13, g14, g15, g16, g17, g18, nx, ny, nz, tau0, smag2, boundary_cells, plane_start, links, is_solid, inlet_u):
+    """See :func:`stream_collide`; ``g0..g18``: output population q (ncell,). Bulk inner loop: in-plane
+    index m, unsigned, branch-free; then the plane's boundary cells with their link rules."""
     plane = nx * ny
     ncell = plane * nz
     lo, hi = np.uint64(ny + 1), np.uint64(plane - ny - 1)
@@ -186,6 +188,68 @@ def _bulk_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g1
             g16[h + m] = t[16]
             g17[h + m] = t[17]
             g18[h + m] = t[18]
+        for n in range(plane_start[z], plane_start[z + 1]):
+            cell = boundary_cells[n]
+            if is_solid[n]:
+                g0[cell] = W[0]
+                g1[cell] = W[1]
+                g2[cell] = W[2]
+                g3[cell] = W[3]
+                g4[cell] = W[4]
+                g5[cell] = W[5]
+                g6[cell] = W[6]
+                g7[cell] = W[7]
+                g8[cell] = W[8]
+                g9[cell] = W[9]
+                g10[cell] = W[10]
+                g11[cell] = W[11]
+                g12[cell] = W[12]
+                g13[cell] = W[13]
+                g14[cell] = W[14]
+                g15[cell] = W[15]
+                g16[cell] = W[16]
+                g17[cell] = W[17]
+                g18[cell] = W[18]
+                continue
+            t = collide(
+                        _pull(0, f_in, links, n, inlet_u),
+                        _pull(1, f_in, links, n, inlet_u),
+                        _pull(2, f_in, links, n, inlet_u),
+                        _pull(3, f_in, links, n, inlet_u),
+                        _pull(4, f_in, links, n, inlet_u),
+                        _pull(5, f_in, links, n, inlet_u),
+                        _pull(6, f_in, links, n, inlet_u),
+                        _pull(7, f_in, links, n, inlet_u),
+                        _pull(8, f_in, links, n, inlet_u),
+                        _pull(9, f_in, links, n, inlet_u),
+                        _pull(10, f_in, links, n, inlet_u),
+                        _pull(11, f_in, links, n, inlet_u),
+                        _pull(12, f_in, links, n, inlet_u),
+                        _pull(13, f_in, links, n, inlet_u),
+                        _pull(14, f_in, links, n, inlet_u),
+                        _pull(15, f_in, links, n, inlet_u),
+                        _pull(16, f_in, links, n, inlet_u),
+                        _pull(17, f_in, links, n, inlet_u),
+                        _pull(18, f_in, links, n, inlet_u), tau0, smag2)
+            g0[cell] = t[0]
+            g1[cell] = t[1]
+            g2[cell] = t[2]
+            g3[cell] = t[3]
+            g4[cell] = t[4]
+            g5[cell] = t[5]
+            g6[cell] = t[6]
+            g7[cell] = t[7]
+            g8[cell] = t[8]
+            g9[cell] = t[9]
+            g10[cell] = t[10]
+            g11[cell] = t[11]
+            g12[cell] = t[12]
+            g13[cell] = t[13]
+            g14[cell] = t[14]
+            g15[cell] = t[15]
+            g16[cell] = t[16]
+            g17[cell] = t[17]
+            g18[cell] = t[18]
 
 
 @nb.njit(inline="always", **_JIT)
@@ -197,44 +261,6 @@ def _pull(q, f_in, links, n, inlet_u):
         return f_in[src]
     j = -1 - src
     return equilibrium(q, _ONE, inlet_u[j, 0], inlet_u[j, 1], inlet_u[j, 2])
-
-
-@nb.njit(parallel=True, **_JIT)
-def stream_collide_boundary(f_in, f_out, ncell, boundary_cells, links, is_solid, inlet_u, tau0, smag2):
-    """Redo the step at ``boundary_cells`` (int64 flat cell ids) with the boundary rules.
-
-    ``links`` (nb, 19) int64: where each incoming population comes from (see :func:`_pull`; built by
-    ``solver.boundary_links``: bounce-back at ground and buildings, specular top, inlet ghost, outlet
-    copy). ``is_solid`` (nb,) uint8: cell inside a building, reset to rest equilibrium.
-    ``inlet_u``: float32 (ny·nz, 3) inlet velocity in lattice units.
-    """
-    for n in prange(boundary_cells.size):
-        cell = boundary_cells[n]
-        if is_solid[n]:
-            for q in range(Q):
-                f_out[q * ncell + cell] = W[q]
-            continue
-        t = collide(
-                    _pull(0, f_in, links, n, inlet_u),
-                    _pull(1, f_in, links, n, inlet_u),
-                    _pull(2, f_in, links, n, inlet_u),
-                    _pull(3, f_in, links, n, inlet_u),
-                    _pull(4, f_in, links, n, inlet_u),
-                    _pull(5, f_in, links, n, inlet_u),
-                    _pull(6, f_in, links, n, inlet_u),
-                    _pull(7, f_in, links, n, inlet_u),
-                    _pull(8, f_in, links, n, inlet_u),
-                    _pull(9, f_in, links, n, inlet_u),
-                    _pull(10, f_in, links, n, inlet_u),
-                    _pull(11, f_in, links, n, inlet_u),
-                    _pull(12, f_in, links, n, inlet_u),
-                    _pull(13, f_in, links, n, inlet_u),
-                    _pull(14, f_in, links, n, inlet_u),
-                    _pull(15, f_in, links, n, inlet_u),
-                    _pull(16, f_in, links, n, inlet_u),
-                    _pull(17, f_in, links, n, inlet_u),
-                    _pull(18, f_in, links, n, inlet_u), tau0, smag2)
-        _store(f_out, ncell, cell, t)
 
 
 @nb.njit(parallel=True, **_JIT)

@@ -120,7 +120,7 @@ def boundary_cell_ids(spec: LatticeSpec) -> np.ndarray:
 
 
 def boundary_links(spec: LatticeSpec, cells: np.ndarray) -> np.ndarray:
-    """Link table (ncells, 19) int64 for :func:`lattice.stream_collide_boundary`.
+    """Link table (ncells, 19) int64 for :func:`lattice.stream_collide`.
 
     Entry q: flat index into the populations of the value that streams into the cell along c_q,
     or ``-1 - (j·nz + k)`` for the inlet ghost node (j, k). Rules, in priority order: ground
@@ -166,6 +166,7 @@ class LBMRun:
         self.boundary = boundary_cell_ids(spec)
         self.links = boundary_links(spec, self.boundary)
         self.boundary_solid = spec.solid[self.boundary].copy()
+        self.plane_start = np.searchsorted(self.boundary, np.arange(nz + 1) * nx * ny).astype(np.int64)
         self.inlet_u = np.empty((ny, nz, 3), np.float32)
         self.step_count = 0
         self.tau0 = np.float32(spec.tau0)
@@ -193,10 +194,9 @@ class LBMRun:
         for _ in range(steps):
             self.inflow.velocity(self.t, out=self.inlet_u)
             self.inlet_u *= ul
-            lbm.stream_collide_bulk(self.f, self._views[id(self.f_next)], nx, ny, nz, self.tau0, self.smag2)
-            lbm.stream_collide_boundary(self.f, self.f_next, self.spec.ncell, self.boundary, self.links,
-                                        self.boundary_solid, self.inlet_u.reshape(ny * nz, 3),
-                                        self.tau0, self.smag2)
+            lbm.stream_collide(self.f, self._views[id(self.f_next)], nx, ny, nz, self.tau0, self.smag2,
+                               self.boundary, self.plane_start, self.links, self.boundary_solid,
+                               self.inlet_u.reshape(ny * nz, 3))
             self.f, self.f_next = self.f_next, self.f
             self.step_count += 1
 
