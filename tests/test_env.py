@@ -364,3 +364,45 @@ def test_render_rgb_array_shows_the_scene(cfg):
     image = env.render()
     assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
     assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # buildings, slice colours, trajectory
+
+
+# ---------------------------------------------------------------- the pipeline's index as flow source
+def test_env_on_a_pipeline_index_reads_only_its_split(cfg, tmp_path):
+    from flow_fixtures import build_dataset, smooth_field
+
+    index_dir = build_dataset(tmp_path, cfg, shape=(15, 7, 5), n_snap=12, func=smooth_field)
+    flow = make_flow(cfg, index_dir, split="test")
+    lo, hi = cfg["snapshots"]["test"]
+    assert flow.first_snapshot == lo and flow.n_times == hi - lo
+    p = np.array([1.0, 2.0, 0.5])
+    t = flow.t0 + 0.5 * flow.dt
+    exact = np.array(smooth_field(*p, t))
+    np.testing.assert_allclose(flow.velocity(p[None], t)[0], exact, atol=0.05)  # tricubic on a coarse grid
+    env = UrbanFlowNav(cfg, split="test", index_dir=index_dir, obs_mode="dict")
+    _, info = env.reset(seed=4)
+    assert lo <= info["snapshot"] < hi
+    _, _, _, _, info = env.step(np.array([1.0, 0.1, 0.0], np.float32))
+    t_now = flow.t0 + (env._core.snapshot[0] - lo) * flow.dt + DT
+    np.testing.assert_allclose(info["flow_next"], flow.velocity(env.uav_state[None, :3], t_now)[0], atol=1e-12)
+
+
+# ---------------------------------------------------------------- the `urbannav env` command
+def test_env_cli_flies_episodes_and_renders(smoke_cfg, repo, tmp_path):
+    import yaml
+    from typer.testing import CliRunner
+
+    from urbannav_cli.cli import app
+
+    profile = tmp_path / "smoke.yaml"
+    profile.write_text(yaml.safe_dump({**yaml.safe_load((repo / "config" / "smoke.yaml").read_text()),
+                                       "paths": smoke_cfg["paths"]}))
+    png = tmp_path / "out" / "demo.png"
+    result = CliRunner().invoke(app, ["env", "--config", str(profile), "--episodes", "6", "--render", str(png)])
+    assert result.exit_code == 0, result.output
+    assert png.stat().st_size > 1000 and "success" in result.output
+    assert (tmp_path / "manifest" / "smoke" / "env.json").exists()
+    bad = tmp_path / "bad.jpg"
+    result = CliRunner().invoke(app, ["env", "--config", str(profile), "--render", str(bad)])
+    assert result.exit_code != 0 and "bad.jpg" in str(result.exception) and not bad.exists()
+    result = CliRunner().invoke(app, ["env", "--config", str(tmp_path / "missing.yaml")])
+    assert result.exit_code != 0 and "missing.yaml" in str(result.exception)

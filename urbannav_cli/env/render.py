@@ -11,6 +11,7 @@ from . import kernels as K
 from .params import EnvSpec
 
 WINDOW_SIZE = (800, 450)
+SLICE_BEHIND = 0.15  # h: the velocity slice sits this far behind the UAV, as seen from the camera (+z)
 
 
 def _snapshot_at(flow: DenseFlow, t: float) -> np.ndarray:
@@ -20,8 +21,8 @@ def _snapshot_at(flow: DenseFlow, t: float) -> np.ndarray:
 
 
 def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: np.ndarray, t: float) -> np.ndarray:
-    """RGB image (H, W, 3) uint8: the streamwise velocity u on the vertical x-y slice through the UAV's
-    current z, the buildings, the trajectory so far (positions at step ends, (k, 3)) and the target."""
+    """RGB image (H, W, 3) uint8: the streamwise velocity u (nearest snapshot) on the vertical x-y slice
+    just behind the UAV's current z, the buildings, the trajectory so far (positions at step ends, (k, 3)) and the target."""
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
 
@@ -29,7 +30,8 @@ def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: n
     grid = pv.ImageData(dimensions=flow.data.shape[1:4], spacing=tuple(flow.spacing), origin=tuple(flow.origin))
     snap = _snapshot_at(flow, t)
     grid.point_data["u"] = snap[..., 0].ravel(order="F")
-    z_now = float(np.clip(trajectory[-1, 2], flow.lower[2], flow.upper[2])) if len(trajectory) else 0.0
+    z_uav = trajectory[-1, 2] if len(trajectory) else 0.0
+    z_now = float(np.clip(z_uav - SLICE_BEHIND, flow.lower[2], flow.upper[2]))  # just behind the UAV
     plane = grid.slice(normal="z", origin=(0.0, 0.0, z_now))
 
     plotter = pv.Plotter(off_screen=True, window_size=WINDOW_SIZE)
@@ -41,7 +43,7 @@ def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: n
                                     spec.lower[2], spec.upper[2])), style="wireframe", color="black")
     plotter.add_mesh(pv.Sphere(radius=float(spec.params[K.P_TARGET_RADIUS]), center=tuple(target)), color="green")
     if len(trajectory) >= 2:
-        plotter.add_mesh(pv.lines_from_points(np.asarray(trajectory, np.float64)), color="black", line_width=4)
+        plotter.add_mesh(pv.lines_from_points(np.asarray(trajectory, np.float64)), color="yellow", line_width=6)
     if len(trajectory):
         plotter.add_mesh(pv.Sphere(radius=0.06, center=tuple(trajectory[-1])), color="red")
     plotter.camera_position = [(1.5, 4.5, 9.0), (1.5, 0.8, 0.0), (0.0, 1.0, 0.0)]

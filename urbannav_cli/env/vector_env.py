@@ -122,5 +122,18 @@ class UrbanFlowNavVec(VectorEnv):
             info["active"] = stepped
         return core.observation(), rewards, terminated, truncated, info
 
+    @property
+    def batch(self):
+        """The batched arrays (read-only use): ``state`` (N, 5) [x, y, z, ψ, ϑ], ``ground_velocity`` (N, 3),
+        ``target`` (N, 3), ``time`` (N,) flow time, ``steps`` (N,), ``active`` (N,) bool, ``outcome`` (N,),
+        ``snapshot`` (N,) start snapshot; ``episode_totals()`` the running episodes' totals."""
+        return self._core
+
+    @property
+    def uav_states(self) -> np.ndarray:
+        """The paper's state [x, y, z, u_g, v_g, w_g, ψ, ϑ] of every UAV, (N, 8)."""
+        c = self._core
+        return np.concatenate([c.state[:, :3], c.ground_velocity, c.state[:, 3:5]], axis=1)
+
     def close_extras(self, **kwargs):
         pass
