@@ -74,6 +74,17 @@ properties:
       rays_azimuth: {type: integer, minimum: 1}
       flow_history: {type: integer, minimum: 1}
       flow_patch_size: {type: integer, minimum: 1}
+      dt: {type: number, exclusiveMinimum: 0}
+      ray_max_distance: {type: number, exclusiveMinimum: 0}
+      target_radius: {type: number, exclusiveMinimum: 0}
+      speed_max: {type: number, exclusiveMinimum: 0}
+      turn_max: {type: number, exclusiveMinimum: 0}
+      start_pitch_max: {type: number, minimum: 0}
+      flow_patch_channels: {type: integer, minimum: 1, maximum: 3}
+      flow_patch_spacing: {type: number, exclusiveMinimum: 0}
+      flow_obs_clip: {type: number, exclusiveMinimum: 0}
+      start_box: {type: array, minItems: 3, maxItems: 3, items: {type: array, minItems: 2, maxItems: 2, items: {type: number}}}
+      target_box: {type: array, minItems: 3, maxItems: 3, items: {type: array, minItems: 2, maxItems: 2, items: {type: number}}}
   reward: {type: object, additionalProperties: {type: number}}
   agents:
     type: object
