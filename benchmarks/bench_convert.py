@@ -6,7 +6,7 @@
    in the same process: the previous implementation (per-point Lagrange, commit 9232527, copied
    below) and scipy's RegularGridInterpolator (trilinear). Also the per-point path alone (what
    deformed elements use) and the largest difference from the previous implementation.
-2. Peak memory (ru_maxrss) of a fresh process that builds the plan and converts one snapshot of
+2. Peak memory (VmHWM, i.e. ru_maxrss without the fork carry-over) of fresh processes that builds the plan and converts one snapshot of
    the 1.2 M grid, against one snapshot in + one grid out.
 3. The real hemi mesh (2042 elements, 328 curved, lx1 = 5): plan build and evaluation.
 4. The full stage on a synthetic series: 1 rank × 1 thread, 1 rank × 2 threads, 2 ranks × 1 thread
@@ -109,6 +109,14 @@ def best_time(func, *args, repeat=5):
 
 
 def peak_rss_mb():
+    """Peak resident set of this process in MB: VmHWM (ru_maxrss on Linux carries the parent's peak
+    over fork + exec, so a fresh child would report the benchmark's own peak)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
@@ -167,7 +175,7 @@ def synthetic(coords, vel, shape, threads):
     return rate, npts / t_plan, t_write / npts
 
 
-def memory_child(mode, folder):
+def memory_child(mode: str, folder: str) -> None:
     """Section 2 in a fresh process: ``plan`` builds and saves the big grid's plan; ``snapshot``
     loads it and converts one snapshot as the stage does (read, evaluate, write)."""
     from urbannav_cli.grid.convert import _convert_snapshots

@@ -217,7 +217,7 @@ def affine_elements(coords: np.ndarray) -> np.ndarray:
     """(nel,) bool: element is an axis-aligned box with r ↔ x, s ↔ y, t ↔ z, linear in the GLL nodes."""
     nel, _, n = coords.shape[0], coords.shape[1], coords.shape[-1]
     g = (gll_points(n) + 1.0) / 2.0
-    c = coords.astype(np.float64)
+    c = np.asarray(coords, dtype=np.float64)  # no copy when already float64 (build_plan passes it so)
     x0, x1 = c[:, 0, 0, 0, 0], c[:, 0, 0, 0, -1]
     y0, y1 = c[:, 1, 0, 0, 0], c[:, 1, 0, -1, 0]
     z0, z1 = c[:, 2, 0, 0, 0], c[:, 2, -1, 0, 0]
