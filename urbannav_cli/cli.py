@@ -2,7 +2,7 @@
 
 Each stage lives in ``urbannav_cli/<stage>/cli.py`` and exposes either ``command`` (a plain
 function, registered under the stage name) or ``app`` (a typer group). Stages whose module does
-not exist yet are absent from the CLI, never stubbed.
+not exist yet are absent from the CLI, never stubbed. Modules are imported lazily, on use.
 """
 
 from __future__ import annotations
@@ -13,15 +13,9 @@ import os
 import sys
 
 import typer
+from typer.core import TyperGroup
 
 from .common.errors import UrbannavError
-
-app = typer.Typer(
-    help="urbannav: UAV navigation in a 3D turbulent urban flow (simulate → convert → decompose → "
-    "index → train / zermelo → evaluate → report).",
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-)
 
 # (subcommand name, module). Order = order of data flow; shown in --help in this order.
 STAGES = [
@@ -39,22 +33,47 @@ STAGES = [
 ]
 
 
-def _register() -> None:
-    for name, module_name in STAGES:
-        try:
-            found = importlib.util.find_spec(module_name) is not None
-        except ModuleNotFoundError:  # parent package absent
-            found = False
-        if not found:
-            continue
+def _module_exists(module_name: str) -> bool:
+    try:
+        return importlib.util.find_spec(module_name) is not None
+    except ModuleNotFoundError:  # parent package absent
+        return False
+
+
+class LazyStageGroup(TyperGroup):
+    """Imports a stage's module only when that stage runs, so ``urbannav data …`` does not pay
+    for importing torch, pyvista and every numba kernel (several seconds per call)."""
+
+    def list_commands(self, ctx):
+        return [name for name, module_name in STAGES if _module_exists(module_name)]
+
+    def get_command(self, ctx, name):
+        module_name = dict(STAGES).get(name)
+        if module_name is None or not _module_exists(module_name):
+            return None
         module = importlib.import_module(module_name)
         if hasattr(module, "app"):
-            app.add_typer(module.app, name=name)
+            command = typer.main.get_command(module.app)
         else:
-            app.command(name)(module.command)
+            single = typer.Typer(pretty_exceptions_enable=False)
+            single.command(name)(module.command)
+            command = typer.main.get_command(single)
+        command.name = name
+        return command
 
 
-_register()
+app = typer.Typer(
+    cls=LazyStageGroup,
+    help="urbannav: UAV navigation in a 3D turbulent urban flow (simulate → convert → decompose → "
+    "index → train / zermelo → evaluate → report).",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def _root() -> None:
+    """urbannav: UAV navigation in a 3D turbulent urban flow."""
 
 
 def main() -> None:
