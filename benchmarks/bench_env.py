@@ -102,7 +102,7 @@ def main() -> None:
     core = serial._core
     serial.reset(seed=1)
     a = core.checked_actions(actions[0])
-    fields = ("state", "time", "steps", "d_target", "active")
+    fields = ("state", "time", "steps", "d_target", "active", "ep_totals")
     saved = {f: getattr(core, f).copy() for f in fields}
 
     def restore():
@@ -119,7 +119,7 @@ def main() -> None:
                           core.steps, core.d_target, core.data, core.flow_geom, core.spec.buildings,
                           core.spec.params, core.spec.elevations, core.spec.azimuths, core.rays, core.obs,
                           core.flow_hist, core.patch, False, core.reward, core.terms, core.outcome,
-                          core.energy, core.path, core.flow_now)
+                          core.energy, core.path, core.flow_now, core.ep_totals)
 
     per_uav = 4 * int(cfg["env"]["substeps"]) + 1
     queries = n * per_uav

@@ -82,9 +82,8 @@ class BatchCore:
         self.flow_now = np.zeros((n, 3))
         self.snapshot = np.zeros(n, np.int64)
         # per-episode totals
-        self.ep_return = np.zeros(n)
-        self.ep_energy = np.zeros(n)
-        self.ep_path = np.zeros(n)
+        self.ep_totals = np.zeros((n, 3))  # return, energy, path length of the running episode
+        self._actions = np.zeros((n, 3))
         self._act_low = np.array([-s.speed_max, -s.turn_max, -s.turn_max])
         self._act_high = -self._act_low
 
@@ -131,9 +130,7 @@ class BatchCore:
             self.time[i] = self.flow.t0 + (ep["snapshot"] - self.snapshot_range[0]) * self.flow.dt
         self.steps[rows] = 0
         self.active[rows] = True
-        self.ep_return[rows] = 0.0
-        self.ep_energy[rows] = 0.0
-        self.ep_path[rows] = 0.0
+        self.ep_totals[rows] = 0.0
         self.outcome[rows] = K.RUNNING
         self._reset_kernel(rows, self.state, self.target, self.time, self.d_target, self.data, self.flow_geom,
                       self.spec.buildings, self.spec.params, self.spec.elevations, self.spec.azimuths,
@@ -143,12 +140,16 @@ class BatchCore:
     # ---- stepping -------------------------------------------------------------------------------
     def checked_actions(self, actions) -> np.ndarray:
         """(N, 3) float64 actions, clipped to the action box; NaN/Inf → UrbannavError naming the env."""
-        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 3)
-        if not K.all_finite(a):
-            bad = np.argwhere(~np.isfinite(a))[0]
-            fail(f"action: non-finite value {float(a[bad[0], bad[1]])} in component {bad[1]} "
-                 f"(V, dpsi, dtheta) of env {bad[0]}")
-        return np.clip(a, self._act_low, self._act_high)
+        a = np.asarray(actions)
+        if a.size != 3 * self.n:
+            fail(f"action: expected {self.n} x 3 values (V, dpsi, dtheta), got shape {a.shape}")
+        a = a.reshape(self.n, 3)
+        bad = K.clip_actions(a, self._act_low, self._act_high, self._actions)
+        if bad >= 0:
+            row, col = divmod(bad, 3)
+            fail(f"action: non-finite value {float(a[row, col])} in component {col} "
+                 f"(V, dpsi, dtheta) of env {row}")
+        return self._actions
 
     def step(self, actions) -> None:
         """Advance all active UAVs one Δt; results land in reward/terms/outcome/energy/path/flow_now."""
@@ -157,10 +158,7 @@ class BatchCore:
                      self.d_target, self.data, self.flow_geom, self.spec.buildings, self.spec.params,
                      self.spec.elevations, self.spec.azimuths, self.rays, self.obs, self.flow_hist,
                      self.patch, self.with_flow, self.reward, self.terms, self.outcome, self.energy,
-                     self.path, self.flow_now)
-        self.ep_return += self.reward
-        self.ep_energy += self.energy
-        self.ep_path += self.path
+                     self.path, self.flow_now, self.ep_totals)
 
     def observation(self, rows=slice(None)):
         """A copy of the observation of ``rows``: (k, D) float32, or the dict of arrays."""
@@ -178,5 +176,5 @@ class BatchCore:
 
     def episode_totals(self) -> dict:
         """Per-env totals of the current episode: r (return), l (length), outcome, energy, path_length."""
-        return {"r": self.ep_return.copy(), "l": self.steps.copy(), "outcome": self.outcome.copy(),
-                "energy": self.ep_energy.copy(), "path_length": self.ep_path.copy()}
+        return {"r": self.ep_totals[:, 0].copy(), "l": self.steps.copy(), "outcome": self.outcome.copy(),
+                "energy": self.ep_totals[:, 1].copy(), "path_length": self.ep_totals[:, 2].copy()}

@@ -332,7 +332,7 @@ def reset_batch_serial(rows, state, target, time, d_target, data, fg, buildings,
 @njit(**NUMBA_OPTS)
 def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_target, data, fg, buildings, p,
               elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
-              reward, terms, outcome, energy, path, flow_now):
+              reward, terms, outcome, energy, path, flow_now, ep_totals):
     if not active[i]:
         reward[i] = 0.0
         energy[i] = 0.0
@@ -383,42 +383,49 @@ def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_
     path[i] = length
     d_target[i] = d
     flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
+    ep_totals[i, 0] += total
+    ep_totals[i, 1] += e
+    ep_totals[i, 2] += length
 
 
 @njit(parallel=True, **NUMBA_OPTS)
 def step_batch(active, action, state, ground_velocity, target, time, steps, d_target, data, fg, buildings, p,
                elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
-               reward, terms, outcome, energy, path, flow_now):
+               reward, terms, outcome, energy, path, flow_now, ep_totals):
     """One env step for the UAVs with ``active`` (N,) set (in place); the others get zero reward, terms,
     energy and path and keep their state and outcome. ``action`` (N, 3) must be finite and clipped.
 
     Arrays: state (N, 5) [x, y, z, ψ, ϑ]; ground_velocity (N, 3); target (N, 3); time (N,) flow time;
     steps (N,) int64; d_target (N,) distance before → after; rays (N, R); obs (N, 8 + R);
     flow_hist (N, L, 3); patch (N, C, P, P); outputs reward (N,), terms (N, 8), outcome (N,) int64,
-    energy (N,), path (N,), flow_now (N, 3) = the flow at the UAV after the step.
+    energy (N,), path (N,), flow_now (N, 3) = the flow at the UAV after the step; ep_totals (N, 3)
+    accumulates (return, energy, path length) of the episode.
     """
     for i in prange(action.shape[0]):
         _step_row(i, active, action, state, ground_velocity, target, time, steps, d_target, data, fg,
                   buildings, p, elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
-                  reward, terms, outcome, energy, path, flow_now)
+                  reward, terms, outcome, energy, path, flow_now, ep_totals)
 
 
 @njit(**NUMBA_OPTS)
 def step_batch_serial(active, action, state, ground_velocity, target, time, steps, d_target, data, fg,
                       buildings, p, elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
-                      reward, terms, outcome, energy, path, flow_now):
+                      reward, terms, outcome, energy, path, flow_now, ep_totals):
     """:func:`step_batch` on the calling thread (the single env: no thread-pool launch)."""
     for i in range(action.shape[0]):
         _step_row(i, active, action, state, ground_velocity, target, time, steps, d_target, data, fg,
                   buildings, p, elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
-                  reward, terms, outcome, energy, path, flow_now)
+                  reward, terms, outcome, energy, path, flow_now, ep_totals)
 
 
 @njit(**NUMBA_OPTS)
-def all_finite(a):
-    """True when every entry of ``a`` (2-D) is finite."""
-    for i in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            if not math.isfinite(a[i, j]):
-                return False
-    return True
+def clip_actions(actions, low, high, out):
+    """Clip ``actions`` (N, 3) into [low, high] (3,) into ``out``; returns the flat index of the first
+    non-finite entry, or -1 when all are finite."""
+    for i in range(actions.shape[0]):
+        for j in range(actions.shape[1]):
+            a = actions[i, j]
+            if not math.isfinite(a):
+                return i * actions.shape[1] + j
+            out[i, j] = min(max(a, low[j]), high[j])
+    return -1

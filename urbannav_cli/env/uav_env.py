@@ -138,12 +138,12 @@ class UrbanFlowNav(gym.Env):
         core = self._core
         if not core.active[0]:
             fail("step: the episode has ended; call reset() first")
-        core.step(np.asarray(action, dtype=np.float64)[None])
+        core.step(action)
         self._trajectory.append(core.state[0, :3].copy())
         code = int(core.outcome[0])
         terminated = code in (K.SUCCESS, K.CRASH, K.OUT_OF_BOUNDS)
         truncated = code == K.TIMEOUT
-        info = {name: float(core.terms[0, k]) for k, name in enumerate(K.TERM_NAMES)}
+        info = dict(zip(K.TERM_NAMES, core.terms[0].tolist()))
         info.update(outcome=code, energy=float(core.energy[0]), path_length=float(core.path[0]),
                     flow_next=core.flow_now[0].copy(), d_target=float(core.d_target[0]))
         if terminated or truncated:
