@@ -76,7 +76,7 @@ def main() -> None:
     grid.point_data["speed"] = np.linalg.norm(u[-1], axis=-1).ravel(order="F")
     boxes = [pv.Box(bounds=(b[0][0], b[0][1], b[1][0], b[1][1], b[2][0], b[2][1])) for b in spec.buildings]
     p = pv.Plotter(shape=(2, 1), window_size=(1400, 1000))
-    for row, (name, title) in enumerate((("u", "instantaneous u/U∞, z = 0"), ("u_mean", f"mean u/U∞ over {args.snapshots} snapshots, z = 0"))):
+    for row, (name, title) in enumerate((("u", "instantaneous u/U, z = 0"), ("u_mean", f"mean u/U over {args.snapshots} snapshots, z = 0"))):
         p.subplot(row, 0)
         p.add_text(title, font_size=10)
         p.add_mesh(grid.slice(normal="z", origin=(0, 0, z[k0])), scalars=name, cmap="RdBu_r", clim=(-0.4, 1.2),
@@ -84,12 +84,12 @@ def main() -> None:
         for b in boxes:
             p.add_mesh(b, color="grey")
         p.view_xy()
-        p.camera.zoom(1.3)
+        p.camera.zoom(2.0)
     p.screenshot(IMG / "simulate_u_slice.png")
     p.close()
-    q = grid.contour([5.0], scalars="Q")
+    q = grid.contour([2.0], scalars="Q")
     p = pv.Plotter(window_size=(1400, 800))
-    p.add_text("Q-criterion iso-surface Q = 5 (U∞/h)², coloured by |u|", font_size=10)
+    p.add_text("Q-criterion iso-surface Q = 2 (U/h)^2, coloured by speed |u|/U", font_size=10)
     p.add_mesh(q, scalars="speed", cmap="viridis", clim=(0, 1.3))
     for b in boxes:
         p.add_mesh(b, color="grey")

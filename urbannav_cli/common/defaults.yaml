@@ -27,7 +27,7 @@ simulate:
   u_lattice: 0.08             # U_inf in lattice units
   smagorinsky: 0.15
   spinup: 10.0                # h/U_inf before the first saved snapshot
-  inflow_ti: 0.08             # target turbulence intensity at the inlet
+  inflow_ti: 0.10             # streamwise u'/U at the inlet (decays to ~6% by x = -1.5)
   boundary_layer_exponent: 0.142857   # 1/7 power law
   boundary_layer_delta: 1.5   # h: thickness of the inlet power-law layer
   inflow_length_scale: 0.5    # h: integral length of the inlet Fourier modes
