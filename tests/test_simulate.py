@@ -201,3 +201,23 @@ def test_bad_geometry_config_fails_with_file_and_key(tmp_path, override, message
     assert res.exit_code == 1
     assert message in str(res.exception) and str(bad) in str(res.exception)
     assert not out.exists() and not partial_dir(out).exists()
+
+
+def test_cli_writes_case_and_manifest_record(tmp_path):
+    import json
+
+    import yaml
+
+    profile = yaml.safe_load(SMOKE.read_text())
+    profile["snapshots"].update({"count": 4, "train": [0, 2], "test": [2, 4]})
+    profile["simulate"]["spinup"] = 0.2
+    profile.setdefault("paths", {})["manifest"] = str(tmp_path / "manifest")
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(yaml.safe_dump(profile))
+    out = tmp_path / "case"
+    res = CliRunner().invoke(app, ["simulate", "--config", str(cfg_path), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    record = json.loads((tmp_path / "manifest" / "smoke" / "simulate.json").read_text())
+    assert record["stage"] == "simulate" and record["inputs"] == []
+    assert sorted(Path(o["path"]).name for o in record["outputs"]) == sorted(p.name for p in out.iterdir())
+    assert record["params"]["steps_per_snapshot"] == 9 and record["params"]["lattice_shape"] == [56, 24, 16]

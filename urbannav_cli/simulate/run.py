@@ -83,7 +83,7 @@ def _load_restart(work: Path, run: LBMRun, key: str) -> int:
 
 
 def simulate_case(cfg: dict, case_dir, *, resume: bool = False, show_progress: bool = True,
-                  stop_after_steps: int | None = None) -> RunSummary:
+                  stop_after_steps: int | None = None) -> RunSummary | None:
     """Simulate ``cfg`` and write the case into ``case_dir`` (appears only when complete).
 
     ``stop_after_steps`` (tests) stops after that many lattice steps with the partial folder kept,
