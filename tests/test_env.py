@@ -406,3 +406,28 @@ def test_env_cli_flies_episodes_and_renders(smoke_cfg, repo, tmp_path):
     assert result.exit_code != 0 and "bad.jpg" in str(result.exception) and not bad.exists()
     result = CliRunner().invoke(app, ["env", "--config", str(tmp_path / "missing.yaml")])
     assert result.exit_code != 0 and "missing.yaml" in str(result.exception)
+
+
+def test_dict_observation_flow_history_and_heading_aligned_patch(cfg):
+    lo, hi = cfg["snapshots"]["train"]
+    dom = cfg["domain"]
+    flow = from_function(lambda x, y, z, t: (0.25 * x, np.zeros_like(x), np.full_like(x, 0.125)),
+                         [dom["x"][0], dom["y"][0], dom["z"][0]], [dom["x"][1], dom["y"][1], dom["z"][1]],
+                         (29, 7, 9), np.arange(lo, hi) * DT)
+    env = UrbanFlowNav(cfg, flow=flow, obs_mode="dict")
+    s = cfg["env"]["flow_patch_spacing"]
+    offsets = (np.arange(5) - 2) * s
+    for yaw, along_a in ((0.0, True), (math.pi / 2, False)):
+        obs, _ = env.reset(seed=0, options=fixed([-1.0, 2.0, 0.3], (yaw, 0.0)))
+        x = -1.0
+        expected = 0.25 * (x + offsets)[:, None] * np.ones((1, 5)) if along_a else \
+            0.25 * (x - offsets)[None, :] * np.ones((5, 1))
+        np.testing.assert_allclose(obs["flow_patch"][0], expected, atol=1e-6)
+        np.testing.assert_allclose(obs["flow_patch"][2], 0.125, atol=1e-7)
+        np.testing.assert_allclose(obs["flow_obs"], np.tile([0.25 * x, 0.0, 0.125], (8, 1)), atol=1e-6)
+    env.reset(seed=0, options=fixed([-1.0, 2.0, 0.3], (0.0, 0.0)))
+    seen = []
+    for _ in range(3):
+        obs, _, _, _, info = env.step(np.array([1.0, 0.0, 0.0], np.float32))
+        seen.append(info["flow_next"])
+        np.testing.assert_allclose(obs["flow_obs"][-len(seen):], np.array(seen), atol=1e-6)  # newest last

@@ -191,7 +191,7 @@ def write_flow_patch(patch, x, y, z, psi, t, data, fg, p):
 
     ``patch[c, a, b]``: component c of (u, v, w) (world frame, U_inf, clipped to ±flow_clip) at
     ``x + (a - (P-1)/2) s f + (b - (P-1)/2) s l``, f = (cos ψ, 0, sin ψ) the horizontal heading,
-    l = (-sin ψ, 0, cos ψ) its left-hand normal, s = flow_patch_spacing.
+    l = (-sin ψ, 0, cos ψ) the lateral unit vector (the UAV's right, with y up), s = flow_patch_spacing.
     """
     n_ch = patch.shape[0]
     size = patch.shape[1]
