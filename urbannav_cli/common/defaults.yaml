@@ -55,6 +55,7 @@ env:                          # UrbanFlowNav (urbannav_cli/env); lengths h, spee
   dt: 0.0875                  # Δt of one env step (= the snapshot spacing, paper)
   substeps: 40                # RK4 substeps per Δt; the flow is sampled at every RK4 stage (paper)
   max_steps: 100              # episode length limit → truncation (outcome 4, timeout) (paper)
+  analytic_grid_shape: [57, 25, 17]   # grid (h/8) of the packaged analytic demo flow used when no dataset is given
   rays_elevation: 9           # ray elevations, evenly spaced over [-π/2, π/2] relative to the pitch (paper: 9)
   rays_azimuth: 5             # ray azimuths, evenly spaced over the full circle, 0 = the heading (paper: 5)
   ray_max_distance: 2.0       # sensor range; rays are reported as distance / this, in [0, 1]

@@ -49,12 +49,13 @@ def _analytic_flow_cached(key: str) -> DenseFlow:
 
 
 def analytic_flow(cfg: dict, split: str = "train") -> DenseFlow:
-    """The packaged analytic flow on ``cfg["grid"]["shape"]`` points over the domain, at the split's
+    """The packaged analytic flow on ``cfg["env"]["analytic_grid_shape"]`` points over the domain, at the split's
     snapshot times ``n * snapshots.dt`` (n global); cached per (domain, grid, snapshots, split), read-only."""
     dom = cfg["domain"]
     key = json.dumps({
         "range": split_range(cfg, split), "dt": float(cfg["snapshots"]["dt"]),
-        "shape": [int(n) for n in cfg["grid"]["shape"]], "buildings": dom["buildings"],
+        "shape": [int(n) for n in cfg["env"].get("analytic_grid_shape", cfg["grid"]["shape"])],
+        "buildings": dom["buildings"],
         "lower": [dom["x"][0], dom["y"][0], dom["z"][0]], "upper": [dom["x"][1], dom["y"][1], dom["z"][1]],
     }, sort_keys=True)
     return _analytic_flow_cached(key)
