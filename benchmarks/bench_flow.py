@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import subprocess
 import sys
@@ -20,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -67,12 +69,26 @@ def section_memory(cfg, tmp: Path, n_snap: int):
     n = 2_000_000
     pts = rng.uniform(LOWER, UPPER, (n, 3))
     ts = rng.uniform(0.0, (n_snap - 1) * 0.0875, n)
-    ff.velocity(pts, ts)  # fill the pool
+    t_cold = _timed(lambda: ff.velocity(pts, ts))  # fills the pool from disk
     r_ff, _ = best_rate(lambda: ff.velocity(pts, ts), n)
     r_dense, _ = best_rate(lambda: dense.velocity(pts, ts), n)
-    print(f"[1] space-time, 113x49x33 x {n_snap} snapshots, {n} random points, 2 threads:")
-    print(f"    FlowField (blocks) {r_ff / 1e6:6.2f} M q/s   DenseFlow {r_dense / 1e6:6.2f} M q/s   "
-          f"target 4 M q/s: FlowField x{r_ff / 4e6:.2f}")
+    # scipy on the same space-time grid and the same points (a subset: it is slow), linear in x, y, z, t
+    lay = ff.index.layout
+    axes4 = [lay.origin[a] + lay.spacing[a] * np.arange(lay.shape[a]) for a in range(3)] + [ff.times]
+    values = np.ascontiguousarray(np.moveaxis(dense.data, 0, 3))  # (nx, ny, nz, T, 3)
+    t_lin_build = time.perf_counter()
+    rgi4 = RegularGridInterpolator(axes4, values, method="linear")
+    t_lin_build = time.perf_counter() - t_lin_build
+    m4 = 200_000
+    q4 = np.column_stack([pts[:m4], ts[:m4]])
+    r_lin4, _ = best_rate(lambda: rgi4(q4), m4, repeat=2)
+    print(f"[1] space-time, 113x49x33 x {n_snap} snapshots, {n} random points, {numba.get_num_threads()} numba threads:")
+    print(f"    FlowField (blocks, pool warm) {r_ff / 1e6:6.2f} M q/s   DenseFlow {r_dense / 1e6:6.2f} M q/s   "
+          f"target 4 M q/s: FlowField x{r_ff / 4e6:.2f}, DenseFlow x{r_dense / 4e6:.2f}")
+    print(f"    cold first call (loads all {ff.pool.loads} blocks from disk): {t_cold:.2f} s")
+    print(f"    scipy RGI linear 4-D (x,y,z,t) on the same grid/points: {r_lin4 / 1e6:.3f} M q/s (build "
+          f"{t_lin_build:.2f} s) → FlowField x{r_ff / r_lin4:.1f}, DenseFlow x{r_dense / r_lin4:.1f} "
+          f"(and ours is cubic)")
 
     N = 64
     flow = from_function(smooth_field, [0, 0, 0], [1, 1, 1], (N, N, N), [0.0])
@@ -84,12 +100,14 @@ def section_memory(cfg, tmp: Path, n_snap: int):
     rgi_cubic = RegularGridInterpolator(axes, grid, method="cubic")
     t_build = time.perf_counter() - t_build
     t_query = _timed(lambda: rgi_cubic(q[:20000])) * m / 20000
+    r_cubic = m / t_query
     rgi_lin = RegularGridInterpolator(axes, grid, method="linear")
     r_lin, _ = best_rate(lambda: rgi_lin(q), m)
     r_ours, t_ours = best_rate(lambda: flow.velocity(q, 0.0), m)
-    print(f"[1] spatial only, 64^3, {m} points: ours {r_ours / 1e6:.2f} M q/s;")
-    print(f"    scipy cubic build {t_build:.2f} s + query {t_query:.2f} s → ours is x{(t_build + t_query) / t_ours:.0f} "
-          f"faster (query only x{t_query / t_ours:.0f});  scipy linear {r_lin / 1e6:.2f} M q/s → x{r_ours / r_lin:.1f}")
+    print(f"[1] spatial only, 64^3, {m} random points: ours (tricubic) {r_ours / 1e6:.2f} M q/s;")
+    print(f"    scipy cubic: build {t_build:.2f} s + query {t_query:.2f} s ({r_cubic / 1e6:.3f} M q/s) → ours is "
+          f"x{(t_build + t_query) / t_ours:.0f} faster incl. build, x{t_query / t_ours:.0f} query only (target x10)")
+    print(f"    scipy linear {r_lin / 1e6:.2f} M q/s → ours (cubic) x{r_ours / r_lin:.1f}")
     return ff, index
 
 
@@ -166,6 +184,7 @@ def main():
     ap.add_argument("--skip-paper", action="store_true")
     ap.add_argument("--paper-only", action="store_true")
     args = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (timings are noisy when loaded)")
     if args.paper_only:
         section_paper(args.paper_snapshots, args.pool_mb)
         return

@@ -10,16 +10,20 @@ FlowField refuses a blocks directory whose ``layout.json`` disagrees).
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import h5py
 import numpy as np
+
+from numba import njit, prange
 
 from ..common.errors import fail
 from .layout import BlockLayout
 
 BLOCK_FILE_PATTERN = "blocks_{:05d}.h5"
 LAYOUT_FILE = "layout.json"
+IOV_RUN = 512  # most pool slots filled by one os.preadv call (below the usual IOV_MAX of 1024)
 
 
 def block_file(blocks_dir: Path, index: int) -> Path:
@@ -59,14 +63,32 @@ def read_layout(blocks_dir: Path) -> tuple[BlockLayout, dict]:
     return layout, meta
 
 
+@njit(parallel=True, cache=True)
+def first_nonfinite(dest, slots):
+    """First row q of ``slots`` whose block ``dest[slots[q]]`` (float32 rows) holds a non-finite value, or -1."""
+    first_bad = slots.shape[0]
+    for q in prange(slots.shape[0]):
+        row = dest[slots[q]]
+        for e in range(row.shape[0]):
+            if not np.isfinite(row[e]):
+                first_bad = min(first_bad, q)
+                break
+    return first_bad if first_bad < slots.shape[0] else -1
+
+
 class BlockFileReader:
-    """Reads single blocks of the snapshot files of one blocks directory (files kept open)."""
+    """Reads blocks of the snapshot files of one blocks directory (files kept open).
+
+    For uncompressed files the chunk byte offsets are read once, and :meth:`read_many` reads runs
+    of adjacent chunks straight into the pool slots with one ``os.preadv`` call per run.
+    """
 
     def __init__(self, blocks_dir: Path, indices: list[int], layout: BlockLayout, compressed: bool):
         self.blocks_dir = Path(blocks_dir)
         self.layout = layout
         self.compressed = compressed
         self._files: dict[int, h5py.File] = {}
+        self._maps: dict[int, tuple[int, np.ndarray] | None] = {}
         self._indices = indices
 
     def _dataset(self, snapshot: int):
@@ -95,7 +117,59 @@ class BlockFileReader:
             _, raw = ds.id.read_direct_chunk((block, 0, 0, 0, 0))
             out[...] = np.frombuffer(raw, dtype=np.float32).reshape(out.shape)
 
+    def _chunk_offsets(self, snapshot: int):
+        """(OS file descriptor, chunk byte offsets (nb,)) of an uncompressed file, or None if not readable so."""
+        if snapshot not in self._maps:
+            ds = self._dataset(snapshot)
+            nbytes = self.layout.block_points ** 3 * 12
+            offsets = np.full(self.layout.n_blocks, -1, np.int64)
+
+            def visit(info):
+                if info.filter_mask == 0 and info.size == nbytes:
+                    offsets[info.chunk_offset[0]] = info.byte_offset
+
+            try:
+                ds.id.chunk_iter(visit)
+            except (AttributeError, RuntimeError, ValueError):
+                offsets[:] = -1
+            got = None
+            if not (offsets < 0).any():
+                got = (os.open(block_file(self.blocks_dir, snapshot), os.O_RDONLY), offsets)
+            self._maps[snapshot] = got
+        return self._maps[snapshot]
+
+    def read_many(self, snapshot: int, blocks: np.ndarray, dest: np.ndarray, slots: np.ndarray) -> int:
+        """Read blocks ``blocks`` (m,) of global ``snapshot`` into ``dest[slots]`` (dest: (n_slots, P,P,P,3) f32).
+
+        Returns the first position q whose block holds a non-finite value, or -1.
+        """
+        rows = dest.reshape(dest.shape[0], -1)
+        blocks = np.ascontiguousarray(blocks, np.int64)
+        slots = np.ascontiguousarray(slots, np.int64)
+        mapped = None if self.compressed else self._chunk_offsets(snapshot)
+        if mapped is None:
+            for b, slot in zip(blocks.tolist(), slots.tolist()):
+                self.read(snapshot, b, dest[slot])
+        else:
+            fd, offsets = mapped
+            nbytes = rows.shape[1] * 4
+            offs = offsets[blocks]
+            breaks = np.flatnonzero(np.diff(offs) != nbytes) + 1
+            starts = np.unique(np.r_[0, breaks, np.arange(0, len(blocks), IOV_RUN)])
+            stops = np.r_[starts[1:], len(blocks)]
+            slot_list = slots.tolist()
+            for lo, hi in zip(starts.tolist(), stops.tolist()):
+                bufs = [rows[k] for k in slot_list[lo:hi]]
+                got = os.preadv(fd, bufs, int(offs[lo]))
+                if got != (hi - lo) * nbytes:
+                    fail(f"{block_file(self.blocks_dir, snapshot)}: short read of blocks ({got} bytes)")
+        return int(first_nonfinite(rows, slots))
+
     def close(self) -> None:
+        for got in self._maps.values():
+            if got is not None:
+                os.close(got[0])
+        self._maps.clear()
         for f in self._files.values():
             f.close()
         self._files.clear()

@@ -259,19 +259,34 @@ def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis
 
 
 @njit(parallel=True, **NUMBA_OPTS)
-def needed_keys(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo, keys):
-    """(snapshot * nb + block) keys needed by the points ``todo`` → ``keys`` (len(todo), MAX_KEYS), -1 padded."""
+def _needed_chunk(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo,
+                  lo, hi, keys, mark):
     dummy_pool = np.empty((1, 1, 1, 1, 3), np.float32)
     dummy_slots = np.empty((1, 1), np.int32)
     dummy_stamps = np.empty(1, np.int64)
-    for q in prange(todo.shape[0]):
+    for q in prange(lo, hi):
         p = todo[q]
         x, y, z, t, _, _, _, _ = clamp_query(fp, ip, points[p, 0], points[p, 1], points[p, 2], times[p])
-        keys[q, :] = -1
+        row_keys = keys[q - lo]
+        row_keys[:] = -1
         row = cand[q] if use_tree else cand[0]
         nr = nearest[q] if use_tree else -1
         point_velocity(dummy_pool, dummy_slots, dummy_stamps, 0, block_int, block_float, axis_bounds, fp, ip,
-                       row, nr, use_tree, x, y, z, t, keys[q])
+                       row, nr, use_tree, x, y, z, t, row_keys)
+        for m in range(MAX_KEYS):
+            if row_keys[m] >= 0:
+                mark[row_keys[m]] = 1  # benign race: every writer stores 1
+
+
+@njit(**NUMBA_OPTS)
+def mark_needed(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo, mark):
+    """Set ``mark[snapshot * nb + block] = 1`` (uint8, (n_snap * nb,)) for every pair the points ``todo`` need."""
+    chunk = 1 << 15
+    keys = np.empty((min(todo.shape[0], chunk), MAX_KEYS), np.int64)
+    for lo in range(0, todo.shape[0], chunk):
+        hi = min(lo + chunk, todo.shape[0])
+        _needed_chunk(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo,
+                      lo, hi, keys, mark)
 
 
 @njit(**NUMBA_OPTS)

@@ -18,6 +18,7 @@ from ..common.config import defaults
 from ..common.errors import fail
 from . import block_kernels as bk
 from .dense import DenseFlow
+from .kernels import SORT_MIN, locality_order
 from .pool import BlockPool
 
 SPLITS = ("train", "test", "all")
@@ -77,7 +78,14 @@ class FlowField:
         self.ckeys = np.full((max(cache_size, 1), 4), bk.EMPTY_KEY, np.int64)
         self.cvals = np.zeros((max(cache_size, 1), 3), np.float64)
         self.counters = np.zeros(2, np.int64)  # cache hits, cache lookups
+        self._origin = np.array(layout.origin, np.float64)
+        self._spacing = np.array(layout.spacing, np.float64)
+        self._shape = np.array(layout.shape, np.int64)
         self._no_cand = np.full((1, 1), -1, np.int64)
+        # velocity_one's arguments around the pool stamp, bound once (the scalar call's fixed cost)
+        self._scalar_head = (self.pool.pool, self.pool.slot_table, self.pool.stamps)
+        self._scalar_tail = (self.block_int, self.block_float, self.axis_bounds, self.fp, self.ip, self.ckeys,
+                             self.cvals, self.counters)
         self._no_nearest = np.full(1, -1, np.int64)
 
     # ------------------------------------------------------------------ construction
@@ -137,7 +145,11 @@ class FlowField:
         self._check_times(times)
         out = np.empty((n, 3), np.float64)
         status = np.empty(n, np.int8)
-        todo = np.arange(n, dtype=np.int64)
+        if n >= SORT_MIN:  # locality order: queries sharing blocks and snapshots run back to back
+            todo = locality_order(points, times, self._origin, self._spacing, self._shape, self.fp[6], self.fp[7],
+                                  int(self.ip[7]), int(self.ip[6]))
+        else:
+            todo = np.arange(n, dtype=np.int64)
         self._evaluate(points, times, todo, out, status)
         cache_on = bool(self.ip[9])
         if cache_on:
@@ -169,10 +181,10 @@ class FlowField:
         retry = todo[missed]
         sub_cand = cand[missed] if use_tree else cand
         sub_nearest = nearest[missed] if use_tree else nearest
-        keys = np.empty((len(retry), bk.MAX_KEYS), np.int64)
-        bk.needed_keys(self.block_int, self.block_float, self.axis_bounds, self.fp, self.ip, sub_cand, sub_nearest,
-                       use_tree, points, times, retry, keys)
-        unique = np.unique(keys[keys >= 0])
+        mark = np.zeros(pool.slot_table.size, np.uint8)
+        bk.mark_needed(self.block_int, self.block_float, self.axis_bounds, self.fp, self.ip, sub_cand, sub_nearest,
+                       use_tree, points, times, retry, mark)
+        unique = np.flatnonzero(mark)
         if len(unique) <= pool.n_slots:
             pool.ensure(unique)
             self._evaluate(points, times, retry, out, status)
@@ -183,12 +195,9 @@ class FlowField:
 
     def velocity_at(self, x: float, y: float, z: float, t: float) -> np.ndarray:
         """Velocity (3,) at one point: the scalar convenience call (regular lookup, cache)."""
-        if self.strict or t != t:
+        if t != t or self.strict:
             self._check_times(np.array([t], np.float64))
-        pool = self.pool
-        u, v, w, st = bk.velocity_one(pool.pool, pool.slot_table, pool.stamps, pool.stamp, self.block_int,
-                                      self.block_float, self.axis_bounds, self.fp, self.ip, self.ckeys, self.cvals,
-                                      self.counters, x, y, z, t)
+        u, v, w, st = bk.velocity_one(*self._scalar_head, self.pool.stamp, *self._scalar_tail, x, y, z, t)
         if st == bk.MISSING:
             return self.velocity(np.array([[x, y, z]]), t)[0]
         return np.array((u, v, w))

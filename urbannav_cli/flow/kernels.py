@@ -19,6 +19,9 @@ import numpy as np
 from numba import njit, prange
 
 NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
+UIDX = np.uintp  # unsigned array indices: numba skips the negative-index wraparound test on every load
+SORT_MIN = 4096  # batches at least this large are evaluated in locality order (see locality_order)
+MAX_BUCKETS = 1 << 16  # most buckets of the locality sort (or as many as points, if more)
 
 
 @njit(inline="always", **NUMBA_OPTS)
@@ -73,12 +76,19 @@ def stencil_indices(i, n):
 
 
 @njit(inline="always", **NUMBA_OPTS)
+def _unsigned(idx):
+    return (UIDX(idx[0]), UIDX(idx[1]), UIDX(idx[2]), UIDX(idx[3]))
+
+
+@njit(inline="always", **NUMBA_OPTS)
 def stencil_sum_4t(g0, g1, g2, g3, ix, iy, iz, wx, wy, wz, wt):
     """Σ_t wt[t] Σ_abc wx[a] wy[b] wz[c] g_t[ix[a], iy[b], iz[c], :] for 4 grids (nx, ny, nz, 3).
 
     ``ix, iy, iz``: 4 indices per axis; ``wx, wy, wz, wt``: 4 weights each. Returns (u, v, w).
     Spatial weights are computed once and shared by the 4 time levels.
     """
+    ix, iy, iz = _unsigned(ix), _unsigned(iy), _unsigned(iz)
+    m0, m1, m2 = UIDX(0), UIDX(1), UIDX(2)
     u0 = v0 = w0 = 0.0
     u1 = v1 = w1 = 0.0
     u2 = v2 = w2 = 0.0
@@ -92,18 +102,18 @@ def stencil_sum_4t(g0, g1, g2, g3, ix, iy, iz, wx, wy, wz, wt):
             for c in range(4):
                 kc = iz[c]
                 wgt = wab * wz[c]
-                u0 += wgt * g0[ia, jb, kc, 0]
-                v0 += wgt * g0[ia, jb, kc, 1]
-                w0 += wgt * g0[ia, jb, kc, 2]
-                u1 += wgt * g1[ia, jb, kc, 0]
-                v1 += wgt * g1[ia, jb, kc, 1]
-                w1 += wgt * g1[ia, jb, kc, 2]
-                u2 += wgt * g2[ia, jb, kc, 0]
-                v2 += wgt * g2[ia, jb, kc, 1]
-                w2 += wgt * g2[ia, jb, kc, 2]
-                u3 += wgt * g3[ia, jb, kc, 0]
-                v3 += wgt * g3[ia, jb, kc, 1]
-                w3 += wgt * g3[ia, jb, kc, 2]
+                u0 += wgt * g0[ia, jb, kc, m0]
+                v0 += wgt * g0[ia, jb, kc, m1]
+                w0 += wgt * g0[ia, jb, kc, m2]
+                u1 += wgt * g1[ia, jb, kc, m0]
+                v1 += wgt * g1[ia, jb, kc, m1]
+                w1 += wgt * g1[ia, jb, kc, m2]
+                u2 += wgt * g2[ia, jb, kc, m0]
+                v2 += wgt * g2[ia, jb, kc, m1]
+                w2 += wgt * g2[ia, jb, kc, m2]
+                u3 += wgt * g3[ia, jb, kc, m0]
+                v3 += wgt * g3[ia, jb, kc, m1]
+                w3 += wgt * g3[ia, jb, kc, m2]
     return (
         wt[0] * u0 + wt[1] * u1 + wt[2] * u2 + wt[3] * u3,
         wt[0] * v0 + wt[1] * v1 + wt[2] * v2 + wt[3] * v3,
@@ -114,6 +124,8 @@ def stencil_sum_4t(g0, g1, g2, g3, ix, iy, iz, wx, wy, wz, wt):
 @njit(inline="always", **NUMBA_OPTS)
 def stencil_sum_1t(g, ix, iy, iz, wx, wy, wz):
     """Σ_abc wx[a] wy[b] wz[c] g[ix[a], iy[b], iz[c], :] on one grid (nx, ny, nz, 3) → (u, v, w)."""
+    ix, iy, iz = _unsigned(ix), _unsigned(iy), _unsigned(iz)
+    m0, m1, m2 = UIDX(0), UIDX(1), UIDX(2)
     u = v = w = 0.0
     for a in range(4):
         ia = ix[a]
@@ -124,9 +136,9 @@ def stencil_sum_1t(g, ix, iy, iz, wx, wy, wz):
             for c in range(4):
                 kc = iz[c]
                 wgt = wab * wz[c]
-                u += wgt * g[ia, jb, kc, 0]
-                v += wgt * g[ia, jb, kc, 1]
-                w += wgt * g[ia, jb, kc, 2]
+                u += wgt * g[ia, jb, kc, m0]
+                v += wgt * g[ia, jb, kc, m1]
+                w += wgt * g[ia, jb, kc, m2]
     return u, v, w
 
 
@@ -181,6 +193,8 @@ def velocity_at_trilinear(grid, ox, oy, oz, hx, hy, hz, x, y, z):
     i, sx = _cell(x, ox, hx, nx)
     j, sy = _cell(y, oy, hy, ny)
     k, sz = _cell(z, oz, hz, nz)
+    i, j, k = UIDX(i), UIDX(j), UIDX(k)
+    m0, m1, m2 = UIDX(0), UIDX(1), UIDX(2)
     u = 0.0
     v = 0.0
     w = 0.0
@@ -190,18 +204,74 @@ def velocity_at_trilinear(grid, ox, oy, oz, hx, hy, hz, x, y, z):
             wb = wa * (sy if b else 1.0 - sy)
             for c in range(2):
                 wgt = wb * (sz if c else 1.0 - sz)
-                u += wgt * grid[i + a, j + b, k + c, 0]
-                v += wgt * grid[i + a, j + b, k + c, 1]
-                w += wgt * grid[i + a, j + b, k + c, 2]
+                ia, jb, kc = i + UIDX(a), j + UIDX(b), k + UIDX(c)
+                u += wgt * grid[ia, jb, kc, m0]
+                v += wgt * grid[ia, jb, kc, m1]
+                w += wgt * grid[ia, jb, kc, m2]
     return u, v, w
+
+
+@njit(**NUMBA_OPTS)
+def counting_order(keys, n_keys):
+    """Stable counting sort: indices (n,) int64 that visit ``keys`` (n,) in [0, n_keys) in ascending order."""
+    counts = np.zeros(n_keys + 1, np.int64)
+    for p in range(keys.shape[0]):
+        counts[keys[p] + 1] += 1
+    for k in range(n_keys):
+        counts[k + 1] += counts[k]
+    order = np.empty(keys.shape[0], np.int64)
+    for p in range(keys.shape[0]):
+        k = keys[p]
+        order[counts[k]] = p
+        counts[k] += 1
+    return order
+
+
+@njit(parallel=True, **NUMBA_OPTS)
+def locality_order(points, times, origin, spacing, shape, t0, dt, n_times, tile):
+    """Visit order (n,) int64 of ``points`` (n, 3) / ``times`` (n,) grouped by (time cell, spatial tile).
+
+    Tiles are ``tile`` cells per axis (doubled until there are at most max(n, MAX_BUCKETS) buckets),
+    so consecutive queries share the same few snapshots' cache-resident data. Only the evaluation
+    order changes, never a result.
+    """
+    n = points.shape[0]
+    n_time = max(n_times - 1, 1)
+    nt = (shape[0] - 1 + tile - 1) // tile, (shape[1] - 1 + tile - 1) // tile, (shape[2] - 1 + tile - 1) // tile
+    limit = max(n, MAX_BUCKETS)
+    while n_time * max(nt[0], 1) * max(nt[1], 1) * max(nt[2], 1) > limit and tile < 1 << 20:
+        tile *= 2
+        nt = (shape[0] - 1 + tile - 1) // tile, (shape[1] - 1 + tile - 1) // tile, (shape[2] - 1 + tile - 1) // tile
+    tx, ty, tz = max(nt[0], 1), max(nt[1], 1), max(nt[2], 1)
+    keys = np.empty(n, np.int64)
+    for p in prange(n):
+        i, _ = _cell(points[p, 0], origin[0], spacing[0], shape[0])
+        j, _ = _cell(points[p, 1], origin[1], spacing[1], shape[1])
+        k, _ = _cell(points[p, 2], origin[2], spacing[2], shape[2])
+        f = (times[p] - t0) / dt
+        it = 0
+        if f > 0.0:  # NaN-safe: NaN stays in bucket 0
+            it = min(int(f), n_time - 1)
+        keys[p] = ((it * tx + min(i // tile, tx - 1)) * ty + min(j // tile, ty - 1)) * tz + min(k // tile, tz - 1)
+    return counting_order(keys, n_time * tx * ty * tz)
 
 
 @njit(parallel=True, **NUMBA_OPTS)
 def velocity_batch(data, origin, spacing, t0, dt, points, times, out):
-    """Batched :func:`velocity_at`: ``points`` (n, 3), ``times`` (n,), writes ``out`` (n, 3)."""
+    """Batched :func:`velocity_at`: ``points`` (n, 3), ``times`` (n,), writes ``out`` (n, 3).
+
+    Large batches are evaluated in :func:`locality_order` (same results, far fewer cache misses).
+    """
     ox, oy, oz = origin[0], origin[1], origin[2]
     hx, hy, hz = spacing[0], spacing[1], spacing[2]
-    for p in prange(points.shape[0]):
+    n = points.shape[0]
+    if n >= SORT_MIN:
+        shape = np.array([data.shape[1], data.shape[2], data.shape[3]], np.int64)
+        order = locality_order(points, times, origin, spacing, shape, t0, dt, data.shape[0], 8)
+    else:
+        order = np.arange(n)
+    for q in prange(n):
+        p = order[q]
         u, v, w = velocity_at(data, ox, oy, oz, hx, hy, hz, t0, dt, points[p, 0], points[p, 1], points[p, 2],
                               times[p])
         out[p, 0] = u

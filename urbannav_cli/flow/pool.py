@@ -51,7 +51,7 @@ class BlockPool:
         """Make every (snapshot * nb + block) key in ``keys`` (unique, ≤ n_slots) resident."""
         nb = self.n_blocks
         snaps, blocks = np.divmod(keys, nb)
-        missing = keys[self.slot_table[snaps, blocks] < 0]
+        missing = np.sort(keys[self.slot_table[snaps, blocks] < 0])
         if len(missing) == 0:
             return
         free = np.flatnonzero(self.slot_key < 0)
@@ -64,14 +64,17 @@ class BlockPool:
             self.slot_table[vs, vb] = -1
             self.slot_key[victims] = -1
             free = np.concatenate([free, victims])
-        for key, slot in zip(missing.tolist(), free[:len(missing)].tolist()):
-            s, b = divmod(key, nb)
-            dest = self.pool[slot]
-            self.reader.read(self.first_snapshot + s, b, dest)
-            if not np.isfinite(dest).all():
+        slots = free[:len(missing)]
+        snaps, blocks = np.divmod(missing, nb)
+        cuts = np.flatnonzero(np.diff(snaps)) + 1  # keys are sorted: one run per snapshot file
+        for lo, hi in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(missing)].tolist()):
+            s = int(snaps[lo])
+            bad = self.reader.read_many(self.first_snapshot + s, blocks[lo:hi], self.pool, slots[lo:hi])
+            if bad >= 0:
+                self.slot_table[snaps[lo:hi], blocks[lo:hi]] = -1
                 path = block_file(self.reader.blocks_dir, self.first_snapshot + s)
-                fail(f"{path}: block {b} has non-finite velocity at t={self.times[s]:g}")
-            self.slot_table[s, b] = slot
-            self.slot_key[slot] = key
-            self.stamps[slot] = self.stamp
+                fail(f"{path}: block {int(blocks[lo + bad])} has non-finite velocity at t={self.times[s]:g}")
+        self.slot_table[snaps, blocks] = slots
+        self.slot_key[slots] = missing
+        self.stamps[slots] = self.stamp
         self.loads += len(missing)
