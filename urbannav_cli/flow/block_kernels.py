@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .kernels import NUMBA_OPTS, _cell, catmull_rom_weights, linear_weights, stencil_indices, \
-    stencil_sum_1t, stencil_sum_4t, time_bracket
+from .kernels import NUMBA_OPTS, PARALLEL_MIN, _cell, catmull_rom_weights, linear_weights, parallel_chunks, \
+    stencil_indices, stencil_sum_1t, stencil_sum_4t, time_bracket
 
 COMPUTED, MISSING, CACHE_HIT = 0, 1, 2
 MAX_KEYS = 32  # 8 containing blocks × 4 time levels
@@ -227,16 +227,13 @@ def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis
     return su / swt, sv / swt, sw / swt, COMPUTED
 
 
-@njit(parallel=True, **NUMBA_OPTS)
-def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
-                   cand, nearest, use_tree, ckeys, cvals, points, times, todo, out, status):
-    """Evaluate the points ``todo`` (int64 indices) of ``points`` (n, 3), ``times`` (n,) into ``out``.
-
-    Writes ``status`` per point (COMPUTED / MISSING / CACHE_HIT). Cache reads only (see cache_insert).
-    """
+@njit(**NUMBA_OPTS)
+def _evaluate_range(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
+                    cand, nearest, use_tree, ckeys, cvals, points, times, todo, lo, hi, out, status):
+    """Serial body of :func:`evaluate_batch` for ``todo[lo:hi]``."""
     no_keys = np.empty(0, np.int64)
     csize = ckeys.shape[0]
-    for q in prange(todo.shape[0]):
+    for q in range(lo, hi):
         p = todo[q]
         x, y, z, t, qx, qy, qz, qt = clamp_query(fp, ip, points[p, 0], points[p, 1], points[p, 2], times[p])
         if ip[9]:
@@ -256,6 +253,25 @@ def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis
             out[p, 0] = u
             out[p, 1] = v
             out[p, 2] = w
+
+
+@njit(parallel=True, **NUMBA_OPTS)
+def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
+                   cand, nearest, use_tree, ckeys, cvals, points, times, todo, out, status):
+    """Evaluate the points ``todo`` (int64 indices) of ``points`` (n, 3), ``times`` (n,) into ``out``.
+
+    Writes ``status`` per point (COMPUTED / MISSING / CACHE_HIT). Cache reads only (see cache_insert).
+    Batches under PARALLEL_MIN run serially (no thread-pool wake-up).
+    """
+    n = todo.shape[0]
+    if n < PARALLEL_MIN:
+        _evaluate_range(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip, cand, nearest,
+                        use_tree, ckeys, cvals, points, times, todo, 0, n, out, status)
+        return
+    n_chunks, chunk = parallel_chunks(n)
+    for c in prange(n_chunks):
+        _evaluate_range(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip, cand, nearest,
+                        use_tree, ckeys, cvals, points, times, todo, c * chunk, min(n, (c + 1) * chunk), out, status)
 
 
 @njit(parallel=True, **NUMBA_OPTS)

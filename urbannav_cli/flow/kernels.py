@@ -21,6 +21,7 @@ from numba import njit, prange
 NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
 UIDX = np.uintp  # unsigned array indices: numba skips the negative-index wraparound test on every load
 SORT_MIN = 4096  # batches at least this large are evaluated in locality order (see locality_order)
+PARALLEL_MIN = SORT_MIN  # smaller batches run serially
 MAX_BUCKETS = 1 << 16  # most buckets of the locality sort (or as many as points, if more)
 
 
@@ -256,24 +257,45 @@ def locality_order(points, times, origin, spacing, shape, t0, dt, n_times, tile)
     return counting_order(keys, n_time * tx * ty * tz)
 
 
-@njit(parallel=True, **NUMBA_OPTS)
-def velocity_batch(data, origin, spacing, t0, dt, points, times, out):
-    """Batched :func:`velocity_at`: ``points`` (n, 3), ``times`` (n,), writes ``out`` (n, 3).
-
-    Large batches are evaluated in :func:`locality_order` (same results, far fewer cache misses).
-    """
+@njit(**NUMBA_OPTS)
+def _batch_range(data, origin, spacing, t0, dt, points, times, order, lo, hi, out):
+    """Serial :func:`velocity_at` for the queries ``order[lo:hi]`` (the body of :func:`velocity_batch`)."""
     ox, oy, oz = origin[0], origin[1], origin[2]
     hx, hy, hz = spacing[0], spacing[1], spacing[2]
-    n = points.shape[0]
-    if n >= SORT_MIN:
-        shape = np.array([data.shape[1], data.shape[2], data.shape[3]], np.int64)
-        order = locality_order(points, times, origin, spacing, shape, t0, dt, data.shape[0], 8)
-    else:
-        order = np.arange(n)
-    for q in prange(n):
+    for q in range(lo, hi):
         p = order[q]
         u, v, w = velocity_at(data, ox, oy, oz, hx, hy, hz, t0, dt, points[p, 0], points[p, 1], points[p, 2],
                               times[p])
         out[p, 0] = u
         out[p, 1] = v
         out[p, 2] = w
+
+
+@njit(**NUMBA_OPTS)
+def parallel_chunks(n):
+    """(number of chunks, chunk length) splitting n ≥ PARALLEL_MIN queries for the thread pool.
+
+    A fixed bound (not get_num_threads(), which would make the callers uncacheable): 256 chunks
+    balance up to dozens of threads.
+    """
+    n_chunks = min(n // 256 + 1, 256)
+    return n_chunks, (n + n_chunks - 1) // n_chunks
+
+
+@njit(parallel=True, **NUMBA_OPTS)
+def velocity_batch(data, origin, spacing, t0, dt, points, times, out):
+    """Batched :func:`velocity_at`: ``points`` (n, 3), ``times`` (n,), writes ``out`` (n, 3).
+
+    Large batches are evaluated in :func:`locality_order` (same results, far fewer cache misses);
+    small ones serially (waking the thread pool costs more than they do, and much more when the
+    machine is loaded).
+    """
+    n = points.shape[0]
+    if n < PARALLEL_MIN:
+        _batch_range(data, origin, spacing, t0, dt, points, times, np.arange(n), 0, n, out)
+        return
+    shape = np.array([data.shape[1], data.shape[2], data.shape[3]], np.int64)
+    order = locality_order(points, times, origin, spacing, shape, t0, dt, data.shape[0], 8)
+    n_chunks, chunk = parallel_chunks(n)
+    for c in prange(n_chunks):
+        _batch_range(data, origin, spacing, t0, dt, points, times, order, c * chunk, min(n, (c + 1) * chunk), out)

@@ -56,10 +56,14 @@ class BlockPool:
             return
         free = np.flatnonzero(self.slot_key < 0)
         if len(free) < len(missing):
-            pinned = np.isin(self.slot_key, keys)
-            evictable = np.flatnonzero((self.slot_key >= 0) & ~pinned)
+            resident = self.slot_table[snaps, blocks]
+            evictable_mask = self.slot_key >= 0
+            evictable_mask[resident[resident >= 0]] = False  # pinned: needed by this batch
+            evictable = np.flatnonzero(evictable_mask)
             need = len(missing) - len(free)
-            victims = evictable[np.argsort(self.stamps[evictable], kind="stable")[:need]]
+            if need < len(evictable):  # the `need` least recently used (O(n_slots), no full sort)
+                evictable = evictable[np.argpartition(self.stamps[evictable], need - 1)[:need]]
+            victims = evictable[:need]
             vs, vb = np.divmod(self.slot_key[victims], nb)
             self.slot_table[vs, vb] = -1
             self.slot_key[victims] = -1
