@@ -73,7 +73,8 @@ def test_trajectories_are_saved_beside_the_table(setup):
         assert positions.shape == (3, setup["cfg"]["env"]["max_steps"] + 1, 3)
         for pos, n in zip(positions, steps):
             assert np.isfinite(pos[:n + 1]).all() and np.isnan(pos[n + 1:]).all()
-        assert f["slice_u"].shape == tuple(setup["cfg"]["grid"]["shape"][:2])
+        # no index in this test: the slice is taken from the packaged analytic flow on its own grid
+        assert f["slice_u"].shape == tuple(setup["cfg"]["env"]["analytic_grid_shape"][:2])
 
 
 def test_open_loop_replay_is_deterministic_and_receding_horizon_replans(setup):
