@@ -23,7 +23,7 @@ from ..zermelo.planner import ZermeloProblem, plan_many
 
 def uav_state(venv) -> tuple[np.ndarray, np.ndarray]:
     """(state (N, 5) = x, y, z, ψ, ϑ; flow time (N,)) of the vector env's UAVs (copies)."""
-    core = venv._core  # the batched state arrays of UrbanFlowNavVec
+    core = venv.batch  # the batched state arrays of UrbanFlowNavVec (public, read-only use)
     return core.state.copy(), core.time.copy()
 
 
@@ -108,7 +108,7 @@ class RecedingHorizonController:
         warm = np.array([self.problem.shift(self.params[i], e) for i, e in zip(rows, elapsed)])
         with single_threaded_blas():
             results = plan_many(self.problem, [grids[int(s)] for s in snaps], self.flow.origin, self.flow.spacing,
-                                state[rows], venv._core.target[rows], warm=warm, threads=self.threads)
+                                state[rows], venv.batch.target[rows], warm=warm, threads=self.threads)
         for i, res in zip(rows, results):
             self.params[i] = res.params
             self.actions[i] = self.problem.actions(res.params)
@@ -120,7 +120,7 @@ class RecedingHorizonController:
 
     def act(self, venv, obs, step: int) -> np.ndarray:
         if step % self.replan_every == 0:
-            rows = np.flatnonzero(venv._core.active & (venv._core.outcome == K.RUNNING))
+            rows = np.flatnonzero(venv.batch.active & (venv.batch.outcome == K.RUNNING))
             if rows.size:
                 self._replan(venv, rows, step)
         offset = np.clip(step - self.plan_step, 0, self.actions.shape[1] - 1)

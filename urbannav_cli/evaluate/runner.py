@@ -45,13 +45,13 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
             term_sums[active, t] += info[name][active]
         last["d_target"] = np.where(active, info["d_target"], last["d_target"])
         rows = np.flatnonzero(active[:k])
-        positions[rows, step + 1] = venv._core.state[rows, :3]
-        running = int(venv._core.active.sum())
+        positions[rows, step + 1] = venv.batch.state[rows, :3]
+        running = int(venv.batch.active.sum())
         if on_step is not None:
             on_step(running)
         if running == 0:
             break
-    totals = venv._core.episode_totals()
+    totals = venv.batch.episode_totals()
     outcome = totals["outcome"]
     table = {
         "pair_id": np.arange(n), "outcome": np.array([OUTCOME_NAMES[c] for c in outcome]),
