@@ -52,3 +52,9 @@ def test_smoke_pipeline_end_to_end(repo, tmp_path):
     verify = subprocess.run([str(BIN / "urbannav"), "data", "verify", "--profile", "smoke"], cwd=work,
                             capture_output=True, text=True, env=env)
     assert verify.returncode == 0, verify.stdout + verify.stderr
+    # Snakemake's own HTML report collects the figures
+    html = work / "snakemake_report.html"
+    rep = subprocess.run([str(BIN / "snakemake"), "--report", str(html), "--configfile", "config/smoke.yaml"],
+                         cwd=work, capture_output=True, text=True, env=env, timeout=300)
+    assert rep.returncode == 0, rep.stderr[-3000:]
+    assert "learning_curves.png" in html.read_text(errors="replace")

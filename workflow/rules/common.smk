@@ -28,3 +28,14 @@ def mpi_launch(ranks):
     if os.environ.get("SLURM_JOB_ID"):
         return f"srun -n {ranks}"
     return f"mpiexec -n {ranks}"
+
+
+def _available_cores(default=2):
+    """--cores when given; commands that set none (--report, --lint) plan with ``default``."""
+    try:
+        return max(1, int(workflow.cores))
+    except Exception:  # snakemake raises when no --cores was given
+        return default
+
+
+THREADS = _available_cores()

@@ -15,7 +15,7 @@ rule zermelo:
         f"{LOGS}/zermelo.log",
     benchmark:
         f"{BENCH}/zermelo.tsv"
-    threads: workflow.cores
+    threads: THREADS
     resources:
         mem_mb=4000,
         runtime=120,
@@ -41,7 +41,7 @@ rule evaluate_agent:
         f"{LOGS}/evaluate_{{variant}}_s{{seed}}.log",
     benchmark:
         f"{BENCH}/evaluate_{{variant}}_s{{seed}}.tsv"
-    threads: workflow.cores
+    threads: THREADS
     resources:
         mem_mb=4000,
         runtime=60,
@@ -66,7 +66,7 @@ rule evaluate_zermelo:
         f"{LOGS}/evaluate_{{method}}.log",
     benchmark:
         f"{BENCH}/evaluate_{{method}}.tsv"
-    threads: workflow.cores
+    threads: THREADS
     resources:
         mem_mb=4000,
         runtime=60,

@@ -12,7 +12,7 @@ if not USER_CASE:
             f"{LOGS}/simulate.log",
         benchmark:
             f"{BENCH}/simulate.tsv"
-        threads: workflow.cores
+        threads: THREADS
         resources:
             mem_mb=4000,
             runtime=60,

@@ -15,7 +15,7 @@ rule train:
         f"{LOGS}/train_{{variant}}_s{{seed}}.log",
     benchmark:
         f"{BENCH}/train_{{variant}}_s{{seed}}.tsv"
-    threads: workflow.cores
+    threads: THREADS
     resources:
         mem_mb=4000,
         runtime=600,
