@@ -3,7 +3,9 @@
 The memory of a transformer layer is the layer's *input* at the previous ``M`` steps of the same
 episode (Transformer-XL style, no gradient through it). Both the rollout and the update obtain the
 window for step ``t`` from the same history array ``[memory at rollout start (M), entries of steps
-0..t-1]`` with the same mask, so the update recomputes exactly what the rollout computed.
+0..t-1]`` with the same mask, so the update recomputes exactly what the rollout computed. The
+update applies :func:`rollout_windows` to the *projected* history (keys/values of every entry,
+computed once per entry instead of once per window slot); the rollout projects its live window.
 
 ``age`` counts the previous steps of the current episode that are visible (capped at ``M``); window
 slot ``j`` (0 = oldest, ``M-1`` = the step just before) is valid iff ``j >= M - age``.
@@ -23,13 +25,17 @@ def advance_age(age: torch.Tensor, episode_start: torch.Tensor, memory_length: i
 
 
 def episode_ages(prev_age: torch.Tensor, episode_starts: torch.Tensor, memory_length: int) -> torch.Tensor:
-    """Ages for a whole rollout: ``prev_age`` (N,) before step 0, ``episode_starts`` (T, N) → (T, N)."""
-    ages = []
-    age = prev_age
-    for t in range(episode_starts.shape[0]):
-        age = advance_age(age, episode_starts[t], memory_length)
-        ages.append(age)
-    return torch.stack(ages)
+    """Ages for a whole rollout: ``prev_age`` (N,) before step 0, ``episode_starts`` (T, N) → (T, N).
+
+    Vectorised: age = steps since the last episode start in the rollout (or ``prev_age + t + 1``
+    when there was none), capped at ``M`` — the closed form of iterating :func:`advance_age`.
+    """
+    steps = episode_starts.shape[0]
+    t = torch.arange(steps).unsqueeze(1).expand_as(episode_starts)
+    last_start = torch.where(episode_starts, t, torch.full_like(t, -1)).cummax(dim=0).values  # (T, N)
+    since_start = t - last_start
+    carried = prev_age.unsqueeze(0) + t + 1
+    return torch.clamp(torch.where(last_start >= 0, since_start, carried), max=memory_length)
 
 
 def window_mask(age: torch.Tensor, memory_length: int) -> torch.Tensor:
@@ -46,12 +52,12 @@ def push_memory(memory: torch.Tensor, entry: torch.Tensor) -> torch.Tensor:
 def rollout_windows(start_memory: torch.Tensor, entries: torch.Tensor) -> torch.Tensor:
     """Rebuild every step's window for the update.
 
-    ``start_memory`` (B, M, L, D) is the window before step 0 and ``entries`` (T, B, L, D) the
-    memory entries written at steps 0..T-1. Returns (T, B, M, L, D): the window step ``t`` saw,
+    ``start_memory`` (B, M, ...) is the window before step 0 and ``entries`` (T, B, ...) the
+    memory entries written at steps 0..T-1. Returns (T, B, M, ...): the window step ``t`` saw,
     i.e. the ``M`` history slots just before it (identical to what :func:`push_memory` produced).
     """
     memory_length = start_memory.shape[1]
     steps = entries.shape[0]
-    history = torch.cat([start_memory, entries.transpose(0, 1)], dim=1)  # (B, M+T, L, D)
+    history = torch.cat([start_memory, entries.transpose(0, 1)], dim=1)  # (B, M+T, ...)
     index = torch.arange(steps).unsqueeze(1) + torch.arange(memory_length).unsqueeze(0)  # (T, M)
-    return history[:, index].transpose(0, 1)  # (T, B, M, L, D)
+    return history[:, index].transpose(0, 1)  # (T, B, M, ...)

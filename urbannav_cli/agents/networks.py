@@ -167,9 +167,14 @@ class GRUGate(nn.Module):
 
 
 class GTrXLBlock(nn.Module):
-    """One block: ``x ← g(x, relu(MHA(LN x, LN [memory; x])))``, ``x ← g(x, relu(FF(LN x)))``."""
+    """One block: ``x ← g(x, relu(MHA(LN x, LN [memory; x])))``, ``x ← g(x, relu(FF(LN x)))``.
 
-    def __init__(self, dim: int, num_heads: int, gate_bias: float, ff_mult: int = 2):
+    Positions of the memory slots enter as a learnable relative bias per head and slot (slot ``j``
+    = ``M - j`` steps back) on the attention logits, so a memory entry's keys and values do not
+    depend on its slot: :meth:`memory_kv` projects each entry once.
+    """
+
+    def __init__(self, dim: int, num_heads: int, gate_bias: float, memory_length: int, ff_mult: int = 2):
         super().__init__()
         if dim % num_heads:
             raise ValueError(f"attention_dim {dim} is not divisible by attention_num_heads {num_heads}")
@@ -177,22 +182,35 @@ class GTrXLBlock(nn.Module):
         self.norm_attn = nn.LayerNorm(dim)
         self.query = nn.Linear(dim, dim)
         self.key_value = nn.Linear(dim, 2 * dim)
+        self.memory_bias = nn.Parameter(torch.zeros(num_heads, memory_length))
         self.out = nn.Linear(dim, dim)
         self.gate_attn = GRUGate(dim, gate_bias)
         self.norm_ff = nn.LayerNorm(dim)
         self.ff = nn.Sequential(nn.Linear(dim, ff_mult * dim), nn.ReLU(), nn.Linear(ff_mult * dim, dim))
         self.gate_ff = GRUGate(dim, gate_bias)
 
-    def forward(self, x: torch.Tensor, memory: torch.Tensor, memory_mask: torch.Tensor) -> torch.Tensor:
-        """``x`` (B, S, D) this step's tokens, ``memory`` (B, M, D) with positions added, mask (B, M)."""
+    def memory_kv(self, entries: torch.Tensor) -> torch.Tensor:
+        """Keys and values ``(..., 2D)`` of memory entries ``(..., D)``."""
+        return self.key_value(self.norm_attn(entries))
+
+    def forward(self, x: torch.Tensor, memory_kv: torch.Tensor, memory_mask: torch.Tensor,
+                query_index: list[int] | None = None) -> torch.Tensor:
+        """``x`` (B, S, D) this step's tokens, ``memory_kv`` (B, M, 2D) from :meth:`memory_kv`, mask
+        (B, M) of the valid slots. Returns the updated tokens ``query_index`` (all when None), (B, S_q, D)."""
         batch, tokens, dim = x.shape
         heads = self.num_heads
-        context = self.norm_attn(torch.cat([memory, x], dim=1))  # (B, M+S, D)
-        q = self.query(context[:, -tokens:]).view(batch, tokens, heads, -1).transpose(1, 2)
-        k, v = self.key_value(context).view(batch, -1, 2, heads, dim // heads).permute(2, 0, 3, 1, 4)
-        visible = torch.cat([memory_mask, memory_mask.new_ones(batch, tokens)], dim=1)  # (B, M+S)
-        attn = F.scaled_dot_product_attention(q, k, v, attn_mask=visible[:, None, None, :])
-        y = self.out(attn.transpose(1, 2).reshape(batch, tokens, dim))
+        context = self.norm_attn(x)
+        if query_index is not None:
+            x, context_q = x[:, query_index], context[:, query_index]
+        else:
+            context_q = context
+        q = self.query(context_q).view(batch, -1, heads, dim // heads).transpose(1, 2)
+        kv = torch.cat([memory_kv, self.key_value(context)], dim=1)  # (B, M+S, 2D)
+        k, v = kv.view(batch, -1, 2, heads, dim // heads).permute(2, 0, 3, 1, 4)
+        memory_bias = self.memory_bias.unsqueeze(0).masked_fill(~memory_mask.unsqueeze(1), float("-inf"))
+        bias = torch.cat([memory_bias, memory_bias.new_zeros(batch, heads, tokens)], dim=2)  # (B, H, M+S)
+        attn = F.scaled_dot_product_attention(q, k, v, attn_mask=bias.unsqueeze(2))
+        y = self.out(attn.transpose(1, 2).reshape(batch, -1, dim))
         x = self.gate_attn(x, F.relu(y))
         return self.gate_ff(x, F.relu(self.ff(self.norm_ff(x))))
 
@@ -201,37 +219,57 @@ class GatedTransformerMemory(nn.Module):
     """A stack of GTrXL blocks over this step's ``S`` tokens and an episodic memory of ``M`` steps.
 
     The memory of layer ``l`` holds layer ``l``'s input for the last token (the observation
-    token) of each previous step. Learnable positional encodings: one per memory slot (relative
-    to the current step) and one per token of the step.
+    token) of each previous step. Positions: a learnable encoding per token of the step and a
+    learnable relative bias per memory slot (:class:`GTrXLBlock`). The last layer only updates the
+    tokens the heads read (``read_tokens``): the others cannot reach any output.
     """
 
     def __init__(self, dim: int, num_layers: int, num_heads: int, memory_length: int, tokens_per_step: int,
-                 gate_bias: float):
+                 gate_bias: float, read_tokens: list[int]):
         super().__init__()
-        self.blocks = nn.ModuleList(GTrXLBlock(dim, num_heads, gate_bias) for _ in range(num_layers))
-        self.memory_position = nn.Parameter(0.02 * torch.randn(memory_length, dim))
+        self.blocks = nn.ModuleList(GTrXLBlock(dim, num_heads, gate_bias, memory_length) for _ in range(num_layers))
         self.token_position = nn.Parameter(0.02 * torch.randn(tokens_per_step, dim))
         self.memory_length, self.num_layers, self.dim = memory_length, num_layers, dim
+        self.read_tokens = [t % tokens_per_step for t in read_tokens]
 
-    def forward(self, tokens: torch.Tensor, memory: torch.Tensor, age: torch.Tensor):
-        """``tokens`` (B, S, D), ``memory`` (B, M, L, D), ``age`` (B,) → (out (B, S, D), entry (B, L, D))."""
+    def window_kv(self, memory: torch.Tensor) -> list[torch.Tensor]:
+        """Per layer, the keys/values (B, M, 2D) of a live window ``memory`` (B, M, L, D) (rollout)."""
+        return [block.memory_kv(memory[:, :, layer]) for layer, block in enumerate(self.blocks)]
+
+    def rollout_kv(self, start_memory: torch.Tensor, records: torch.Tensor) -> list[torch.Tensor]:
+        """Per layer, the keys/values (T·B, M, 2D) of every step's window (update): each entry of
+        ``start_memory`` (B, M, L, D) and ``records`` (T, B, L, D) is projected once, then the
+        windows are gathered by :func:`memory.rollout_windows`."""
+        steps, envs = records.shape[:2]
+        out = []
+        for layer, block in enumerate(self.blocks):
+            windows = mem.rollout_windows(block.memory_kv(start_memory[:, :, layer]),
+                                          block.memory_kv(records[:, :, layer]))  # (T, B, M, 2D)
+            out.append(windows.reshape(steps * envs, *windows.shape[2:]))
+        return out
+
+    def forward(self, tokens: torch.Tensor, memory_kv: list[torch.Tensor], age: torch.Tensor):
+        """``tokens`` (B, S, D), per-layer ``memory_kv`` (B, M, 2D), ``age`` (B,) →
+        (out (B, len(read_tokens), D), entry (B, L, D))."""
         mask = mem.window_mask(age, self.memory_length)
         x = tokens + self.token_position
         entry = []
+        last = self.num_layers - 1
         for layer, block in enumerate(self.blocks):
             entry.append(x[:, -1])
-            x = block(x, memory[:, :, layer] + self.memory_position, mask)
+            x = block(x, memory_kv[layer], mask, self.read_tokens if layer == last else None)
         return x, torch.stack(entry, dim=1)
 
 
 class TransformerAgentBase(nn.Module):
-    """Memory bookkeeping shared by both GTrXL agents; subclasses define ``tokens`` and ``read_out``."""
+    """Memory bookkeeping shared by both GTrXL agents; subclasses define ``tokens`` and ``read_out``
+    (which receives the ``read_tokens`` outputs in order)."""
 
-    def _init_core(self, cfg: dict, tokens_per_step: int):
+    def _init_core(self, cfg: dict, tokens_per_step: int, read_tokens: list[int]):
         self.core = GatedTransformerMemory(
             dim=int(cfg["attention_dim"]), num_layers=int(cfg["num_transformer_units"]),
             num_heads=int(cfg["attention_num_heads"]), memory_length=int(cfg["attention_memory_inference"]),
-            tokens_per_step=tokens_per_step, gate_bias=float(cfg["init_gru_gate_bias"]))
+            tokens_per_step=tokens_per_step, gate_bias=float(cfg["init_gru_gate_bias"]), read_tokens=read_tokens)
 
     def initial_state(self, n: int):
         """``(memory (n, M, L, D), age (n,))``: an empty window."""
@@ -245,16 +283,16 @@ class TransformerAgentBase(nn.Module):
     def step(self, obs: dict, state, episode_start: torch.Tensor):
         memory, age = state
         age = mem.advance_age(age, episode_start, self.core.memory_length)
-        out, entry = self.core(self.tokens(obs), memory, age)
+        out, entry = self.core(self.tokens(obs), self.core.window_kv(memory), age)
         return self.read_out(out), (mem.push_memory(memory, entry), age), entry
 
     def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records: torch.Tensor):
         """``records`` (T, B, L, D): the entries the rollout wrote; windows rebuilt by :mod:`.memory`."""
         steps, envs = episode_starts.shape
-        windows = mem.rollout_windows(start_state[0], records)  # (T, B, M, L, D)
+        memory_kv = self.core.rollout_kv(start_state[0], records)
         ages = mem.episode_ages(start_state[1], episode_starts, self.core.memory_length)
         flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
-        out, _ = self.core(self.tokens(flat), windows.reshape(steps * envs, *windows.shape[2:]), ages.reshape(-1))
+        out, _ = self.core(self.tokens(flat), memory_kv, ages.reshape(-1))
         result = self.read_out(out)
         return AgentOutput(*(None if t is None else t.reshape(steps, envs, *t.shape[1:])
                              for t in (result.mean, result.value, result.flow_pred)))
@@ -269,7 +307,7 @@ class GTrXLAgent(TransformerAgentBase):
         super().__init__()
         dim = int(cfg["attention_dim"])
         self.encoder = mlp_encoder(obs_dim, dim)
-        self._init_core(cfg, tokens_per_step=1)
+        self._init_core(cfg, tokens_per_step=1, read_tokens=[-1])
         self.heads = ActorCriticHeads(dim, action_dim)
 
     def tokens(self, obs: dict) -> torch.Tensor:
@@ -356,7 +394,8 @@ class FlowGTrXLAgent(TransformerAgentBase):
         self.obs_encoder = mlp_encoder(obs_dim, dim)
         self.flow_encoder = FlowHistoryEncoder(dim)
         self.patch_encoder = FlowPatchEncoder(patch_channels, dim)
-        self._init_core(cfg, tokens_per_step=flow_history + 2)
+        # read: the last flow token (flow head) and the observation token (policy, value)
+        self._init_core(cfg, tokens_per_step=flow_history + 2, read_tokens=[flow_history - 1, -1])
         self.heads = ActorCriticHeads(dim, action_dim)
         self.flow_head = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 3))
         self.contrastive = ContrastiveFlowLoss(3, int(flow_cfg["projection_dim"]), float(flow_cfg["temperature"]))
@@ -369,8 +408,8 @@ class FlowGTrXLAgent(TransformerAgentBase):
         return torch.cat([flow, patch, main], dim=1)
 
     def read_out(self, out: torch.Tensor) -> AgentOutput:
-        mean, value = self.heads(out[:, -1])
-        return AgentOutput(mean, value, self.flow_head(out[:, self.flow_history - 1]))
+        mean, value = self.heads(out[:, 1])
+        return AgentOutput(mean, value, self.flow_head(out[:, 0]))
 
     def auxiliary_loss(self, predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         return self.contrastive(predicted.reshape(-1, 3), target.reshape(-1, 3))

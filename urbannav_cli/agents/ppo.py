@@ -13,6 +13,7 @@ normalisation and reward scaling.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,10 +59,19 @@ def compute_gae(rewards: torch.Tensor, values: torch.Tensor, episode_starts: tor
     return advantages, advantages + values
 
 
+LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def gaussian_logprob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Diagonal Gaussian log-density of ``actions`` (..., A), summed over the action axis → (...)."""
+    z = (actions - mean) * torch.exp(-log_std)
+    return (-0.5 * z * z - log_std - LOG_SQRT_2PI).sum(-1)
+
+
 def gaussian_logprob_entropy(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor):
-    """Diagonal Gaussian log-prob and entropy summed over the action axis."""
-    dist = torch.distributions.Normal(mean, log_std.exp().expand_as(mean))
-    return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1)
+    """Log-prob (as :func:`gaussian_logprob`) and entropy (state independent, broadcast to (...))."""
+    entropy = (0.5 + LOG_SQRT_2PI + log_std).sum().expand(mean.shape[:-1])
+    return gaussian_logprob(mean, log_std, actions), entropy
 
 
 def explained_variance(pred: np.ndarray, target: np.ndarray) -> float:
@@ -113,45 +123,70 @@ class PPO:
 
     @torch.no_grad()
     def collect(self) -> tuple[Rollout, list[dict]]:
-        """Run ``num_steps`` steps in every env; returns the rollout and the finished episodes."""
+        """Run ``num_steps`` steps in every env; returns the rollout and the finished episodes.
+
+        Observations are normalised straight into preallocated (T, N, ...) buffers that the
+        network reads without a copy. A truncated episode (time limit) is bootstrapped: its last
+        reward gets ``γ V(final_obs)``, the value of the obs the env reported before the autoreset
+        (``info["final_obs"]``), computed with the episode's own recurrent state.
+        """
         agent, steps, n = self.agent, self.num_steps, self.num_envs
+        gamma = float(self.cfg["gamma"])
         start_state = self.state
-        obs_steps, starts, actions, logprobs, values, rewards, records, targets = [], [], [], [], [], [], [], []
+        obs_buffers = {k: np.empty((steps, *v.shape), np.float32) for k, v in self.next_obs.items()}
+        starts = torch.empty((steps, n), dtype=torch.bool)
+        rewards = np.empty((steps, n), np.float32)
+        noise = torch.randn((steps, n, self.action_scale.shape[0]), generator=self.generator)
+        actions, logprobs, values = torch.empty_like(noise), torch.empty((steps, n)), torch.empty((steps, n))
+        records, targets = [], []
         episodes = []
-        for _ in range(steps):
-            obs = obs_to_tensors(self.normalizer(self.next_obs, update=True))
+        log_std = agent.heads.log_std
+        std = log_std.exp()
+        for t in range(steps):
+            normalized = self.normalizer(self.next_obs, update=True)
+            obs = {}
+            for k, buffer in obs_buffers.items():
+                buffer[t] = normalized[k]
+                obs[k] = torch.from_numpy(buffer[t])
             out, self.state, record = agent.step(obs, self.state, self.next_start)
-            std = agent.heads.log_std.exp()
-            action = out.mean + std * torch.randn(out.mean.shape, generator=self.generator)
-            logprob, _ = gaussian_logprob_entropy(out.mean, agent.heads.log_std, action)
+            action = out.mean + std * noise[t]
+            actions[t], values[t], starts[t] = action, out.value, self.next_start
+            logprobs[t] = gaussian_logprob(out.mean, log_std, action)
             next_obs, reward, terminated, truncated, info = self.venv.step(self.env_action(action))
+            reward = np.asarray(reward, np.float64)
             done = np.logical_or(terminated, truncated)
-            obs_steps.append(obs)
-            starts.append(self.next_start)
-            actions.append(action)
-            logprobs.append(logprob)
-            values.append(out.value)
-            rewards.append(torch.from_numpy(self.reward_scaler(np.asarray(reward, np.float64), done)))
+            rewards[t] = self.reward_scaler(reward, done)
+            if np.any(truncated) and "final_obs" in info:
+                rows = np.flatnonzero(truncated)
+                rewards[t, rows] += gamma * self._final_values(info["final_obs"], rows)
             if record is not None:
                 records.append(record)
             if out.flow_pred is not None:
                 targets.append(torch.as_tensor(np.asarray(info["flow_next"], np.float32)))
             self.global_step += n
-            episodes.extend(self._track_episodes(np.asarray(reward, np.float64), done, info))
+            episodes.extend(self._track_episodes(reward, done, info))
             self.next_obs = as_obs_dict(next_obs)
-            self.next_start = torch.from_numpy(done.copy())
+            self.next_start = torch.from_numpy(np.array(done, bool))
         rollout = Rollout(
-            obs={k: torch.stack([o[k] for o in obs_steps]) for k in obs_steps[0]},
-            episode_starts=torch.stack(starts), actions=torch.stack(actions), logprobs=torch.stack(logprobs),
-            values=torch.stack(values), rewards=torch.stack(rewards),
+            obs={k: torch.from_numpy(v) for k, v in obs_buffers.items()}, episode_starts=starts, actions=actions,
+            logprobs=logprobs, values=values, rewards=torch.from_numpy(rewards),
             records=torch.stack(records) if records else None,
             flow_targets=torch.stack(targets) if targets else None, start_state=start_state)
         next_obs = obs_to_tensors(self.normalizer(self.next_obs))
         next_value = agent.step(next_obs, self.state, self.next_start)[0].value
         rollout.advantages, rollout.returns = compute_gae(
             rollout.rewards, rollout.values, rollout.episode_starts, next_value, self.next_start,
-            float(self.cfg["gamma"]), float(self.cfg["gae_lambda"]))
+            gamma, float(self.cfg["gae_lambda"]))
         return rollout, episodes
+
+    def _final_values(self, final_obs, rows: np.ndarray) -> np.ndarray:
+        """V of the pre-reset observations of the envs ``rows`` (k,), in scaled-reward units."""
+        final = as_obs_dict(final_obs)
+        obs = obs_to_tensors(self.normalizer({k: np.asarray(v)[rows] for k, v in final.items()}))
+        index = torch.from_numpy(rows)
+        state = self.agent.select_state(self.state, index)
+        out = self.agent.step(obs, state, torch.zeros(len(rows), dtype=torch.bool))[0]
+        return out.value.numpy()
 
     def _track_episodes(self, reward: np.ndarray, done: np.ndarray, info: dict) -> list[dict]:
         self.episode_return += reward

@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import os
 import time
 from pathlib import Path
 from typing import Callable
@@ -32,6 +33,19 @@ PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", 
                     "ent_coef"]
 EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", "success", "crash", "out_of_bounds"]
 KEEP_CHECKPOINTS = 2
+
+
+def prefer_workqueue_threads() -> None:
+    """Run numba's parallel env kernels on its ``workqueue`` threading layer (unless the user chose one).
+
+    With the default ``omp`` layer, numba's OpenMP workers busy-wait next to torch's own OpenMP
+    runtime: measured on 2 cores, a flow-GTrXL policy step took 20 ms instead of 3 ms and an env
+    step 5 ms instead of 2 ms. Takes effect only before numba's first parallel launch in the process.
+    """
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        import numba
+
+        numba.config.THREADING_LAYER = "workqueue"
 
 
 def variant_obs_mode(variant: str) -> str:
@@ -168,6 +182,7 @@ def train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: st
     index_dir = None if index_dir is None else Path(index_dir)
     ppo_cfg = cfg["agents"]["ppo"]
     torch.set_num_threads(int(cfg["agents"].get("torch_threads", 1)))
+    prefer_workqueue_threads()
     num_envs, num_steps = int(ppo_cfg["num_envs"]), int(ppo_cfg["num_steps"])
     total = int(total_timesteps if total_timesteps is not None else ppo_cfg["total_timesteps"])
     if total <= 0:

@@ -91,10 +91,10 @@ agents:
   seeds: [0]
   torch_threads: 1           # torch CPU threads per training run (the env's numba uses the rest)
   ppo:
-    num_envs: 32
-    num_steps: 128
-    total_timesteps: 500000
-    learning_rate: 3.0e-4
+    num_envs: 64               # 64 x 64 = 4096 steps per iteration
+    num_steps: 64
+    total_timesteps: 500000    # same budget for every variant; flow-gtrxl (slowest) ~4 min on 2 loaded cores
+    learning_rate: 2.0e-3      # 3e-4 moved the policy too little per iteration (approx_kl ~1e-3)
     anneal_lr: true
     gamma: 0.99
     gae_lambda: 0.95
@@ -114,7 +114,7 @@ agents:
     hidden_size: 64
   gtrxl:
     num_transformer_units: 1
-    attention_dim: 64
+    attention_dim: 32          # 64 doubled the transformer update cost (flow-gtrxl 2.1 s vs 1.1 s per update)
     attention_num_heads: 2
     attention_memory_inference: 16
     init_gru_gate_bias: 2.0
