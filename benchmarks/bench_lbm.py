@@ -56,14 +56,14 @@ def main() -> None:
         bandwidth = copy_bandwidth(max(working_set, 1 << 28))
         bound = bandwidth / BYTES_PER_UPDATE / 1e6
 
-        views = lbm.output_views(run.f_next)
-        no_cells, no_links = np.zeros(0, np.int64), np.zeros((0, lbm.Q), np.int64)
+        views = lbm.output_views(run.f_next, spec.ncell)
+        no_cells, no_links = np.zeros(0, np.int64), np.zeros(0, np.int32)
         no_planes = np.zeros(nz + 1, np.int64)
 
-        def bulk(steps):  # the bulk pass alone: same kernel, empty boundary list
+        def bulk(steps):  # the bulk pass alone: same kernel, empty boundary and solid lists
             for _ in range(steps):
                 lbm.stream_collide(run.f, views, nx, ny, nz, run.tau0, run.smag2, no_cells, no_planes,
-                                   no_links, np.zeros(0, np.uint8), run.inlet_u.reshape(-1, 3))
+                                   no_links, no_cells, no_planes)
 
         t_bulk = best_time(bulk, args.steps)
         t_full = best_time(run.advance, args.steps)

@@ -40,7 +40,10 @@ class TurbulentInflow:
         phase = rng.uniform(0, 2 * np.pi, n_modes)
         # Spatial factor A_k(y, z) = exp(i (k_y y + k_z z + φ)), complex64 (n_modes, ny, nz).
         arg = k_vec[:, 1, None, None] * y[None, :, None] + k_vec[:, 2, None, None] * z[None, None, :] + phase[:, None, None]
-        self.spatial = np.exp(1j * arg).astype(np.complex64)
+        spatial = np.exp(1j * arg).astype(np.complex64)
+        self.spatial_re = np.ascontiguousarray(spatial.real.reshape(n_modes, -1))   # (n_modes, ny·nz)
+        self.spatial_im = np.ascontiguousarray(spatial.imag.reshape(n_modes, -1))
+        self.shape = (y.size, z.size)
         self.omega = k_vec[:, 0].astype(np.float64)                   # rad per (h/U∞), convected at U∞
         # Scale so that the streamwise rms over modes equals ti: <u'^2> = Σ (a σ_x)^2 / 2.
         a = amplitude[:, None] * sigma
@@ -48,31 +51,38 @@ class TurbulentInflow:
         self.mode_amplitude = a.astype(np.float32)                     # (n_modes, 3)
         # Fluctuations fade to zero at the ground, like the mean profile.
         self.envelope = np.minimum(1.0, y / (0.1 * delta)).astype(np.float32)
+        self._mean32 = self.mean.astype(np.float32)
 
     def velocity(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
         """Inlet velocity at time ``t`` (h/U∞): float32 (ny, nz, 3) in U∞."""
-        ny, nz = self.spatial.shape[1:]
+        ny, nz = self.shape
         if out is None:
             out = np.empty((ny, nz, 3), np.float32)
         rotor = np.exp(-1j * self.omega * t).astype(np.complex64)
-        _modes_sum(self.spatial, rotor, self.mode_amplitude, self.mean.astype(np.float32), self.envelope, out)
+        _modes_sum(self.spatial_re, self.spatial_im, rotor.real.copy(), rotor.imag.copy(), self.mode_amplitude,
+                   self._mean32, self.envelope, out.reshape(ny, nz, 3))
         return out
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _modes_sum(spatial, rotor, amplitude, mean, envelope, out):
-    n_modes, ny, nz = spatial.shape
+def _modes_sum(spatial_re, spatial_im, rotor_re, rotor_im, amplitude, mean, envelope, out):
+    """out (ny, nz, 3) = mean + envelope · Σ_m amplitude_m Re(spatial_m · rotor_m); modes outer, nodes
+    inner (contiguous, vectorised), each node summed over m in order."""
+    n_modes, n_nodes = spatial_re.shape
+    ny, nz = out.shape[0], out.shape[1]
+    acc = np.zeros((3, n_nodes), np.float32)
+    for m in range(n_modes):
+        rr, ri = rotor_re[m], rotor_im[m]
+        ax, ay, az = amplitude[m, 0], amplitude[m, 1], amplitude[m, 2]
+        for p in range(n_nodes):
+            c = spatial_re[m, p] * rr - spatial_im[m, p] * ri
+            acc[0, p] += ax * c
+            acc[1, p] += ay * c
+            acc[2, p] += az * c
     for j in range(ny):
+        e = envelope[j]
         for k in range(nz):
-            ux = np.float32(0.0)
-            uy = np.float32(0.0)
-            uz = np.float32(0.0)
-            for m in range(n_modes):
-                c = (spatial[m, j, k] * rotor[m]).real
-                ux += amplitude[m, 0] * c
-                uy += amplitude[m, 1] * c
-                uz += amplitude[m, 2] * c
-            e = envelope[j]
-            out[j, k, 0] = mean[j] + e * ux
-            out[j, k, 1] = e * uy
-            out[j, k, 2] = e * uz
+            p = j * nz + k
+            out[j, k, 0] = mean[j] + e * acc[0, p]
+            out[j, k, 1] = e * acc[1, p]
+            out[j, k, 2] = e * acc[2, p]

@@ -9,9 +9,11 @@ A step is a fused pull (stream from ``x - c_q``, then collide), done in two pass
 
 * bulk — one long branch-free inner loop over each z plane (z periodic by plane wrap). It computes
   garbage at boundary cells, which the second pass overwrites;
-* boundary — the plane's cells of ``boundary_cells`` (domain faces and cells next to a building):
-  bounce-back at ground and buildings, free-slip (specular) top, equilibrium inlet, zero-gradient
-  outlet, through a precomputed link table. Solid cells are reset to rest equilibrium.
+* boundary — the plane's fluid cells of ``boundary_cells`` (domain faces and cells next to a
+  building): bounce-back at ground and buildings, free-slip (specular) top, equilibrium inlet,
+  zero-gradient outlet, all as branch-free gathers through a precomputed link table into ``f_in``
+  (the inlet ghost nodes' equilibria sit in a tail after the populations). Solid cells are reset to
+  rest equilibrium.
 
 Both passes run in one parallel region (:func:`stream_collide`, prange over z planes).
 
@@ -113,31 +115,37 @@ def equilibrium(q, rho, ux, uy, uz):
     return W[q] * rho * (_ONE + _THREE * cu + _FOURHALF * cu * cu - _ONEHALF * (ux * ux + uy * uy + uz * uz))
 
 
-def output_views(f: np.ndarray) -> tuple:
-    """The 19 per-population slices (ncell,) of flat populations ``f`` (arguments of the bulk kernel)."""
-    n = f.size // Q
-    return tuple(f[q * n:(q + 1) * n] for q in range(Q))
+def output_views(f: np.ndarray, ncell: int) -> tuple:
+    """The 19 per-population slices (ncell,) of flat populations ``f`` (arguments of the step kernel)."""
+    return tuple(f[q * ncell:(q + 1) * ncell] for q in range(Q))
 
 
-def stream_collide(f_in, f_out_views, nx, ny, nz, tau0, smag2, boundary_cells, plane_start, links, is_solid, inlet_u):
-    """One full step: pull-stream and collide every cell, then redo the boundary cells, plane by plane.
+def stream_collide(f_in, f_out_views, nx, ny, nz, tau0, smag2, boundary_cells, plane_start, links,
+                   solid_cells, solid_start):
+    """One full step: pull-stream and collide every cell, then redo the boundary cells and reset the
+    solid cells, plane by plane, all in one parallel region.
 
-    ``f_in``: flat float32 (19·nz·nx·ny,); ``f_out_views``: :func:`output_views` of the output.
-    ``boundary_cells`` (nb,) int64 sorted flat ids; ``plane_start`` (nz + 1,) int64: boundary cells of
-    plane z are ``boundary_cells[plane_start[z]:plane_start[z + 1]]``. ``links`` (nb, 19) int64 (see
-    :func:`_pull`; built by ``solver.boundary_links``); ``is_solid`` (nb,) uint8: cell inside a
-    building, reset to rest equilibrium; ``inlet_u`` float32 (ny·nz, 3), lattice units.
-    With an empty ``boundary_cells`` (and ``plane_start`` zeros) it is the bulk pass alone.
+    ``f_in``: flat float32 (19·ncell + 19·ny·nz,): populations, then the inlet ghost populations written
+    by :func:`write_inlet_ghosts`; ``f_out_views``: :func:`output_views` of the output.
+    ``boundary_cells`` (nb,) int64 sorted flat ids of fluid cells the bulk pass gets wrong;
+    ``plane_start`` (nz + 1,) int64: those of plane z are ``boundary_cells[plane_start[z]:plane_start[z + 1]]``;
+    ``links`` (19·nb,) int32: ``links[q·nb + n]`` is the index in ``f_in`` of the value streaming into
+    boundary cell n along c_q (built by ``solver.boundary_links``); ``solid_cells`` / ``solid_start``:
+    cells inside buildings (reset to rest equilibrium), indexed by plane likewise.
+    With empty cell lists (and zero plane starts) it is the bulk pass alone.
     """
-    _step_kernel(f_in, *f_out_views, nx, ny, nz, tau0, smag2, boundary_cells, plane_start, links, is_solid, inlet_u)
+    _step_kernel(f_in, *f_out_views, nx, ny, nz, tau0, smag2, boundary_cells, plane_start, links,
+                 solid_cells, solid_start)
 
 
 @nb.njit(parallel=True, noalias=True, **_JIT)
-def _step_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g13, g14, g15, g16, g17, g18, nx, ny, nz, tau0, smag2, boundary_cells, plane_start, links, is_solid, inlet_u):
+def _step_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g13, g14, g15, g16, g17, g18, nx, ny, nz, tau0, smag2, boundary_cells, plane_start, links, solid_cells, solid_start):
     """See :func:`stream_collide`; ``g0..g18``: output population q (ncell,). Bulk inner loop: in-plane
-    index m, unsigned, branch-free; then the plane's boundary cells with their link rules."""
+    index m, unsigned, branch-free; then the plane's boundary cells (branch-free gathers through the
+    link table) and solid cells."""
     plane = nx * ny
     ncell = plane * nz
+    nb = boundary_cells.size
     lo, hi = np.uint64(ny + 1), np.uint64(plane - ny - 1)
     for z in prange(nz):
         zb = (z + nz - 1) % nz   # source plane for c_z = +1 (pull from z - 1)
@@ -190,47 +198,11 @@ def _step_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g1
             g18[h + m] = t[18]
         for n in range(plane_start[z], plane_start[z + 1]):
             cell = boundary_cells[n]
-            if is_solid[n]:
-                g0[cell] = W[0]
-                g1[cell] = W[1]
-                g2[cell] = W[2]
-                g3[cell] = W[3]
-                g4[cell] = W[4]
-                g5[cell] = W[5]
-                g6[cell] = W[6]
-                g7[cell] = W[7]
-                g8[cell] = W[8]
-                g9[cell] = W[9]
-                g10[cell] = W[10]
-                g11[cell] = W[11]
-                g12[cell] = W[12]
-                g13[cell] = W[13]
-                g14[cell] = W[14]
-                g15[cell] = W[15]
-                g16[cell] = W[16]
-                g17[cell] = W[17]
-                g18[cell] = W[18]
-                continue
-            t = collide(
-                        _pull(0, f_in, links, n, inlet_u),
-                        _pull(1, f_in, links, n, inlet_u),
-                        _pull(2, f_in, links, n, inlet_u),
-                        _pull(3, f_in, links, n, inlet_u),
-                        _pull(4, f_in, links, n, inlet_u),
-                        _pull(5, f_in, links, n, inlet_u),
-                        _pull(6, f_in, links, n, inlet_u),
-                        _pull(7, f_in, links, n, inlet_u),
-                        _pull(8, f_in, links, n, inlet_u),
-                        _pull(9, f_in, links, n, inlet_u),
-                        _pull(10, f_in, links, n, inlet_u),
-                        _pull(11, f_in, links, n, inlet_u),
-                        _pull(12, f_in, links, n, inlet_u),
-                        _pull(13, f_in, links, n, inlet_u),
-                        _pull(14, f_in, links, n, inlet_u),
-                        _pull(15, f_in, links, n, inlet_u),
-                        _pull(16, f_in, links, n, inlet_u),
-                        _pull(17, f_in, links, n, inlet_u),
-                        _pull(18, f_in, links, n, inlet_u), tau0, smag2)
+            t = collide(f_in[links[n]], f_in[links[1 * nb + n]], f_in[links[2 * nb + n]], f_in[links[3 * nb + n]],
+                        f_in[links[4 * nb + n]], f_in[links[5 * nb + n]], f_in[links[6 * nb + n]], f_in[links[7 * nb + n]],
+                        f_in[links[8 * nb + n]], f_in[links[9 * nb + n]], f_in[links[10 * nb + n]], f_in[links[11 * nb + n]],
+                        f_in[links[12 * nb + n]], f_in[links[13 * nb + n]], f_in[links[14 * nb + n]], f_in[links[15 * nb + n]],
+                        f_in[links[16 * nb + n]], f_in[links[17 * nb + n]], f_in[links[18 * nb + n]], tau0, smag2)
             g0[cell] = t[0]
             g1[cell] = t[1]
             g2[cell] = t[2]
@@ -250,17 +222,40 @@ def _step_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g1
             g16[cell] = t[16]
             g17[cell] = t[17]
             g18[cell] = t[18]
+        for n in range(solid_start[z], solid_start[z + 1]):
+            cell = solid_cells[n]
+            g0[cell] = W[0]
+            g1[cell] = W[1]
+            g2[cell] = W[2]
+            g3[cell] = W[3]
+            g4[cell] = W[4]
+            g5[cell] = W[5]
+            g6[cell] = W[6]
+            g7[cell] = W[7]
+            g8[cell] = W[8]
+            g9[cell] = W[9]
+            g10[cell] = W[10]
+            g11[cell] = W[11]
+            g12[cell] = W[12]
+            g13[cell] = W[13]
+            g14[cell] = W[14]
+            g15[cell] = W[15]
+            g16[cell] = W[16]
+            g17[cell] = W[17]
+            g18[cell] = W[18]
 
 
-@nb.njit(inline="always", **_JIT)
-def _pull(q, f_in, links, n, inlet_u):
-    """Population ``q`` streaming into boundary cell ``n``: ``links[n, q] >= 0`` is the flat index in
-    ``f_in`` to read; ``-1 - j`` means the inlet ghost node j (equilibrium at ρ = 1, velocity inlet_u[j])."""
-    src = links[n, q]
-    if src >= 0:
-        return f_in[src]
-    j = -1 - src
-    return equilibrium(q, _ONE, inlet_u[j, 0], inlet_u[j, 1], inlet_u[j, 2])
+@nb.njit(**_JIT)
+def write_inlet_ghosts(f, ncell, inlet_u, u_lattice):
+    """Inlet ghost populations: equilibrium at ρ = 1 and velocity ``u_lattice · inlet_u`` ((nj, 3)
+    float32, U∞; nj = ny·nz inlet nodes) into ``f[19·ncell + q·nj + j]``."""
+    nj = inlet_u.shape[0]
+    for j in range(nj):
+        ux = inlet_u[j, 0] * u_lattice
+        uy = inlet_u[j, 1] * u_lattice
+        uz = inlet_u[j, 2] * u_lattice
+        for q in range(Q):
+            f[Q * ncell + q * nj + j] = equilibrium(q, _ONE, ux, uy, uz)
 
 
 @nb.njit(parallel=True, **_JIT)

@@ -120,10 +120,11 @@ def boundary_cell_ids(spec: LatticeSpec) -> np.ndarray:
 
 
 def boundary_links(spec: LatticeSpec, cells: np.ndarray) -> np.ndarray:
-    """Link table (ncells, 19) int64 for :func:`lattice.stream_collide`.
+    """Link table (19·ncells,) int32 for :func:`lattice.stream_collide`, entry ``q·ncells + n``.
 
-    Entry q: flat index into the populations of the value that streams into the cell along c_q,
-    or ``-1 - (j·nz + k)`` for the inlet ghost node (j, k). Rules, in priority order: ground
+    The flat index into the populations (and their inlet-ghost tail) of the value that streams into
+    cell n along c_q; for the inlet ghost node (j, k) that is ``19·ncell + q·ny·nz + j·nz + k``
+    (see :func:`lattice.write_inlet_ghosts`). Rules, in priority order: ground
     (half-way bounce-back), top (specular reflection, free slip), inlet ghost, outlet ghost
     (copy of the last plane: zero gradient), building (half-way bounce-back), plain pull.
     """
@@ -138,12 +139,14 @@ def boundary_links(spec: LatticeSpec, cells: np.ndarray) -> np.ndarray:
         src_cell = sz * plane + np.clip(sx, 0, nx - 1) * ny + np.clip(sy, 0, ny - 1)
         link = q * ncell + src_cell                                            # plain pull / outlet copy
         link = np.where(inside & (spec.solid[src_cell] == 1), lbm.OPPOSITE[q] * ncell + cells, link)
-        link = np.where(sx < 0, -1 - (np.clip(sy, 0, ny - 1) * nz + sz), link)
+        link = np.where(sx < 0, lbm.Q * ncell + q * ny * nz + np.clip(sy, 0, ny - 1) * nz + sz, link)
         top = lbm.MIRROR_Y[q] * ncell + sz * plane + np.clip(sx, 0, nx - 1) * ny + y
         link = np.where(sy >= ny, top, link)
         link = np.where(sy < 0, lbm.OPPOSITE[q] * ncell + cells, link)
         links[:, q] = link
-    return links
+    if links.size and links.max() >= 2**31:
+        fail(f"lattice {spec.shape} is too large for 32-bit link indices")
+    return np.ascontiguousarray(links.T).ravel().astype(np.int32)
 
 
 class BlowUpError(Exception):
@@ -158,15 +161,20 @@ class LBMRun:
         self.inflow = inflow
         nx, ny, nz = spec.shape
         n = spec.ncell
-        self.f = np.empty(lbm.Q * n, np.float32)
-        self.f_next = np.empty_like(self.f)
-        self._views = {id(a): lbm.output_views(a) for a in (self.f, self.f_next)}
+        # Populations (19·ncell), then the inlet ghost populations (19·ny·nz) the boundary links read.
+        self.f = np.zeros(lbm.Q * (n + ny * nz), np.float32)
+        self.f_next = np.zeros_like(self.f)
+        self._views = {id(a): lbm.output_views(a, n) for a in (self.f, self.f_next)}
         self.rho = np.empty(n, np.float32)
         self.u = np.empty((n, 3), np.float32)
-        self.boundary = boundary_cell_ids(spec)
+        cells = boundary_cell_ids(spec)
+        solid = spec.solid[cells] == 1
+        plane_edges = np.arange(nz + 1) * nx * ny
+        self.boundary = cells[~solid]
         self.links = boundary_links(spec, self.boundary)
-        self.boundary_solid = spec.solid[self.boundary].copy()
-        self.plane_start = np.searchsorted(self.boundary, np.arange(nz + 1) * nx * ny).astype(np.int64)
+        self.plane_start = np.searchsorted(self.boundary, plane_edges).astype(np.int64)
+        self.solid_cells = cells[solid]
+        self.solid_start = np.searchsorted(self.solid_cells, plane_edges).astype(np.int64)
         self.inlet_u = np.empty((ny, nz, 3), np.float32)
         self.step_count = 0
         self.tau0 = np.float32(spec.tau0)
@@ -193,10 +201,9 @@ class LBMRun:
         ul = np.float32(self.spec.u_lattice)
         for _ in range(steps):
             self.inflow.velocity(self.t, out=self.inlet_u)
-            self.inlet_u *= ul
+            lbm.write_inlet_ghosts(self.f, self.spec.ncell, self.inlet_u.reshape(ny * nz, 3), ul)
             lbm.stream_collide(self.f, self._views[id(self.f_next)], nx, ny, nz, self.tau0, self.smag2,
-                               self.boundary, self.plane_start, self.links, self.boundary_solid,
-                               self.inlet_u.reshape(ny * nz, 3))
+                               self.boundary, self.plane_start, self.links, self.solid_cells, self.solid_start)
             self.f, self.f_next = self.f_next, self.f
             self.step_count += 1
 
