@@ -1,11 +1,13 @@
 """Training speed and learning of our PPO core against sb3-contrib's RecurrentPPO, same run.
 
-Both train on the same batched stand-in env (``urbannav_cli.agents.standin``; pass ``--real-env``
-for UrbanFlowNavVec on the analytic flow) with the same LSTM size, rollout size, epochs and
-minibatches. Prints SPS for each of our variants, RecurrentPPO's SPS, the speed ratio, and the
-success rate over the last 200 episodes after the same budget. Asserts nothing about time.
+Both train on the same env (UrbanFlowNavVec on the packaged analytic flow, train split; pass
+``--standin`` for the tiny stand-in env of ``urbannav_cli.agents.standin``) with the same LSTM size,
+rollout size, epochs, minibatches and learning rate from ``config/config.yaml``, in the same run
+and the same process (numba on its workqueue threading layer for both). Prints SPS (env included)
+for each of our variants, RecurrentPPO's SPS, the speed ratio, and the success rate over the last
+200 episodes after the same budget. Asserts nothing about time.
 
-    .venv/bin/python benchmarks/bench_ppo.py [--steps 16384] [--real-env]
+    .venv/bin/python benchmarks/bench_ppo.py [--steps 200000] [--standin]
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 import torch
 
 from urbannav_cli.agents.standin import StandInNavVec
-from urbannav_cli.agents.train import train
+from urbannav_cli.agents.train import make_env, prefer_workqueue_threads, train
 from urbannav_cli.common.config import deep_merge, load_config
 
 
@@ -69,9 +71,10 @@ def sb3_vec_env(venv):
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--steps", type=int, default=16384)
-    parser.add_argument("--real-env", action="store_true")
+    parser.add_argument("--steps", type=int, default=200000)
+    parser.add_argument("--standin", action="store_true")
     args = parser.parse_args()
+    prefer_workqueue_threads()
     cfg = load_config("config/config.yaml")
     ppo = cfg["agents"]["ppo"]
     hidden = int(cfg["agents"]["lstm"]["hidden_size"])
@@ -79,8 +82,7 @@ def main() -> None:
     torch.set_num_threads(int(cfg["agents"].get("torch_threads", 1)))
 
     def make(variant, num_envs):
-        if args.real_env:
-            from urbannav_cli.agents.train import make_env
+        if not args.standin:
             return make_env(cfg, variant, None, num_envs)
         return StandInNavVec(num_envs, obs_mode="dict" if variant == "flow-gtrxl" else "flat", max_steps=60)
 
@@ -94,16 +96,23 @@ def main() -> None:
 
     from sb3_contrib import RecurrentPPO
 
-    vec = sb3_vec_env(make("lstm", n_envs))
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    adapter = sb3_vec_env(make("lstm", n_envs))
+    vec = VecNormalize(adapter, norm_obs=bool(ppo["norm_obs"]), norm_reward=bool(ppo["norm_reward"]),
+                       gamma=float(ppo["gamma"]))
     model = RecurrentPPO("MlpLstmPolicy", vec, n_steps=n_steps, batch_size=n_envs * n_steps // int(ppo["num_minibatches"]),
                          n_epochs=int(ppo["update_epochs"]), learning_rate=float(ppo["learning_rate"]),
+                         gamma=float(ppo["gamma"]), gae_lambda=float(ppo["gae_lambda"]), clip_range=float(ppo["clip_coef"]),
+                         ent_coef=float(ppo["ent_coef"]), vf_coef=float(ppo["vf_coef"]),
+                         max_grad_norm=float(ppo["max_grad_norm"]),
                          policy_kwargs={"lstm_hidden_size": hidden, "net_arch": [64]}, seed=0, verbose=0, device="cpu")
     start = time.perf_counter()
     model.learn(total_timesteps=args.steps)
     sb3_sps = args.steps / (time.perf_counter() - start)
-    sb3_success = float(np.mean(vec.successes[-200:])) if vec.successes else float("nan")
+    sb3_success = float(np.mean(adapter.successes[-200:])) if adapter.successes else float("nan")
 
-    env_name = "UrbanFlowNavVec (analytic flow)" if args.real_env else "stand-in env"
+    env_name = "stand-in env" if args.standin else "UrbanFlowNavVec (analytic flow, train split)"
     print(f"env: {env_name}; {args.steps} steps; {n_envs} envs x {n_steps} steps; LSTM {hidden}; "
           f"{ppo['update_epochs']} epochs x {ppo['num_minibatches']} minibatches")
     for variant, (sps, success) in ours.items():

@@ -76,6 +76,59 @@ def test_update_recomputes_rollout_logprobs_and_values(cfg, variant):
     assert (wrong_value - rollout.values).abs().max() > 1e-3
 
 
+class RecordingEnv:
+    """Wraps a vector env and keeps every step's raw reward and truncation flags."""
+
+    def __init__(self, env):
+        self.env, self.rewards, self.truncated = env, [], []
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, actions):
+        out = self.env.step(actions)
+        self.rewards.append(np.asarray(out[1], np.float32))
+        self.truncated.append(np.asarray(out[3], bool))
+        return out
+
+
+@pytest.mark.parametrize("variant", ["lstm", "gtrxl"])
+def test_time_limit_truncation_is_bootstrapped_with_the_final_obs_value(cfg, variant):
+    """Rewards of truncated steps get γ·V(final_obs) (with the episode's own state); others are untouched."""
+    ppo = make_ppo(cfg, variant, max_steps=7)
+    ppo.cfg = dict(ppo.cfg, norm_reward=False)
+    ppo.reward_scaler.enabled = False
+    ppo.venv = RecordingEnv(ppo.venv)
+    finals = []
+    original = ppo._final_values
+
+    def spy(final_obs, rows):
+        values = original(final_obs, rows)
+        finals.append(values)
+        return values
+
+    ppo._final_values = spy
+    rollout, _ = ppo.collect()
+    raw, truncated = np.stack(ppo.venv.rewards), np.stack(ppo.venv.truncated)
+    assert truncated.any()
+    bonus = rollout.rewards.numpy() - raw
+    np.testing.assert_array_equal(bonus[~truncated], 0.0)
+    expected = np.concatenate([float(ppo.cfg["gamma"]) * v for v in finals])
+    np.testing.assert_allclose(bonus[truncated], expected, rtol=1e-5, atol=1e-6)
+    assert np.all(np.abs(expected) > 0)
+    # the final obs is valued with the ended episode's state, not a fresh one
+    rows = np.flatnonzero(truncated[-1]) if truncated[-1].any() else None
+    if rows is not None:
+        final = ppo.venv.env._obs()  # noqa: SLF001 - any obs; only the state dependence is checked
+        obs = {k: torch.from_numpy(np.asarray(v)[rows]) for k, v in
+               (final.items() if isinstance(final, dict) else {"main_obs": final}.items())}
+        with torch.no_grad():
+            carried = ppo.agent.step(obs, ppo.agent.select_state(ppo.state, torch.from_numpy(rows)),
+                                     torch.zeros(len(rows), dtype=torch.bool))[0].value
+            fresh = ppo.agent.step(obs, ppo.agent.initial_state(len(rows)), torch.ones(len(rows), dtype=torch.bool))[0].value
+        assert (carried - fresh).abs().max() > 1e-6
+
+
 def test_lstm_segments_cut_at_episode_starts():
     starts = torch.tensor([[False, True], [True, False], [False, False], [False, True]])  # (T=4, B=2)
     segment, position, continues, count, longest = lstm_segments(starts)

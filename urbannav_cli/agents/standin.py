@@ -4,7 +4,8 @@ Used by the tests (memory consistency, learning, resume) and the PPO benchmark s
 not depend on the flow data. A point UAV with heading (ψ, ϑ) flies at speed V through a weak
 uniform-plus-sinusoidal wind towards a target; episodes end on success (distance < radius),
 leaving the box, or the step limit. Gymnasium ``SAME_STEP`` autoreset: the obs returned with
-``terminated | truncated`` is the first obs of the next episode.
+``terminated | truncated`` is the first obs of the next episode; the ended episode's last obs is in
+``info["final_obs"]`` (valid where ``info["_final_obs"]``).
 
 Observation (flat, 8 + R): target offset in the UAV frame (3), ground velocity (3), ψ, ϑ, then R "ray" values
 (distance to the box walls along fixed directions, normalised). Dict mode adds ``flow_obs`` (L, 3)
@@ -133,6 +134,8 @@ class StandInNavVec(gym.vector.VectorEnv):
         self.flow_hist = np.concatenate([self.flow_hist[:, 1:], flow_now[:, None]], 1)
         flow_next = self.flow_at(self.pos, self._time() + self.dt)
         terminated, truncated = success | out, timeout
-        self._reset_envs(terminated | truncated)
         info = {"outcome": outcome, "flow_next": flow_next.astype(np.float32)}
+        if np.any(terminated | truncated):  # the ended episodes' last obs, as UrbanFlowNavVec reports it
+            info["final_obs"], info["_final_obs"] = self._obs(), terminated | truncated
+        self._reset_envs(terminated | truncated)
         return self._obs(), reward, terminated, truncated, info
