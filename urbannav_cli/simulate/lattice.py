@@ -111,8 +111,14 @@ def collide(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15
 @nb.njit(inline="always", **_JIT)
 def equilibrium(q, rho, ux, uy, uz):
     """Second-order equilibrium population ``q`` at density ``rho`` and velocity (ux, uy, uz)."""
-    cu = _F32(C[q, 0]) * ux + _F32(C[q, 1]) * uy + _F32(C[q, 2]) * uz
-    return W[q] * rho * (_ONE + _THREE * cu + _FOURHALF * cu * cu - _ONEHALF * (ux * ux + uy * uy + uz * uz))
+    return _equilibrium_of(W[q], _F32(C[q, 0]), _F32(C[q, 1]), _F32(C[q, 2]), rho, ux, uy, uz)
+
+
+@nb.njit(inline="always", **_JIT)
+def _equilibrium_of(w, cx, cy, cz, rho, ux, uy, uz):
+    """Equilibrium for weight ``w`` and velocity vector (cx, cy, cz), all float32."""
+    cu = cx * ux + cy * uy + cz * uz
+    return w * rho * (_ONE + _THREE * cu + _FOURHALF * cu * cu - _ONEHALF * (ux * ux + uy * uy + uz * uz))
 
 
 def output_views(f: np.ndarray, ncell: int) -> tuple:
@@ -248,14 +254,17 @@ def _step_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g1
 @nb.njit(**_JIT)
 def write_inlet_ghosts(f, ncell, inlet_u, u_lattice):
     """Inlet ghost populations: equilibrium at ρ = 1 and velocity ``u_lattice · inlet_u`` ((nj, 3)
-    float32, U∞; nj = ny·nz inlet nodes) into ``f[19·ncell + q·nj + j]``."""
+    float32, U∞; nj = ny·nz inlet nodes) into ``f[19·ncell + q·nj + j]`` (q outer: vectorised)."""
     nj = inlet_u.shape[0]
+    u = np.empty((3, nj), np.float32)   # (component, node): contiguous rows for the q loop
     for j in range(nj):
-        ux = inlet_u[j, 0] * u_lattice
-        uy = inlet_u[j, 1] * u_lattice
-        uz = inlet_u[j, 2] * u_lattice
-        for q in range(Q):
-            f[Q * ncell + q * nj + j] = equilibrium(q, _ONE, ux, uy, uz)
+        for a in range(3):
+            u[a, j] = inlet_u[j, a] * u_lattice
+    for q in range(Q):
+        base = Q * ncell + q * nj
+        cx, cy, cz, w = _F32(C[q, 0]), _F32(C[q, 1]), _F32(C[q, 2]), W[q]
+        for j in range(nj):
+            f[base + j] = _equilibrium_of(w, cx, cy, cz, _ONE, u[0, j], u[1, j], u[2, j])
 
 
 @nb.njit(parallel=True, **_JIT)
