@@ -10,8 +10,10 @@ the bandwidth bound  copy_bandwidth / (19 * 4 B * 2)  (each update reads and wri
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
+import numba
 import numpy as np
 
 from urbannav_cli.common.config import load_config
@@ -46,6 +48,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=30)
     args = parser.parse_args()
+    print(f"numba threads {numba.get_num_threads()}, load average at start {os.getloadavg()[0]:.2f}")
     for cells_per_h in (16, 32):
         cfg = load_config(None, overrides={"simulate": {"cells_per_h": cells_per_h}})
         spec = lattice_spec(cfg)
