@@ -1,23 +1,30 @@
 """D3Q19 lattice-Boltzmann kernels (float32, numba): regularised collision with Smagorinsky LES.
 
-Memory layout: populations ``f`` are one flat float32 array of ``19 * nz * nx * ny`` values,
-index ``q * ncell + z * plane + x * ny + y`` with ``plane = nx * ny`` (y fastest, z slowest).
+Memory layout: populations ``f`` are one flat float32 array, ``19 * nz * nx * ny`` values at
+index ``q * ncell + z * plane + x * ny + y`` with ``plane = nx * ny`` (y fastest, z slowest), then a
+tail: the inlet ghost equilibria (``19 * ny * nz``, :func:`write_inlet_ghosts`) and the saved and
+scratch values of :func:`rewrite_slots`.
 The lattice is cell-centred: node (i, j, k) sits at ``lower + (i + 0.5) * dx``; walls (ground,
 buildings) lie half-way between a fluid node and a solid node (half-way bounce-back).
 
-A step is a fused pull (stream from ``x - c_q``, then collide), done in two passes:
+A step is a fused pull (stream from ``x - c_q``, then collide):
 
-* bulk — one long branch-free inner loop over each z plane (z periodic by plane wrap). It computes
-  garbage at boundary cells, which the second pass overwrites;
-* boundary — the plane's fluid cells of ``boundary_cells`` (domain faces and cells next to a
-  building): bounce-back at ground and buildings, free-slip (specular) top, equilibrium inlet,
-  zero-gradient outlet, all as branch-free gathers through a precomputed link table into ``f_in``
-  (the inlet ghost nodes' equilibria sit in a tail after the populations). Solid cells are reset to
-  rest equilibrium.
+* pre-step (serial): the inlet ghosts, then ``rewrite_slots`` writes the wall values (ground and
+  building bounce-back, top specular reflection) into the slots the bulk pass reads for ground, top
+  and building-wall cells (slots whose own value nobody needs: solid cells', or populations leaving
+  the domain in y that the flat y wrap brings in), so the bulk computes those cells correctly
+  (``solver.wall_shortcuts``); the old values of those slots are saved for the link table;
+* bulk — one long branch-free inner loop over each z plane (z periodic by plane wrap);
+* boundary — the plane's remaining fluid cells of ``boundary_cells`` (inlet and outlet rows and the
+  few wall cells the bulk loop does not cover; 1.8 % of the cells at h/16), recomputed as branch-free
+  gathers through a precomputed link table into ``f_in``: bounce-back at ground and buildings,
+  free-slip (specular) top, equilibrium inlet, zero-gradient outlet. Solid cells are reset to rest
+  equilibrium.
 
-Both passes run in one parallel region (:func:`stream_collide`, prange over z planes).
+Bulk and boundary run in one parallel region (:func:`stream_collide`, prange over z planes).
 
-``f`` always holds post-collision populations.
+``f`` holds post-collision populations after each step (the pre-step rewrites the previous state's
+buffer, which then becomes the next output).
 """
 
 from __future__ import annotations
@@ -265,6 +272,21 @@ def write_inlet_ghosts(f, ncell, inlet_u, u_lattice):
         cx, cy, cz, w = _F32(C[q, 0]), _F32(C[q, 1]), _F32(C[q, 2]), W[q]
         for j in range(nj):
             f[base + j] = _equilibrium_of(w, cx, cy, cz, _ONE, u[0, j], u[1, j], u[2, j])
+
+
+@nb.njit(**_JIT)
+def rewrite_slots(f, src, dst, save_base):
+    """Pre-step rewrite ``f[dst[k]] = old f[src[k]]`` (k < nr), after saving the old ``f[dst[k]]``
+    at ``f[save_base + k]``; ``f[save_base + nr:]`` is scratch. See ``solver.wall_shortcuts``.
+    Serial (about 3 ns a slot): a parallel version adds two OpenMP barriers per step, which cost
+    milliseconds when the machine is oversubscribed."""
+    nr = dst.size
+    scratch = save_base + nr
+    for k in range(nr):
+        f[save_base + k] = f[dst[k]]
+        f[scratch + k] = f[src[k]]
+    for k in range(nr):
+        f[dst[k]] = f[scratch + k]
 
 
 @nb.njit(parallel=True, **_JIT)
