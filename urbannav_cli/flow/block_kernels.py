@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .kernels import NUMBA_OPTS, PARALLEL_MIN, _cell, catmull_rom_weights, linear_weights, parallel_chunks, \
-    stencil_indices, stencil_sum_1t, stencil_sum_4t, time_bracket
+from .kernels import NUMBA_OPTS, PARALLEL_MIN, UIDX, _cell, catmull_rom_weights, flat_view, grid_strides, \
+    linear_weights, parallel_chunks, stencil_indices, stencil_sum, time_bracket
 
 COMPUTED, MISSING, CACHE_HIT = 0, 1, 2
 MAX_KEYS = 32  # 8 containing blocks × 4 time levels
@@ -100,12 +100,14 @@ def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, 
     lx = _local(ix, block_int[b, 0], block_int[b, 3])
     ly = _local(iy, block_int[b, 1], block_int[b, 4])
     lz = _local(iz, block_int[b, 2], block_int[b, 5])
+    stride_slot, stride_x, stride_y = grid_strides(pool)
+    flat = flat_view(pool)
     if single:
         k1 = slot_table[s1, b]
         if k1 < 0:
             return 0.0, 0.0, 0.0, False
         stamps[k1] = stamp
-        u, v, w = stencil_sum_1t(pool[k1], lx, ly, lz, wx, wy, wz)
+        u, v, w = stencil_sum(flat, (UIDX(k1 * stride_slot),), (1.0,), lx, ly, lz, wx, wy, wz, stride_x, stride_y)
         return u, v, w, True
     k0 = slot_table[s0, b]
     k1 = slot_table[s1, b]
@@ -117,7 +119,8 @@ def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, 
     stamps[k1] = stamp
     stamps[k2] = stamp
     stamps[k3] = stamp
-    u, v, w = stencil_sum_4t(pool[k0], pool[k1], pool[k2], pool[k3], lx, ly, lz, wx, wy, wz, wt)
+    offsets = (UIDX(k0 * stride_slot), UIDX(k1 * stride_slot), UIDX(k2 * stride_slot), UIDX(k3 * stride_slot))
+    u, v, w = stencil_sum(flat, offsets, wt, lx, ly, lz, wx, wy, wz, stride_x, stride_y)
     return u, v, w, True
 
 
@@ -274,6 +277,23 @@ def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis
                         use_tree, ckeys, cvals, points, times, todo, c * chunk, min(n, (c + 1) * chunk), out, status)
 
 
+@njit(**NUMBA_OPTS)
+def _needed_row(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo,
+                q, row_keys, mark, dummy_pool, dummy_slots, dummy_stamps):
+    """Mark the (snapshot, block) keys query ``todo[q]`` needs (own function: keeps the stencil code
+    out of the parfor's array analysis)."""
+    p = todo[q]
+    x, y, z, t, _, _, _, _ = clamp_query(fp, ip, points[p, 0], points[p, 1], points[p, 2], times[p])
+    row_keys[:] = -1
+    row = cand[q] if use_tree else cand[0]
+    nr = nearest[q] if use_tree else -1
+    point_velocity(dummy_pool, dummy_slots, dummy_stamps, 0, block_int, block_float, axis_bounds, fp, ip,
+                   row, nr, use_tree, x, y, z, t, row_keys)
+    for m in range(MAX_KEYS):
+        if row_keys[m] >= 0:
+            mark[row_keys[m]] = 1  # benign race: every writer stores 1
+
+
 @njit(parallel=True, **NUMBA_OPTS)
 def _needed_chunk(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo,
                   lo, hi, keys, mark):
@@ -281,17 +301,8 @@ def _needed_chunk(block_int, block_float, axis_bounds, fp, ip, cand, nearest, us
     dummy_slots = np.empty((1, 1), np.int32)
     dummy_stamps = np.empty(1, np.int64)
     for q in prange(lo, hi):
-        p = todo[q]
-        x, y, z, t, _, _, _, _ = clamp_query(fp, ip, points[p, 0], points[p, 1], points[p, 2], times[p])
-        row_keys = keys[q - lo]
-        row_keys[:] = -1
-        row = cand[q] if use_tree else cand[0]
-        nr = nearest[q] if use_tree else -1
-        point_velocity(dummy_pool, dummy_slots, dummy_stamps, 0, block_int, block_float, axis_bounds, fp, ip,
-                       row, nr, use_tree, x, y, z, t, row_keys)
-        for m in range(MAX_KEYS):
-            if row_keys[m] >= 0:
-                mark[row_keys[m]] = 1  # benign race: every writer stores 1
+        _needed_row(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo,
+                    q, keys[q - lo], mark, dummy_pool, dummy_slots, dummy_stamps)
 
 
 @njit(**NUMBA_OPTS)

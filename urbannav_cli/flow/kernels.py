@@ -5,9 +5,11 @@ The grid is uniform: point ``(i, j, k)`` sits at ``origin + (i, j, k) * spacing`
 at time ``t0 + n * dt``. Positions are clamped to the grid box and stencil indices to the array
 (edge replication), so no query ever reads out of bounds (DESIGN §6).
 
-The stencil core (:func:`stencil_sum_4t`) is shared with the block kernels of
-:mod:`urbannav_cli.flow.block_kernels`: the 64 spatial weights are formed once and reused for the
-4 time levels, and the (..., 3) velocity triplets are read contiguously.
+The stencil core (:func:`stencil_sum`) is shared with the block kernels of
+:mod:`urbannav_cli.flow.block_kernels`, so blocks interpolate bit-identically to the global grid:
+for fixed (time level, i, j) the 4 z-points × 3 components are 12 contiguous float32 values, which
+are scaled by the hoisted weight product wt·wx·wy and accumulated in float64 (vectorised by LLVM);
+the z weights are applied once at the end, and time levels with weight 0 are skipped.
 
 These functions are ``@njit`` and may be called from other numba code (the batched env calls
 :func:`velocity_at` inside its RK4 loop).
@@ -17,6 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic, overload
 
 NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
 UIDX = np.uintp  # unsigned array indices: numba skips the negative-index wraparound test on every load
@@ -81,74 +86,135 @@ def _unsigned(idx):
     return (UIDX(idx[0]), UIDX(idx[1]), UIDX(idx[2]), UIDX(idx[3]))
 
 
-@njit(inline="always", **NUMBA_OPTS)
-def stencil_sum_4t(g0, g1, g2, g3, ix, iy, iz, wx, wy, wz, wt):
-    """Σ_t wt[t] Σ_abc wx[a] wy[b] wz[c] g_t[ix[a], iy[b], iz[c], :] for 4 grids (nx, ny, nz, 3).
+def flat_view(a):
+    """1-D view of a C-contiguous array (inside numba; a contiguous copy for other layouts)."""
+    return np.ascontiguousarray(a).reshape(-1)
 
-    ``ix, iy, iz``: 4 indices per axis; ``wx, wy, wz, wt``: 4 weights each. Returns (u, v, w).
-    Spatial weights are computed once and shared by the 4 time levels.
+
+@overload(flat_view, inline="always", jit_options=dict(cache=True))
+def _flat_view_impl(a):
+    if a.layout == "C":
+        return lambda a: a.reshape(a.size)
+    return lambda a: np.ascontiguousarray(a).reshape(a.size)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _contract_12(flat, time_offsets, wt, ix, iy, wx, wy, stride_x, stride_y, z0, z1, z2, z3):
+    """Σ_t Σ_ab (wt[t] wx[a] wy[b]) · the 12 values (4 z-points × 3 components) of column (t, a, b).
+
+    Column (t, a, b) starts at ``time_offsets[t] + ix[a] * stride_x + iy[b] * stride_y`` of ``flat``;
+    its z-points sit at the offsets ``z0..z3`` (clamped z stencils; contiguous columns take the
+    bit-identical vector path :func:`columns_madd`). Returns the 12 accumulators (float64), z-major.
+    """
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = a10 = a11 = 0.0
+    for a in range(4):
+        for b in range(4):
+            wab = wx[a] * wy[b]
+            column = ix[a] * stride_x + iy[b] * stride_y
+            for t in range(len(time_offsets)):
+                w = wt[t] * wab
+                o = time_offsets[t] + column
+                p0, p1, p2, p3 = o + z0, o + z1, o + z2, o + z3
+                a0 += w * flat[p0]
+                a1 += w * flat[p0 + UIDX(1)]
+                a2 += w * flat[p0 + UIDX(2)]
+                a3 += w * flat[p1]
+                a4 += w * flat[p1 + UIDX(1)]
+                a5 += w * flat[p1 + UIDX(2)]
+                a6 += w * flat[p2]
+                a7 += w * flat[p2 + UIDX(1)]
+                a8 += w * flat[p2 + UIDX(2)]
+                a9 += w * flat[p3]
+                a10 += w * flat[p3 + UIDX(1)]
+                a11 += w * flat[p3 + UIDX(2)]
+    return a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11
+
+
+@intrinsic
+def columns_madd(typingctx, flat, col_offsets, col_weights, time_offsets, time_weights):
+    """Σ_c Σ_t (time_weights[t] · col_weights[c]) · flat[time_offsets[t] + col_offsets[c] + l], l = 0..11.
+
+    ``flat``: 1-D float32 array; offsets: tuples of uintp; weights: tuples of float64. Loops are
+    unrolled at IR level and each column is read as three 4-wide float32 vectors widened to float64
+    (numba runs no SLP vectoriser, so scalar code would stay scalar). Per lane the arithmetic is
+    exactly the scalar ``acc += w * float64(value)`` in the order (c, t): :func:`_contract_12`
+    gives bit-identical results. Returns 12 float64.
+    """
+    n_col, n_t = len(col_offsets), len(time_offsets)
+    sig = types.UniTuple(types.float64, 12)(flat, col_offsets, col_weights, time_offsets, time_weights)
+
+    def codegen(context, builder, signature, args):
+        flat_v, col_off_v, col_w_v, time_off_v, time_w_v = args
+        data = context.make_array(signature.args[0])(context, builder, flat_v).data
+        v4f, v4d = ir.VectorType(ir.FloatType(), 4), ir.VectorType(ir.DoubleType(), 4)
+        i32 = ir.IntType(32)
+        splat_mask = ir.Constant(ir.VectorType(i32, 4), [0, 0, 0, 0])
+        acc = [ir.Constant(v4d, [0.0] * 4)] * 3
+        t_offs = [builder.extract_value(time_off_v, t) for t in range(n_t)]
+        t_ws = [builder.extract_value(time_w_v, t) for t in range(n_t)]
+        for c in range(n_col):
+            c_off = builder.extract_value(col_off_v, c)
+            c_w = builder.extract_value(col_w_v, c)
+            for t in range(n_t):
+                w = builder.fmul(t_ws[t], c_w)
+                w_vec = builder.insert_element(ir.Constant(v4d, ir.Undefined), w, ir.Constant(i32, 0))
+                w_vec = builder.shuffle_vector(w_vec, w_vec, splat_mask)
+                column = builder.gep(data, [builder.add(t_offs[t], c_off)])
+                for q in range(3):
+                    ptr = builder.gep(column, [ir.Constant(c_off.type, 4 * q)]) if q else column
+                    values = builder.fpext(builder.load(builder.bitcast(ptr, v4f.as_pointer()), align=4), v4d)
+                    acc[q] = builder.fadd(acc[q], builder.fmul(w_vec, values))
+        lanes = [builder.extract_element(acc[q], ir.Constant(i32, lane)) for q in range(3) for lane in range(4)]
+        return context.make_tuple(builder, signature.return_type, lanes)
+    return sig, codegen
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _columns(ix, iy, wx, wy, sx, sy, z0):
+    """The 16 (a, b) column offsets ``ix[a] sx + iy[b] sy + z0`` and weights ``wx[a] wy[b]``, a-major."""
+    x0, x1, x2, x3 = ix[0] * sx + z0, ix[1] * sx + z0, ix[2] * sx + z0, ix[3] * sx + z0
+    y0, y1, y2, y3 = iy[0] * sy, iy[1] * sy, iy[2] * sy, iy[3] * sy
+    offsets = (x0 + y0, x0 + y1, x0 + y2, x0 + y3, x1 + y0, x1 + y1, x1 + y2, x1 + y3,
+               x2 + y0, x2 + y1, x2 + y2, x2 + y3, x3 + y0, x3 + y1, x3 + y2, x3 + y3)
+    weights = (wx[0] * wy[0], wx[0] * wy[1], wx[0] * wy[2], wx[0] * wy[3],
+               wx[1] * wy[0], wx[1] * wy[1], wx[1] * wy[2], wx[1] * wy[3],
+               wx[2] * wy[0], wx[2] * wy[1], wx[2] * wy[2], wx[2] * wy[3],
+               wx[3] * wy[0], wx[3] * wy[1], wx[3] * wy[2], wx[3] * wy[3])
+    return offsets, weights
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def stencil_sum(flat, time_offsets, wt, ix, iy, iz, wx, wy, wz, stride_x, stride_y):
+    """Σ_t wt[t] Σ_abc wx[a] wy[b] wz[c] g_t[ix[a], iy[b], iz[c], :] → (u, v, w) (the shared stencil core).
+
+    ``flat``: 1-D float32 view of C-contiguous grids (.., ny, nz, 3); grid g_t starts at
+    ``time_offsets[t]`` (a tuple of 1 or 4 offsets, ``wt`` their weights: pass only the levels with a
+    non-zero weight). ``ix, iy, iz``: 4 indices per axis; ``wx, wy, wz``: 4 weights each;
+    ``stride_x = ny * nz * 3``, ``stride_y = nz * 3``. The time-and-(x, y) weight products multiply
+    the contiguous z-columns (12 float32 each), the z weights are applied once at the end.
     """
     ix, iy, iz = _unsigned(ix), _unsigned(iy), _unsigned(iz)
-    m0, m1, m2 = UIDX(0), UIDX(1), UIDX(2)
-    u0 = v0 = w0 = 0.0
-    u1 = v1 = w1 = 0.0
-    u2 = v2 = w2 = 0.0
-    u3 = v3 = w3 = 0.0
-    for a in range(4):
-        ia = ix[a]
-        wa = wx[a]
-        for b in range(4):
-            jb = iy[b]
-            wab = wa * wy[b]
-            for c in range(4):
-                kc = iz[c]
-                wgt = wab * wz[c]
-                u0 += wgt * g0[ia, jb, kc, m0]
-                v0 += wgt * g0[ia, jb, kc, m1]
-                w0 += wgt * g0[ia, jb, kc, m2]
-                u1 += wgt * g1[ia, jb, kc, m0]
-                v1 += wgt * g1[ia, jb, kc, m1]
-                w1 += wgt * g1[ia, jb, kc, m2]
-                u2 += wgt * g2[ia, jb, kc, m0]
-                v2 += wgt * g2[ia, jb, kc, m1]
-                w2 += wgt * g2[ia, jb, kc, m2]
-                u3 += wgt * g3[ia, jb, kc, m0]
-                v3 += wgt * g3[ia, jb, kc, m1]
-                w3 += wgt * g3[ia, jb, kc, m2]
+    sx, sy, three = UIDX(stride_x), UIDX(stride_y), UIDX(3)
+    z0 = iz[0] * three
+    if iz[3] == iz[0] + UIDX(3):  # no z clamping: contiguous columns, vector loads
+        col_offsets, col_weights = _columns(ix, iy, wx, wy, sx, sy, z0)
+        acc = columns_madd(flat, col_offsets, col_weights, time_offsets, wt)
+    else:
+        acc = _contract_12(flat, time_offsets, wt, ix, iy, wx, wy, sx, sy, z0, iz[1] * three,
+                           iz[2] * three, iz[3] * three)
     return (
-        wt[0] * u0 + wt[1] * u1 + wt[2] * u2 + wt[3] * u3,
-        wt[0] * v0 + wt[1] * v1 + wt[2] * v2 + wt[3] * v3,
-        wt[0] * w0 + wt[1] * w1 + wt[2] * w2 + wt[3] * w3,
+        wz[0] * acc[0] + wz[1] * acc[3] + wz[2] * acc[6] + wz[3] * acc[9],
+        wz[0] * acc[1] + wz[1] * acc[4] + wz[2] * acc[7] + wz[3] * acc[10],
+        wz[0] * acc[2] + wz[1] * acc[5] + wz[2] * acc[8] + wz[3] * acc[11],
     )
 
 
 @njit(inline="always", **NUMBA_OPTS)
-def stencil_sum_1t(g, ix, iy, iz, wx, wy, wz):
-    """Σ_abc wx[a] wy[b] wz[c] g[ix[a], iy[b], iz[c], :] on one grid (nx, ny, nz, 3) → (u, v, w)."""
-    ix, iy, iz = _unsigned(ix), _unsigned(iy), _unsigned(iz)
-    m0, m1, m2 = UIDX(0), UIDX(1), UIDX(2)
-    u = v = w = 0.0
-    for a in range(4):
-        ia = ix[a]
-        wa = wx[a]
-        for b in range(4):
-            jb = iy[b]
-            wab = wa * wy[b]
-            for c in range(4):
-                kc = iz[c]
-                wgt = wab * wz[c]
-                u += wgt * g[ia, jb, kc, m0]
-                v += wgt * g[ia, jb, kc, m1]
-                w += wgt * g[ia, jb, kc, m2]
-    return u, v, w
-
-
-@njit(inline="always", **NUMBA_OPTS)
-def tricubic_snapshot(grid, i, j, k, wx, wy, wz):
-    """Catmull-Rom tensor product on one snapshot ``grid`` (nx, ny, nz, 3) around cell (i, j, k)."""
-    nx, ny, nz = grid.shape[0], grid.shape[1], grid.shape[2]
-    return stencil_sum_1t(grid, stencil_indices(i, nx), stencil_indices(j, ny), stencil_indices(k, nz),
-                          wx, wy, wz)
+def grid_strides(grids):
+    """(stride_t, stride_x, stride_y) in elements of C-contiguous grids ``(n, nx, ny, nz, 3)``."""
+    stride_y = grids.shape[3] * 3
+    stride_x = grids.shape[2] * stride_y
+    return grids.shape[1] * stride_x, stride_x, stride_y
 
 
 @njit(inline="always", **NUMBA_OPTS)
@@ -169,7 +235,10 @@ def time_bracket(t, t0, dt, n_times):
 
 @njit(**NUMBA_OPTS)
 def velocity_at(data, ox, oy, oz, hx, hy, hz, t0, dt, x, y, z, t):
-    """Tricubic-in-space, cubic-in-time velocity at one point. Returns (u, v, w) floats."""
+    """Tricubic-in-space, cubic-in-time velocity at one point. Returns (u, v, w) floats.
+
+    A time with a zero Catmull-Rom offset (on a snapshot, or clamped to either end) reads one level.
+    """
     nt, nx, ny, nz = data.shape[0], data.shape[1], data.shape[2], data.shape[3]
     i, sx = _cell(x, ox, hx, nx)
     j, sy = _cell(y, oy, hy, ny)
@@ -180,11 +249,13 @@ def velocity_at(data, ox, oy, oz, hx, hy, hz, t0, dt, x, y, z, t):
     ix = stencil_indices(i, nx)
     iy = stencil_indices(j, ny)
     iz = stencil_indices(k, nz)
+    stride_t, stride_x, stride_y = grid_strides(data)
+    flat = flat_view(data)
     i0, i1, i2, i3, alpha = time_bracket(t, t0, dt, nt)
     if alpha == 0.0:
-        return stencil_sum_1t(data[i1], ix, iy, iz, wx, wy, wz)
-    return stencil_sum_4t(data[i0], data[i1], data[i2], data[i3], ix, iy, iz, wx, wy, wz,
-                          catmull_rom_weights(alpha))
+        return stencil_sum(flat, (UIDX(i1 * stride_t),), (1.0,), ix, iy, iz, wx, wy, wz, stride_x, stride_y)
+    offsets = (UIDX(i0 * stride_t), UIDX(i1 * stride_t), UIDX(i2 * stride_t), UIDX(i3 * stride_t))
+    return stencil_sum(flat, offsets, catmull_rom_weights(alpha), ix, iy, iz, wx, wy, wz, stride_x, stride_y)
 
 
 @njit(**NUMBA_OPTS)
