@@ -221,3 +221,31 @@ def test_cli_writes_case_and_manifest_record(tmp_path):
     assert record["stage"] == "simulate" and record["inputs"] == []
     assert sorted(Path(o["path"]).name for o in record["outputs"]) == sorted(p.name for p in out.iterdir())
     assert record["params"]["steps_per_snapshot"] == 9 and record["params"]["lattice_shape"] == [56, 24, 16]
+
+
+def test_wall_shortcut_step_equals_full_link_table_step():
+    """The pre-step slot rewrite (ground, top, building walls computed by the bulk pass) gives the
+    same step as recomputing every boundary cell through the full link table (float32 tolerance)."""
+    from urbannav_cli.simulate.solver import boundary_cell_ids, boundary_links, link_table
+
+    cfg = load_config(SMOKE)
+    spec = lattice_spec(cfg)
+    run = LBMRun(spec, make_inflow(cfg, spec))
+    run.advance(20)                                   # a developed, non-uniform state
+    assert run.rewrite_dst.size > 0 and run.boundary.size < boundary_cell_ids(spec).size / 2
+    nx, ny, nz = spec.shape
+    state = run.f.copy()
+    run.advance(1)
+    shortcut = run.f[:lbm.Q * spec.ncell].copy()
+
+    cells = boundary_cell_ids(spec)
+    fluid = cells[spec.solid[cells] == 0]
+    edges = np.arange(nz + 1) * nx * ny
+    out = np.zeros_like(state)
+    lbm.write_inlet_ghosts(state, spec.ncell, run.inlet_u.reshape(ny * nz, 3), np.float32(spec.u_lattice))
+    lbm.stream_collide(state, lbm.output_views(out, spec.ncell), nx, ny, nz, run.tau0, run.smag2, fluid,
+                       np.searchsorted(fluid, edges).astype(np.int64), link_table(boundary_links(spec, fluid)),
+                       run.solid_cells, run.solid_start)
+    full = out[:lbm.Q * spec.ncell]
+    assert np.isfinite(full).all()
+    np.testing.assert_allclose(shortcut, full, rtol=0, atol=2e-6)
