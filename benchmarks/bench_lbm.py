@@ -1,7 +1,8 @@
 """LBM speed against the machine's memory bandwidth, measured in the same run (prints, asserts nothing).
 
 For the default lattice (h/16, 112x48x32) and a DRAM-sized one (h/32, 224x96x64) it prints the
-MLUPS of the bulk pass alone and of a full step (inlet + bulk + boundary pass), and the ratio to
+MLUPS of the bulk pass alone and of a full step (inlet + wall rewrite + bulk + boundary pass), the
+full step on 1 thread, and the ratio to
 the bandwidth bound  copy_bandwidth / (19 * 4 B * 2)  (each update reads and writes 19 float32).
 
     .venv/bin/python benchmarks/bench_lbm.py [--steps 30]
@@ -70,12 +71,17 @@ def main() -> None:
 
         t_bulk = best_time(bulk, args.steps)
         t_full = best_time(run.advance, args.steps)
+        threads = numba.get_num_threads()
+        numba.set_num_threads(1)
+        t_full_1 = best_time(run.advance, args.steps)
+        numba.set_num_threads(threads)
         mlups_bulk, mlups_full = spec.ncell / t_bulk / 1e6, spec.ncell / t_full / 1e6
         print(f"lattice {nx}x{ny}x{nz} (h/{cells_per_h}, working set {working_set / 2**20:.0f} MiB): "
               f"copy bandwidth {bandwidth / 1e9:.1f} GB/s -> bound {bound:.0f} MLUPS at {BYTES_PER_UPDATE} B/update")
         print(f"  bulk pass   {mlups_bulk:7.1f} MLUPS  ratio to bound {mlups_bulk / bound:.2f}")
         print(f"  full step   {mlups_full:7.1f} MLUPS  ratio to bound {mlups_full / bound:.2f}  "
               f"(boundary + inlet share {1 - t_bulk / t_full:.0%})")
+        print(f"  full step   {spec.ncell / t_full_1 / 1e6:7.1f} MLUPS on 1 thread")
         steps_default = round(10.0 / spec.dt_step) + 299 * spec.steps_per_snapshot
         print(f"  -> {steps_default} steps for spin-up + 300 snapshots ≈ {steps_default * t_full:.0f} s of solver time")
 
