@@ -15,6 +15,9 @@ Conventions (lengths in h, velocity in U_inf, time in h/U_inf, angles in rad):
 ``params`` is a float64 vector; its slots are the ``P_*`` constants below (built by
 :func:`urbannav_cli.env.params.pack_params`). ``flow_geom`` is ``[ox, oy, oz, hx, hy, hz, t0, dt]``
 of the DenseFlow. ``buildings`` is ``(nb, 6)`` rows ``[x0, x1, y0, y1, z0, z1]``.
+
+numba's cache of these kernels embeds :func:`urbannav_cli.flow.kernels.velocity_at` but is keyed on
+this file only: after changing the flow kernels, delete ``env/__pycache__/kernels.*.nb[ic]``.
 """
 
 from __future__ import annotations
