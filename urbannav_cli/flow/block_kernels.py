@@ -10,6 +10,10 @@ Packed parameters (so the scalar call pays for few arguments):
 * ``slot_table`` int32 (n_snap, nb): pool slot of (split-local snapshot, block), -1 if not resident.
 
 Per-point status: 0 computed, 1 a needed block is not resident (nothing written), 2 cache hit.
+
+The stencil core is inlined from :mod:`urbannav_cli.flow.kernels`, but numba's cache of these kernels
+is keyed on this file only: after changing that core, delete ``flow/__pycache__/block_kernels.*.nb[ic]``
+(otherwise blocks would silently keep the old arithmetic and stop matching the global grid).
 """
 
 from __future__ import annotations

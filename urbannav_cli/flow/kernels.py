@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit, prange
 from llvmlite import ir
 from numba import types
+from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
 NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
@@ -98,60 +99,36 @@ def _flat_view_impl(a):
     return lambda a: np.ascontiguousarray(a).reshape(a.size)
 
 
-@njit(inline="always", **NUMBA_OPTS)
-def _contract_12(flat, time_offsets, wt, ix, iy, wx, wy, stride_x, stride_y, z0, z1, z2, z3):
-    """Σ_t Σ_ab (wt[t] wx[a] wy[b]) · the 12 values (4 z-points × 3 components) of column (t, a, b).
-
-    Column (t, a, b) starts at ``time_offsets[t] + ix[a] * stride_x + iy[b] * stride_y`` of ``flat``;
-    its z-points sit at the offsets ``z0..z3`` (clamped z stencils; contiguous columns take the
-    bit-identical vector path :func:`columns_madd`). Returns the 12 accumulators (float64), z-major.
-    """
-    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = a10 = a11 = 0.0
-    for a in range(4):
-        for b in range(4):
-            wab = wx[a] * wy[b]
-            column = ix[a] * stride_x + iy[b] * stride_y
-            for t in range(len(time_offsets)):
-                w = wt[t] * wab
-                o = time_offsets[t] + column
-                p0, p1, p2, p3 = o + z0, o + z1, o + z2, o + z3
-                a0 += w * flat[p0]
-                a1 += w * flat[p0 + UIDX(1)]
-                a2 += w * flat[p0 + UIDX(2)]
-                a3 += w * flat[p1]
-                a4 += w * flat[p1 + UIDX(1)]
-                a5 += w * flat[p1 + UIDX(2)]
-                a6 += w * flat[p2]
-                a7 += w * flat[p2 + UIDX(1)]
-                a8 += w * flat[p2 + UIDX(2)]
-                a9 += w * flat[p3]
-                a10 += w * flat[p3 + UIDX(1)]
-                a11 += w * flat[p3 + UIDX(2)]
-    return a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11
-
-
 @intrinsic
-def columns_madd(typingctx, flat, col_offsets, col_weights, time_offsets, time_weights):
-    """Σ_c Σ_t (time_weights[t] · col_weights[c]) · flat[time_offsets[t] + col_offsets[c] + l], l = 0..11.
+def columns_madd(typingctx, flat, col_offsets, col_weights, time_offsets, time_weights, z_offsets):
+    """Σ_c Σ_t (time_weights[t] · col_weights[c]) · column (t, c) → 12 float64 (4 z-points × 3 components).
 
-    ``flat``: 1-D float32 array; offsets: tuples of uintp; weights: tuples of float64. Loops are
-    unrolled at IR level and each column is read as three 4-wide float32 vectors widened to float64
-    (numba runs no SLP vectoriser, so scalar code would stay scalar). Per lane the arithmetic is
-    exactly the scalar ``acc += w * float64(value)`` in the order (c, t): :func:`_contract_12`
-    gives bit-identical results. Returns 12 float64.
+    Column (t, c) starts at ``flat[time_offsets[t] + col_offsets[c]]`` (``flat``: 1-D float32 array;
+    offsets: tuples of uintp; weights: tuples of float64). ``z_offsets`` None: its 12 values are
+    contiguous and read as three 4-wide float32 vectors; a tuple of 4 offsets: z-point c sits at
+    ``+ z_offsets[c]`` (clamped stencils) and is gathered. Either way each lane is the fused
+    multiply-add ``acc = fma(w, float64(value), acc)`` in the order (c, t), so both give identical
+    bits. Loops are unrolled at IR level (numba runs no SLP vectoriser: scalar code stays scalar).
     """
     n_col, n_t = len(col_offsets), len(time_offsets)
-    sig = types.UniTuple(types.float64, 12)(flat, col_offsets, col_weights, time_offsets, time_weights)
+    gather = not isinstance(z_offsets, (types.NoneType, types.Omitted))
+    sig = types.UniTuple(types.float64, 12)(flat, col_offsets, col_weights, time_offsets, time_weights, z_offsets)
 
     def codegen(context, builder, signature, args):
-        flat_v, col_off_v, col_w_v, time_off_v, time_w_v = args
+        flat_v, col_off_v, col_w_v, time_off_v, time_w_v, z_off_v = args
         data = context.make_array(signature.args[0])(context, builder, flat_v).data
-        v4f, v4d = ir.VectorType(ir.FloatType(), 4), ir.VectorType(ir.DoubleType(), 4)
+        f32 = ir.FloatType()
+        v4f, v4d = ir.VectorType(f32, 4), ir.VectorType(ir.DoubleType(), 4)
         i32 = ir.IntType(32)
+        fma = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v4d, [v4d, v4d, v4d]), "llvm.fma.v4f64")
         splat_mask = ir.Constant(ir.VectorType(i32, 4), [0, 0, 0, 0])
         acc = [ir.Constant(v4d, [0.0] * 4)] * 3
         t_offs = [builder.extract_value(time_off_v, t) for t in range(n_t)]
         t_ws = [builder.extract_value(time_w_v, t) for t in range(n_t)]
+        idx_ty = t_offs[0].type
+        if gather:  # element offsets of the 12 lanes: z-point lane // 3, component lane % 3
+            z_offs = [builder.extract_value(z_off_v, c) for c in range(4)]
+            lane_offs = [builder.add(z_offs[lane // 3], ir.Constant(idx_ty, lane % 3)) for lane in range(12)]
         for c in range(n_col):
             c_off = builder.extract_value(col_off_v, c)
             c_w = builder.extract_value(col_w_v, c)
@@ -161,9 +138,15 @@ def columns_madd(typingctx, flat, col_offsets, col_weights, time_offsets, time_w
                 w_vec = builder.shuffle_vector(w_vec, w_vec, splat_mask)
                 column = builder.gep(data, [builder.add(t_offs[t], c_off)])
                 for q in range(3):
-                    ptr = builder.gep(column, [ir.Constant(c_off.type, 4 * q)]) if q else column
-                    values = builder.fpext(builder.load(builder.bitcast(ptr, v4f.as_pointer()), align=4), v4d)
-                    acc[q] = builder.fadd(acc[q], builder.fmul(w_vec, values))
+                    if gather:
+                        vec = ir.Constant(v4f, ir.Undefined)
+                        for lane in range(4):
+                            value = builder.load(builder.gep(column, [lane_offs[4 * q + lane]]))
+                            vec = builder.insert_element(vec, value, ir.Constant(i32, lane))
+                    else:
+                        ptr = builder.gep(column, [ir.Constant(idx_ty, 4 * q)]) if q else column
+                        vec = builder.load(builder.bitcast(ptr, v4f.as_pointer()), align=4)
+                    acc[q] = builder.call(fma, [w_vec, builder.fpext(vec, v4d), acc[q]])
         lanes = [builder.extract_element(acc[q], ir.Constant(i32, lane)) for q in range(3) for lane in range(4)]
         return context.make_tuple(builder, signature.return_type, lanes)
     return sig, codegen
@@ -196,12 +179,12 @@ def stencil_sum(flat, time_offsets, wt, ix, iy, iz, wx, wy, wz, stride_x, stride
     ix, iy, iz = _unsigned(ix), _unsigned(iy), _unsigned(iz)
     sx, sy, three = UIDX(stride_x), UIDX(stride_y), UIDX(3)
     z0 = iz[0] * three
+    col_offsets, col_weights = _columns(ix, iy, wx, wy, sx, sy, z0)
     if iz[3] == iz[0] + UIDX(3):  # no z clamping: contiguous columns, vector loads
-        col_offsets, col_weights = _columns(ix, iy, wx, wy, sx, sy, z0)
-        acc = columns_madd(flat, col_offsets, col_weights, time_offsets, wt)
+        acc = columns_madd(flat, col_offsets, col_weights, time_offsets, wt, None)
     else:
-        acc = _contract_12(flat, time_offsets, wt, ix, iy, wx, wy, sx, sy, z0, iz[1] * three,
-                           iz[2] * three, iz[3] * three)
+        z_offsets = (UIDX(0), iz[1] * three - z0, iz[2] * three - z0, iz[3] * three - z0)
+        acc = columns_madd(flat, col_offsets, col_weights, time_offsets, wt, z_offsets)
     return (
         wz[0] * acc[0] + wz[1] * acc[3] + wz[2] * acc[6] + wz[3] * acc[9],
         wz[0] * acc[1] + wz[1] * acc[4] + wz[2] * acc[7] + wz[3] * acc[10],
