@@ -79,6 +79,9 @@ def _root() -> None:
 def main() -> None:
     """Entry point: run the app; :class:`UrbannavError` becomes ``error: ...`` and exit code 1."""
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    # numba's OpenMP workers spin beside torch's OpenMP runtime and on a loaded 2-core machine;
+    # the workqueue layer measured 3-7x faster for training, evaluation and simulate there.
+    os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
     try:
         app()
     except UrbannavError as exc:
