@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 import math
 
 import numpy as np
@@ -319,3 +320,20 @@ def test_resume_with_the_real_env_matches_uninterrupted_run(cfg, tmp_path):
     b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["agent"]
     for name in a:
         torch.testing.assert_close(a[name], b[name], atol=1e-4, rtol=1e-4)
+
+
+def test_checkpointed_env_state_excludes_the_flow_data():
+    """Resume snapshots hold the episode state only, never the (constant) flow arrays: a dataset
+    flow is hundreds of MB and was once pickled into every periodic checkpoint."""
+    import pickle
+
+    from urbannav_cli.agents.train import env_snapshot
+    from urbannav_cli.common.config import load_config
+    from urbannav_cli.env import UrbanFlowNavVec, make_flow
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "smoke.yaml")
+    flow = make_flow(cfg, None, "train")
+    flow = flow._replace(data=flow.data.copy())  # writable, as FlowField.dense() returns it
+    venv = UrbanFlowNavVec(4, cfg=cfg, flow=flow)
+    venv.reset(seed=0)
+    assert len(pickle.dumps(env_snapshot(venv))) < flow.data.nbytes / 100

@@ -58,6 +58,7 @@ class BatchCore:
         self.obs_mode = obs_mode
         self.with_flow = obs_mode == "dict"
         self.data = np.ascontiguousarray(flow.data, dtype=np.float32)
+        self.data.setflags(write=False)  # constant: never part of the episode state (checkpoints skip it)
         self.flow_geom = np.array([*flow.origin, *flow.spacing, flow.t0, flow.dt], np.float64)
         self.snapshot_range = (int(flow.first_snapshot), int(flow.first_snapshot) + int(flow.n_times))
         n, s = self.n, spec
