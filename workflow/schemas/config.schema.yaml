@@ -56,19 +56,19 @@ properties:
     required: [size]
     properties:
       size: {type: integer, minimum: 2}
+      compression: {enum: [null, gzip, lzf]}
   flow:
     type: object
     properties:
       k_neighbors: {type: integer, minimum: 1}
       cache_precision: {type: integer, minimum: 0}
+      cache_size: {type: integer, minimum: 0}
       pool_mb: {type: number, exclusiveMinimum: 0}
-      compression: {enum: [null, gzip, lzf]}
       mode: {enum: [tricubic, trilinear]}
   env:
     type: object
     properties:
       substeps: {type: integer, minimum: 1}
-      cache_size: {type: integer, minimum: 0}
       max_steps: {type: integer, minimum: 1}
       rays_elevation: {type: integer, minimum: 1}
       rays_azimuth: {type: integer, minimum: 1}
