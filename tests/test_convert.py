@@ -321,3 +321,14 @@ def test_bad_shape_and_bounds_and_missing_case(tmp_path):
     case = deformed_case(tmp_path, n=4)
     res = run_convert(tmp_path, case, out, "--bounds", "1", "0", "0", "1", "0", "1")
     assert_failed_cleanly(res, out, "each upper bound must exceed")
+
+
+def test_cli_pressure_flag_writes_pressure(samples, tmp_path):
+    out = tmp_path / "gp"
+    result = run_convert(tmp_path, io_series(tmp_path, "m22io_test", 1), out, "--shape", "9", "7", "7",
+                         "--bounds", "0.1", "2", "0.1", "1", "0.1", "1", "--pressure")
+    assert result.exit_code == 0, result.output
+    snap = read_snapshot(out / "grid_00000.h5")
+    x, y, z = grid_points(snap)
+    assert snap.pressure is not None
+    assert np.abs(snap.pressure - x * y * z).max() < 1e-3

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Optional, Tuple
 
@@ -23,6 +24,7 @@ def command(
     allow_outside: bool = typer.Option(False, "--allow-outside", help="Mark grid points outside the mesh solid "
                                        "instead of failing."),
     plan: Optional[Path] = typer.Option(None, "--plan", help="Reuse this plan.npz when it matches mesh and grid."),
+    pressure: bool = typer.Option(False, "--pressure", help="Also interpolate P into each file's `pressure` dataset."),
 ):
     """Interpolate every snapshot of a Nek5000 case onto a regular grid (run under mpiexec to split snapshots)."""
     cfg = load_config(config)
@@ -39,11 +41,9 @@ def command(
         fail(f"--bounds: each upper bound must exceed its lower bound, got {box}")
     comm = world()
     progress = make_progress() if comm.rank == 0 else None
-    if progress is not None:
-        with progress:
-            result = convert_case(case, out, box, shape, allow_outside, plan, progress=progress, comm=comm)
-    else:
-        result = convert_case(case, out, box, shape, allow_outside, plan, progress=None, comm=comm)
+    with progress if progress is not None else contextlib.nullcontext():
+        result = convert_case(case, out, box, shape, allow_outside, plan, progress=progress, comm=comm,
+                              pressure=pressure)
     if comm.rank != 0:
         return
     p = result.plan
