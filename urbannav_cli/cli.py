@@ -23,7 +23,6 @@ STAGES = [
     ("convert", "urbannav_cli.grid.cli"),
     ("decompose", "urbannav_cli.blocks.cli_decompose"),
     ("index", "urbannav_cli.blocks.cli_index"),
-    ("flow", "urbannav_cli.flow.cli"),
     ("env", "urbannav_cli.env.cli"),
     ("train", "urbannav_cli.agents.cli"),
     ("zermelo", "urbannav_cli.zermelo.cli"),
