@@ -62,7 +62,7 @@ def findings(evaluation: dict) -> list[str]:
     if len(ours) >= 2:
         ranked = sorted(ours, key=lambda m: -success[m])
         same = ranked == ours
-        lines.append("Ranking by success: " + " > ".join(DISPLAY[m] for m in ranked) + (
+        lines.append("Ranking of the paper's four methods by success: " + " > ".join(DISPLAY[m] for m in ranked) + (
             " (the same order as the paper)." if same else
             f" — this DIFFERS from the paper's order ({' > '.join(DISPLAY[m] for m in ours)})."))
     return lines
