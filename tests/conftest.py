@@ -9,8 +9,9 @@ import pytest
 
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
+from nek_samples import SAMPLES  # one place decides where the real Nek5000 samples live
+
 REPO = Path(__file__).resolve().parents[1]
-SAMPLES = Path(os.environ.get("URBANNAV_NEK_SAMPLES", REPO.parent / "shared" / "nek5000-samples"))
 
 
 @pytest.fixture(scope="session")

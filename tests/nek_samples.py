@@ -1,10 +1,11 @@
 """Locations of the real Nek5000 sample files; tests that need them skip where they are absent."""
 
+import os
 from pathlib import Path
 
 import pytest
 
-SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "nek5000-samples"
+SAMPLES = Path(os.environ.get("URBANNAV_NEK_SAMPLES", Path(__file__).resolve().parents[2] / "shared" / "nek5000-samples"))
 if not SAMPLES.is_dir():
     SAMPLES = Path("/work/shared/nek5000-samples")
 IO_TEST = SAMPLES / "io_test"
