@@ -35,8 +35,9 @@ def standin_factory(**kwargs):
     return factory
 
 
-def make_ppo(cfg, variant, num_envs=6, num_steps=24, max_steps=9, seed=0):
+def make_ppo(cfg, variant, num_envs=6, num_steps=24, max_steps=9, seed=0, critic="shared"):
     torch.manual_seed(seed)
+    cfg = deep_merge(cfg, {"agents": {"ppo": {"critic": critic}}})
     env = standin_factory(max_steps=max_steps)(cfg, variant, num_envs)
     space = env.single_observation_space
     obs_dim = (space["main_obs"] if variant == "flow-gtrxl" else space).shape[0]
@@ -56,11 +57,12 @@ def recompute(ppo, rollout, episode_starts=None, start_state=None):
     return logprob, out.value
 
 
+@pytest.mark.parametrize("critic", ["shared", "separate"])
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_update_recomputes_rollout_logprobs_and_values(cfg, variant):
+def test_update_recomputes_rollout_logprobs_and_values(cfg, variant, critic):
     """Episodes of ≤ 9 steps in 24-step rollouts: resets inside the rollout, and a carried-over
     hidden state / memory window at step 0 of the second rollout."""
-    ppo = make_ppo(cfg, variant)
+    ppo = make_ppo(cfg, variant, critic=critic)
     ppo.collect()
     rollout, episodes = ppo.collect()
     assert rollout.episode_starts[1:].any() and not rollout.episode_starts[0].all() and episodes
@@ -162,9 +164,10 @@ def test_contrastive_loss_normalises_and_prefers_matching_pairs():
     assert matched < shuffled
 
 
+@pytest.mark.parametrize("critic", ["shared", "separate"])
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_gradients_reach_every_parameter(cfg, variant):
-    ppo = make_ppo(cfg, variant)
+def test_gradients_reach_every_parameter(cfg, variant, critic):
+    ppo = make_ppo(cfg, variant, critic=critic)
     ppo.collect()
     rollout, _ = ppo.collect()
     ppo.agent.zero_grad()
@@ -175,6 +178,19 @@ def test_gradients_reach_every_parameter(cfg, variant):
     assert not missing, f"no gradient reaches {missing}"
     if variant == "flow-gtrxl":
         assert stats["aux_loss"] > 0
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_separate_critic_keeps_value_gradients_out_of_the_policy_trunk(cfg, variant):
+    ppo = make_ppo(cfg, variant, critic="separate")
+    rollout, _ = ppo.collect()
+    envs = torch.arange(ppo.num_envs)
+    out = ppo.agent.forward_sequence(rollout.obs, rollout.episode_starts,
+                                     ppo.agent.select_state(rollout.start_state, envs), rollout.records)
+    ppo.agent.zero_grad()
+    out.value.square().mean().backward()
+    reached = {name for name, p in ppo.agent.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
+    assert reached and all(name.startswith(("heads.critic", "heads.critic_encoder")) for name in reached), reached
 
 
 def easy_cfg(cfg, total_iterations, variant="lstm"):

@@ -42,16 +42,32 @@ def layer_init(layer: nn.Linear, gain: float = math.sqrt(2.0), bias: float = 0.0
 
 
 class ActorCriticHeads(nn.Module):
-    """Linear policy-mean and value heads plus a state-independent log std."""
+    """Linear policy-mean head, value head and a state-independent log std.
 
-    def __init__(self, dim: int, action_dim: int, log_std_init: float = -0.5):
+    ``separate_critic``: the value reads its own tanh MLP of the current main observation
+    concatenated with the *detached* memory features, so value-loss gradients never reach the
+    encoder and memory the policy uses (the shared trunk otherwise fights over one set of features).
+    """
+
+    def __init__(self, dim: int, action_dim: int, obs_dim: int, log_std_init: float = -0.5,
+                 separate_critic: bool = False, critic_dim: int = 64):
         super().__init__()
         self.actor = layer_init(nn.Linear(dim, action_dim), gain=0.01)
-        self.critic = layer_init(nn.Linear(dim, 1), gain=1.0)
-        self.log_std = nn.Parameter(torch.full((action_dim,), log_std_init))
+        self.separate_critic = bool(separate_critic)
+        if self.separate_critic:
+            self.critic_encoder = mlp_encoder(obs_dim, critic_dim)
+            self.critic = layer_init(nn.Linear(critic_dim + dim, 1), gain=1.0)
+        else:
+            self.critic = layer_init(nn.Linear(dim, 1), gain=1.0)
+        self.log_std = nn.Parameter(torch.full((action_dim,), float(log_std_init)))
 
-    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.actor(features), self.critic(features).squeeze(-1)
+    def forward(self, features: torch.Tensor, main_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``features`` (..., dim), ``main_obs`` (..., obs_dim) → mean (..., A), value (...)."""
+        if self.separate_critic:
+            critic_in = torch.cat([self.critic_encoder(main_obs), features.detach()], dim=-1)
+        else:
+            critic_in = features
+        return self.actor(features), self.critic(critic_in).squeeze(-1)
 
 
 def mlp_encoder(in_dim: int, dim: int) -> nn.Sequential:
@@ -94,7 +110,8 @@ class LSTMAgent(nn.Module):
 
     obs_mode = "flat"
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden_size: int = 64, encoder_dim: int = 64):
+    def __init__(self, obs_dim: int, action_dim: int, hidden_size: int = 64, encoder_dim: int = 64,
+                 heads: dict | None = None):
         super().__init__()
         self.encoder = mlp_encoder(obs_dim, encoder_dim)
         self.lstm = nn.LSTM(encoder_dim, hidden_size)
@@ -103,7 +120,7 @@ class LSTMAgent(nn.Module):
                 nn.init.constant_(param, 0.0)
             else:
                 nn.init.orthogonal_(param, 1.0)
-        self.heads = ActorCriticHeads(hidden_size, action_dim)
+        self.heads = ActorCriticHeads(hidden_size, action_dim, obs_dim, **(heads or {}))
         self.hidden_size = hidden_size
 
     def initial_state(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -120,7 +137,7 @@ class LSTMAgent(nn.Module):
         h, c = state[0] * keep, state[1] * keep
         x = self.encoder(obs["main_obs"]).unsqueeze(0)
         out, (h, c) = self.lstm(x, (h, c))
-        mean, value = self.heads(out[0])
+        mean, value = self.heads(out[0], obs["main_obs"])
         return AgentOutput(mean, value), (h, c), None
 
     def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records=None) -> AgentOutput:
@@ -138,7 +155,7 @@ class LSTMAgent(nn.Module):
         c0[:, first] = start_state[1] * keep
         out, _ = self.lstm(padded, (h0, c0))
         features = out[position, segment]  # (T, B, H)
-        mean, value = self.heads(features)
+        mean, value = self.heads(features, obs["main_obs"])
         return AgentOutput(mean, value)
 
 
@@ -263,7 +280,7 @@ class GatedTransformerMemory(nn.Module):
 
 class TransformerAgentBase(nn.Module):
     """Memory bookkeeping shared by both GTrXL agents; subclasses define ``tokens`` and ``read_out``
-    (which receives the ``read_tokens`` outputs in order)."""
+    (which receives the ``read_tokens`` outputs in order and the main observation)."""
 
     def _init_core(self, cfg: dict, tokens_per_step: int, read_tokens: list[int]):
         self.core = GatedTransformerMemory(
@@ -284,7 +301,7 @@ class TransformerAgentBase(nn.Module):
         memory, age = state
         age = mem.advance_age(age, episode_start, self.core.memory_length)
         out, entry = self.core(self.tokens(obs), self.core.window_kv(memory), age)
-        return self.read_out(out), (mem.push_memory(memory, entry), age), entry
+        return self.read_out(out, obs["main_obs"]), (mem.push_memory(memory, entry), age), entry
 
     def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records: torch.Tensor):
         """``records`` (T, B, L, D): the entries the rollout wrote; windows rebuilt by :mod:`.memory`."""
@@ -293,7 +310,7 @@ class TransformerAgentBase(nn.Module):
         ages = mem.episode_ages(start_state[1], episode_starts, self.core.memory_length)
         flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
         out, _ = self.core(self.tokens(flat), memory_kv, ages.reshape(-1))
-        result = self.read_out(out)
+        result = self.read_out(out, flat["main_obs"])
         return AgentOutput(*(None if t is None else t.reshape(steps, envs, *t.shape[1:])
                              for t in (result.mean, result.value, result.flow_pred)))
 
@@ -303,18 +320,18 @@ class GTrXLAgent(TransformerAgentBase):
 
     obs_mode = "flat"
 
-    def __init__(self, obs_dim: int, action_dim: int, cfg: dict):
+    def __init__(self, obs_dim: int, action_dim: int, cfg: dict, heads: dict | None = None):
         super().__init__()
         dim = int(cfg["attention_dim"])
         self.encoder = mlp_encoder(obs_dim, dim)
         self._init_core(cfg, tokens_per_step=1, read_tokens=[-1])
-        self.heads = ActorCriticHeads(dim, action_dim)
+        self.heads = ActorCriticHeads(dim, action_dim, obs_dim, **(heads or {}))
 
     def tokens(self, obs: dict) -> torch.Tensor:
         return self.encoder(obs["main_obs"]).unsqueeze(1)
 
-    def read_out(self, out: torch.Tensor) -> AgentOutput:
-        return AgentOutput(*self.heads(out[:, -1]))
+    def read_out(self, out: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
+        return AgentOutput(*self.heads(out[:, -1], main_obs))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -387,7 +404,7 @@ class FlowGTrXLAgent(TransformerAgentBase):
     obs_mode = "dict"
 
     def __init__(self, obs_dim: int, action_dim: int, cfg: dict, flow_history: int, patch_channels: int,
-                 flow_cfg: dict):
+                 flow_cfg: dict, heads: dict | None = None):
         super().__init__()
         dim = int(cfg["attention_dim"])
         self.flow_history = flow_history
@@ -396,7 +413,7 @@ class FlowGTrXLAgent(TransformerAgentBase):
         self.patch_encoder = FlowPatchEncoder(patch_channels, dim)
         # read: the last flow token (flow head) and the observation token (policy, value)
         self._init_core(cfg, tokens_per_step=flow_history + 2, read_tokens=[flow_history - 1, -1])
-        self.heads = ActorCriticHeads(dim, action_dim)
+        self.heads = ActorCriticHeads(dim, action_dim, obs_dim, **(heads or {}))
         self.flow_head = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 3))
         self.contrastive = ContrastiveFlowLoss(3, int(flow_cfg["projection_dim"]), float(flow_cfg["temperature"]))
         self.aux_coef = float(flow_cfg["aux_coef"])
@@ -407,8 +424,8 @@ class FlowGTrXLAgent(TransformerAgentBase):
         main = self.obs_encoder(obs["main_obs"]).unsqueeze(1)
         return torch.cat([flow, patch, main], dim=1)
 
-    def read_out(self, out: torch.Tensor) -> AgentOutput:
-        mean, value = self.heads(out[:, 1])
+    def read_out(self, out: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
+        mean, value = self.heads(out[:, 1], main_obs)
         return AgentOutput(mean, value, self.flow_head(out[:, 0]))
 
     def auxiliary_loss(self, predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -421,13 +438,16 @@ VARIANTS = ("lstm", "gtrxl", "flow-gtrxl")
 def make_agent(variant: str, obs_dim: int, action_dim: int, cfg: dict) -> nn.Module:
     """Build the agent of ``variant`` from the full config (``agents.*`` and ``env.*`` sections)."""
     agents = cfg["agents"]
+    ppo = agents.get("ppo", {})
+    heads = {"log_std_init": float(ppo.get("log_std_init", -0.5)),
+             "separate_critic": ppo.get("critic", "shared") == "separate"}
     if variant == "lstm":
         return LSTMAgent(obs_dim, action_dim, int(agents["lstm"]["hidden_size"]),
-                         int(agents["lstm"].get("encoder_dim", 64)))
+                         int(agents["lstm"].get("encoder_dim", 64)), heads)
     if variant == "gtrxl":
-        return GTrXLAgent(obs_dim, action_dim, agents["gtrxl"])
+        return GTrXLAgent(obs_dim, action_dim, agents["gtrxl"], heads)
     if variant == "flow-gtrxl":
         env = cfg["env"]
         return FlowGTrXLAgent(obs_dim, action_dim, agents["gtrxl"], int(env["flow_history"]),
-                              int(env["flow_patch_channels"]), agents["flow_gtrxl"])
+                              int(env["flow_patch_channels"]), agents["flow_gtrxl"], heads)
     raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")

@@ -21,9 +21,14 @@ def env_config_hash(cfg: dict) -> str:
     return section_hash(cfg, *ENV_SECTIONS)
 
 
+HEAD_KEYS = ("log_std_init", "critic")  # agents.ppo keys that shape the network
+
+
 def model_config(cfg: dict) -> dict:
     """The sub-config that fixes the network architecture (stored in checkpoints)."""
-    return {"agents": {k: cfg["agents"][k] for k in ("lstm", "gtrxl", "flow_gtrxl")},
+    ppo = cfg["agents"]["ppo"]
+    heads = {k: ppo[k] for k in HEAD_KEYS if k in ppo}
+    return {"agents": {"ppo": heads, **{k: cfg["agents"][k] for k in ("lstm", "gtrxl", "flow_gtrxl")}},
             "env": {k: cfg["env"][k] for k in ("flow_history", "flow_patch_channels")}}
 
 

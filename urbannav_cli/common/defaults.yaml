@@ -62,6 +62,7 @@ env:                          # UrbanFlowNav (urbannav_cli/env); lengths h, spee
   target_radius: 0.2          # R_target: success when ‖x − x_target‖ <= this, checked every substep
   speed_max: 2.0              # V_max: thrust V ∈ [-V_max, V_max] (paper)
   turn_max: 0.7853981633974483  # Δψ, Δϑ ∈ [-π/4, π/4] per step (paper)
+  pitch_max: 1.5707963267948966   # ϑ is clipped to ±this after every substep (π/2: straight up/down)
   start_pitch_max: 0.5235987755982988  # start pitch uniform in ±this (π/6); start yaw uniform in [-π, π)
   flow_history: 8             # L: flow vectors at the UAV in the dict observation's flow_obs
   flow_patch_channels: 3      # C: components of (u, v, w) in flow_patch (first C of them)

@@ -124,7 +124,7 @@ class BatchCore:
         rows = np.asarray(rows, np.int64)
         for i, ep in zip(rows, episodes):
             yaw = K.wrap_angle(float(ep["heading"][0]))
-            pitch = float(np.clip(ep["heading"][1], -0.5 * np.pi, 0.5 * np.pi))
+            pitch = float(np.clip(ep["heading"][1], -self.spec.pitch_max, self.spec.pitch_max))
             self.state[i] = (*ep["start"], yaw, pitch)
             self.target[i] = ep["target"]
             self.snapshot[i] = ep["snapshot"]

@@ -10,7 +10,7 @@ Conventions (lengths in h, velocity in U_inf, time in h/U_inf, angles in rad):
 - y is vertical. Heading unit vector ``e(ψ, ϑ) = (cos ϑ cos ψ, sin ϑ, cos ϑ sin ψ)``: yaw ψ turns
   about the vertical axis (ψ = 0 flies downstream, +x; ψ = π/2 flies towards +z), pitch ϑ > 0 climbs.
 - Ground velocity ``u_g = V e(ψ, ϑ) + u_flow(x, t)``; ``ψ̇ = Δψ/Δt``, ``ϑ̇ = Δϑ/Δt``.
-- Pitch is clipped to [-π/2, π/2] after every substep; yaw is wrapped to [-π, π).
+- Pitch is clipped to [-ϑ_max, ϑ_max] (``env.pitch_max``) after every substep; yaw is wrapped to [-π, π).
 
 ``params`` is a float64 vector; its slots are the ``P_*`` constants below (built by
 :func:`urbannav_cli.env.params.pack_params`). ``flow_geom`` is ``[ox, oy, oz, hx, hy, hz, t0, dt]``
@@ -37,8 +37,8 @@ P_XLO, P_YLO, P_ZLO, P_XHI, P_YHI, P_ZHI = 5, 6, 7, 8, 9, 10
 P_RAY_MAX, P_SIGMA, P_XI, P_BETA, P_R_FREE, P_BEST_COEF, P_R_STEP = 11, 12, 13, 14, 15, 16, 17
 P_PROX_COEF, P_PROX_RADIUS, P_ENERGY_COEF = 18, 19, 20
 P_TARGET_BONUS, P_COLLISION, P_OOB, P_NEAR_BONUS, P_NEAR_BAND, P_MAX_STEPS = 21, 22, 23, 24, 25, 26
-P_PATCH_SPACING, P_FLOW_CLIP = 27, 28
-N_PARAMS = 29
+P_PATCH_SPACING, P_FLOW_CLIP, P_PITCH_MAX = 27, 28, 29
+N_PARAMS = 30
 
 # columns of the reward-terms array, in info order
 TERM_NAMES = ("r_trans", "r_obs", "r_free", "r_best", "r_step", "r_prox", "r_energy", "r_terminal")
@@ -48,7 +48,6 @@ N_TERMS = len(TERM_NAMES)
 RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = 0, 1, 2, 3, 4
 N_PROPRIO = 8
 
-HALF_PI = 0.5 * math.pi
 
 
 @njit(inline="always", **NUMBA_OPTS)
@@ -176,7 +175,7 @@ def write_main_obs(obs_row, x, y, z, psi, theta, target, p, rays):
     lz = p[P_ZHI] - p[P_ZLO]
     diag = math.sqrt(lx * lx + ly * ly + lz * lz)
     obs_row[0] = wrap_angle(psi) / math.pi
-    obs_row[1] = theta / HALF_PI
+    obs_row[1] = theta / p[P_PITCH_MAX]
     obs_row[2] = wrap_angle(yaw_t - psi) / math.pi
     obs_row[3] = (pitch_t - theta) / math.pi
     obs_row[4] = min(d / diag, 1.0)
@@ -236,6 +235,7 @@ def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildi
     yaw_rate = dpsi / dt
     pitch_rate = dtheta / dt
     radius = p[P_TARGET_RADIUS]
+    pitch_max = p[P_PITCH_MAX]
     x, y, z, psi, th = state[0], state[1], state[2], state[3], state[4]
     t = t_start
     energy = 0.0
@@ -255,7 +255,7 @@ def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildi
         nz = z + w6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
         npsi = psi + w6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
         nth = th + w6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-        nth = min(max(nth, -HALF_PI), HALF_PI)
+        nth = min(max(nth, -pitch_max), pitch_max)
         if in_solid(nx, ny, nz, buildings):
             outcome = CRASH
             break

@@ -51,6 +51,10 @@ class EnvSpec:
         return float(self.params[K.P_SPEED_MAX])
 
     @property
+    def pitch_max(self) -> float:
+        return float(self.params[K.P_PITCH_MAX])
+
+    @property
     def turn_max(self) -> float:
         return float(self.params[K.P_TURN_MAX])
 
@@ -94,6 +98,9 @@ def env_spec(cfg: dict | None = None) -> EnvSpec:
     p[K.P_MAX_STEPS] = int(_positive(env, "max_steps", "env"))
     p[K.P_PATCH_SPACING] = _positive(env, "flow_patch_spacing", "env")
     p[K.P_FLOW_CLIP] = _positive(env, "flow_obs_clip", "env")
+    p[K.P_PITCH_MAX] = _positive(env, "pitch_max", "env")
+    if p[K.P_PITCH_MAX] > 0.5 * math.pi:
+        fail(f"env.pitch_max: expected at most pi/2, got {env['pitch_max']!r}")
     for key, slot in REWARD_KEYS.items():
         value = reward.get(key)
         if not isinstance(value, (int, float)) or not math.isfinite(value):

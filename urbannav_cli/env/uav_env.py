@@ -25,7 +25,7 @@ class UrbanFlowNav(gym.Env):
     time) at every RK4 stage. Success, collision (a building or the ground) and leaving the domain
     are checked after every substep; a substep that would enter a wall or leave the domain is
     discarded, so the UAV stops at its last free position and never passes through a wall.
-    Pitch is clipped to [-π/2, π/2]; yaw is wrapped to [-π, π). Units: h, U_inf, h/U_inf, rad.
+    Pitch is clipped to ±``env.pitch_max`` (default π/2); yaw is wrapped to [-π, π). Units: h, U_inf, h/U_inf, rad.
 
     ## Action Space
     ``Box(3,)`` float32; out-of-range values are clipped, NaN/Inf raise ``UrbannavError``.
@@ -42,7 +42,7 @@ class UrbanFlowNav(gym.Env):
     | Num | Observation | Min | Max |
     |-----|-------------|-----|-----|
     | 0 | yaw ψ / π | -1 | 1 |
-    | 1 | pitch ϑ / (π/2) | -1 | 1 |
+    | 1 | pitch ϑ / ϑ_max (``env.pitch_max``) | -1 | 1 |
     | 2 | target yaw relative to ψ, wrapped, / π | -1 | 1 |
     | 3 | target pitch (elevation of the target direction) minus ϑ, / π | -1 | 1 |
     | 4 | d_target / domain diagonal | 0 | 1 |

@@ -64,6 +64,7 @@ class ZermeloProblem:
         weights[ro.W_SUBSTEPS] = z.get("substeps", 4)
         weights[ro.W_T_MAX] = env["max_steps"] * env["dt"]
         weights[ro.W_TURN_MAX] = env["turn_max"]
+        weights[ro.W_PITCH_MAX] = env["pitch_max"]
         weights[ro.W_SPEED_MAX] = env["speed_max"]
         weights[ro.W_TIME] = 1.0
         return cls(

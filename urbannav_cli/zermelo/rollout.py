@@ -20,7 +20,7 @@ The cost is the paper's
 ``J = T_f + ∫ (½ χᵀRχ + φ_obs(x)) dt + κ ‖x(T_f) − x_target‖²`` with
 ``φ_obs = Σ_i α exp(−β d_i)`` over the buildings and the ground, plus the penalty method for the
 collision and domain constraints: ``w_c ∫ (max(0, m − d_i)² + outside(x)²) dt``.
-The dynamics are the env's (same heading vector, RK4, pitch clipped to ±π/2 after every substep)
+The dynamics are the env's (same heading vector, RK4, pitch clipped to ±env.pitch_max after every substep)
 with the flow frozen and trilinear (:func:`uav_rates`), as the paper's Zermelo planner sees it.
 """
 
@@ -32,13 +32,12 @@ from numba import njit
 from ..env.kernels import heading_vector
 from ..flow.kernels import velocity_at_trilinear
 
-HALF_PI = 0.5 * np.pi
 NUMBA = dict(cache=True, nogil=True, error_model="numpy")
 
 # Layout of the ``weights`` array handed to the kernels (float64).
 W_YAW, W_PITCH, W_THRUST, W_ALPHA, W_BETA, W_KAPPA, W_COLLISION, W_MARGIN = range(8)
-W_DT, W_SUBSTEPS, W_T_MAX, W_TURN_MAX, W_SPEED_MAX, W_TIME = range(8, 14)
-N_WEIGHTS = 14
+W_DT, W_SUBSTEPS, W_T_MAX, W_TURN_MAX, W_SPEED_MAX, W_TIME, W_PITCH_MAX = range(8, 15)
+N_WEIGHTS = 15
 
 
 @njit(inline="always", **NUMBA)
@@ -183,7 +182,7 @@ def plan_cost(params, knots, state0, target, grid, origin, spacing, buildings, l
             z += h / 6.0 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
             psi += h / 6.0 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
             theta += h / 6.0 * (e1 + 2.0 * e2 + 2.0 * e3 + e4)
-            theta = min(max(theta, -HALF_PI), HALF_PI)
+            theta = min(max(theta, -weights[W_PITCH_MAX]), weights[W_PITCH_MAX])
             c1_ = running_cost(x, y, z, buildings, lower, upper, weights)
             cost += 0.5 * h * (c0 + c1_) + h * effort  # trapezoid on φ_obs, exact on the held control
             c0 = c1_

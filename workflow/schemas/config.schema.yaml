@@ -79,6 +79,7 @@ properties:
       target_radius: {type: number, exclusiveMinimum: 0}
       speed_max: {type: number, exclusiveMinimum: 0}
       turn_max: {type: number, exclusiveMinimum: 0}
+      pitch_max: {type: number, exclusiveMinimum: 0, maximum: 1.5707963267948966}
       start_pitch_max: {type: number, minimum: 0}
       flow_patch_channels: {type: integer, minimum: 1, maximum: 3}
       flow_patch_spacing: {type: number, exclusiveMinimum: 0}
