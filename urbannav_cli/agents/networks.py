@@ -106,22 +106,31 @@ def lstm_segments(episode_starts: torch.Tensor) -> tuple[torch.Tensor, torch.Ten
 
 
 class LSTMAgent(nn.Module):
-    """PPO+LSTM on the flat observation; hidden state reset at every episode start."""
+    """PPO+LSTM on the flat observation; hidden state reset at every episode start.
+
+    ``skip``: the heads read ``[LSTM output, encoder output]`` (a feed-forward path around the
+    recurrence, as GTrXL's gated residual stream gives the transformer agents); without it they read
+    the LSTM output only."""
 
     obs_mode = "flat"
 
     def __init__(self, obs_dim: int, action_dim: int, hidden_size: int = 64, encoder_dim: int = 64,
-                 heads: dict | None = None):
+                 heads: dict | None = None, skip: bool = True):
         super().__init__()
         self.encoder = mlp_encoder(obs_dim, encoder_dim)
+        self.skip = bool(skip)
         self.lstm = nn.LSTM(encoder_dim, hidden_size)
         for name, param in self.lstm.named_parameters():
             if "bias" in name:
                 nn.init.constant_(param, 0.0)
             else:
                 nn.init.orthogonal_(param, 1.0)
-        self.heads = ActorCriticHeads(hidden_size, action_dim, obs_dim, **(heads or {}))
+        self.heads = ActorCriticHeads(hidden_size + (encoder_dim if self.skip else 0), action_dim, obs_dim,
+                                      **(heads or {}))
         self.hidden_size = hidden_size
+
+    def _features(self, lstm_out: torch.Tensor, encoded: torch.Tensor) -> torch.Tensor:
+        return torch.cat([lstm_out, encoded], dim=-1) if self.skip else lstm_out
 
     def initial_state(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         """``(h, c)``, each (1, n, H)."""
@@ -137,7 +146,7 @@ class LSTMAgent(nn.Module):
         h, c = state[0] * keep, state[1] * keep
         x = self.encoder(obs["main_obs"]).unsqueeze(0)
         out, (h, c) = self.lstm(x, (h, c))
-        mean, value = self.heads(out[0], obs["main_obs"])
+        mean, value = self.heads(self._features(out[0], x[0]), obs["main_obs"])
         return AgentOutput(mean, value), (h, c), None
 
     def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records=None) -> AgentOutput:
@@ -155,7 +164,7 @@ class LSTMAgent(nn.Module):
         c0[:, first] = start_state[1] * keep
         out, _ = self.lstm(padded, (h0, c0))
         features = out[position, segment]  # (T, B, H)
-        mean, value = self.heads(features, obs["main_obs"])
+        mean, value = self.heads(self._features(features, x), obs["main_obs"])
         return AgentOutput(mean, value)
 
 
@@ -279,8 +288,15 @@ class GatedTransformerMemory(nn.Module):
 
 
 class TransformerAgentBase(nn.Module):
-    """Memory bookkeeping shared by both GTrXL agents; subclasses define ``tokens`` and ``read_out``
-    (which receives the ``read_tokens`` outputs in order and the main observation)."""
+    """Memory bookkeeping shared by both GTrXL agents; subclasses define ``tokens`` (the last token is
+    the observation token) and ``read_out`` (which receives the ``read_tokens`` outputs in order, the
+    input tokens and the main observation).
+
+    ``skip``: the policy/value features are ``[transformer output, observation token]``, a
+    feed-forward path around the memory (same option as the LSTM agent's)."""
+
+    def _features(self, out_token: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        return torch.cat([out_token, tokens[:, -1]], dim=-1) if self.skip else out_token
 
     def _init_core(self, cfg: dict, tokens_per_step: int, read_tokens: list[int]):
         self.core = GatedTransformerMemory(
@@ -300,8 +316,9 @@ class TransformerAgentBase(nn.Module):
     def step(self, obs: dict, state, episode_start: torch.Tensor):
         memory, age = state
         age = mem.advance_age(age, episode_start, self.core.memory_length)
-        out, entry = self.core(self.tokens(obs), self.core.window_kv(memory), age)
-        return self.read_out(out, obs["main_obs"]), (mem.push_memory(memory, entry), age), entry
+        tokens = self.tokens(obs)
+        out, entry = self.core(tokens, self.core.window_kv(memory), age)
+        return self.read_out(out, tokens, obs["main_obs"]), (mem.push_memory(memory, entry), age), entry
 
     def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records: torch.Tensor):
         """``records`` (T, B, L, D): the entries the rollout wrote; windows rebuilt by :mod:`.memory`."""
@@ -309,8 +326,9 @@ class TransformerAgentBase(nn.Module):
         memory_kv = self.core.rollout_kv(start_state[0], records)
         ages = mem.episode_ages(start_state[1], episode_starts, self.core.memory_length)
         flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
-        out, _ = self.core(self.tokens(flat), memory_kv, ages.reshape(-1))
-        result = self.read_out(out, flat["main_obs"])
+        tokens = self.tokens(flat)
+        out, _ = self.core(tokens, memory_kv, ages.reshape(-1))
+        result = self.read_out(out, tokens, flat["main_obs"])
         return AgentOutput(*(None if t is None else t.reshape(steps, envs, *t.shape[1:])
                              for t in (result.mean, result.value, result.flow_pred)))
 
@@ -320,18 +338,19 @@ class GTrXLAgent(TransformerAgentBase):
 
     obs_mode = "flat"
 
-    def __init__(self, obs_dim: int, action_dim: int, cfg: dict, heads: dict | None = None):
+    def __init__(self, obs_dim: int, action_dim: int, cfg: dict, heads: dict | None = None, skip: bool = True):
         super().__init__()
         dim = int(cfg["attention_dim"])
+        self.skip = bool(skip)
         self.encoder = mlp_encoder(obs_dim, dim)
         self._init_core(cfg, tokens_per_step=1, read_tokens=[-1])
-        self.heads = ActorCriticHeads(dim, action_dim, obs_dim, **(heads or {}))
+        self.heads = ActorCriticHeads(dim * (2 if self.skip else 1), action_dim, obs_dim, **(heads or {}))
 
     def tokens(self, obs: dict) -> torch.Tensor:
         return self.encoder(obs["main_obs"]).unsqueeze(1)
 
-    def read_out(self, out: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
-        return AgentOutput(*self.heads(out[:, -1], main_obs))
+    def read_out(self, out: torch.Tensor, tokens: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
+        return AgentOutput(*self.heads(self._features(out[:, -1], tokens), main_obs))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -404,16 +423,17 @@ class FlowGTrXLAgent(TransformerAgentBase):
     obs_mode = "dict"
 
     def __init__(self, obs_dim: int, action_dim: int, cfg: dict, flow_history: int, patch_channels: int,
-                 flow_cfg: dict, heads: dict | None = None):
+                 flow_cfg: dict, heads: dict | None = None, skip: bool = True):
         super().__init__()
         dim = int(cfg["attention_dim"])
+        self.skip = bool(skip)
         self.flow_history = flow_history
         self.obs_encoder = mlp_encoder(obs_dim, dim)
         self.flow_encoder = FlowHistoryEncoder(dim)
         self.patch_encoder = FlowPatchEncoder(patch_channels, dim)
         # read: the last flow token (flow head) and the observation token (policy, value)
         self._init_core(cfg, tokens_per_step=flow_history + 2, read_tokens=[flow_history - 1, -1])
-        self.heads = ActorCriticHeads(dim, action_dim, obs_dim, **(heads or {}))
+        self.heads = ActorCriticHeads(dim * (2 if self.skip else 1), action_dim, obs_dim, **(heads or {}))
         self.flow_head = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 3))
         self.contrastive = ContrastiveFlowLoss(3, int(flow_cfg["projection_dim"]), float(flow_cfg["temperature"]))
         self.aux_coef = float(flow_cfg["aux_coef"])
@@ -424,8 +444,8 @@ class FlowGTrXLAgent(TransformerAgentBase):
         main = self.obs_encoder(obs["main_obs"]).unsqueeze(1)
         return torch.cat([flow, patch, main], dim=1)
 
-    def read_out(self, out: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
-        mean, value = self.heads(out[:, 1], main_obs)
+    def read_out(self, out: torch.Tensor, tokens: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
+        mean, value = self.heads(self._features(out[:, 1], tokens), main_obs)
         return AgentOutput(mean, value, self.flow_head(out[:, 0]))
 
     def auxiliary_loss(self, predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -441,13 +461,14 @@ def make_agent(variant: str, obs_dim: int, action_dim: int, cfg: dict) -> nn.Mod
     ppo = agents.get("ppo", {})
     heads = {"log_std_init": float(ppo.get("log_std_init", -0.5)),
              "separate_critic": ppo.get("critic", "shared") == "separate"}
+    skip = bool(ppo.get("feedforward_skip", True))
     if variant == "lstm":
         return LSTMAgent(obs_dim, action_dim, int(agents["lstm"]["hidden_size"]),
-                         int(agents["lstm"].get("encoder_dim", 64)), heads)
+                         int(agents["lstm"].get("encoder_dim", 64)), heads, skip)
     if variant == "gtrxl":
-        return GTrXLAgent(obs_dim, action_dim, agents["gtrxl"], heads)
+        return GTrXLAgent(obs_dim, action_dim, agents["gtrxl"], heads, skip)
     if variant == "flow-gtrxl":
         env = cfg["env"]
         return FlowGTrXLAgent(obs_dim, action_dim, agents["gtrxl"], int(env["flow_history"]),
-                              int(env["flow_patch_channels"]), agents["flow_gtrxl"], heads)
+                              int(env["flow_patch_channels"]), agents["flow_gtrxl"], heads, skip)
     raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")

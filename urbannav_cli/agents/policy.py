@@ -21,7 +21,7 @@ def env_config_hash(cfg: dict) -> str:
     return section_hash(cfg, *ENV_SECTIONS)
 
 
-HEAD_KEYS = ("log_std_init", "critic")  # agents.ppo keys that shape the network
+HEAD_KEYS = ("log_std_init", "critic", "feedforward_skip")  # agents.ppo keys that shape the network
 
 
 def model_config(cfg: dict) -> dict:

@@ -97,6 +97,7 @@ class PPO:
         obs = as_obs_dict(obs)
         self.normalizer = ObservationNormalizer(obs["main_obs"].shape[-1], bool(ppo_cfg["norm_obs"]))
         self.reward_scaler = RewardScaler(self.num_envs, float(ppo_cfg["gamma"]), bool(ppo_cfg.get("norm_reward", True)))
+        self.bootstrap_truncation = bool(ppo_cfg.get("bootstrap_truncation", True))
         self.generator = torch.Generator().manual_seed(seed)
         self.np_random = np.random.default_rng(seed)
         self.next_obs = obs
@@ -126,7 +127,8 @@ class PPO:
         """Run ``num_steps`` steps in every env; returns the rollout and the finished episodes.
 
         Observations are normalised straight into preallocated (T, N, ...) buffers that the
-        network reads without a copy. A truncated episode (time limit) is bootstrapped: its last
+        network reads without a copy. A truncated episode (time limit) is bootstrapped (unless
+        ``bootstrap_truncation`` is false): its last
         reward gets ``γ V(final_obs)``, the value of the obs the env reported before the autoreset
         (``info["final_obs"]``), computed with the episode's own recurrent state.
         """
@@ -156,7 +158,7 @@ class PPO:
             reward = np.asarray(reward, np.float64)
             done = np.logical_or(terminated, truncated)
             rewards[t] = self.reward_scaler(reward, done)
-            if np.any(truncated) and "final_obs" in info:
+            if self.bootstrap_truncation and np.any(truncated) and "final_obs" in info:
                 rows = np.flatnonzero(truncated)
                 rewards[t, rows] += gamma * self._final_values(info["final_obs"], rows)
             if record is not None:
