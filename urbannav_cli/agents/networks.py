@@ -296,6 +296,7 @@ class TransformerAgentBase(nn.Module):
     feed-forward path around the memory (same option as the LSTM agent's)."""
 
     def _features(self, out_token: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        out_token = self.out_norm(out_token)
         return torch.cat([out_token, tokens[:, -1]], dim=-1) if self.skip else out_token
 
     def _init_core(self, cfg: dict, tokens_per_step: int, read_tokens: list[int]):
@@ -303,6 +304,7 @@ class TransformerAgentBase(nn.Module):
             dim=int(cfg["attention_dim"]), num_layers=int(cfg["num_transformer_units"]),
             num_heads=int(cfg["attention_num_heads"]), memory_length=int(cfg["attention_memory_inference"]),
             tokens_per_step=tokens_per_step, gate_bias=float(cfg["init_gru_gate_bias"]), read_tokens=read_tokens)
+        self.out_norm = nn.LayerNorm(int(cfg["attention_dim"]))  # final LayerNorm of the pre-LN stack
 
     def initial_state(self, n: int):
         """``(memory (n, M, L, D), age (n,))``: an empty window."""

@@ -94,15 +94,15 @@ agents:
   ppo:
     num_envs: 64               # 64 x 64 = 4096 steps per iteration
     num_steps: 64
-    total_timesteps: 500000    # same budget for every variant; flow-gtrxl (slowest) ~4 min on 2 loaded cores
-    learning_rate: 1.0e-3      # with 10 x 8 updates per iteration (approx_kl ~0.02-0.03)
-    anneal_lr: true
+    total_timesteps: 1000000   # same budget for every variant
+    learning_rate: 3.0e-4      # 1e-3 (with 8 minibatches) clipped 30 % of the ratios and collapsed the entropy
+    anneal_lr: false
     gamma: 0.99
     gae_lambda: 0.95
-    num_minibatches: 8         # 8 x 10 = 80 gradient steps per 4096-step rollout: 4 x 4 crashed 70 % (LSTM, test split)
+    num_minibatches: 4         # 4 x 10 = 40 gradient steps of 1024 samples per 4096-step rollout
     update_epochs: 10
     clip_coef: 0.2
-    clip_vloss: true
+    clip_vloss: false
     ent_coef: 0.0
     ent_coef_final: 0.0
     vf_coef: 0.5
@@ -110,6 +110,10 @@ agents:
     norm_adv: true
     norm_obs: true
     norm_reward: true         # divide rewards by the running std of the discounted return
+    bootstrap_truncation: true  # time-limit ends get gamma * V(final obs)
+    log_std_init: 0.0         # initial log std of the Gaussian policy, in normalised action units
+    critic: separate          # separate: the value has its own MLP of the observation + detached memory features
+    feedforward_skip: true    # heads read [memory output, observation encoding]; false: the memory output only
     checkpoint_every: 10
   lstm:
     hidden_size: 64

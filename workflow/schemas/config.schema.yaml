@@ -92,7 +92,19 @@ properties:
     required: [seeds, ppo]
     properties:
       seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
-      ppo: {type: object}
+      ppo:
+        type: object
+        properties:
+          num_envs: {type: integer, minimum: 1}
+          num_steps: {type: integer, minimum: 1}
+          total_timesteps: {type: integer, minimum: 1}
+          learning_rate: {type: number, exclusiveMinimum: 0}
+          num_minibatches: {type: integer, minimum: 1}
+          update_epochs: {type: integer, minimum: 1}
+          bootstrap_truncation: {type: boolean}
+          log_std_init: {type: number}
+          critic: {enum: [shared, separate]}
+          feedforward_skip: {type: boolean}
       torch_threads: {type: integer, minimum: 1}
   zermelo:
     type: object
