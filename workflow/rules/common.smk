@@ -1,7 +1,7 @@
 # Shared settings: the resolved profile (defaults ← profile YAML), validated against the schema.
 import os
 
-from urbannav_cli.common.config import defaults, deep_merge
+from urbannav_cli.common.config import defaults, deep_merge, section_hash
 
 # The profile file the CLI stages read: the last --configfile, else config/config.yaml.
 CFG_PATH = (list(workflow.overwrite_configfiles) or ["config/config.yaml"])[-1]

@@ -8,6 +8,7 @@ if not USER_CASE:
             case=directory(f"{DATA}/case"),
         params:
             cfg=CFG_PATH,
+            settings=section_hash(CFG, "domain", "snapshots", "simulate"),
         log:
             f"{LOGS}/simulate.log",
         benchmark:
@@ -29,6 +30,7 @@ rule convert:
         grid=directory(f"{DATA}/grid"),
     params:
         cfg=CFG_PATH,
+        settings=section_hash(CFG, "domain", "snapshots", "simulate", "grid"),
         series=CASE,
         launch=mpi_launch(CONVERT_RANKS),
     log:
@@ -54,6 +56,7 @@ rule decompose:
         blocks=directory(f"{DATA}/blocks"),
     params:
         cfg=CFG_PATH,
+        settings=section_hash(CFG, "blocks"),
     log:
         f"{LOGS}/decompose.log",
     benchmark:
@@ -75,6 +78,7 @@ rule index:
         index=directory(f"{DATA}/index"),
     params:
         cfg=CFG_PATH,
+        settings=section_hash(CFG, "snapshots", "blocks"),
     log:
         f"{LOGS}/index.log",
     benchmark:

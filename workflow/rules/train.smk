@@ -9,8 +9,9 @@ rule train:
     wildcard_constraints:
         variant="lstm|gtrxl|flow-gtrxl",
         seed=r"\d+",
-    params:
+    params:  # settings: hash of the config sections the stage reads (a change reruns it)
         cfg=CFG_PATH,
+        settings=section_hash(CFG, "domain", "snapshots", "env", "reward", "agents"),
     log:
         f"{LOGS}/train_{{variant}}_s{{seed}}.log",
     benchmark:
