@@ -353,3 +353,10 @@ def test_checkpointed_env_state_excludes_the_flow_data():
     venv = UrbanFlowNavVec(4, cfg=cfg, flow=flow)
     venv.reset(seed=0)
     assert len(pickle.dumps(env_snapshot(venv))) < flow.data.nbytes / 100
+
+
+def test_bad_ppo_architecture_options_are_rejected_by_the_schema():
+    with pytest.raises(UrbannavError, match="critic"):
+        load_config("config/smoke.yaml", overrides={"agents": {"ppo": {"critic": "both"}}})
+    with pytest.raises(UrbannavError, match="feedforward_skip"):
+        load_config("config/smoke.yaml", overrides={"agents": {"ppo": {"feedforward_skip": "yes"}}})

@@ -71,6 +71,21 @@ def test_uniform_flow_drift_is_exact(cfg):
     np.testing.assert_allclose(env.uav_state[3:6], wind, atol=1e-12)
 
 
+def test_pitch_saturates_at_pitch_max_and_reads_one_in_the_observation(cfg):
+    limit = 0.5
+    env = UrbanFlowNav(deep_merge(cfg, {"env": {"pitch_max": limit}}), flow=uniform_flow(cfg, (0.0, 0.0, 0.0)))
+    start = np.array([-1.8, 0.5, 0.0])
+    env.reset(seed=0, options=fixed(start, (0.0, 0.0)))
+    for _ in range(3):  # +π/4 per step: saturates during the first step
+        obs, *_ = env.step(np.array([1.0, 0.0, math.pi / 4], np.float32))
+    assert env.uav_state[7] == pytest.approx(limit)
+    assert obs[1] == pytest.approx(1.0)
+    # climbing at the limit: the last step's rise is V Δt sin(pitch_max)
+    y_before = env.uav_state[1]
+    env.step(np.array([1.0, 0.0, 0.0], np.float32))
+    assert env.uav_state[1] - y_before == pytest.approx(DT * math.sin(limit), abs=1e-12)
+
+
 def test_yaw_and_pitch_follow_turn_rates_and_trace_the_exact_arc(cfg):
     env = UrbanFlowNav(cfg, flow=uniform_flow(cfg, (0.0, 0.0, 0.0)))
     psi0, speed, dpsi = -0.4, 1.2, 0.5
@@ -327,6 +342,8 @@ def test_bad_config_and_arguments(cfg):
         UrbanFlowNav(deep_merge(cfg, {"env": {"start_box": [[-9.0, -1.0], [0.1, 1.0], [-0.5, 0.5]]}}))
     with pytest.raises(UrbannavError, match="reward.sigma"):
         UrbanFlowNav(deep_merge(cfg, {"reward": {"sigma": float("nan")}}))
+    with pytest.raises(UrbannavError, match="env.pitch_max"):
+        UrbanFlowNav(deep_merge(cfg, {"env": {"pitch_max": 2.0}}))
     with pytest.raises(UrbannavError, match="obs_mode"):
         UrbanFlowNav(cfg, obs_mode="pixels")
     with pytest.raises(UrbannavError, match="split"):
