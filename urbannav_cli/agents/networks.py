@@ -70,6 +70,9 @@ class ActorCriticHeads(nn.Module):
         return self.actor(features), self.critic(critic_in).squeeze(-1)
 
 
+SKIP_DIM = 64  # width of the transformer agents' feed-forward path (= the LSTM agent's encoder)
+
+
 def mlp_encoder(in_dim: int, dim: int) -> nn.Sequential:
     """The observation encoder shared by all variants: two tanh layers, ``(…, in_dim) → (…, dim)``."""
     return nn.Sequential(layer_init(nn.Linear(in_dim, dim)), nn.Tanh(), layer_init(nn.Linear(dim, dim)), nn.Tanh())
@@ -288,16 +291,16 @@ class GatedTransformerMemory(nn.Module):
 
 
 class TransformerAgentBase(nn.Module):
-    """Memory bookkeeping shared by both GTrXL agents; subclasses define ``tokens`` (the last token is
-    the observation token) and ``read_out`` (which receives the ``read_tokens`` outputs in order, the
-    input tokens and the main observation).
+    """Memory bookkeeping shared by both GTrXL agents; subclasses define ``tokens`` and ``read_out``
+    (which receives the ``read_tokens`` outputs in order and the main observation).
 
-    ``skip``: the policy/value features are ``[transformer output, observation token]``, a
-    feed-forward path around the memory (same option as the LSTM agent's)."""
+    ``skip``: the policy/value features are ``[LayerNorm(transformer output), MLP(main obs)]``,
+    the MLP a 2-layer tanh encoder of width :data:`SKIP_DIM` of its own: a feed-forward path around
+    the memory as wide as the LSTM agent's (same option)."""
 
-    def _features(self, out_token: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+    def _features(self, out_token: torch.Tensor, main_obs: torch.Tensor) -> torch.Tensor:
         out_token = self.out_norm(out_token)
-        return torch.cat([out_token, tokens[:, -1]], dim=-1) if self.skip else out_token
+        return torch.cat([out_token, self.skip_encoder(main_obs)], dim=-1) if self.skip else out_token
 
     def _init_core(self, cfg: dict, tokens_per_step: int, read_tokens: list[int]):
         self.core = GatedTransformerMemory(
@@ -318,9 +321,8 @@ class TransformerAgentBase(nn.Module):
     def step(self, obs: dict, state, episode_start: torch.Tensor):
         memory, age = state
         age = mem.advance_age(age, episode_start, self.core.memory_length)
-        tokens = self.tokens(obs)
-        out, entry = self.core(tokens, self.core.window_kv(memory), age)
-        return self.read_out(out, tokens, obs["main_obs"]), (mem.push_memory(memory, entry), age), entry
+        out, entry = self.core(self.tokens(obs), self.core.window_kv(memory), age)
+        return self.read_out(out, obs["main_obs"]), (mem.push_memory(memory, entry), age), entry
 
     def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records: torch.Tensor):
         """``records`` (T, B, L, D): the entries the rollout wrote; windows rebuilt by :mod:`.memory`."""
@@ -328,9 +330,8 @@ class TransformerAgentBase(nn.Module):
         memory_kv = self.core.rollout_kv(start_state[0], records)
         ages = mem.episode_ages(start_state[1], episode_starts, self.core.memory_length)
         flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
-        tokens = self.tokens(flat)
-        out, _ = self.core(tokens, memory_kv, ages.reshape(-1))
-        result = self.read_out(out, tokens, flat["main_obs"])
+        out, _ = self.core(self.tokens(flat), memory_kv, ages.reshape(-1))
+        result = self.read_out(out, flat["main_obs"])
         return AgentOutput(*(None if t is None else t.reshape(steps, envs, *t.shape[1:])
                              for t in (result.mean, result.value, result.flow_pred)))
 
@@ -346,13 +347,14 @@ class GTrXLAgent(TransformerAgentBase):
         self.skip = bool(skip)
         self.encoder = mlp_encoder(obs_dim, dim)
         self._init_core(cfg, tokens_per_step=1, read_tokens=[-1])
-        self.heads = ActorCriticHeads(dim * (2 if self.skip else 1), action_dim, obs_dim, **(heads or {}))
+        self.skip_encoder = mlp_encoder(obs_dim, SKIP_DIM) if self.skip else None
+        self.heads = ActorCriticHeads(dim + (SKIP_DIM if self.skip else 0), action_dim, obs_dim, **(heads or {}))
 
     def tokens(self, obs: dict) -> torch.Tensor:
         return self.encoder(obs["main_obs"]).unsqueeze(1)
 
-    def read_out(self, out: torch.Tensor, tokens: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
-        return AgentOutput(*self.heads(self._features(out[:, -1], tokens), main_obs))
+    def read_out(self, out: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
+        return AgentOutput(*self.heads(self._features(out[:, -1], main_obs), main_obs))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -435,7 +437,8 @@ class FlowGTrXLAgent(TransformerAgentBase):
         self.patch_encoder = FlowPatchEncoder(patch_channels, dim)
         # read: the last flow token (flow head) and the observation token (policy, value)
         self._init_core(cfg, tokens_per_step=flow_history + 2, read_tokens=[flow_history - 1, -1])
-        self.heads = ActorCriticHeads(dim * (2 if self.skip else 1), action_dim, obs_dim, **(heads or {}))
+        self.skip_encoder = mlp_encoder(obs_dim, SKIP_DIM) if self.skip else None
+        self.heads = ActorCriticHeads(dim + (SKIP_DIM if self.skip else 0), action_dim, obs_dim, **(heads or {}))
         self.flow_head = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 3))
         self.contrastive = ContrastiveFlowLoss(3, int(flow_cfg["projection_dim"]), float(flow_cfg["temperature"]))
         self.aux_coef = float(flow_cfg["aux_coef"])
@@ -446,8 +449,8 @@ class FlowGTrXLAgent(TransformerAgentBase):
         main = self.obs_encoder(obs["main_obs"]).unsqueeze(1)
         return torch.cat([flow, patch, main], dim=1)
 
-    def read_out(self, out: torch.Tensor, tokens: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
-        mean, value = self.heads(self._features(out[:, 1], tokens), main_obs)
+    def read_out(self, out: torch.Tensor, main_obs: torch.Tensor) -> AgentOutput:
+        mean, value = self.heads(self._features(out[:, 1], main_obs), main_obs)
         return AgentOutput(mean, value, self.flow_head(out[:, 0]))
 
     def auxiliary_loss(self, predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
