@@ -302,12 +302,18 @@ class TransformerAgentBase(nn.Module):
         out_token = self.out_norm(out_token)
         return torch.cat([out_token, self.skip_encoder(main_obs)], dim=-1) if self.skip else out_token
 
-    def _init_core(self, cfg: dict, tokens_per_step: int, read_tokens: list[int]):
+    def _init_core(self, cfg: dict, tokens_per_step: int, read_tokens: list[int], obs_dim: int, action_dim: int,
+                   heads: dict | None, skip: bool):
+        """The transformer stack, its final LayerNorm, the feed-forward path and the heads."""
+        dim = int(cfg["attention_dim"])
         self.core = GatedTransformerMemory(
-            dim=int(cfg["attention_dim"]), num_layers=int(cfg["num_transformer_units"]),
+            dim=dim, num_layers=int(cfg["num_transformer_units"]),
             num_heads=int(cfg["attention_num_heads"]), memory_length=int(cfg["attention_memory_inference"]),
             tokens_per_step=tokens_per_step, gate_bias=float(cfg["init_gru_gate_bias"]), read_tokens=read_tokens)
-        self.out_norm = nn.LayerNorm(int(cfg["attention_dim"]))  # final LayerNorm of the pre-LN stack
+        self.out_norm = nn.LayerNorm(dim)  # final LayerNorm of the pre-LN stack
+        self.skip = bool(skip)
+        self.skip_encoder = mlp_encoder(obs_dim, SKIP_DIM) if self.skip else None
+        self.heads = ActorCriticHeads(dim + (SKIP_DIM if self.skip else 0), action_dim, obs_dim, **(heads or {}))
 
     def initial_state(self, n: int):
         """``(memory (n, M, L, D), age (n,))``: an empty window."""
@@ -343,12 +349,8 @@ class GTrXLAgent(TransformerAgentBase):
 
     def __init__(self, obs_dim: int, action_dim: int, cfg: dict, heads: dict | None = None, skip: bool = True):
         super().__init__()
-        dim = int(cfg["attention_dim"])
-        self.skip = bool(skip)
-        self.encoder = mlp_encoder(obs_dim, dim)
-        self._init_core(cfg, tokens_per_step=1, read_tokens=[-1])
-        self.skip_encoder = mlp_encoder(obs_dim, SKIP_DIM) if self.skip else None
-        self.heads = ActorCriticHeads(dim + (SKIP_DIM if self.skip else 0), action_dim, obs_dim, **(heads or {}))
+        self.encoder = mlp_encoder(obs_dim, int(cfg["attention_dim"]))
+        self._init_core(cfg, 1, [-1], obs_dim, action_dim, heads, skip)
 
     def tokens(self, obs: dict) -> torch.Tensor:
         return self.encoder(obs["main_obs"]).unsqueeze(1)
@@ -430,15 +432,12 @@ class FlowGTrXLAgent(TransformerAgentBase):
                  flow_cfg: dict, heads: dict | None = None, skip: bool = True):
         super().__init__()
         dim = int(cfg["attention_dim"])
-        self.skip = bool(skip)
         self.flow_history = flow_history
         self.obs_encoder = mlp_encoder(obs_dim, dim)
         self.flow_encoder = FlowHistoryEncoder(dim)
         self.patch_encoder = FlowPatchEncoder(patch_channels, dim)
         # read: the last flow token (flow head) and the observation token (policy, value)
-        self._init_core(cfg, tokens_per_step=flow_history + 2, read_tokens=[flow_history - 1, -1])
-        self.skip_encoder = mlp_encoder(obs_dim, SKIP_DIM) if self.skip else None
-        self.heads = ActorCriticHeads(dim + (SKIP_DIM if self.skip else 0), action_dim, obs_dim, **(heads or {}))
+        self._init_core(cfg, flow_history + 2, [flow_history - 1, -1], obs_dim, action_dim, heads, skip)
         self.flow_head = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 3))
         self.contrastive = ContrastiveFlowLoss(3, int(flow_cfg["projection_dim"]), float(flow_cfg["temperature"]))
         self.aux_coef = float(flow_cfg["aux_coef"])
