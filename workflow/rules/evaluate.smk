@@ -38,7 +38,7 @@ rule evaluate_agent:
         seed=r"\d+",
     params:
         cfg=CFG_PATH,
-        settings=section_hash(CFG, "domain", "snapshots", "env", "reward", "zermelo", "evaluate"),
+        settings=section_hash(CFG, "domain", "snapshots", "env", "reward", "evaluate"),
     log:
         f"{LOGS}/evaluate_{{variant}}_s{{seed}}.log",
     benchmark:
@@ -87,7 +87,7 @@ rule evaluate_straight:
         table=f"{RESULTS}/eval/straight.csv",
     params:
         cfg=CFG_PATH,
-        settings=section_hash(CFG, "domain", "snapshots", "env", "reward", "zermelo", "evaluate"),
+        settings=section_hash(CFG, "domain", "snapshots", "env", "reward", "evaluate"),
     log:
         f"{LOGS}/evaluate_straight.log",
     benchmark:
