@@ -127,10 +127,10 @@ class PPO:
         """Run ``num_steps`` steps in every env; returns the rollout and the finished episodes.
 
         Observations are normalised straight into preallocated (T, N, ...) buffers that the
-        network reads without a copy. A truncated episode (time limit) is bootstrapped (unless
-        ``bootstrap_truncation`` is false): its last
-        reward gets ``γ V(final_obs)``, the value of the obs the env reported before the autoreset
-        (``info["final_obs"]``), computed with the episode's own recurrent state.
+        network reads without a copy. Unless ``bootstrap_truncation`` is false, a truncated
+        episode (time limit) is bootstrapped: its last reward gets ``γ V(final_obs)``, the value of
+        the obs the env reported before the autoreset (``info["final_obs"]``), computed with the
+        episode's own recurrent state.
         """
         agent, steps, n = self.agent, self.num_steps, self.num_envs
         gamma = float(self.cfg["gamma"])

@@ -49,7 +49,6 @@ RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = 0, 1, 2, 3, 4
 N_PROPRIO = 8
 
 
-
 @njit(inline="always", **NUMBA_OPTS)
 def heading_vector(psi, theta):
     """Unit heading ``(cos ϑ cos ψ, sin ϑ, cos ϑ sin ψ)`` (y vertical)."""

@@ -157,6 +157,7 @@ def plan_cost(params, knots, state0, target, grid, origin, spacing, buildings, l
     x, y, z, psi, theta = state0[0], state0[1], state0[2], state0[3], state0[4]
     path[0, 0], path[0, 1], path[0, 2] = x, y, z
     ry, rp, rt = weights[W_YAW], weights[W_PITCH], weights[W_THRUST]
+    pitch_max = weights[W_PITCH_MAX]
     c0 = running_cost(x, y, z, buildings, lower, upper, weights)
     cost = weights[W_TIME] * t_final
     for k in range(planned):
@@ -182,7 +183,7 @@ def plan_cost(params, knots, state0, target, grid, origin, spacing, buildings, l
             z += h / 6.0 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
             psi += h / 6.0 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
             theta += h / 6.0 * (e1 + 2.0 * e2 + 2.0 * e3 + e4)
-            theta = min(max(theta, -weights[W_PITCH_MAX]), weights[W_PITCH_MAX])
+            theta = min(max(theta, -pitch_max), pitch_max)
             c1_ = running_cost(x, y, z, buildings, lower, upper, weights)
             cost += 0.5 * h * (c0 + c1_) + h * effort  # trapezoid on φ_obs, exact on the held control
             c0 = c1_
