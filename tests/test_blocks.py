@@ -75,6 +75,22 @@ def test_snapshot_and_dense_reassemble_the_grid(tmp_path, smoke_cfg):
         ff.snapshot(3)
 
 
+def test_index_is_the_same_bits_wherever_it_is_built(tmp_path, smoke_cfg):
+    """The same grid decomposed and indexed in two directories gives identical files: no absolute
+    path and no pickled cKDTree (whose pickle differs between two dumps of one tree)."""
+    index_a = build_dataset(tmp_path / "a", smoke_cfg)
+    build_dataset(tmp_path / "b", smoke_cfg)
+    names = sorted(p.name for p in index_a.iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "b" / "index").iterdir())
+    for name in names:
+        assert (index_a / name).read_bytes() == (tmp_path / "b" / "index" / name).read_bytes(), name
+    assert str(tmp_path) not in (index_a / "index.json").read_text()
+    # the tree rebuilt at load time finds the same neighbours from either copy
+    pts = np.random.default_rng(0).uniform(-1.0, 2.0, (64, 3))
+    near_a = load_index(index_a).tree.query(pts, k=4)[1]
+    assert np.array_equal(near_a, load_index(tmp_path / "b" / "index").tree.query(pts, k=4)[1])
+
+
 def test_decompose_bad_inputs_leave_no_output(tmp_path, smoke_cfg, repo):
     cfg = str(repo / "config" / "smoke.yaml")
     r = runner.invoke(app, ["decompose", "--config", cfg, "--grid", str(tmp_path / "nogrid"),

@@ -167,7 +167,7 @@ def test_nan_position_is_an_error(dataset):
         ff.velocity_at(0.5, float("nan"), 0.0, 0.2)
 
 
-@pytest.mark.parametrize("name", ["blocks.npz", "kdtree.pkl"])
+@pytest.mark.parametrize("name", ["blocks.npz"])
 def test_corrupt_index_arrays_give_one_line_errors(dataset, name):
     import json
 

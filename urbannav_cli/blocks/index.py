@@ -1,16 +1,18 @@
 """``index``: block bounds and centers, time axis, train/test split and a cKDTree over block centers.
 
-``<index_dir>/index.json`` holds the layout, the blocks directory (absolute and relative to the
-index), the time axis, the splits and the sha256 of every block file; ``blocks.npz`` the block
-tables of :meth:`BlockLayout.block_table`; ``kdtree.pkl`` the pickled ``scipy.spatial.cKDTree``
-over block centers (one tree serves every snapshot: the layout is the same for all).
+``<index_dir>/index.json`` holds the layout, the blocks directory (relative to the index), the
+time axis, the splits and the sha256 of every block file; ``blocks.npz`` the block tables of
+:meth:`BlockLayout.block_table`. The ``scipy.spatial.cKDTree`` over the block centers (one tree
+serves every snapshot: the layout is the same for all) is rebuilt from ``blocks.npz`` when the
+index is loaded (milliseconds even for the paper's 15 625 blocks): a pickled cKDTree differs
+between two pickles of the same tree, and an absolute path differs between checkouts, so the index
+written here is the same bits for the same blocks wherever and whenever it is built.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import pickle
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +28,7 @@ from .layout import BlockLayout
 from .store import LAYOUT_FILE, read_layout
 
 INDEX_FILE = "index.json"
-INDEX_ARRAYS = ("blocks.npz", "kdtree.pkl")  # hashed into index.json, checked before they are loaded
+INDEX_ARRAYS = ("blocks.npz",)  # hashed into index.json, checked before they are loaded
 
 
 def split_ranges(cfg: dict, n_snapshots: int, source: str = "blocks") -> dict[str, list[int]]:
@@ -62,11 +64,9 @@ def build_index(cfg: dict, blocks_dir: Path, out_dir: Path) -> dict:
         if not np.allclose(dts, dts[0], rtol=1e-6, atol=1e-9) or dts[0] <= 0:
             fail(f"{blocks_dir}: snapshot times are not uniformly increasing (dt from {dts.min():g} to {dts.max():g})")
     ints, floats = layout.block_table()
-    tree = cKDTree(floats[:, 6:9])
     blocks_abs = Path(blocks_dir).resolve()
     out_abs = Path(out_dir).resolve()
     info = {
-        "blocks_dir": str(blocks_abs),
         "blocks_dir_relative": os.path.relpath(blocks_abs, out_abs),
         "layout": {"shape": list(layout.shape), "origin": list(layout.origin), "spacing": list(layout.spacing),
                    "size": layout.size},
@@ -78,8 +78,6 @@ def build_index(cfg: dict, blocks_dir: Path, out_dir: Path) -> dict:
     }
     with atomic_dir(out_dir) as tmp:
         np.savez(tmp / "blocks.npz", block_int=ints, block_float=floats)
-        with open(tmp / "kdtree.pkl", "wb") as fh:
-            pickle.dump(tree, fh, protocol=pickle.HIGHEST_PROTOCOL)
         info["index_files"] = {name: {"size": (tmp / name).stat().st_size, "sha256": sha256_file(tmp / name)}
                                for name in INDEX_ARRAYS}
         (tmp / INDEX_FILE).write_text(json.dumps(info, indent=1) + "\n")
@@ -114,7 +112,8 @@ def _locate_blocks(index_dir: Path, info: dict, blocks_dir: Path | None) -> Path
     if blocks_dir is not None:
         return Path(blocks_dir)
     rel = (index_dir / info["blocks_dir_relative"]).resolve()
-    return rel if rel.is_dir() else Path(info["blocks_dir"])
+    # Indices written before the index was made location-free also hold the absolute path.
+    return rel if rel.is_dir() or "blocks_dir" not in info else Path(info["blocks_dir"])
 
 
 def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
@@ -129,7 +128,7 @@ def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
             raise ValueError("not a JSON object")
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         fail(f"{path}: unreadable index ({exc})")
-    missing = [k for k in ("blocks_dir", "blocks_dir_relative", "layout", "times", "splits", "block_files")
+    missing = [k for k in ("blocks_dir_relative", "layout", "times", "splits", "block_files")
                if k not in info]
     if missing:
         fail(f"{path}: not a urbannav index (missing {', '.join(missing)})")
@@ -147,13 +146,9 @@ def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
     if block_int.shape != (nb, 6) or block_float.shape != (nb, 9):
         fail(f"{index_dir / 'blocks.npz'}: block tables {block_int.shape}/{block_float.shape}, expected "
              f"({nb}, 6)/({nb}, 9) for the index layout")
-    try:
-        with open(index_dir / "kdtree.pkl", "rb") as fh:
-            tree = pickle.load(fh)
-    except (OSError, EOFError, AttributeError, ImportError, IndexError, ValueError, pickle.UnpicklingError) as exc:
-        fail(f"{index_dir / 'kdtree.pkl'}: unreadable KD-tree ({type(exc).__name__}: {exc})")
-    if not isinstance(tree, cKDTree) or tree.n != nb:
-        fail(f"{index_dir / 'kdtree.pkl'}: not a KD-tree over the {nb} block centres")
+    if not np.isfinite(block_float).all():
+        fail(f"{index_dir / 'blocks.npz'}: non-finite block bounds or centres")
+    tree = cKDTree(block_float[:, 6:9])
     blocks = _locate_blocks(index_dir, info, blocks_dir)
     layout, meta = read_layout(blocks)
     recorded = {f["name"]: f["sha256"] for f in info["block_files"]}
