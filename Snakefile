@@ -24,10 +24,11 @@ report: "workflow/report/workflow.rst"
 # after an interrupted `--forcerun convert` the grid is gone while everything downstream is still
 # there; as a target, the missing grid is rebuilt (and, being newer, re-runs its downstream stages)
 # instead of "Nothing to be done".
+# A temporary grid (grid.temporary) is not a target: it is deleted once the blocks are written.
 rule all:
     input:
         f"{RESULTS}/report.md",
-        f"{DATA}/grid",
+        [] if GRID_TEMP else f"{DATA}/grid",
         f"{DATA}/blocks",
         f"{DATA}/index",
     default_target: True

@@ -14,7 +14,10 @@
    same command (without the CLI's imports of every other stage).
 5. The projected paper-profile wall time (250³ × 300 snapshots) for N ranks.
 
-Usage: python benchmarks/bench_convert.py [--quick]
+Usage: python benchmarks/bench_convert.py [--quick] [--stage-only]
+       python benchmarks/bench_convert.py --paper-local [N]   # section 4 only, on the paper-local
+       convert's per-snapshot size (h/32 LES elements -> 250^3 grid), N snapshots (default 12);
+       BENCH_TMP=<dir> puts its temporary series and grids there (N x 0.2 GB per run)
 """
 
 from __future__ import annotations
@@ -239,35 +242,48 @@ def hemi_section():
           f"{sched.points.size} per-point incl. {int((hplan.element < 0).sum())} solid)")
 
 
-def stage_section():
-    nsnap = 8 if QUICK else 24
-    shape = ("160", "70", "48") if QUICK else ("250", "120", "80")
+def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=None, runs=((1, 1), (1, 2), (2, 1))):
+    """Section 4: the whole stage, in fresh processes, on a synthetic series of ``nsnap`` snapshots
+    of a ``mesh`` of axis-aligned ``lx1`` elements onto ``shape``. Prints wall time (best of 2),
+    the children's CPU seconds and the load average around each run (the machine is shared), and
+    whether 1 and 2 ranks wrote the same bytes."""
+    nsnap = nsnap or (8 if QUICK else 24)
+    shape = tuple(map(str, shape or ((160, 70, 48) if QUICK else (250, 120, 80))))
+    mesh = mesh or ((16, 8, 6) if QUICK else (24, 12, 8))
     exe = Path(sys.executable).parent
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as tmp:
         tmp = Path(tmp)
-        c2, v2 = box_mesh(*((16, 8, 6) if QUICK else (24, 12, 8)), LX1, BOUNDS)
+        c2, v2 = box_mesh(*mesh, lx1, BOUNDS)
         for s in range(1, nsnap + 1):
-            write_std(tmp / f"b0.f{s:05d}", lx1=LX1, ly1=LX1, lz1=LX1, time=0.1 * s, istep=s,
+            write_std(tmp / f"b0.f{s:05d}", lx1=lx1, ly1=lx1, lz1=lx1, time=0.1 * s, istep=s,
                       element_ids=np.arange(1, c2.shape[0] + 1), coords=c2 if s == 1 else None, velocity=v2 * s)
         write_series(tmp / "b.nek5000", "b%01d.f%05d", 1, nsnap)
         args = ["--config", str(ROOT / "config" / "smoke.yaml"), "--case", str(tmp / "b.nek5000"), "--shape", *shape]
         launchers = {"urbannav convert": [str(exe / "urbannav"), "convert"],
                      "lean launcher": [sys.executable, "-c", LEAN]}
-        runs = [(1, 1), (1, 2), (2, 1)]
-        print(f"[stage] convert {nsnap} snapshots, {c2.shape[0]} elements lx1 = {LX1} -> {'x'.join(shape)} "
-              f"(start-up, plan build, reads, evaluation, HDF5 writes; best of 2):")
+        launchers = {k: v for k, v in launchers.items() if launcher_names is None or k in launcher_names}
+        print(f"[stage] convert {nsnap} snapshots, {c2.shape[0]} elements lx1 = {lx1} -> {'x'.join(shape)} "
+              f"(start-up, plan build, reads, evaluation, HDF5 writes, record hashing; best of 2; "
+              f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start):")
         for name, launcher in launchers.items():
-            times = {}
+            times, cpu, load = {}, {}, {}
             for ranks, threads in runs:
                 env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
                 mpi = [str(exe / "mpiexec"), "-n", str(ranks)] if ranks > 1 else []
                 best = np.inf
                 for rep in range(2):  # a fresh --out each time, so the plan is built every run
                     out = tmp / f"g{ranks}x{threads}-{rep}"
+                    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+                    load_before = os.getloadavg()[0]
                     t = time.perf_counter()
                     subprocess.run(mpi + launcher + args + ["--out", str(out)], check=True, capture_output=True,
                                    cwd=tmp, env=env)
-                    best = min(best, time.perf_counter() - t)
+                    wall = time.perf_counter() - t
+                    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+                    if wall < best:
+                        best = wall
+                        cpu[(ranks, threads)] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+                        load[(ranks, threads)] = (load_before, os.getloadavg()[0])
                     if (ranks, threads, rep) == (2, 1, 0):
                         same = all((tmp / "g1x1-0" / f).read_bytes() == (out / f).read_bytes()
                                    for f in os.listdir(tmp / "g1x1-0"))
@@ -275,13 +291,44 @@ def stage_section():
                         shutil.rmtree(out)
                 times[(ranks, threads)] = best
             shutil.rmtree(tmp / "g1x1-0")
-            print(f"  {name}: 1 rank x 1 thread {times[(1, 1)]:.2f} s, 1 rank x 2 threads {times[(1, 2)]:.2f} s, "
-                  f"2 ranks x 1 thread {times[(2, 1)]:.2f} s -> 2 ranks / 1 rank (1 thread) = "
-                  f"{times[(1, 1)] / times[(2, 1)]:.2f}x (target >= 1.7), 2 ranks / 1 rank (2 threads) = "
-                  f"{times[(1, 2)] / times[(2, 1)]:.2f}x; output identical 1 vs 2 ranks: {same}")
+            for key in runs:
+                print(f"  {name}: {key[0]} rank(s) x {key[1]} thread(s) {times[key]:.2f} s wall, {cpu[key]:.1f} CPU s, "
+                      f"load average {load[key][0]:.1f} -> {load[key][1]:.1f}")
+            line = (f"  {name}: 2 ranks / 1 rank (1 thread) = {times[(1, 1)] / times[(2, 1)]:.2f}x (target >= 1.7)")
+            if (1, 2) in times:
+                line += f", 2 ranks / 1 rank (2 threads) = {times[(1, 2)] / times[(2, 1)]:.2f}x"
+            print(line + f"; output identical 1 vs 2 ranks: {same}")
+
+
+def paper_local_section(nsnap: int):
+    """The paper-local convert (config/paper-local.yaml) at its real size per snapshot: the
+    element layout of the h/32 LES (0.25 h elements: 28 x 12 x 8 over the 7 x 3 x 2 h domain,
+    lx1 = 6) onto the 250^3 grid, with ``nsnap`` snapshots instead of the profile's count (the
+    per-snapshot work is the same; the fixed start-up weighs more with fewer snapshots)."""
+    import yaml
+
+    profile = yaml.safe_load((ROOT / "config" / "paper-local.yaml").read_text())
+    from urbannav_cli.common.config import deep_merge, defaults
+    cfg = deep_merge(defaults(), profile)
+    sim = cfg["simulate"]
+    size = [b[1] - b[0] for b in (cfg["domain"][a] for a in ("x", "y", "z"))]
+    mesh = tuple(int(round(n * sim["cells_per_h"] / sim["element_cells"])) for n in size)
+    print(f"[paper-local] mesh {mesh} elements lx1 = {sim['lx1']} (h/{sim['cells_per_h']}, {sim['element_cells']} "
+          f"cells per element), grid {cfg['grid']['shape']}, {nsnap} of the profile's {cfg['snapshots']['count']} "
+          f"snapshots")
+    stage_section(mesh=mesh, lx1=int(sim["lx1"]), shape=tuple(cfg["grid"]["shape"]), nsnap=nsnap,
+                  launcher_names=("urbannav convert",), runs=((1, 1), (2, 1)))
 
 
 def main():
+    if "--paper-local" in sys.argv:
+        k = sys.argv.index("--paper-local")
+        nsnap = int(sys.argv[k + 1]) if k + 1 < len(sys.argv) and sys.argv[k + 1].isdigit() else 12
+        paper_local_section(nsnap)
+        return
+    if "--stage-only" in sys.argv:
+        stage_section()
+        return
     if "--memory-child" in sys.argv:
         k = sys.argv.index("--memory-child")
         memory_child(sys.argv[k + 1], sys.argv[k + 2])

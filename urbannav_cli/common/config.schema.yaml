@@ -67,6 +67,7 @@ properties:
     properties:
       shape: {type: array, minItems: 3, maxItems: 3, items: {type: integer, minimum: 4}}
       mpi_ranks: {type: integer, minimum: 1}
+      temporary: {type: boolean}
   blocks:
     type: object
     additionalProperties: false
@@ -130,6 +131,7 @@ properties:
     required: [seeds, ppo]
     properties:
       seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
+      device: {enum: [auto, cpu, cuda]}
       ppo:
         type: object
         additionalProperties: false

@@ -45,6 +45,8 @@ simulate:
 grid:
   shape: [113, 49, 33]        # points along x, y, z (h/16 spacing over the domain)
   mpi_ranks: 2                # ranks for `mpiexec -n` in the Snakemake convert rule
+  temporary: false            # true: Snakemake treats the grid as a temp() output and deletes it once decompose
+                              # has written the blocks (the convert record says so; `data verify` expects it gone)
 
 blocks:
   size: 10                    # cells per block edge (paper: 10)
@@ -97,6 +99,7 @@ reward:                       # the paper's "Reward function"; per-step terms un
 agents:
   seeds: [0]
   torch_threads: 1           # torch CPU threads per training run (the env's numba uses the rest)
+  device: auto               # torch device of the PPO updates: auto (cuda when available) | cpu | cuda; the slurm profile asks for a GPU for cuda
   ppo:
     num_envs: 64               # 64 x 64 = 4096 steps per iteration
     num_steps: 64

@@ -17,6 +17,8 @@ import json
 import os
 import platform
 import subprocess
+import sys
+from importlib import metadata
 from pathlib import Path
 from typing import Iterable
 
@@ -139,12 +141,16 @@ def resolve_record_path(stored: str, root: Path) -> Path:
     return p if p.is_absolute() else root / p
 
 
-def describe_files(paths: Iterable[str | os.PathLike], root: Path | None = None) -> list[dict]:
+def describe_files(paths: Iterable[str | os.PathLike], root: Path | None = None,
+                   known: dict[str, str] | None = None) -> list[dict]:
     """``[{"path", "sha256", "size"}]`` for every file under ``paths`` (paths relative to ``root``,
-    default the working directory; :func:`write_record` passes the project root)."""
+    default the working directory; :func:`write_record` passes the project root). ``known`` maps
+    resolved paths (str) to a sha256 the caller already computed from the bytes it wrote or read
+    (e.g. the MPI ranks of ``convert``, each for its own files); every other file is hashed here."""
     root = Path.cwd().resolve() if root is None else root
-    return [{"path": record_path(f, root), "sha256": sha256_file(f), "size": f.stat().st_size}
-            for f in iter_files(paths)]
+    known = known or {}
+    return [{"path": record_path(f, root), "sha256": known.get(str(f.resolve())) or sha256_file(f),
+             "size": f.stat().st_size} for f in iter_files(paths)]
 
 
 def git_commit() -> str | None:
@@ -157,10 +163,13 @@ def git_commit() -> str | None:
 
 
 def library_versions() -> dict:
+    """Versions of the libraries that shape the numbers. An imported module reports its own
+    ``__version__``; one the stage never imported is read from its installed metadata (the same
+    string), so a stage that does not need torch does not pay seconds to import it here."""
     versions = {"python": platform.python_version()}
     for mod in ("numpy", "numba", "torch", "h5py", "scipy"):
         try:
-            versions[mod] = __import__(mod).__version__
+            versions[mod] = sys.modules[mod].__version__ if mod in sys.modules else metadata.version(mod)
         except Exception:  # noqa: BLE001 - a missing optional library is recorded as None
             versions[mod] = None
     return versions
@@ -235,13 +244,15 @@ def find_producers(records: dict[str, dict], input_files: list[dict]) -> list[di
     return found
 
 
-def write_record(cfg: dict, stage: str, params: dict, inputs: Iterable, outputs: Iterable) -> Path:
-    """Hash ``inputs``/``outputs`` (files or dirs) and write ``data_manifest/<profile>/<stage>.json``."""
+def write_record(cfg: dict, stage: str, params: dict, inputs: Iterable, outputs: Iterable,
+                 known: dict[str, str] | None = None) -> Path:
+    """Hash ``inputs``/``outputs`` (files or dirs) and write ``data_manifest/<profile>/<stage>.json``;
+    ``known``: sha256 already computed per resolved path (see :func:`describe_files`)."""
     profile = cfg["profile"]
     profile_dir = manifest_root(cfg) / profile
     profile_dir.mkdir(parents=True, exist_ok=True)
     root = project_root(manifest_root(cfg))
-    input_files = describe_files(inputs, root)
+    input_files = describe_files(inputs, root, known)
     record = {
         "record_version": RECORD_VERSION,
         "stage": stage,
@@ -250,7 +261,7 @@ def write_record(cfg: dict, stage: str, params: dict, inputs: Iterable, outputs:
         "package_version": __version__,
         "git_commit": git_commit(),
         "inputs": input_files,
-        "outputs": (output_files := describe_files(outputs, root)),
+        "outputs": (output_files := describe_files(outputs, root, known)),
         "input_records": find_producers({k: v for k, v in load_records(profile_dir).items() if k != stage},
                                         input_files),
         "versions": library_versions(),

@@ -78,7 +78,7 @@ def command(
     nsolid = int((p.element < 0).sum())
     params = {"grid": cfg["grid"], "shape": shape, "bounds": box, "allow_outside": allow_outside,
               "lx1": p.lx1, "nelgt": p.nelgt, "n_solid": nsolid, "n_outside": p.n_outside, "ranks": result.ranks}
-    write_record(cfg, "convert", params, inputs=result_inputs(case), outputs=[out])
+    write_record(cfg, "convert", params, inputs=result_inputs(case), outputs=[out], known=result.hashes)
     outside = f", {p.n_outside} outside the mesh (solid)" if p.n_outside else ""
     summary("convert", f"{result.nsnap} snapshots → {out} ({shape[0]}×{shape[1]}×{shape[2]} points, "
                        f"{nsolid}/{npts} solid{outside}; plan {'reused' if result.plan_reused else 'built'}; "

@@ -14,7 +14,7 @@ import os
 import shutil
 import zipfile
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field as dc_field
 from pathlib import Path
 
 import numba
@@ -23,6 +23,7 @@ import numpy as np
 from ..common.atomic import clean_stale, replace_dir, tmp_sibling
 from ..common.errors import UrbannavError, fail
 from ..common.lock import output_lock
+from ..common.manifest import sha256_file
 from ..nek.reader import NekSeries, read_series
 from .io import GridSnapshot, snapshot_path, write_snapshot
 from .sem import InterpolationPlan, build_plan, evaluate, grid_axes, mesh_digest, plan_blocks
@@ -88,6 +89,7 @@ class ConvertResult:
     plan_reused: bool
     nsnap: int
     ranks: int
+    hashes: dict[str, str] = dc_field(default_factory=dict)  # sha256 per resolved path: grid files and case files
 
 
 def _threads_per_rank(comm) -> None:
@@ -164,7 +166,8 @@ def convert_case(case: Path, out: Path, bounds, shape, allow_outside: bool = Fal
     with lock:
         try:
             mine = np.array_split(np.arange(len(series)), comm.size)[comm.rank]
-            collective(comm, _convert_snapshots, series, plan, tmp, mine, progress, pressure)
+            written = collective(comm, _convert_snapshots, series, plan, tmp, mine, progress, pressure)
+            hashes = _in_output(_merge(comm.allgather(written)), tmp, out)
             if comm.rank == 0:
                 collective(comm, _finish, series, plan, tmp, out)
             else:
@@ -174,7 +177,20 @@ def convert_case(case: Path, out: Path, bounds, shape, allow_outside: bool = Fal
                 shutil.rmtree(tmp, ignore_errors=True)
             raise
     files = [snapshot_path(out, i) for i in range(len(series))]
-    return ConvertResult(out, files, plan, reused, len(series), comm.size)
+    return ConvertResult(out, files, plan, reused, len(series), comm.size, hashes)
+
+
+def _merge(parts: list[dict[str, str]]) -> dict[str, str]:
+    merged: dict[str, str] = {}
+    for part in parts:
+        merged.update(part)
+    return merged
+
+
+def _in_output(hashes: dict[str, str], tmp: Path, out: Path) -> dict[str, str]:
+    """``hashes`` with paths inside the temporary folder renamed to where :func:`_finish` puts them."""
+    tmp_s, out_s = str(tmp.resolve()), str(out.resolve())
+    return {(out_s + k[len(tmp_s):] if k.startswith(tmp_s + os.sep) else k): v for k, v in hashes.items()}
 
 
 def _make_tmp(out: Path, lock: contextlib.ExitStack) -> Path:
@@ -199,10 +215,26 @@ def _read_field(series: NekSeries, i: int, pressure: bool) -> np.ndarray:
     return np.concatenate([snap.velocity, snap.pressure[:, None]], axis=1)
 
 
+def _write_and_hash(path: Path, snap: GridSnapshot, sources: list[Path], hashes: dict[str, str]) -> None:
+    """Write one snapshot file, then put the sha256 of it and of the Nek5000 files it came from into
+    ``hashes`` (resolved path → digest). Both are still in the page cache, and this runs on the
+    writer thread beside the next evaluation, so the manifest record needs no serial hashing pass
+    over the whole grid on rank 0 afterwards."""
+    write_snapshot(path, snap)
+    hashes[str(path.resolve())] = sha256_file(path)
+    for src in sources:
+        key = str(src.resolve())
+        if key not in hashes:
+            hashes[key] = sha256_file(src)
+
+
 def _convert_snapshots(series: NekSeries, plan: InterpolationPlan, tmp: Path, mine, progress,
-                       pressure: bool = False) -> None:
-    """Read, evaluate and write the snapshots ``mine``. A writer thread writes snapshot i while the
-    (GIL-free) evaluation of snapshot i + 1 runs; two output buffers alternate."""
+                       pressure: bool = False, hashes: dict[str, str] | None = None) -> dict[str, str]:
+    """Read, evaluate and write the snapshots ``mine``. A writer thread writes snapshot i (and
+    hashes it and its source files, see :func:`_write_and_hash`) while the (GIL-free) evaluation
+    of snapshot i + 1 runs; two output buffers alternate. Returns the hashes, keyed by the
+    resolved path in ``tmp``."""
+    hashes = {} if hashes is None else hashes
     solid = plan.solid
     ncomp = 4 if pressure else 3
     buffers = [np.empty(plan.shape + (ncomp,), np.float32) for _ in range(2)]
@@ -222,11 +254,13 @@ def _convert_snapshots(series: NekSeries, plan: InterpolationPlan, tmp: Path, mi
             wait(slot)
             field = _read_field(series, int(i), pressure)
             out = evaluate(plan, field, out=buffers[slot])
-            pending[slot] = writer.submit(write_snapshot, snapshot_path(tmp, int(i)), GridSnapshot(
+            pending[slot] = writer.submit(_write_and_hash, snapshot_path(tmp, int(i)), GridSnapshot(
                 x=plan.x, y=plan.y, z=plan.z, velocity=out[..., :3], solid=solid, time=series.steps[i][0].time,
-                index=int(i), source=series.steps[i][0].path.name, pressure=out[..., 3] if pressure else None))
+                index=int(i), source=series.steps[i][0].path.name, pressure=out[..., 3] if pressure else None),
+                [h.path for h in series.steps[i]], hashes)
         wait(len(mine) % 2)
         wait((len(mine) + 1) % 2)
+    return hashes
 
 
 def _finish(series: NekSeries, plan: InterpolationPlan, tmp: Path, out: Path) -> None:

@@ -1,4 +1,5 @@
 # Shared settings: the resolved profile (defaults ← profile YAML), validated against the schema.
+import math
 import os
 
 import yaml
@@ -54,7 +55,7 @@ write_merged_config(CFG_PATH, CFG)
 # left out of the rerun triggers. agents.seeds lists the seeds of *other* train jobs (each job's own
 # seed is its wildcard); grid.mpi_ranks only splits the snapshots of `convert` over ranks.
 EXECUTION_KNOBS = {
-    "grid": ("mpi_ranks",),
+    "grid": ("mpi_ranks", "temporary"),
     "agents": ("seeds", "torch_threads"),
     "zermelo": ("threads",),
     "flow": ("pool_mb", "cache_size"),
@@ -78,3 +79,68 @@ def _available_cores(default=2):
 
 
 THREADS = _available_cores()
+
+
+# The grid as a Snakemake temp() output (grid.temporary, e.g. the paper-local profile): deleted once
+# decompose has written the blocks, so the run's disk peak is case + grid + blocks during decompose
+# and case + blocks after it. The convert record carries grid.temporary, so `urbannav data verify`
+# expects the grid gone; rule all then does not ask for it.
+GRID_TEMP = bool(CFG["grid"]["temporary"])
+
+
+def grid_output(path):
+    return temp(directory(path)) if GRID_TEMP else directory(path)
+
+
+# ---------------------------------------------------------------------------------- resources
+# Per-job memory (MB) and runtime (minutes), scaled with the profile's sizes so that the same rules
+# ask a cluster for sensible amounts at the default, paper-local and paper scales. Locally only
+# mem_mb and the thread counts take effect (and only with --resources); the slurm profile turns them
+# into sbatch options. Sources of the constants are given where they are set.
+MIB = 2**20
+GRID_POINTS = math.prod(CFG["grid"]["shape"])
+GRID_SNAPSHOT_MB = GRID_POINTS * 13 / MIB  # float32 (u, v, w) + uint8 solid per point (grid/io.py)
+
+
+def _split_count(name):
+    lo, hi = CFG["snapshots"][name]
+    return hi - lo
+
+
+def _block_snapshot_mb():
+    """One snapshot of the blocks: n_blocks padded blocks of float32 (u, v, w) (blocks/layout.py)."""
+    from urbannav_cli.blocks.layout import BlockLayout
+
+    layout = BlockLayout(tuple(CFG["grid"]["shape"]), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), int(CFG["blocks"]["size"]))
+    return layout.n_blocks * layout.block_points**3 * 12 / MIB
+
+
+BLOCK_SNAPSHOT_MB = _block_snapshot_mb()
+# Convert, per rank: peak RSS 1.46 GB on a 250^3 grid (15.6 M points, 1 rank, the plan and two
+# output buffers; benchmarks/bench_convert.py --paper-local, /usr/bin/time) -> ~100 B per point
+# over ~0.5 GB of imports; 1.5x margin. Time: 0.18 us per point and snapshot on one loaded core
+# here (same run), asked for with a 3x margin, plus the plan build.
+CONVERT_MB_PER_RANK = int(1.5 * (512 + GRID_POINTS * 100 / MIB))
+CONVERT_MINUTES = 15 + math.ceil(CFG["snapshots"]["count"] * GRID_POINTS * 0.55e-6 / CONVERT_RANKS / 60)
+
+
+def _flow_mb(split):
+    """Memory of the flow a train/evaluate/zermelo job holds for ``split``: the dense split (every
+    snapshot of it on the grid, float32 (u, v, w)), or the block pool (flow.pool_mb) once the split
+    exceeds flow.dense_max_mb where the config has that key (the block-pool flow source of issue 14)."""
+    dense = _split_count(split) * GRID_POINTS * 12 / MIB
+    limit = CFG["flow"].get("dense_max_mb")  # absent: every consumer loads the dense split
+    return int(CFG["flow"]["pool_mb"]) if limit is not None and dense > limit else int(dense)
+
+
+TRAIN_MB = int(1.3 * (3000 + _flow_mb("train")))  # + torch, the rollout buffers and the env batch
+EVAL_MB = int(1.3 * (2000 + _flow_mb("test")))
+# Training time: at >= 500 steps/s (the default profile's slowest variant, flow-gtrxl, made 1 M steps
+# in 888 s = 1.1 k steps/s on 2 shared cores: results/default/report.md), plus start-up.
+TRAIN_MINUTES = 30 + math.ceil(CFG["agents"]["ppo"]["total_timesteps"] / 500 / 60)
+# Evaluation and planning time: per pair, a few times the default profile's measured figures
+# (1000 pairs: zermelo 74-182 s, evaluate 5-66 s on 2 shared cores).
+EVAL_MINUTES = 20 + math.ceil(CFG["evaluate"]["n_pairs"] * 0.5 / 60)
+ZERMELO_MINUTES = 30 + math.ceil(CFG["evaluate"]["n_pairs"] * 1.0 / 60)
+# A GPU for the PPO updates when agents.device asks for one (auto runs on whatever the node has).
+TRAIN_GPUS = 1 if CFG["agents"]["device"] == "cuda" else 0

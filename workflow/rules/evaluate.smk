@@ -22,8 +22,8 @@ rule zermelo:
         f"{BENCH}/zermelo.tsv"
     threads: THREADS
     resources:
-        mem_mb=4000,
-        runtime=120,
+        mem_mb=EVAL_MB,
+        runtime=ZERMELO_MINUTES,
     conda:
         ENV_YAML
     shell:
@@ -49,8 +49,8 @@ rule zermelo_model:
         f"{BENCH}/zermelo_{{model}}.tsv"
     threads: THREADS
     resources:
-        mem_mb=4000,
-        runtime=120,
+        mem_mb=EVAL_MB,
+        runtime=ZERMELO_MINUTES,
     conda:
         ENV_YAML
     shell:
@@ -76,8 +76,8 @@ rule evaluate_agent:
         f"{BENCH}/evaluate_{{variant}}_s{{seed}}.tsv"
     threads: THREADS
     resources:
-        mem_mb=4000,
-        runtime=60,
+        mem_mb=EVAL_MB,
+        runtime=EVAL_MINUTES,
     conda:
         ENV_YAML
     shell:
@@ -102,8 +102,8 @@ rule evaluate_zermelo:
         f"{BENCH}/evaluate_{{method}}.tsv"
     threads: THREADS
     resources:
-        mem_mb=4000,
-        runtime=60,
+        mem_mb=EVAL_MB,
+        runtime=EVAL_MINUTES,
     conda:
         ENV_YAML
     shell:
@@ -125,8 +125,8 @@ rule evaluate_straight:
         f"{BENCH}/evaluate_straight.tsv"
     threads: 2
     resources:
-        mem_mb=2000,
-        runtime=30,
+        mem_mb=EVAL_MB,
+        runtime=EVAL_MINUTES,
     conda:
         ENV_YAML
     shell:
@@ -152,8 +152,9 @@ rule influence:
         f"{BENCH}/influence.tsv"
     threads: THREADS
     resources:
-        mem_mb=4000,
-        runtime=60,
+        mem_mb=EVAL_MB,
+        # every trained run in the real flow and in each agent_flows variant
+        runtime=EVAL_MINUTES * len(VARIANTS) * len(SEEDS) * (1 + len(CFG["influence"]["agent_flows"])),
     conda:
         ENV_YAML
     shell:

@@ -31,7 +31,7 @@ rule convert:
     input:
         case=CASE if USER_CASE else f"{DATA}/case",
     output:
-        grid=directory(f"{DATA}/grid"),
+        grid=grid_output(f"{DATA}/grid"),  # temp() when grid.temporary (common.smk)
     params:
         cfg=CFG_PATH,
         settings=rerun_key("domain", "snapshots", "simulate", "grid"),
@@ -42,8 +42,9 @@ rule convert:
         f"{BENCH}/convert.tsv"
     threads: CONVERT_RANKS  # local scheduling: one core per rank
     resources:
-        mem_mb=8000,
-        runtime=120,
+        mem_mb=CONVERT_RANKS * CONVERT_MB_PER_RANK,
+        mem_mb_per_cpu=CONVERT_MB_PER_RANK,  # one CPU per rank (the slurm profile's cpus_per_task)
+        runtime=CONVERT_MINUTES,
         tasks=CONVERT_RANKS,
         mpi="mpiexec",
     conda:
@@ -67,8 +68,9 @@ rule decompose:
         f"{BENCH}/decompose.tsv"
     threads: 1
     resources:
-        mem_mb=4000,
-        runtime=60,
+        # one grid snapshot in, its blocks out (one buffer), imports; writes at >= 20 MB/s
+        mem_mb=int(1.5 * (1000 + GRID_SNAPSHOT_MB + BLOCK_SNAPSHOT_MB)),
+        runtime=15 + math.ceil(CFG["snapshots"]["count"] * (GRID_SNAPSHOT_MB + BLOCK_SNAPSHOT_MB) / 20 / 60),
     conda:
         ENV_YAML
     shell:
@@ -89,8 +91,8 @@ rule index:
         f"{BENCH}/index.tsv"
     threads: 1
     resources:
-        mem_mb=2000,
-        runtime=10,
+        mem_mb=2000,  # block bounds and centres, the KD-tree: kB per block
+        runtime=15 + math.ceil(CFG["snapshots"]["count"] * BLOCK_SNAPSHOT_MB / 200 / 60),  # block files are hashed
     conda:
         ENV_YAML
     shell:

@@ -18,8 +18,9 @@ rule train:
         f"{BENCH}/train_{{variant}}_s{{seed}}.tsv"
     threads: THREADS
     resources:
-        mem_mb=4000,
-        runtime=600,
+        mem_mb=TRAIN_MB,
+        runtime=TRAIN_MINUTES,
+        gpu=TRAIN_GPUS,  # 1 when agents.device is cuda: the slurm plugin asks for --gpus=1
     conda:
         ENV_YAML
     shell:

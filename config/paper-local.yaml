@@ -1,0 +1,39 @@
+# Paper-local profile: the paper's shape on one machine (issue 14), exercised for real rather than
+# only planned: the embedded turbulent LES at h/32 (the default's Re_h 1e4 flow), converted to the
+# paper's 250^3 grid, decomposed into 10^3-cell blocks and indexed, a short training of each
+# variant, the full evaluation protocol and the report.
+#   snakemake --cores 2 --configfile config/paper-local.yaml
+#
+# Disk (per snapshot; the numbers come from the formats, docs/architecture.md "File formats"):
+#   case   2688 elements x 6^3 GLL points x (u, v, w, p) float32        =   9.3 MB
+#   grid   250^3 points x (3 float32 + 1 uint8)                         = 203.1 MB
+#   blocks 25^3 blocks x 14^3 padded points x 3 float32                 = 514.5 MB
+# 48 snapshots: case 0.45 GB + grid 9.75 GB + blocks 24.7 GB = 34.9 GB at the peak (while decompose
+# runs), then 25.1 GB once Snakemake deletes the grid (grid.temporary: a temp() output, recorded in
+# the convert manifest record). 60 snapshots would peak at 43.6 GB, over the 40 GB budget.
+# Memory: convert peaks at ~1.5 GB per rank (measured, benchmarks/bench_convert.py --paper-local);
+# until the agents fly on the block pool, training holds its dense train split, 32 x 187.5 MB = 6 GB,
+# and evaluation/zermelo the test split, 3 GB.
+# Wall time per stage and peak RSS: the report's "Wall time per stage" table (Snakemake benchmarks).
+profile: paper-local
+paths:
+  data: data/paper-local
+  results: results/paper-local
+snapshots:
+  count: 48
+  train: [0, 32]            # 2/3 : 1/3, as the paper's 200 : 100 of 300
+  test: [32, 48]
+grid:
+  shape: [250, 250, 250]
+  mpi_ranks: 2
+  temporary: true
+blocks:
+  size: 10
+flow:
+  pool_mb: 2048
+agents:
+  seeds: [0]
+  ppo:
+    num_envs: 64
+    num_steps: 64
+    total_timesteps: 262144  # 64 iterations of 4096 steps per variant: a short training
