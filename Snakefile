@@ -24,6 +24,9 @@ report: "workflow/report/workflow.rst"
 # after an interrupted `--forcerun convert` the grid is gone while everything downstream is still
 # there; as a target, the missing grid is rebuilt (and, being newer, re-runs its downstream stages)
 # instead of "Nothing to be done".
+localrules: all  # only collects the targets: never a cluster job
+
+
 # A temporary grid (grid.temporary) is not a target: it is deleted once the blocks are written.
 rule all:
     input:

@@ -118,6 +118,25 @@ def test_bad_inputs_name_the_problem(setup, tmp_path, args, message):
     assert not out.exists()
 
 
+def test_second_writer_of_a_table_is_refused(setup, tmp_path):
+    """`urbannav evaluate` writes its table under the output lock (common/lock.py), as every other
+    stage does: while another writer holds it, a second evaluate into the same table stops with the
+    one-line error and writes nothing; once released, the same command runs."""
+    from urbannav_cli.common.lock import output_lock
+
+    out = tmp_path / "eval" / "straight.csv"
+    args = ["evaluate", "--config", str(setup["cfg_path"]), "--method", "straight", "--out", str(out)]
+    with output_lock(out):
+        result = CliRunner().invoke(app, args)
+    assert isinstance(result.exception, UrbannavError), result.output
+    assert "straight.csv: another process" in str(result.exception)
+    assert "is writing this output" in str(result.exception)
+    assert not out.exists() and sorted(p.name for p in out.parent.iterdir()) == []
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert out.exists() and not (out.parent / ".straight.csv.lock").exists()
+
+
 def test_plans_from_another_config_are_refused(setup, tmp_path):
     other = smoke_yaml(tmp_path, evaluate={"n_pairs": N_PAIRS}, zermelo={"kappa": 3.0})
     with pytest.raises(UrbannavError, match="plans.npz: planned with .* config hash"):

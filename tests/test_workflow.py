@@ -4,6 +4,7 @@ ignore execution knobs; the merged config every job reads; streaming logs; MPI t
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import subprocess
@@ -76,15 +77,7 @@ def test_slurm_convert_asks_for_one_cpu_per_rank(tmp_path):
     stand-in `sbatch` records it. 32 ranks must ask for 32 CPUs (not 32 x 32) and 32 x 4000 MB."""
     pytest.importorskip("snakemake_executor_plugin_slurm")
     work = _workdir(tmp_path)
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    capture = tmp_path / "sbatch.argv"
-    (bin_dir / "sbatch").write_text('#!/bin/sh\nprintf "%s\\n" "$@" > "$SBATCH_CAPTURE"\nexit 1\n')
-    (bin_dir / "sacctmgr").write_text("#!/bin/sh\necho your_account\n")  # the profile's account
-    for tool in ("sinfo", "sacct", "squeue", "scontrol", "sshare"):
-        (bin_dir / tool).write_text("#!/bin/sh\nexit 0\n")
-    for tool in bin_dir.iterdir():
-        tool.chmod(0o755)
+    bin_dir, capture = _stand_in_slurm(tmp_path)
     case = tmp_path / "urban.nek5000"
     case.write_text("")
     over = _write(tmp_path / "over.yaml", {"paths": {"case": str(case), "data": str(tmp_path / "data"),
@@ -104,6 +97,110 @@ def test_slurm_convert_asks_for_one_cpu_per_rank(tmp_path):
     assert "--ntasks-per-node" not in " ".join(argv)
     # the job itself starts the ranks with the mpi resource, stated once (grid.mpi_ranks)
     assert f"srun -n {ranks} urbannav convert" in proc.stdout + proc.stderr
+
+
+def _stand_in_slurm(tmp_path) -> tuple[Path, Path]:
+    """A bin folder whose `sbatch` records its argv into the returned file and fails (so nothing is
+    submitted), with the other Slurm tools the plugin calls answering as the profile expects."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    capture = tmp_path / "sbatch.argv"
+    (bin_dir / "sbatch").write_text('#!/bin/sh\nprintf "%s\\n" "$@" > "$SBATCH_CAPTURE"\nexit 1\n')
+    (bin_dir / "sacctmgr").write_text("#!/bin/sh\necho your_account\n")  # the profile's account
+    for tool in ("sinfo", "sacct", "squeue", "scontrol", "sshare"):
+        (bin_dir / tool).write_text("#!/bin/sh\nexit 0\n")
+    for tool in bin_dir.iterdir():
+        tool.chmod(0o755)
+    return bin_dir, capture
+
+
+def _job_resources(stdout: str) -> list[tuple[str, dict]]:
+    """(rule, {resource: value}) of every job a dry run prints (``resources: a=1, b=x, ...``)."""
+    jobs, rule = [], None
+    for line in stdout.splitlines():
+        if line.startswith(("rule ", "localrule ")):
+            rule = line.split()[1].rstrip(":")
+        elif line.strip().startswith("resources:") and rule is not None:
+            items = (kv.split("=", 1) for kv in line.split(":", 1)[1].split(", "))
+            jobs.append((rule, {k.strip(): v.strip() for k, v in items}))
+            rule = None
+    return jobs
+
+
+def _paper_on_slurm(work, tmp_path, device, *args, env=None):
+    """The paper profile through the slurm profile, with paths.case at a real Nek5000 series (the
+    hemi sample) and agents.device given, as a user on a cluster runs it."""
+    over = _write(tmp_path / f"site_{device}.yaml", {"paths": {"case": str(HEMI / "hemi.nek5000")},
+                                                     "agents": {"device": device}})
+    return _run(work, *args, "--profile", "workflow/profiles/slurm", "--configfile", "config/paper.yaml", str(over),
+                env=env)  # targets first: --configfile takes every word after it
+
+
+@needs_snakemake
+@needs_samples
+@pytest.mark.slow
+def test_slurm_plans_every_paper_job_with_sized_resources(tmp_path):
+    """`snakemake -n --profile workflow/profiles/slurm --configfile config/paper.yaml` with a real case
+    plans every job, each with memory and a runtime sized by the profile: one MPI task per convert rank
+    with memory per rank, training with room for its dense train split (250^3 x 200 snapshots x 12 B)
+    and a GPU exactly when agents.device is cuda."""
+    pytest.importorskip("snakemake_executor_plugin_slurm")
+    from urbannav_cli.common.config import deep_merge, defaults
+
+    work = _workdir(tmp_path)
+    paper = yaml.safe_load((ROOT / "config" / "paper.yaml").read_text())
+    merged = deep_merge(defaults(), paper)
+    for device, gpus in (("cuda", "1"), ("auto", "0")):
+        proc = _paper_on_slurm(work, tmp_path, device, "-n")
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        jobs = _job_resources(proc.stdout)
+        rules = sorted({rule for rule, _ in jobs})
+        assert rules == sorted(["all", "convert", "decompose", "index", "train", "zermelo", "zermelo_model",
+                                "evaluate_agent", "evaluate_zermelo", "evaluate_straight", "influence", "report"])
+        runs = len(paper["agents"]["seeds"]) * 3
+        assert sum(rule == "train" for rule, _ in jobs) == runs
+        for rule, res in jobs:
+            if rule == "all":
+                continue
+            assert 1000 <= int(res["mem_mb"]) <= 256_000, (rule, res)
+            assert 10 <= int(res["runtime"]) <= 24 * 60, (rule, res)
+        convert = dict(jobs)["convert"]
+        ranks = paper["grid"]["mpi_ranks"]
+        assert convert["tasks"] == str(ranks) and convert["mpi"] == "srun" and convert["cpus_per_task"] == "1"
+        assert 1000 <= int(convert["mem_mb_per_cpu"]) <= 8000
+        lo, hi = merged["snapshots"]["train"]
+        dense_mb = math.prod(merged["grid"]["shape"]) * 12 * (hi - lo) / 2**20
+        for rule, res in jobs:
+            if rule == "train":
+                assert res["gpu"] == gpus, (device, res)
+                assert int(res["mem_mb"]) > dense_mb
+                assert int(res["runtime"]) > 60  # 20 M steps: hours, not the default minutes
+        # the same rules on the default profile ask for far less
+        proc = _run(work, "-n", "--forceall", "--cores", "2")
+        small = dict(_job_resources(proc.stdout))
+        assert int(small["train"]["mem_mb"]) < 8000 and int(small["convert"]["mem_mb"]) < 8000
+
+
+@needs_snakemake
+@needs_samples
+@pytest.mark.slow
+def test_slurm_train_job_asks_for_its_gpu_cpus_and_time(tmp_path):
+    """The sbatch line the real plugin builds for a paper training job (stand-in `sbatch`): one GPU
+    with agents.device cuda, 16 CPUs that the job's numba/OpenMP threads use, the rule's runtime and
+    memory."""
+    pytest.importorskip("snakemake_executor_plugin_slurm")
+    work = _workdir(tmp_path)
+    (work / "data" / "paper" / "index").mkdir(parents=True)  # the input, as if the data stages had run
+    bin_dir, capture = _stand_in_slurm(tmp_path)
+    env = _env(SBATCH_CAPTURE=str(capture))
+    env["PATH"] = f"{bin_dir}:{env['PATH']}"
+    proc = _paper_on_slurm(work, tmp_path, "cuda", "results/paper/train/lstm_s0", "--allowed-rules", "train",
+                           env=env)
+    assert capture.exists(), proc.stdout + proc.stderr
+    argv = capture.read_text().splitlines()
+    assert "--gpus=1" in argv and "--cpus-per-task=16" in argv, argv
+    assert int(argv[argv.index("-t") + 1]) > 60 and int(argv[argv.index("--mem") + 1]) > 40_000
+    assert "OMP_NUM_THREADS=16 NUMBA_NUM_THREADS=16 urbannav train" in proc.stdout + proc.stderr
 
 
 def _touch_pipeline(work, configfile, targets):

@@ -13,6 +13,7 @@ import typer
 from ..common.atomic import atomic_file
 from ..common.config import load_config
 from ..common.errors import fail
+from ..common.lock import output_lock
 from ..common.manifest import write_record
 from ..common.progress import make_progress, summary
 from .protocol import METHODS, evaluate_method
@@ -44,6 +45,13 @@ def command(
         fail(f"--split {split!r}: expected 'test'")
     if method not in METHODS:
         fail(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    with output_lock(out):  # a second evaluate writing the same table is refused (common/lock.py)
+        _run(cfg, config, method, out, checkpoint, plans, index, split)
+
+
+def _run(cfg: dict, config: Path, method: str, out: Path, checkpoint: Optional[Path], plans: Optional[Path],
+         index: Optional[Path], split: str) -> None:
+    """Evaluate, write the table + trajectories and the record, under ``out``'s write lock."""
     tic = time.perf_counter()
     n_pairs = int(cfg["evaluate"]["n_pairs"])
     with make_progress() as progress:
