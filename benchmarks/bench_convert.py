@@ -17,7 +17,8 @@
 Usage: python benchmarks/bench_convert.py [--quick] [--stage-only]
        python benchmarks/bench_convert.py --paper-local [N]   # section 4 only, on the paper-local
        convert's per-snapshot size (h/32 LES elements -> 250^3 grid), N snapshots (default 12);
-       BENCH_TMP=<dir> puts its temporary series and grids there (N x 0.2 GB per run)
+       BENCH_TMP=<dir> puts its temporary series and grids there (N x 0.2 GB per run);
+       BENCH_REPS=<k> runs each configuration of section 4 k times (default 2) and keeps the best
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ BOUNDS = [(-2.0, 5.0), (0.0, 3.0), (-1.0, 1.0)]
 LX1 = 8
 MESH = (40, 20, 16)
 BIG_GRID = (200, 96, 64)
+REPS = int(os.environ.get("BENCH_REPS", "2"))  # runs per configuration in section 4 (best taken)
 LEAN = ("import sys, typer; from urbannav_cli.grid.cli import command; sys.argv[0] = 'convert'; "
         "typer.run(command)")
 
@@ -263,7 +265,7 @@ def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=Non
                      "lean launcher": [sys.executable, "-c", LEAN]}
         launchers = {k: v for k, v in launchers.items() if launcher_names is None or k in launcher_names}
         print(f"[stage] convert {nsnap} snapshots, {c2.shape[0]} elements lx1 = {lx1} -> {'x'.join(shape)} "
-              f"(start-up, plan build, reads, evaluation, HDF5 writes, record hashing; best of 2; "
+              f"(start-up, plan build, reads, evaluation, HDF5 writes, record hashing; best of {REPS}; "
               f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start):")
         for name, launcher in launchers.items():
             times, cpu, load = {}, {}, {}
@@ -271,7 +273,7 @@ def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=Non
                 env = dict(os.environ, NUMBA_NUM_THREADS=str(threads))
                 mpi = [str(exe / "mpiexec"), "-n", str(ranks)] if ranks > 1 else []
                 best = np.inf
-                for rep in range(2):  # a fresh --out each time, so the plan is built every run
+                for rep in range(REPS):  # a fresh --out each time, so the plan is built every run
                     out = tmp / f"g{ranks}x{threads}-{rep}"
                     before = resource.getrusage(resource.RUSAGE_CHILDREN)
                     load_before = os.getloadavg()[0]
@@ -280,6 +282,7 @@ def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=Non
                                    cwd=tmp, env=env)
                     wall = time.perf_counter() - t
                     after = resource.getrusage(resource.RUSAGE_CHILDREN)
+                    print(f"    ({ranks} x {threads}, run {rep + 1}: {wall:.2f} s)", flush=True)
                     if wall < best:
                         best = wall
                         cpu[(ranks, threads)] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)

@@ -156,6 +156,8 @@ def test_mpi_two_ranks_equal_serial_bit_for_bit(tmp_path):
     assert names == sorted(p.name for p in (tmp_path / "mpi").iterdir()) and len(names) == 11 + 3
     for name in names:
         assert (tmp_path / "serial" / name).read_bytes() == (tmp_path / "mpi" / name).read_bytes(), name
+    # each rank hashed its own files: the record of the 2-rank run lists every file with its true sha256
+    assert _record_matches_files(tmp_path / "data_manifest" / "smoke" / "convert.json", tmp_path) > len(names)
 
 
 def test_plan_is_reused_when_mesh_and_grid_match(tmp_path):
@@ -334,3 +336,55 @@ def test_cli_pressure_flag_writes_pressure(samples, tmp_path):
     x, y, z = grid_points(snap)
     assert snap.pressure is not None
     assert np.abs(snap.pressure - x * y * z).max() < 1e-3
+
+
+def _record_matches_files(record_path: Path, root: Path) -> int:
+    """Every file a convert record lists (grid outputs and case inputs) has the recorded sha256 and
+    size; returns how many were listed."""
+    import json
+
+    from urbannav_cli.common.manifest import resolve_record_path, sha256_file
+
+    record = json.loads(record_path.read_text())
+    entries = record["inputs"] + record["outputs"]
+    for entry in entries:
+        path = resolve_record_path(entry["path"], root)
+        assert sha256_file(path) == entry["sha256"] and path.stat().st_size == entry["size"], entry["path"]
+    return len(entries)
+
+
+def test_record_hashes_written_by_the_ranks_are_the_files_hashes(tmp_path):
+    """The ranks hash each grid file and its Nek5000 source on the writer thread (no serial hashing
+    pass on rank 0): the record holds exactly what hashing the files afterwards gives."""
+    case = deformed_case(tmp_path, n=4)
+    result = run_convert(tmp_path, case, tmp_path / "g", "--shape", "9", "9", "9", "--bounds", "0", "1", "0", "1",
+                         "0", "1")
+    assert result.exit_code == 0, result.output
+    n = _record_matches_files(tmp_path / "data_manifest" / "smoke" / "convert.json", tmp_path)
+    assert n >= len(list((tmp_path / "g").iterdir())) + 1
+
+
+def test_a_temporary_grid_removed_after_use_is_not_reported(tmp_path):
+    """grid.temporary (the Snakemake temp() grid of paper-local): once the grid is deleted,
+    `data verify` and `data status` do not report it, nor decompose's input, as missing; a grid that
+    was not temporary is still reported."""
+    import shutil
+
+    from urbannav_cli.common.manifest import write_record
+    from urbannav_cli.data import checks
+
+    grid, blocks = tmp_path / "grid", tmp_path / "blocks"
+    for d, name in ((grid, "grid_00000.h5"), (blocks, "blocks_00000.h5")):
+        d.mkdir()
+        (d / name).write_bytes(name.encode())
+    for temporary in (True, False):
+        cfg = {"profile": f"t{int(temporary)}", "paths": {"manifest": str(tmp_path / "data_manifest")}}
+        write_record(cfg, "convert", {"temporary": temporary}, inputs=[], outputs=[grid])
+        write_record(cfg, "decompose", {}, inputs=[grid], outputs=[blocks])
+    shutil.rmtree(grid)
+    kept = tmp_path / "data_manifest" / "t1"
+    assert checks.verify(kept)[1] == []
+    assert checks.status(kept) == {"convert": "ok", "decompose": "ok"}
+    n, problems = checks.verify(tmp_path / "data_manifest" / "t0")
+    assert [p.path for p in problems] == ["grid/grid_00000.h5"]
+    assert checks.status(tmp_path / "data_manifest" / "t0")["decompose"].startswith("stale")

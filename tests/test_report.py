@@ -66,7 +66,9 @@ def test_report_numbers_and_findings(tmp_path, results):
     assert lstm["mean"] == pytest.approx(45.0) and lstm["sd"] == pytest.approx(np.std([40, 50], ddof=1))
     assert metrics["methods"]["zermelo"]["aggregate"]["success"]["mean"] == pytest.approx(60.0)
     assert metrics["stage_seconds"] == {"zermelo": 12.5}
+    assert metrics["stage_max_rss_mb"] == {"zermelo": 100.0}  # Snakemake's max_rss beside the wall time
     md = (res / "report.md").read_text()
+    assert "| zermelo | 12.5 | 100 |" in md
     assert "61.3" in md and "86.7" in md  # the paper's numbers beside ours
     assert "45.0 ± 7.1" in md
     assert "PPO+LSTM (45.0% success) does NOT beat open-loop Zermelo (60.0%)" in md

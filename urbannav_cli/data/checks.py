@@ -23,13 +23,22 @@ def profile_root(profile_dir: Path) -> Path:
     return Path(profile_dir).resolve().parent.parent
 
 
-def check_files(stage: str, files: list[dict], root: Path) -> list[FileProblem]:
-    """Missing or changed files among a record's ``files`` (paths relative to ``root``)."""
+def temporary_outputs(records: dict[str, dict]) -> frozenset[str]:
+    """Recorded paths of outputs meant to be deleted once used: those of records whose params say
+    ``"temporary": true`` (``convert`` with ``grid.temporary``, a Snakemake temp() grid)."""
+    return frozenset(f["path"] for rec in records.values() if rec.get("params", {}).get("temporary") is True
+                     for f in rec["outputs"])
+
+
+def check_files(stage: str, files: list[dict], root: Path, temporary: frozenset[str] = frozenset()) -> list[FileProblem]:
+    """Missing or changed files among a record's ``files`` (paths relative to ``root``); a missing
+    file among ``temporary`` (:func:`temporary_outputs`) was removed by design and is no problem."""
     problems = []
     for f in files:
         p = resolve_record_path(f["path"], root)
         if not p.exists():
-            problems.append(FileProblem(stage, f["path"], "missing (removed after it was written)"))
+            if f["path"] not in temporary:
+                problems.append(FileProblem(stage, f["path"], "missing (removed after it was written)"))
         elif p.stat().st_size != f["size"] or sha256_file(p) != f["sha256"]:
             problems.append(FileProblem(stage, f["path"], "changed after it was written (sha256 differs)"))
     return problems
@@ -41,9 +50,10 @@ def verify(profile_dir: Path) -> tuple[int, list[FileProblem]]:
     problems: list[FileProblem] = []
     n = 0
     root = profile_root(profile_dir)
+    temporary = temporary_outputs(records)
     for stage, rec in records.items():
         n += len(rec["outputs"])
-        problems += check_files(stage, rec["outputs"], root)
+        problems += check_files(stage, rec["outputs"], root, temporary)
     return n, problems
 
 
@@ -88,6 +98,7 @@ def status(profile_dir: Path) -> dict[str, str]:
     records = load_records(profile_dir)
     root = profile_root(profile_dir)
     digests = {record_digest(r): s for s, r in records.items()}
+    temporary = temporary_outputs(records)
     state: dict[str, str] = {}
 
     def resolve(stage: str) -> str:
@@ -96,9 +107,9 @@ def status(profile_dir: Path) -> dict[str, str]:
         state[stage] = "ok"  # guard against cycles
         rec = records[stage]
         reasons = []
-        if check_files(stage, rec["inputs"], root):
+        if check_files(stage, rec["inputs"], root, temporary):
             reasons.append("inputs changed since it ran")
-        if check_files(stage, rec["outputs"], root):
+        if check_files(stage, rec["outputs"], root, temporary):
             reasons.append("outputs changed or missing")
         for parent in rec.get("input_records", []):
             pstage = digests.get(parent["record_sha256"])

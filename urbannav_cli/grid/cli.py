@@ -76,7 +76,9 @@ def command(
     p = result.plan
     npts = p.element.size
     nsolid = int((p.element < 0).sum())
-    params = {"grid": cfg["grid"], "shape": shape, "bounds": box, "allow_outside": allow_outside,
+    # temporary: the grid is a Snakemake temp() output, removed once decompose has written the blocks
+    params = {"grid": cfg["grid"], "temporary": bool(cfg["grid"]["temporary"]), "shape": shape, "bounds": box,
+              "allow_outside": allow_outside,
               "lx1": p.lx1, "nelgt": p.nelgt, "n_solid": nsolid, "n_outside": p.n_outside, "ranks": result.ranks}
     write_record(cfg, "convert", params, inputs=result_inputs(case), outputs=[out], known=result.hashes)
     outside = f", {p.n_outside} outside the mesh (solid)" if p.n_outside else ""

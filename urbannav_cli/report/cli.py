@@ -18,7 +18,8 @@ from ..common.progress import summary
 from . import document, figures
 from . import influence as influence_section
 from . import zermelo as zermelo_report
-from .metrics import benchmark_files, evaluation_metrics, learning_curves, learning_logs, stage_times
+from .metrics import (benchmark_files, evaluation_metrics, learning_curves, learning_logs, stage_peak_rss,
+                      stage_times)
 
 
 def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = None) -> dict:
@@ -27,6 +28,7 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
     evaluation = evaluation_metrics(results)
     curves = learning_curves(learning_logs(results), window)
     times = stage_times(bench_dir)
+    rss = stage_peak_rss(bench_dir)
     made = {}
     if curves:
         figures.plot_learning_curves(curves, out / "learning_curves.png", window)
@@ -40,7 +42,7 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
                 made[f"trajectories_{method}"] = name
                 break
     zermelo = zermelo_report.zermelo_metrics(results, evaluation)
-    parts = zermelo_report.insert_after_findings(document.sections(cfg, evaluation, times, made, window),
+    parts = zermelo_report.insert_after_findings(document.sections(cfg, evaluation, times, made, window, rss),
                                                  zermelo_report.zermelo_parts(zermelo))
     parts, influence, influence_figure = influence_section.add_section(parts, results, out)
     if influence_figure:
@@ -50,7 +52,7 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
     metrics = {"profile": cfg.get("profile"), "n_pairs": cfg["evaluate"]["n_pairs"],
                "evaluate_seed": cfg["evaluate"]["seed"], **evaluation, "findings": document.findings(evaluation),
                "zermelo": zermelo,
-               "stage_seconds": times, "figures": sorted(made.values()),
+               "stage_seconds": times, "stage_max_rss_mb": rss, "figures": sorted(made.values()),
                "constants": {s: cfg.get(s) for s in ("env", "reward", "zermelo")}}
     if influence is not None:
         metrics["influence"] = influence

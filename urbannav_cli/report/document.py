@@ -90,7 +90,8 @@ def html_table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def sections(cfg: dict, evaluation: dict, times: dict, figures: dict, window: int) -> list[tuple]:
+def sections(cfg: dict, evaluation: dict, times: dict, figures: dict, window: int,
+             rss: dict | None = None) -> list[tuple]:
     """[(kind, payload)]: kind in title/heading/para/list/table/image."""
     n_pairs = cfg["evaluate"]["n_pairs"]
     out = [("title", f"urbannav report — profile {cfg['profile']}"),
@@ -118,8 +119,13 @@ def sections(cfg: dict, evaluation: dict, times: dict, figures: dict, window: in
         for key, name in traj.items():
             out += [("para", DISPLAY.get(key[len("trajectories_"):], key)), ("image", name)]
     if times:
-        rows = [[stage, f"{s:.1f}"] for stage, s in times.items()] + [["total", f"{sum(times.values()):.1f}"]]
-        out += [("heading", "Wall time per stage (Snakemake benchmarks)"), ("table", (["stage", "seconds"], rows))]
+        rss = rss or {}
+        rows = [[stage, f"{s:.1f}", f"{rss[stage]:.0f}" if stage in rss else "–"] for stage, s in times.items()]
+        rows.append(["total", f"{sum(times.values()):.1f}", f"{max(rss.values()):.0f} (largest)" if rss else "–"])
+        out += [("heading", "Wall time and peak memory per stage (Snakemake benchmarks)"),
+                ("para", "Peak RSS is Snakemake's max_rss of the job, summed over its processes (every rank "
+                         "of an MPI convert)."),
+                ("table", (["stage", "seconds", "peak RSS (MB)"], rows))]
     out += [("heading", "Env, reward and Zermelo constants used"), ("table", (["key", "value"], constants_rows(cfg)))]
     return out
 

@@ -205,6 +205,26 @@ def benchmark_files(bench_dir: Path | None) -> list[Path]:
     return [p for p in sorted(Path(bench_dir).glob("*.tsv")) if p.stem != OWN_BENCHMARK]
 
 
+def stage_peak_rss(bench_dir: Path | None) -> dict[str, float]:
+    """Peak resident memory (MB) per Snakemake rule: the ``max_rss`` column of ``bench_dir/*.tsv``,
+    which Snakemake sums over the job's processes (all ranks of an MPI ``convert``). Rules whose file
+    has no number there (a job too short to be sampled, or an older benchmark file) are left out."""
+    peaks = {}
+    for path in benchmark_files(bench_dir):
+        rows = read_csv(path, ("s",), delimiter="\t")
+        values = [float(v) for v in np.atleast_1d(rows.get("max_rss", [])) if _is_number(v)]
+        if values:
+            peaks[path.stem] = max(values)
+    return peaks
+
+
+def _is_number(value) -> bool:
+    try:
+        return np.isfinite(float(value))
+    except (TypeError, ValueError):
+        return False
+
+
 def stage_times(bench_dir: Path | None) -> dict[str, float]:
     """Wall seconds per Snakemake rule from ``bench_dir/*.tsv`` (empty when absent)."""
     times = {}
