@@ -13,7 +13,7 @@ from ..common.config import load_config
 from ..common.errors import fail
 from ..common.manifest import verify_inputs, write_record
 from ..common.progress import make_progress, summary
-from .convert import convert_case, world
+from .convert import convert_case, idle_barrier, world
 
 
 # World size a launcher gives each process it starts: Open MPI's mpiexec, PMI-1/PMI-2 launchers
@@ -72,6 +72,7 @@ def command(
         result = convert_case(case, out, box, shape, allow_outside, plan, progress=progress, comm=comm,
                               pressure=pressure)
     if comm.rank != 0:
+        idle_barrier(comm)  # asleep, not spinning in MPI_Finalize, while rank 0 writes the record
         return
     p = result.plan
     npts = p.element.size
@@ -85,6 +86,7 @@ def command(
     summary("convert", f"{result.nsnap} snapshots → {out} ({shape[0]}×{shape[1]}×{shape[2]} points, "
                        f"{nsolid}/{npts} solid{outside}; plan {'reused' if result.plan_reused else 'built'}; "
                        f"{p.nelgt} elements, {p.n_affine} affine, lx1 = {p.lx1}; {result.ranks} rank(s))")
+    idle_barrier(comm)
 
 
 def result_inputs(case: Path) -> list[Path]:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import time
 import zipfile
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field as dc_field
@@ -64,6 +65,22 @@ def _sum_op():
     return MPI.SUM, MPI.MAX
 
 
+IDLE_POLL_S = 0.002  # seconds between checks of a rank waiting for the others (idle_barrier)
+
+
+def idle_barrier(comm) -> None:
+    """Wait for every rank without burning a core. A blocking MPI collective busy-polls while it waits
+    (MPICH and Open MPI both spin by default), so a rank that finished its share early would take
+    CPU from the ranks still working whenever there are no more cores than ranks (a laptop, a shared
+    node, the writer threads beside the ranks). Here the waiting rank sleeps between tests of a
+    non-blocking barrier; the collective that follows then finds every rank ready."""
+    if comm.size == 1:
+        return
+    request = comm.Ibarrier()
+    while not request.Test():
+        time.sleep(IDLE_POLL_S)
+
+
 def collective(comm, func, *args):
     """Run ``func`` on every rank; if it fails on any rank, raise the first failure on all ranks."""
     result, error, local = None, None, None
@@ -73,6 +90,7 @@ def collective(comm, func, *args):
         error = str(exc)
     except Exception as exc:  # noqa: BLE001 - a bug: reported on all ranks, re-raised with traceback locally
         error, local = f"rank {comm.rank}: {type(exc).__name__}: {exc}", exc
+    idle_barrier(comm)
     errors = [e for e in comm.allgather(error) if e]
     if local is not None:
         raise local
@@ -128,6 +146,7 @@ def _get_plan(comm, series: NekSeries, axes, reuse: list[Path]) -> tuple[Interpo
     if comm.size > 1:
         SUM, MAX = _sum_op()
         element, ref = np.empty_like(plan.element), np.empty_like(plan.ref)
+        idle_barrier(comm)  # the ranks' block shares take unequal times
         comm.Allreduce(plan.element, element, op=MAX)
         comm.Allreduce(plan.ref, ref, op=SUM)  # each point is set by one rank, zeros elsewhere: exact
         plan.element, plan.ref = element, ref

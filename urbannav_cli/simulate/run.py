@@ -19,6 +19,7 @@ from rich.progress import TextColumn
 
 from ..common.config import section_hash
 from ..common.errors import fail
+from ..common.lock import output_lock
 from ..common.progress import make_progress
 from .case import element_sampler, write_case, write_snapshot
 from .inflow import make_inflow
@@ -88,9 +89,16 @@ def simulate_case(cfg: dict, case_dir, *, resume: bool = False, show_progress: b
     """Simulate ``cfg`` and write the case into ``case_dir`` (appears only when complete).
 
     ``stop_after_steps`` (tests) stops after that many lattice steps with the partial folder kept,
-    as an interrupted run would, and returns ``None``.
+    as an interrupted run would, and returns ``None``. The run holds ``case_dir``'s write lock
+    (common/lock.py): a second simulate into the same case (and its partial folder) is refused.
     """
-    case_dir = Path(case_dir)
+    with output_lock(case_dir):
+        return _simulate_locked(cfg, Path(case_dir), resume, show_progress, stop_after_steps)
+
+
+def _simulate_locked(cfg: dict, case_dir: Path, resume: bool, show_progress: bool,
+                     stop_after_steps: int | None) -> RunSummary | None:
+    """:func:`simulate_case` under the output lock."""
     sim, snaps = cfg["simulate"], cfg["snapshots"]
     count = int(snaps["count"])
     spec = lattice_spec(cfg)

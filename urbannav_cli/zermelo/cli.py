@@ -34,17 +34,19 @@ def command(
     if model not in MODELS:
         fail(f"--model {model!r}: expected one of {', '.join(MODELS)}")
     tic = time.perf_counter()
-    pairs = sample_pairs(cfg, n, int(cfg["evaluate"]["seed"]), split="test")
-    flow = make_flow(cfg, index, split="test")
-    cache = previous_plans(out)
-    with make_progress() as progress:
-        task = progress.add_task("zermelo plans", total=n)
-        arrays, stats = make_plans(cfg, flow, pairs, model=model, cache=cache, threads=int(cfg["zermelo"]["threads"]),
-                                   on_done=lambda: progress.advance(task))
-    meta = {"config_hash": plan_config_hash(cfg), "evaluate_seed": int(cfg["evaluate"]["seed"]),
-            "zermelo": cfg["zermelo"], "flow_first_snapshot": int(flow.first_snapshot),
-            "flow_n_snapshots": int(flow.n_times), **{k: v for k, v in stats.items() if k != "wall_s_per_plan"}}
+    # the whole run holds the write lock of ``out`` (a second zermelo into it is refused at once);
+    # the old plans stay readable as the cache until the new folder replaces them
     with atomic_dir(out) as tmp:
+        pairs = sample_pairs(cfg, n, int(cfg["evaluate"]["seed"]), split="test")
+        flow = make_flow(cfg, index, split="test")
+        cache = previous_plans(out)
+        with make_progress() as progress:
+            task = progress.add_task("zermelo plans", total=n)
+            arrays, stats = make_plans(cfg, flow, pairs, model=model, cache=cache,
+                                       threads=int(cfg["zermelo"]["threads"]), on_done=lambda: progress.advance(task))
+        meta = {"config_hash": plan_config_hash(cfg), "evaluate_seed": int(cfg["evaluate"]["seed"]),
+                "zermelo": cfg["zermelo"], "flow_first_snapshot": int(flow.first_snapshot),
+                "flow_n_snapshots": int(flow.n_times), **{k: v for k, v in stats.items() if k != "wall_s_per_plan"}}
         write_plans(tmp, arrays, meta)
     write_record(cfg, "zermelo" if model == "frozen-random" else f"zermelo-{model}",
                  params={"n_pairs": n, "model": model, "evaluate_seed": int(cfg["evaluate"]["seed"]),

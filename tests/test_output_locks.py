@@ -1,0 +1,61 @@
+"""One writer per output for the stages whose whole run was not under the output lock (issue 15,
+section 3): simulate wrote into a fixed partial folder, zermelo took the lock only for its final
+rename, so a second writer clobbered the first or both "succeeded" and the last one won. Now a
+second writer is refused at once with the one-line error, and leaves the output alone."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from urbannav_cli.cli import app
+from urbannav_cli.common.errors import UrbannavError
+from urbannav_cli.common.lock import output_lock
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_zermelo import smoke_yaml  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _refused(result, out: Path) -> None:
+    assert isinstance(result.exception, UrbannavError), result.output
+    assert f"{out.name}: another process" in str(result.exception)
+    assert "is writing this output" in str(result.exception)
+
+
+@pytest.fixture(autouse=True)
+def in_tmp(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the profile's relative data_manifest/ lands here
+
+
+def test_second_simulate_into_a_case_is_refused(tmp_path):
+    """Before: the second simulate removed the first one's partial folder and wrote its own in it."""
+    out = tmp_path / "case"
+    with output_lock(out):
+        result = CliRunner().invoke(app, ["simulate", "--config", str(ROOT / "config" / "smoke.yaml"),
+                                          "--out", str(out)])
+    _refused(result, out)
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != "data_manifest") == []
+
+
+def test_second_zermelo_into_a_plans_folder_is_refused_before_planning(tmp_path, monkeypatch):
+    """Before: the lock was taken only around the final rename, so a second zermelo planned every pair
+    and then replaced the first one's plans (or failed after all that work)."""
+    import urbannav_cli.zermelo.cli as zermelo_cli
+
+    cfg = smoke_yaml(tmp_path, evaluate={"n_pairs": 2})
+    out = tmp_path / "plans"
+    planned = []
+    real = zermelo_cli.make_plans
+    monkeypatch.setattr(zermelo_cli, "make_plans", lambda *a, **k: planned.append(1) or real(*a, **k))
+    with output_lock(out):
+        result = CliRunner().invoke(app, ["zermelo", "--config", str(cfg), "--out", str(out)])
+    _refused(result, out)
+    assert not out.exists() and planned == []  # refused before any plan was made
+    result = CliRunner().invoke(app, ["zermelo", "--config", str(cfg), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert (out / "plans.npz").is_file() and not (tmp_path / ".plans.lock").exists() and planned == [1]
