@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 import yaml
 
-pytestmark = pytest.mark.slow  # the smoke stages twice, one of them compiling every kernel: minutes
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = {"wall_time", "sps", "seconds", "wall_s", "wall_s_per_plan", "plans_npz_sha256"}  # wall-clock values
@@ -107,6 +106,29 @@ def _cache_files(cache: Path) -> dict[str, int]:
     return {p.relative_to(cache).as_posix(): p.stat().st_mtime_ns for p in cache.rglob("*") if p.is_file()}
 
 
+def test_the_index_is_the_same_bits_when_written_again(tmp_path, smoke_cfg):
+    """Found by the cold/warm test below: ``kdtree.pkl`` held a pickled cKDTree, whose node array
+    carries uninitialised padding, so one index written twice from the same blocks differed (in 10
+    of 1249 bytes), and with it index.json's hash of it. The index now stores what builds the tree."""
+    from flow_fixtures import build_dataset
+    from urbannav_cli.blocks.index import load_index
+
+    index = build_dataset(tmp_path, smoke_cfg)
+    runs = []
+    for _ in range(2):  # two processes (in one process the padding happened to repeat)
+        proc = subprocess.run([sys.executable, "-m", "urbannav_cli.cli", "index", "--config",
+                               str(ROOT / "config" / "smoke.yaml"), "--blocks", str(tmp_path / "blocks"),
+                               "--out", str(index)], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                              env=dict(os.environ, PYTHONPATH=str(ROOT)))
+        assert proc.returncode == 0, proc.stderr
+        runs.append({p.name: p.read_bytes() for p in index.iterdir()})
+    assert runs[0] == runs[1], [name for name in runs[0] if runs[0][name] != runs[1].get(name)]
+    loaded = load_index(index)
+    _, nearest = loaded.tree.query(loaded.block_float[:, 6:9])
+    assert np.array_equal(nearest, np.arange(loaded.layout.n_blocks))
+
+
+@pytest.mark.slow  # the smoke stages twice, one of them compiling every kernel: minutes
 @pytest.mark.timeout(3000)
 def test_every_stage_gives_the_same_bits_from_a_cold_and_a_warm_cache(tmp_path):
     """simulate, convert, decompose, index, train (2 iterations), zermelo and evaluate (straight,

@@ -2,8 +2,12 @@
 
 ``<index_dir>/index.json`` holds the layout, the blocks directory (absolute and relative to the
 index), the time axis, the splits and the sha256 of every block file; ``blocks.npz`` the block
-tables of :meth:`BlockLayout.block_table`; ``kdtree.pkl`` the pickled ``scipy.spatial.cKDTree``
-over block centers (one tree serves every snapshot: the layout is the same for all).
+tables of :meth:`BlockLayout.block_table`; ``kdtree.pkl`` the ``scipy.spatial.cKDTree`` over block
+centers (one tree serves every snapshot: the layout is the same for all), stored as what builds it
+(:data:`TREE_FORMAT`: the centres and the build options), because a pickled cKDTree holds
+uninitialised padding bytes of its node array: the same index written twice differed in 10 of
+1249 bytes, so the index (and every hash over it) was not the same bits for the same config. The
+tree is rebuilt when the index is loaded (deterministic; milliseconds for 15625 blocks).
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ from .layout import BlockLayout
 from .store import LAYOUT_FILE, read_layout
 
 INDEX_FILE = "index.json"
+TREE_FORMAT = "cKDTree-build-1"  # kdtree.pkl: {"format", "data" (nb, 3) float64 centres, "leafsize"}
+TREE_LEAFSIZE = 16  # scipy's default
 INDEX_ARRAYS = ("blocks.npz", "kdtree.pkl")  # hashed into index.json, checked before they are loaded
 
 
@@ -62,7 +68,7 @@ def build_index(cfg: dict, blocks_dir: Path, out_dir: Path) -> dict:
         if not np.allclose(dts, dts[0], rtol=1e-6, atol=1e-9) or dts[0] <= 0:
             fail(f"{blocks_dir}: snapshot times are not uniformly increasing (dt from {dts.min():g} to {dts.max():g})")
     ints, floats = layout.block_table()
-    tree = cKDTree(floats[:, 6:9])
+    centres = np.ascontiguousarray(floats[:, 6:9], np.float64)
     blocks_abs = Path(blocks_dir).resolve()
     out_abs = Path(out_dir).resolve()
     info = {
@@ -78,8 +84,9 @@ def build_index(cfg: dict, blocks_dir: Path, out_dir: Path) -> dict:
     }
     with atomic_dir(out_dir) as tmp:
         np.savez(tmp / "blocks.npz", block_int=ints, block_float=floats)
-        with open(tmp / "kdtree.pkl", "wb") as fh:
-            pickle.dump(tree, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        with open(tmp / "kdtree.pkl", "wb") as fh:  # what builds the tree: same bits for the same blocks
+            pickle.dump({"format": TREE_FORMAT, "data": centres, "leafsize": TREE_LEAFSIZE}, fh,
+                        protocol=pickle.HIGHEST_PROTOCOL)
         info["index_files"] = {name: {"size": (tmp / name).stat().st_size, "sha256": sha256_file(tmp / name)}
                                for name in INDEX_ARRAYS}
         (tmp / INDEX_FILE).write_text(json.dumps(info, indent=1) + "\n")
@@ -150,7 +157,11 @@ def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
     try:
         with open(index_dir / "kdtree.pkl", "rb") as fh:
             tree = pickle.load(fh)
-    except (OSError, EOFError, AttributeError, ImportError, IndexError, ValueError, pickle.UnpicklingError) as exc:
+        if isinstance(tree, dict) and tree.get("format") == TREE_FORMAT:
+            tree = cKDTree(np.asarray(tree["data"], np.float64), leafsize=int(tree["leafsize"]))
+        # else: an index written before TREE_FORMAT holds the pickled tree itself
+    except (OSError, EOFError, AttributeError, ImportError, IndexError, KeyError, TypeError, ValueError,
+            pickle.UnpicklingError) as exc:
         fail(f"{index_dir / 'kdtree.pkl'}: unreadable KD-tree ({type(exc).__name__}: {exc})")
     if not isinstance(tree, cKDTree) or tree.n != nb:
         fail(f"{index_dir / 'kdtree.pkl'}: not a KD-tree over the {nb} block centres")
