@@ -59,7 +59,7 @@ def test_lint_is_clean(repo):
 
 
 @needs_snakemake
-@pytest.mark.parametrize("configfile", [None, "config/smoke.yaml"])
+@pytest.mark.parametrize("configfile", [None, "config/smoke.yaml", "config/paper-local.yaml"])
 def test_dry_run_plans_all_stages(repo, configfile):
     # --forceall: plan every job whatever outputs this working tree already has
     args = ["-n", "--forceall", "--cores", "2"] + (["--configfile", configfile] if configfile else [])
@@ -68,6 +68,9 @@ def test_dry_run_plans_all_stages(repo, configfile):
     for rule in ("simulate", "convert", "decompose", "index", "train", "zermelo", "zermelo_model", "evaluate_agent",
                  "evaluate_zermelo", "evaluate_straight", "influence", "report"):
         assert f"rule {rule}:" in proc.stdout or f"\n{rule} " in proc.stdout, f"{rule} not planned"
+    if configfile == "config/paper-local.yaml":  # grid.temporary: a temp() grid is no target of rule all
+        targets = proc.stdout.split("rule all:")[1].split("\n")[1]
+        assert "data/paper-local/blocks" in targets and "data/paper-local/grid" not in targets, targets
 
 
 @needs_snakemake
