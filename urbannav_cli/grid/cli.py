@@ -13,7 +13,7 @@ from ..common.config import load_config
 from ..common.errors import fail
 from ..common.manifest import verify_inputs, write_record
 from ..common.progress import make_progress, summary
-from .convert import convert_case, world
+from .convert import convert_case, idle_barrier, world
 
 
 # World size a launcher gives each process it starts: Open MPI's mpiexec, PMI-1/PMI-2 launchers
@@ -72,17 +72,21 @@ def command(
         result = convert_case(case, out, box, shape, allow_outside, plan, progress=progress, comm=comm,
                               pressure=pressure)
     if comm.rank != 0:
+        idle_barrier(comm)  # asleep, not spinning in MPI_Finalize, while rank 0 writes the record
         return
     p = result.plan
     npts = p.element.size
     nsolid = int((p.element < 0).sum())
-    params = {"grid": cfg["grid"], "shape": shape, "bounds": box, "allow_outside": allow_outside,
+    # temporary: the grid is a Snakemake temp() output, removed once decompose has written the blocks
+    params = {"grid": cfg["grid"], "temporary": bool(cfg["grid"]["temporary"]), "shape": shape, "bounds": box,
+              "allow_outside": allow_outside,
               "lx1": p.lx1, "nelgt": p.nelgt, "n_solid": nsolid, "n_outside": p.n_outside, "ranks": result.ranks}
-    write_record(cfg, "convert", params, inputs=result_inputs(case), outputs=[out])
+    write_record(cfg, "convert", params, inputs=result_inputs(case), outputs=[out], known=result.hashes)
     outside = f", {p.n_outside} outside the mesh (solid)" if p.n_outside else ""
     summary("convert", f"{result.nsnap} snapshots → {out} ({shape[0]}×{shape[1]}×{shape[2]} points, "
                        f"{nsolid}/{npts} solid{outside}; plan {'reused' if result.plan_reused else 'built'}; "
                        f"{p.nelgt} elements, {p.n_affine} affine, lx1 = {p.lx1}; {result.ranks} rank(s))")
+    idle_barrier(comm)
 
 
 def result_inputs(case: Path) -> list[Path]:
