@@ -470,3 +470,185 @@ def wale_viscosity(ux, uy, uz, solid, nx, ny, nz, cw2, nu_out):
                 gz2 = _HALF * (_neighbour(uz, solid, b, c, m1) - _neighbour(uz, solid, a, c, m1))
                 nu_out[c] = _wale_nut(gx0, _HALF * (yp0 - ym0), gz0, gx1, _HALF * (yp1 - ym1), gz1,
                                       gx2, _HALF * (yp2 - ym2), gz2, cw2)
+
+
+# --- In-place streaming: the AA pattern (Bailey et al. 2009), one population array --------------
+#
+# Layout: ``a`` is one flat float32 array, ``19 * ncp`` values at ``q * ncp + z * pplane + xp * nyp
+# + yp`` on the lattice padded by one ghost node on each side in x and y (xp = x + 1, yp = y + 1,
+# nyp = ny + 2, pplane = (nx + 2) * nyp, ncp = pplane * nz; z periodic, not padded), then a tail of
+# 19·ny·nz inlet ghost equilibria (:func:`write_inlet_ghosts` with ``ncell = ncp``).
+# Post-collision population q of cell x after step n lives at
+#   n even:  a[opp(q)][x]       (the even step reads and writes its own node only, swapped)
+#   n odd:   a[q][x + c_q]      (the odd step reads from and pushes to its neighbours)
+# so each step reads and writes the same 19 slots per cell, in place. Only fluid cells are computed
+# (runs of consecutive fluid cells along y, ``solver.fluid_runs``). Ghost and solid slots are never
+# computed: before each step :func:`copy_slots` writes into them, and into the slots the boundary
+# links read, the values the two-array pull scheme's link table names (bounce-back, free-slip top,
+# inlet equilibrium, zero-gradient outlet), so every fluid cell does the same plain update.
+
+def aa_views(a, ncp):
+    """The 19 per-population slices (ncp,) of AA populations ``a`` (arguments of the AA kernels)."""
+    return tuple(a[q * ncp:(q + 1) * ncp] for q in range(Q))
+
+
+@nb.njit(parallel=True, **NOALIAS, **_JIT)
+def _aa_even_kernel(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12, a13, a14, a15, a16, a17, a18, pplane,
+                    nz, run_m, run_len, run_nu, run_start, tau0, smag2, nu_t, nu_t_stride):
+    """Even AA step: each fluid cell reads its own 19 slots, collides, writes population q into slot
+    opp(q) of the same node. ``run_m`` / ``run_len`` / ``run_nu`` (nruns,) int64: padded in-plane index,
+    length and unpadded in-plane index (for ``nu_t``) of each run; ``run_start`` (nz + 1,): runs of plane z
+    are ``run_start[z]:run_start[z + 1]``. ``nu_t[z·nu_t_stride + unpadded in-plane index]``."""
+    for z in prange(nz):
+        h = np.uint64(z * pplane)
+        hn = np.uint64(z) * nu_t_stride
+        for k in range(run_start[z], run_start[z + 1]):
+            s = h + np.uint64(run_m[k])
+            sn = hn + np.uint64(run_nu[k])
+            for i in range(np.uint64(run_len[k])):
+                c = s + i
+                t = collide(a0[c], a1[c], a2[c], a3[c], a4[c], a5[c], a6[c], a7[c], a8[c], a9[c], a10[c], a11[c],
+                            a12[c], a13[c], a14[c], a15[c], a16[c], a17[c], a18[c], tau0, smag2, nu_t[sn + i])
+                a0[c] = t[0]
+                a2[c] = t[1]
+                a1[c] = t[2]
+                a4[c] = t[3]
+                a3[c] = t[4]
+                a6[c] = t[5]
+                a5[c] = t[6]
+                a8[c] = t[7]
+                a7[c] = t[8]
+                a10[c] = t[9]
+                a9[c] = t[10]
+                a12[c] = t[11]
+                a11[c] = t[12]
+                a14[c] = t[13]
+                a13[c] = t[14]
+                a16[c] = t[15]
+                a15[c] = t[16]
+                a18[c] = t[17]
+                a17[c] = t[18]
+
+
+@nb.njit(parallel=True, **NOALIAS, **_JIT)
+def _aa_odd_kernel(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12, a13, a14, a15, a16, a17, a18, nyp, pplane,
+                   nz, run_m, run_len, run_nu, run_start, tau0, smag2, nu_t, nu_t_stride):
+    """Odd AA step: each fluid cell x reads population q from slot opp(q) of x - c_q, collides, and
+    pushes population q into slot q of x + c_q (the same 19 slots). Arguments as
+    :func:`_aa_even_kernel`; ``nyp``: padded y length."""
+    for z in prange(nz):
+        zb = ((z + nz - 1) % nz) * pplane   # plane z - 1
+        zf = ((z + 1) % nz) * pplane        # plane z + 1
+        zh = z * pplane
+        hn = np.uint64(z) * nu_t_stride
+        for k in range(run_start[z], run_start[z + 1]):
+            m = run_m[k]
+            # o_q: index of slot q at x + c_q for the run's first cell (always >= 0: padded lattice)
+            o0 = np.uint64(zh + m)
+            o1 = np.uint64(zh + m + nyp)
+            o2 = np.uint64(zh + m - nyp)
+            o3 = np.uint64(zh + m + 1)
+            o4 = np.uint64(zh + m - 1)
+            o5 = np.uint64(zf + m)
+            o6 = np.uint64(zb + m)
+            o7 = np.uint64(zh + m + nyp + 1)
+            o8 = np.uint64(zh + m - nyp - 1)
+            o9 = np.uint64(zh + m + nyp - 1)
+            o10 = np.uint64(zh + m - nyp + 1)
+            o11 = np.uint64(zf + m + nyp)
+            o12 = np.uint64(zb + m - nyp)
+            o13 = np.uint64(zb + m + nyp)
+            o14 = np.uint64(zf + m - nyp)
+            o15 = np.uint64(zf + m + 1)
+            o16 = np.uint64(zb + m - 1)
+            o17 = np.uint64(zb + m + 1)
+            o18 = np.uint64(zf + m - 1)
+            sn = hn + np.uint64(run_nu[k])
+            for i in range(np.uint64(run_len[k])):
+                t = collide(a0[o0 + i], a2[o2 + i], a1[o1 + i], a4[o4 + i], a3[o3 + i], a6[o6 + i], a5[o5 + i],
+                            a8[o8 + i], a7[o7 + i], a10[o10 + i], a9[o9 + i], a12[o12 + i], a11[o11 + i],
+                            a14[o14 + i], a13[o13 + i], a16[o16 + i], a15[o15 + i], a18[o18 + i], a17[o17 + i],
+                            tau0, smag2, nu_t[sn + i])
+                a0[o0 + i] = t[0]
+                a1[o1 + i] = t[1]
+                a2[o2 + i] = t[2]
+                a3[o3 + i] = t[3]
+                a4[o4 + i] = t[4]
+                a5[o5 + i] = t[5]
+                a6[o6 + i] = t[6]
+                a7[o7 + i] = t[7]
+                a8[o8 + i] = t[8]
+                a9[o9 + i] = t[9]
+                a10[o10 + i] = t[10]
+                a11[o11 + i] = t[11]
+                a12[o12 + i] = t[12]
+                a13[o13 + i] = t[13]
+                a14[o14 + i] = t[14]
+                a15[o15 + i] = t[15]
+                a16[o16 + i] = t[16]
+                a17[o17 + i] = t[17]
+                a18[o18 + i] = t[18]
+
+
+def aa_step(views, odd, nyp, pplane, nz, runs, tau0, smag2, nu_t, nu_t_stride):
+    """One in-place AA step on :func:`aa_views` ``views``: the odd (neighbour) or even (own node) kind.
+    ``runs``: (run_m, run_len, run_nu, run_start) of ``solver.fluid_runs``. The ghost and wall slots
+    must have been filled by :func:`copy_slots` first."""
+    stride = np.uint64(nu_t_stride)
+    if odd:
+        _aa_odd_kernel(*views, nyp, pplane, nz, *runs, tau0, smag2, nu_t, stride)
+    else:
+        _aa_even_kernel(*views, pplane, nz, *runs, tau0, smag2, nu_t, stride)
+
+
+@nb.njit(**_JIT)
+def copy_slots(a, src, dst):
+    """Pre-step boundary fill ``a[dst[k]] = a[src[k]]`` (k < n). The targets are slots no fluid cell
+    owns (ghost and solid nodes', or a boundary link's), disjoint from the sources, so the order does
+    not matter. Serial: see :func:`rewrite_slots`."""
+    for k in range(dst.size):
+        a[dst[k]] = a[src[k]]
+
+
+@nb.njit(parallel=True, **_JIT)
+def aa_moments(a, odd, nx, ny, nz, solid, rho_out, ux, uy, uz):
+    """Density and velocity (lattice units) of the post-collision populations held in AA array ``a``
+    after an even (``odd`` False) or odd step, on the unpadded lattice: ``rho_out``, ``ux``, ``uy``,
+    ``uz`` (ncell,) float32 each (any stride). Solid cells (``solid`` (ncell,) uint8) are at rest
+    equilibrium W. Same float32 arithmetic as :func:`macroscopic` and :func:`velocity_planes`."""
+    nyp = ny + 2
+    pplane = (nx + 2) * nyp
+    ncp = pplane * nz
+    for z in prange(nz):
+        off = np.empty(Q, np.int64)
+        for q in range(Q):
+            if odd:
+                off[q] = q * ncp + ((z + C[q, 2] + nz) % nz) * pplane + C[q, 0] * nyp + C[q, 1]
+            else:
+                off[q] = OPPOSITE[q] * ncp + z * pplane
+        f = np.empty(Q, np.float32)
+        for x in range(nx):
+            for y in range(ny):
+                c = (z * nx + x) * ny + y
+                m = (x + 1) * nyp + y + 1
+                for q in range(Q):
+                    f[q] = W[q] if solid[c] else a[off[q] + m]
+                rho = (f[0] + f[1] + f[2] + f[3] + f[4] + f[5] + f[6] + f[7] + f[8] + f[9] + f[10] + f[11] + f[12]
+                       + f[13] + f[14] + f[15] + f[16] + f[17] + f[18])
+                rho_out[c] = rho
+                ux[c] = (f[1] - f[2] + f[7] - f[8] + f[9] - f[10] + f[11] - f[12] + f[13] - f[14]) / rho
+                uy[c] = (f[3] - f[4] + f[7] - f[8] - f[9] + f[10] + f[15] - f[16] + f[17] - f[18]) / rho
+                uz[c] = (f[5] - f[6] + f[11] - f[12] - f[13] + f[14] + f[15] - f[16] - f[17] + f[18]) / rho
+
+
+def aa_slot(q, x, y, z, odd, shape):
+    """Index in the AA array of post-collision population ``q`` of node (x, y, z) (unpadded
+    coordinates, x in [-1, nx], y in [-1, ny] for ghost nodes, z taken modulo nz; ints or int64
+    arrays) after an even (``odd`` False) or odd step, on a lattice of ``shape`` (nx, ny, nz)."""
+    nx, ny, nz = shape
+    nyp, pplane = ny + 2, (nx + 2) * (ny + 2)
+    q = np.asarray(q)
+    if odd:
+        x, y, z = x + C[q, 0], y + C[q, 1], z + C[q, 2]
+        return q * pplane * nz + (z % nz) * pplane + (x + 1) * nyp + y + 1
+    return OPPOSITE[q] * pplane * nz + (z % nz) * pplane + (x + 1) * nyp + y + 1

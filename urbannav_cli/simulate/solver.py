@@ -226,12 +226,211 @@ class BlowUpError(Exception):
     """Raised by :meth:`LBMRun.check` with the step and lattice location in the message."""
 
 
-class LBMRun:
-    """State of one run: populations, inlet, step counter. ``t`` is in h/U∞ since the start."""
+def fluid_runs(spec: LatticeSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Runs of consecutive fluid cells along y, the units of the AA kernels' inner loop.
+
+    Returns (run_m, run_len, run_nu, run_start), int64: padded in-plane index of each run's first
+    cell (``(x + 1)·(ny + 2) + y + 1``), its length, its unpadded in-plane index ``x·ny + y``, and
+    (nz + 1,) plane starts (runs of plane z are ``run_start[z]:run_start[z + 1]``)."""
+    nx, ny, nz = spec.shape
+    fluid = np.zeros((nz, nx, ny + 2), bool)
+    fluid[:, :, 1:-1] = spec.solid.reshape(nz, nx, ny) == 0
+    step = np.diff(fluid.astype(np.int8), axis=2)          # +1 where a run starts, -1 after it ends
+    z, x, y0 = np.nonzero(step == 1)                       # y0: first fluid y of the run
+    _, _, y1 = np.nonzero(step == -1)                      # y1: one past the last (same order)
+    run_m = (x + 1) * (ny + 2) + y0 + 1
+    run_start = np.searchsorted(z, np.arange(nz + 1)).astype(np.int64)
+    return run_m.astype(np.int64), (y1 - y0).astype(np.int64), (x * ny + y0).astype(np.int64), run_start
+
+
+def aa_fixups(spec: LatticeSpec, layout_odd: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The pre-step slot copies (src, dst), int64, that make every fluid cell's plain AA update see
+    the boundary conditions of :func:`boundary_links`, before a step that starts from the layout
+    after an odd (``layout_odd``) or even step (see ``lattice.aa_slot``).
+
+    For each boundary link (cell x, population q) the step reads the slot where node x - c_q would
+    have put post-collision population q; where the link names another value (bounce-back, free-slip
+    top, outlet copy, inlet ghost equilibrium in the array's tail), that value is copied there. The
+    targets are ghost-, solid- or link-owned slots, never a source: checked here."""
+    nx, ny, nz = spec.shape
+    ncell = spec.ncell
+    ncp = (nx + 2) * (ny + 2) * nz
+    cells = boundary_cell_ids(spec)
+    cells = cells[spec.solid[cells] == 0]
+    links = boundary_links(spec, cells)                    # (n, 19) indices in the pull layout
+    z, rest = np.divmod(cells, nx * ny)
+    x, y = np.divmod(rest, ny)
+    src, dst = [], []
+    for q, (cx, cy, cz) in enumerate(lbm.C):
+        target = lbm.aa_slot(q, x - cx, y - cy, z - cz, layout_odd, spec.shape)
+        link = links[:, q]
+        lq, lcell = np.divmod(np.minimum(link, lbm.Q * ncell - 1), ncell)
+        lz, lrest = np.divmod(lcell, nx * ny)
+        lx, ly = np.divmod(lrest, ny)
+        source = np.where(link >= lbm.Q * ncell, lbm.Q * ncp + link - lbm.Q * ncell,
+                          lbm.aa_slot(lq, lx, ly, lz, layout_odd, spec.shape))
+        keep = source != target
+        src.append(source[keep])
+        dst.append(target[keep])
+    src, dst = np.concatenate(src).astype(np.int64), np.concatenate(dst).astype(np.int64)
+    if np.unique(dst).size != dst.size or np.intersect1d(src, dst).size:
+        raise AssertionError("aa_fixups: a slot is both copied to twice or both source and target")
+    return src, dst
+
+
+class _Run:
+    """What both step schemes share: spec, inflow, moments, subgrid parameters, blow-up check.
+    ``t`` is in h/U∞ since the start."""
 
     def __init__(self, spec: LatticeSpec, inflow: TurbulentInflow):
         self.spec = spec
         self.inflow = inflow
+        nx, ny, nz = spec.shape
+        n = spec.ncell
+        self.rho = np.empty(n, np.float32)
+        self.u = np.empty((n, 3), np.float32)
+        self.inlet_u = np.empty((ny, nz, 3), np.float32)
+        self.step_count = 0
+        self.tau0 = np.float32(spec.tau0)
+        if spec.sgs_model not in ("smagorinsky", "wale"):
+            raise ValueError(f"unknown sgs_model {spec.sgs_model!r}")
+        self.wale = spec.sgs_model == "wale"
+        self.smag2 = np.float32(0.0 if self.wale else spec.smagorinsky ** 2)
+        self.cw2 = np.float32(spec.wale_cw ** 2)
+        # Outside eddy viscosity for the step kernels, unpadded layout: WALE's field, or one zero
+        # plane read with stride 0 for Smagorinsky.
+        self.nu_t = np.zeros(n if self.wale else nx * ny, np.float32)
+        self.nu_t_stride = nx * ny if self.wale else 0
+        self._wale_u = np.empty((3, n if self.wale else 0), np.float32)   # velocity for WALE's gradient
+
+    @property
+    def t(self) -> float:
+        return self.step_count * self.spec.dt_step
+
+    def initial_populations(self) -> np.ndarray:
+        """Equilibrium at ρ = 1 with the mean inlet profile everywhere, at rest inside buildings:
+        (19·ncell,) float32 in the pull layout (q-major)."""
+        nx, ny, nz = self.spec.shape
+        u = np.zeros((nz, nx, ny, 3), np.float32)
+        u[..., 0] = (self.inflow.mean * self.spec.u_lattice)[None, None, :]
+        u = u.reshape(-1, 3)
+        u[self.spec.solid.astype(bool)] = 0.0
+        f = np.empty(lbm.Q * self.spec.ncell, np.float32)
+        lbm.fill_equilibrium(f, self.spec.ncell, np.ones(self.spec.ncell, np.float32), u)
+        return f
+
+    def _inlet(self) -> np.ndarray:
+        """The inlet velocity (ny·nz, 3) float32 (U∞) at the current time."""
+        nx, ny, nz = self.spec.shape
+        self.inflow.velocity(self.t, out=self.inlet_u)
+        return self.inlet_u.reshape(ny * nz, 3)
+
+    def update_wale_viscosity(self) -> None:
+        """Fill ``nu_t`` (WALE, lattice units) from the velocity of the current populations."""
+        nx, ny, nz = self.spec.shape
+        ux, uy, uz = self._wale_u
+        self._velocity(ux, uy, uz)
+        lbm.wale_viscosity(ux, uy, uz, self.spec.solid, nx, ny, nz, self.cw2, self.nu_t)
+
+    def check(self) -> None:
+        """Raise :class:`BlowUpError` naming the step and lattice node if the flow is non-finite or
+        faster than ``U_MAX_LATTICE``. Call after :meth:`update_macroscopic`."""
+        bad = lbm.first_bad_cell(self.rho, self.u, self.spec.solid, np.float32(U_MAX_LATTICE))
+        if bad >= 0:
+            speed = float(np.linalg.norm(self.u[bad])) / self.spec.u_lattice
+            raise BlowUpError(f"simulation blew up at step {self.step_count} (t = {self.t:.4f} h/U∞): "
+                              f"rho = {self.rho[bad]:.4g}, |u| = {speed:.4g} U∞ at {self.spec.cell_location(bad)}")
+
+    def velocity_field(self) -> np.ndarray:
+        """Velocity in U∞ as (nx, ny, nz, 3) float32 (call after :meth:`update_macroscopic`)."""
+        nx, ny, nz = self.spec.shape
+        return (self.u.reshape(nz, nx, ny, 3) / np.float32(self.spec.u_lattice)).transpose(1, 2, 0, 3)
+
+    def pressure_field(self) -> np.ndarray:
+        """Kinematic pressure p/(ρ U∞²) = cs²(ρ - 1)/u_lattice², (nx, ny, nz) float32."""
+        nx, ny, nz = self.spec.shape
+        p = (self.rho.reshape(nz, nx, ny) - np.float32(1.0)) / np.float32(3.0 * self.spec.u_lattice ** 2)
+        return p.transpose(1, 2, 0)
+
+
+class LBMRun(_Run):
+    """The production run: in-place AA streaming on one population array ``f`` (``lattice.aa_slot``
+    gives its layout), bit-identical to :class:`PullLBMRun`. ``f``: (19·ncp + 19·ny·nz,) float32."""
+
+    def __init__(self, spec: LatticeSpec, inflow: TurbulentInflow):
+        super().__init__(spec, inflow)
+        nx, ny, nz = spec.shape
+        self.nyp, self.pplane = ny + 2, (nx + 2) * (ny + 2)
+        self.ncp = self.pplane * nz
+        self.runs = fluid_runs(spec)
+        self.fixups = (aa_fixups(spec, False), aa_fixups(spec, True))   # by the layout's parity
+        self.f = np.zeros(lbm.Q * (self.ncp + ny * nz), np.float32)
+        self._views = lbm.aa_views(self.f, self.ncp)
+        self.initialise()
+
+    @property
+    def layout_odd(self) -> bool:
+        """Whether ``f`` holds the layout after an odd step."""
+        return self.step_count % 2 == 1
+
+    def slot(self, q, cells):
+        """Index in ``f`` of post-collision population ``q`` of unpadded flat cell ids ``cells``."""
+        nx, ny, _ = self.spec.shape
+        z, rest = np.divmod(np.asarray(cells, np.int64), nx * ny)
+        x, y = np.divmod(rest, ny)
+        return lbm.aa_slot(q, x, y, z, self.layout_odd, self.spec.shape)
+
+    def set_populations(self, f: np.ndarray) -> None:
+        """Load post-collision populations ``f`` (19·ncell,) in the pull layout (q-major)."""
+        cells = np.arange(self.spec.ncell)
+        n = self.spec.ncell
+        for q in range(lbm.Q):
+            self.f[self.slot(q, cells)] = f[q * n:(q + 1) * n]
+
+    def populations(self) -> np.ndarray:
+        """The post-collision populations (19·ncell,) in the pull layout; solid cells at rest (W)."""
+        cells = np.arange(self.spec.ncell)
+        n = self.spec.ncell
+        solid = self.spec.solid == 1
+        out = np.empty(lbm.Q * n, np.float32)
+        for q in range(lbm.Q):
+            out[q * n:(q + 1) * n] = np.where(solid, lbm.W[q], self.f[self.slot(q, cells)])
+        return out
+
+    def initialise(self) -> None:
+        """Equilibrium at ρ = 1 with the mean inlet profile everywhere, at rest inside buildings."""
+        self.step_count = 0
+        self.set_populations(self.initial_populations())
+
+    def advance(self, steps: int) -> None:
+        """Advance ``steps`` lattice steps (inlet updated every step)."""
+        nz = self.spec.shape[2]
+        ul = np.float32(self.spec.u_lattice)
+        for _ in range(steps):
+            lbm.write_inlet_ghosts(self.f, self.ncp, self._inlet(), ul)
+            if self.wale:   # eddy viscosity from the velocity of the current (previous step's) populations
+                self.update_wale_viscosity()
+            src, dst = self.fixups[self.step_count % 2]
+            lbm.copy_slots(self.f, src, dst)
+            lbm.aa_step(self._views, not self.layout_odd, self.nyp, self.pplane, nz, self.runs, self.tau0,
+                        self.smag2, self.nu_t, self.nu_t_stride)
+            self.step_count += 1
+
+    def _velocity(self, ux, uy, uz) -> None:
+        nx, ny, nz = self.spec.shape
+        lbm.aa_moments(self.f, self.layout_odd, nx, ny, nz, self.spec.solid, self.rho, ux, uy, uz)
+
+    def update_macroscopic(self) -> None:
+        """Fill ``rho`` and ``u`` (lattice units) from the current populations."""
+        self._velocity(self.u[:, 0], self.u[:, 1], self.u[:, 2])
+
+
+class PullLBMRun(_Run):
+    """The previous two-array pull scheme (``lattice.stream_collide``), kept as the reference that
+    :class:`LBMRun` is tested against bit for bit and timed against (``benchmarks/bench_lbm.py``)."""
+
+    def __init__(self, spec: LatticeSpec, inflow: TurbulentInflow):
+        super().__init__(spec, inflow)
         nx, ny, nz = spec.shape
         n = spec.ncell
         cells = boundary_cell_ids(spec)
@@ -256,47 +455,26 @@ class LBMRun:
         self.f = np.zeros(self.save_base + 2 * nr, np.float32)
         self.f_next = np.zeros_like(self.f)
         self._views = {id(a): lbm.output_views(a, n) for a in (self.f, self.f_next)}
-        self.rho = np.empty(n, np.float32)
-        self.u = np.empty((n, 3), np.float32)
         self.plane_start = np.searchsorted(self.boundary, plane_edges).astype(np.int64)
         self.solid_cells = cells[solid]
         self.solid_start = np.searchsorted(self.solid_cells, plane_edges).astype(np.int64)
-        self.inlet_u = np.empty((ny, nz, 3), np.float32)
-        self.step_count = 0
-        self.tau0 = np.float32(spec.tau0)
-        if spec.sgs_model not in ("smagorinsky", "wale"):
-            raise ValueError(f"unknown sgs_model {spec.sgs_model!r}")
-        self.wale = spec.sgs_model == "wale"
-        self.smag2 = np.float32(0.0 if self.wale else spec.smagorinsky ** 2)
-        self.cw2 = np.float32(spec.wale_cw ** 2)
-        # Outside eddy viscosity for the step kernel (lattice.stream_collide): WALE's field, or one
-        # zero plane read with stride 0 for Smagorinsky.
-        self.nu_t = np.zeros(n if self.wale else nx * ny, np.float32)
-        self.nu_t_stride = nx * ny if self.wale else 0
-        self._wale_u = np.empty((3, n if self.wale else 0), np.float32)   # velocity for WALE's gradient
         self.initialise()
-
-    @property
-    def t(self) -> float:
-        return self.step_count * self.spec.dt_step
 
     def initialise(self) -> None:
         """Equilibrium at ρ = 1 with the mean inlet profile everywhere, at rest inside buildings."""
-        nx, ny, nz = self.spec.shape
-        u = np.zeros((nz, nx, ny, 3), np.float32)
-        u[..., 0] = (self.inflow.mean * self.spec.u_lattice)[None, None, :]
-        u = u.reshape(-1, 3)
-        u[self.spec.solid.astype(bool)] = 0.0
-        lbm.fill_equilibrium(self.f, self.spec.ncell, np.ones(self.spec.ncell, np.float32), u)
+        self.f[:lbm.Q * self.spec.ncell] = self.initial_populations()
         self.step_count = 0
+
+    def populations(self) -> np.ndarray:
+        """The post-collision populations (19·ncell,) (a view)."""
+        return self.f[:lbm.Q * self.spec.ncell]
 
     def advance(self, steps: int) -> None:
         """Advance ``steps`` lattice steps (inlet updated every step)."""
         nx, ny, nz = self.spec.shape
         ul = np.float32(self.spec.u_lattice)
         for _ in range(steps):
-            self.inflow.velocity(self.t, out=self.inlet_u)
-            lbm.write_inlet_ghosts(self.f, self.spec.ncell, self.inlet_u.reshape(ny * nz, 3), ul)
+            lbm.write_inlet_ghosts(self.f, self.spec.ncell, self._inlet(), ul)
             if self.wale:   # eddy viscosity from the velocity of the current (previous step's) populations
                 self.update_wale_viscosity()
             lbm.rewrite_slots(self.f, self.rewrite_src, self.rewrite_dst, self.save_base)
@@ -306,33 +484,10 @@ class LBMRun:
             self.f, self.f_next = self.f_next, self.f
             self.step_count += 1
 
-    def update_wale_viscosity(self) -> None:
-        """Fill ``nu_t`` (WALE, lattice units) from the velocity of the current populations."""
+    def _velocity(self, ux, uy, uz) -> None:
         nx, ny, nz = self.spec.shape
-        ux, uy, uz = self._wale_u
         lbm.velocity_planes(self.f, nx, ny, nz, ux, uy, uz)
-        lbm.wale_viscosity(ux, uy, uz, self.spec.solid, nx, ny, nz, self.cw2, self.nu_t)
 
     def update_macroscopic(self) -> None:
         """Fill ``rho`` and ``u`` (lattice units) from the current populations."""
         lbm.macroscopic(self.f, self.spec.ncell, self.rho, self.u)
-
-    def check(self) -> None:
-        """Raise :class:`BlowUpError` naming the step and lattice node if the flow is non-finite or
-        faster than ``U_MAX_LATTICE``. Call after :meth:`update_macroscopic`."""
-        bad = lbm.first_bad_cell(self.rho, self.u, self.spec.solid, np.float32(U_MAX_LATTICE))
-        if bad >= 0:
-            speed = float(np.linalg.norm(self.u[bad])) / self.spec.u_lattice
-            raise BlowUpError(f"simulation blew up at step {self.step_count} (t = {self.t:.4f} h/U∞): "
-                              f"rho = {self.rho[bad]:.4g}, |u| = {speed:.4g} U∞ at {self.spec.cell_location(bad)}")
-
-    def velocity_field(self) -> np.ndarray:
-        """Velocity in U∞ as (nx, ny, nz, 3) float32 (call after :meth:`update_macroscopic`)."""
-        nx, ny, nz = self.spec.shape
-        return (self.u.reshape(nz, nx, ny, 3) / np.float32(self.spec.u_lattice)).transpose(1, 2, 0, 3)
-
-    def pressure_field(self) -> np.ndarray:
-        """Kinematic pressure p/(ρ U∞²) = cs²(ρ - 1)/u_lattice², (nx, ny, nz) float32."""
-        nx, ny, nz = self.spec.shape
-        p = (self.rho.reshape(nz, nx, ny) - np.float32(1.0)) / np.float32(3.0 * self.spec.u_lattice ** 2)
-        return p.transpose(1, 2, 0)
