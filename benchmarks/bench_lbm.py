@@ -1,12 +1,14 @@
 """LBM speed against the machine's memory bandwidth, measured in the same run (prints, asserts nothing).
 
-For the default lattice (h/16, 112x48x32) and a DRAM-sized one (h/32, 224x96x64) it prints the
-MLUPS of the bulk pass alone and of a full step (inlet + wall rewrite + bulk + boundary pass), the
-full step on 1 thread, the full step with the WALE subgrid model (and the share of its velocity +
-gradient pass), and the ratio to
-the bandwidth bound  copy_bandwidth / (19 * 4 B * 2)  (each update reads and writes 19 float32).
+For the calm lattice (h/16, 112x48x32) and the default DRAM-sized one (h/32, 224x96x64) it prints,
+for the in-place AA scheme (``solver.LBMRun``, one population array) and the previous two-array
+pull scheme (``solver.PullLBMRun``) timed alternately in the same run so both see the same load:
+the MLUPS of a full step (inlet + boundary slot copies + kernel), the AA kernel alone, the AA full
+step on 1 thread and with the WALE subgrid model (and the share of its velocity + gradient pass),
+and the ratio to the bandwidth bound  copy_bandwidth / (19 * 4 B * 2)  (each update reads and
+writes 19 float32; the pull scheme also pays the write-allocate of its second array).
 
-With ``--fastmath-cost`` it also times the bulk pass compiled with the reassociating fastmath
+With ``--fastmath-cost`` it also times the AA kernel pair compiled with the reassociating fastmath
 flags the kernels used before they were made deterministic, alternating with the exact build in the
 same run, and prints the speed ratio (the cost of determinism).
 
@@ -25,7 +27,7 @@ import numpy as np
 from urbannav_cli.common.config import load_config
 from urbannav_cli.simulate import lattice as lbm
 from urbannav_cli.simulate.inflow import make_inflow
-from urbannav_cli.simulate.solver import LBMRun, lattice_spec
+from urbannav_cli.simulate.solver import LBMRun, PullLBMRun, lattice_spec
 
 BYTES_PER_UPDATE = lbm.Q * 4 * 2
 
@@ -43,6 +45,7 @@ def copy_bandwidth(nbytes: int, repeats: int = 5) -> float:
 
 
 def best_time(fn, steps: int, repeats: int = 3) -> float:
+    """Best-of ``repeats`` seconds per step of ``fn(steps)``."""
     best = np.inf
     for _ in range(repeats):
         t = time.perf_counter()
@@ -51,79 +54,90 @@ def best_time(fn, steps: int, repeats: int = 3) -> float:
     return best
 
 
+def alternate(fns: dict, steps: int, rounds: int = 3) -> dict:
+    """Best seconds per step of each ``fns[name](steps)``, timed in turn ``rounds`` times."""
+    best = dict.fromkeys(fns, np.inf)
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            best[name] = min(best[name], best_time(fn, steps, repeats=1))
+    return best
+
+
+def kernel_only(run: LBMRun, kernels=None):
+    """``fn(steps)``: the AA kernels alone (no inlet, no slot copies), odd and even in turn."""
+    nz = run.spec.shape[2]
+    odd_k, even_k = kernels or (lbm._aa_odd_kernel, lbm._aa_even_kernel)
+    stride = np.uint64(run.nu_t_stride)
+
+    def fn(steps):
+        for s in range(steps):
+            if s % 2 == 0:
+                odd_k(*run._views, run.nyp, run.pplane, nz, *run.runs, run.tau0, run.smag2, run.nu_t, stride)
+            else:
+                even_k(*run._views, run.pplane, nz, *run.runs, run.tau0, run.smag2, run.nu_t, stride)
+    return fn
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--steps", type=int, default=30)
+    parser.add_argument("--steps", type=int, default=30, help="steps per timing (even: AA steps come in pairs)")
     parser.add_argument("--cells-per-h", type=int, nargs="+", default=[16, 32], help="lattices to time")
     parser.add_argument("--fastmath-cost", action="store_true",
-                        help="also time the bulk pass built with the old fastmath flags")
+                        help="also time the AA kernels built with the old fastmath flags")
     args = parser.parse_args()
-    fast_kernel = None
-    if args.fastmath_cost:
-        fast_kernel = numba.njit(parallel=True, **lbm.NOALIAS, error_model="numpy",
-                                 fastmath={"nsz", "arcp", "contract", "reassoc"})(lbm._step_kernel.py_func)
+    steps = args.steps + args.steps % 2
     print(f"numba threads {numba.get_num_threads()}, load average at start {os.getloadavg()[0]:.2f}")
     for cells_per_h in args.cells_per_h:
         # 0.25 h elements at every resolution (the building faces lie on element faces)
         lattice = {"cells_per_h": cells_per_h, "element_cells": max(1, cells_per_h // 4)}
         cfg = load_config(None, overrides={"simulate": lattice})
         spec = lattice_spec(cfg)
-        run = LBMRun(spec, make_inflow(cfg, spec))
-        run.advance(2)  # compile
         nx, ny, nz = spec.shape
-        working_set = 2 * run.f.nbytes
-        bandwidth = copy_bandwidth(max(working_set, 1 << 28))
+        aa = LBMRun(spec, make_inflow(cfg, spec))
+        pull = PullLBMRun(spec, make_inflow(cfg, spec))
+        aa.advance(2)    # compile
+        pull.advance(2)
+        bandwidth = copy_bandwidth(max(aa.f.nbytes, 1 << 28))
         bound = bandwidth / BYTES_PER_UPDATE / 1e6
-
-        views = lbm.output_views(run.f_next, spec.ncell)
-        no_cells, no_links = np.zeros(0, np.int64), np.zeros(0, np.int32)
-        no_planes = np.zeros(nz + 1, np.int64)
-
-        def bulk(steps):  # the bulk pass alone: same kernel, empty boundary and solid lists
-            for _ in range(steps):
-                lbm.stream_collide(run.f, views, nx, ny, nz, run.tau0, run.smag2, run.nu_t, run.nu_t_stride,
-                                   no_cells, no_planes,
-                                   no_links, no_cells, no_planes)
-
-        t_bulk = best_time(bulk, args.steps)
-        if fast_kernel is not None:
-            def bulk_fast(steps):
-                for _ in range(steps):
-                    fast_kernel(run.f, *views, nx, ny, nz, run.tau0, run.smag2, run.nu_t,
-                                np.uint64(run.nu_t_stride), no_cells, no_planes,
-                                no_links, no_cells, no_planes)
-
-            bulk_fast(1)  # compile
-            t_exact, t_fast = np.inf, np.inf
-            for _ in range(3):  # alternate, so both see the same machine load
-                t_exact = min(t_exact, best_time(bulk, args.steps, repeats=1))
-                t_fast = min(t_fast, best_time(bulk_fast, args.steps, repeats=1))
-        t_full = best_time(run.advance, args.steps)
+        fns = {"aa": aa.advance, "pull": pull.advance, "kernel": kernel_only(aa)}
+        if args.fastmath_cost:
+            opts = dict(parallel=True, **lbm.NOALIAS, error_model="numpy", fastmath={"nsz", "arcp", "contract", "reassoc"})
+            fns["fastmath"] = kernel_only(aa, (numba.njit(**opts)(lbm._aa_odd_kernel.py_func),
+                                               numba.njit(**opts)(lbm._aa_even_kernel.py_func)))
+            fns["fastmath"](2)   # compile
+        t = alternate(fns, steps)
+        pull = None      # free its two arrays
         wale_cfg = load_config(None, overrides={"simulate": {**lattice, "sgs_model": "wale"}})
         wale = LBMRun(lattice_spec(wale_cfg), make_inflow(wale_cfg, spec))
         wale.advance(2)  # compile
-        t_wale = best_time(wale.advance, args.steps)
-        t_wale_nu = best_time(lambda steps: [wale.update_wale_viscosity() for _ in range(steps)], args.steps)
-        wale = None  # free its arrays
+        t_wale = best_time(wale.advance, steps)
+        t_wale_nu = best_time(lambda n: [wale.update_wale_viscosity() for _ in range(n)], steps)
+        wale = None
         threads = numba.get_num_threads()
         numba.set_num_threads(1)
-        t_full_1 = best_time(run.advance, args.steps)
+        t_aa_1 = best_time(aa.advance, steps)
         numba.set_num_threads(threads)
-        mlups_bulk, mlups_full = spec.ncell / t_bulk / 1e6, spec.ncell / t_full / 1e6
-        print(f"lattice {nx}x{ny}x{nz} (h/{cells_per_h}, working set {working_set / 2**20:.0f} MiB): "
-              f"copy bandwidth {bandwidth / 1e9:.1f} GB/s -> bound {bound:.0f} MLUPS at {BYTES_PER_UPDATE} B/update")
-        print(f"  bulk pass   {mlups_bulk:7.1f} MLUPS  ratio to bound {mlups_bulk / bound:.2f}")
-        if fast_kernel is not None:
-            print(f"  bulk pass, old fastmath flags {spec.ncell / t_fast / 1e6:7.1f} MLUPS, exact "
-                  f"{spec.ncell / t_exact / 1e6:7.1f}: exact/fastmath speed {t_fast / t_exact:.2f}")
-        print(f"  full step   {mlups_full:7.1f} MLUPS  ratio to bound {mlups_full / bound:.2f}  "
-              f"(boundary + inlet share {1 - t_bulk / t_full:.0%})")
-        print(f"  full step   {spec.ncell / t_full_1 / 1e6:7.1f} MLUPS on 1 thread")
-        print(f"  full step   {spec.ncell / t_wale / 1e6:7.1f} MLUPS with WALE (sgs_model: wale; its "
-              f"macroscopic + gradient pass {t_wale_nu * 1e3:.2f} ms = {t_wale_nu / t_wale:.0%} of the step; "
-              f"WALE/Smagorinsky step time {t_wale / t_full:.2f})")
-        steps_default = round(10.0 / spec.dt_step) + 299 * spec.steps_per_snapshot
-        print(f"  -> {steps_default} steps for spin-up + 300 snapshots ≈ {steps_default * t_full:.0f} s of solver time")
+        mlups = {name: spec.ncell / sec / 1e6 for name, sec in t.items()}
+        print(f"lattice {nx}x{ny}x{nz} (h/{cells_per_h}, AA array {aa.f.nbytes / 2**20:.0f} MiB): copy bandwidth "
+              f"{bandwidth / 1e9:.1f} GB/s -> bound {bound:.0f} MLUPS at {BYTES_PER_UPDATE} B/update")
+        print(f"  full step, two-array pull (before) {mlups['pull']:7.1f} MLUPS  ratio to bound {mlups['pull'] / bound:.2f}")
+        print(f"  full step, in-place AA (now)       {mlups['aa']:7.1f} MLUPS  ratio to bound {mlups['aa'] / bound:.2f}"
+              f"  AA/pull speed {t['pull'] / t['aa']:.2f}")
+        print(f"  AA kernel alone                    {mlups['kernel']:7.1f} MLUPS  ratio to bound "
+              f"{mlups['kernel'] / bound:.2f}  (inlet + slot copies share {1 - t['kernel'] / t['aa']:.0%}, "
+              f"{aa.fixups[0][0].size} slot copies)")
+        if args.fastmath_cost:
+            print(f"  AA kernel, old fastmath flags      {mlups['fastmath']:7.1f} MLUPS: exact/fastmath speed "
+                  f"{t['fastmath'] / t['kernel']:.2f}")
+        print(f"  full step, AA, 1 thread            {spec.ncell / t_aa_1 / 1e6:7.1f} MLUPS")
+        print(f"  full step, AA, WALE                {spec.ncell / t_wale / 1e6:7.1f} MLUPS (its macroscopic + "
+              f"gradient pass {t_wale_nu * 1e3:.2f} ms = {t_wale_nu / t_wale:.0%} of the step; "
+              f"WALE/Smagorinsky step time {t_wale / t['aa']:.2f})")
+        steps_default = round(float(cfg["simulate"]["spinup"]) / spec.dt_step) + (int(cfg["snapshots"]["count"]) - 1) \
+            * spec.steps_per_snapshot
+        print(f"  -> {steps_default} steps for spin-up + {cfg['snapshots']['count']} snapshots: "
+              f"{steps_default * t['aa']:.0f} s of solver time (AA), {steps_default * t['pull']:.0f} s (pull)")
+        aa = None
 
 
 if __name__ == "__main__":

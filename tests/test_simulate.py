@@ -16,7 +16,7 @@ from urbannav_cli.simulate import lattice as lbm
 from urbannav_cli.simulate.inflow import TurbulentInflow
 from urbannav_cli.simulate.run import partial_dir, simulate_case
 from urbannav_cli.simulate.inflow import make_inflow
-from urbannav_cli.simulate.solver import BlowUpError, LatticeSpec, LBMRun, lattice_spec
+from urbannav_cli.simulate.solver import BlowUpError, LatticeSpec, LBMRun, PullLBMRun, lattice_spec
 
 SMOKE = Path(__file__).resolve().parents[1] / "config" / "smoke.yaml"
 
@@ -50,7 +50,9 @@ def test_half_channel_shear_wave_matches_analytic_decay():
     run = LBMRun(spec, _ShearWaveInlet(y, nz, amplitude, k, nu))
     u0 = np.zeros((nz, nx, ny, 3), np.float32)
     u0[..., 2] = amplitude * np.sin(k * y)
-    lbm.fill_equilibrium(run.f, spec.ncell, np.ones(spec.ncell, np.float32), u0.reshape(-1, 3))
+    f0 = np.empty(lbm.Q * spec.ncell, np.float32)
+    lbm.fill_equilibrium(f0, spec.ncell, np.ones(spec.ncell, np.float32), u0.reshape(-1, 3))
+    run.set_populations(f0)
     steps = 700
     run.advance(steps)
     run.update_macroscopic()
@@ -140,7 +142,7 @@ def test_blow_up_names_step_and_location():
     run.advance(3)
     nx, ny, nz = spec.shape
     cell = 5 * nx * ny + 20 * ny + 7                      # node (i=20, j=7, k=5)
-    run.f[3 * spec.ncell + cell] = np.nan
+    run.f[run.slot(3, cell)] = np.nan
     run.update_macroscopic()
     with pytest.raises(BlowUpError, match=r"step 3 .*i=20, j=7, k=5"):
         run.check()
@@ -152,7 +154,7 @@ def test_blow_up_through_cli_leaves_no_case(tmp_path, monkeypatch):
     def poisoned(self, steps):
         original(self, steps)
         if self.step_count >= 20:
-            self.f[self.spec.ncell * 2 + 100] = np.inf
+            self.f[self.slot(2, 100)] = np.inf
 
     monkeypatch.setattr(LBMRun, "advance", poisoned)
     out = tmp_path / "case"
@@ -162,15 +164,16 @@ def test_blow_up_through_cli_leaves_no_case(tmp_path, monkeypatch):
     assert not out.exists() and not partial_dir(out).exists()
 
 
-def test_resume_reproduces_uninterrupted_run(smoke_case, tmp_path):
+@pytest.mark.parametrize("stop", [140, 141])   # after an even and an odd AA step (two layouts)
+def test_resume_reproduces_uninterrupted_run(smoke_case, tmp_path, stop):
     cfg, reference, _ = smoke_case
     out = tmp_path / "case"
-    assert simulate_case(cfg, out, show_progress=False, stop_after_steps=140) is None
+    assert simulate_case(cfg, out, show_progress=False, stop_after_steps=stop) is None
     assert not out.exists() and (partial_dir(out) / "restart.npz").exists()
     written_before = len(list(partial_dir(out).glob("urban0.f*")))
     assert 0 < written_before < cfg["snapshots"]["count"]
     result = simulate_case(cfg, out, resume=True, show_progress=False)
-    assert result.resumed_from_step == 140
+    assert result.resumed_from_step == stop
     for ref in sorted(reference.iterdir()):
         assert (out / ref.name).read_bytes() == ref.read_bytes(), ref.name
 
@@ -237,7 +240,7 @@ def test_wall_shortcut_step_equals_full_link_table_step():
 
     cfg = load_config(SMOKE)
     spec = lattice_spec(cfg)
-    run = LBMRun(spec, make_inflow(cfg, spec))
+    run = PullLBMRun(spec, make_inflow(cfg, spec))
     run.advance(20)                                   # a developed, non-uniform state
     assert run.rewrite_dst.size > 0 and run.boundary.size < boundary_cell_ids(spec).size / 2
     nx, ny, nz = spec.shape
@@ -257,6 +260,53 @@ def test_wall_shortcut_step_equals_full_link_table_step():
     full = out[:lbm.Q * spec.ncell]
     assert np.isfinite(full).all()
     np.testing.assert_allclose(shortcut, full, rtol=0, atol=2e-6)
+
+
+# --- In-place AA streaming (LBMRun) against the two-array pull scheme (PullLBMRun) ---
+
+@pytest.mark.parametrize("sgs", ["smagorinsky", "wale"])
+def test_aa_run_equals_two_array_pull_run_bit_for_bit(sgs):
+    """The in-place AA scheme and the two-array pull scheme do the same per-node arithmetic, so on
+    the smoke lattice (inlet, outlet, ground, top, periodic span, two buildings) every population and
+    ρ, u agree bit for bit after even and odd step counts (the AA array's two layouts)."""
+    cfg = load_config(SMOKE, overrides={"simulate": {"sgs_model": sgs}})
+    spec = lattice_spec(cfg)
+    aa, pull = LBMRun(spec, make_inflow(cfg, spec)), PullLBMRun(spec, make_inflow(cfg, spec))
+    for steps in (1, 2, 37):        # after steps 1, 3 (odd layout) and 40 (even)
+        aa.advance(steps)
+        pull.advance(steps)
+        assert np.array_equal(aa.populations(), pull.populations()), f"populations differ at step {aa.step_count}"
+        aa.update_macroscopic()
+        pull.update_macroscopic()
+        assert np.array_equal(aa.rho, pull.rho) and np.array_equal(aa.u, pull.u)
+    assert np.abs(aa.u).max() > 0.5 * spec.u_lattice           # a real flow, not a trivial state
+    assert aa.f.size < pull.f.size + pull.f_next.size * 0.6    # one array (plus a ghost layer)
+
+
+def test_aa_runs_cover_every_fluid_cell_once_and_populations_round_trip():
+    """fluid_runs lists each fluid cell exactly once and no solid cell; set_populations and
+    populations invert each other in both layouts (fluid cells; solid cells read back as W)."""
+    from urbannav_cli.simulate.solver import fluid_runs
+
+    cfg = load_config(SMOKE)
+    spec = lattice_spec(cfg)
+    nx, ny, nz = spec.shape
+    run_m, run_len, run_nu, run_start = fluid_runs(spec)
+    covered = np.zeros(spec.ncell, int)
+    for z in range(nz):
+        for k in range(run_start[z], run_start[z + 1]):
+            covered[z * nx * ny + run_nu[k]: z * nx * ny + run_nu[k] + run_len[k]] += 1
+            assert run_m[k] == (run_nu[k] // ny + 1) * (ny + 2) + run_nu[k] % ny + 1
+    np.testing.assert_array_equal(covered, 1 - spec.solid)
+    run = LBMRun(spec, make_inflow(cfg, spec))
+    f = np.random.default_rng(0).random(lbm.Q * spec.ncell, dtype=np.float32)
+    solid = np.repeat((spec.solid == 1)[None], lbm.Q, 0).ravel()
+    for step in (0, 1):
+        run.step_count = step
+        run.set_populations(f)
+        back = run.populations()
+        assert np.array_equal(back[~solid], f[~solid])
+        assert np.array_equal(back[solid], np.repeat(lbm.W, spec.ncell)[solid])
 
 
 # --- Determinism: same bits from a cold or warm numba cache, any thread count, any x86-64 target ---
@@ -292,7 +342,7 @@ def _simulate_subprocess(config: Path, out: Path, cache: Path, **env) -> tuple[d
     return {p.name: p.read_bytes() for p in sorted(out.iterdir())}, proc.stdout + proc.stderr
 
 
-_SIM_KERNELS = ("_step_kernel", "macroscopic", "velocity_planes", "wale_viscosity", "rewrite_slots", "write_inlet_ghosts",
+_SIM_KERNELS = ("_aa_odd_kernel", "_aa_even_kernel", "aa_moments", "wale_viscosity", "copy_slots", "write_inlet_ghosts",
                 "fill_equilibrium", "first_bad_cell", "_sem_sum", "_sample")
 # (the smoke profile's inflow is the default synthetic-eddy one, `_sem_sum`; the calm profile's
 # Fourier-mode kernel `_modes_sum` is serial and, like every simulate kernel, built without fastmath)
@@ -344,8 +394,8 @@ def test_simulate_host_cpu_equals_other_cpu_targets(host_cold_case, tmp_path, cp
         pytest.skip(f"the host is {cpu}")
     cache = tmp_path / "numba-cache"
     other, log = _simulate_subprocess(config, tmp_path / "case", cache, NUMBA_CPU_NAME=cpu, NUMBA_CPU_FEATURES="")
-    assert _cache_event(log, "data saved to", "_step_kernel")
-    code = [sorted(c.rglob("lattice._step_kernel-*.nbc")) for c in (host_cache, cache)]
+    assert _cache_event(log, "data saved to", "_aa_odd_kernel")
+    code = [sorted(c.rglob("lattice._aa_odd_kernel-*.nbc")) for c in (host_cache, cache)]
     assert code[0] and code[1] and code[0][0].read_bytes() != code[1][0].read_bytes()
     assert sorted(host) == sorted(other)
     for name in host:
@@ -355,18 +405,20 @@ def test_simulate_host_cpu_equals_other_cpu_targets(host_cold_case, tmp_path, cp
 # --- The noalias jit option (numba internals, lattice.NOALIAS) ---
 
 def _build_step_kernel(**options):
-    """A fresh (uncached) build of the step kernel with its production options updated by
-    ``options``, run once on a tiny empty-boundary lattice; returns (LLVM IR, assembly)."""
+    """A fresh (uncached) build of the odd AA step kernel (the one with neighbour offsets) with its
+    production options updated by ``options``, run once on a tiny all-fluid lattice; returns
+    (LLVM IR, assembly)."""
     import numba
 
-    opts = {k: v for k, v in lbm._step_kernel.targetoptions.items() if k != "nopython"}
-    kernel = numba.njit(**{**opts, "cache": False, **options})(lbm._step_kernel.py_func)
+    opts = {k: v for k, v in lbm._aa_odd_kernel.targetoptions.items() if k != "nopython"}
+    kernel = numba.njit(**{**opts, "cache": False, **options})(lbm._aa_odd_kernel.py_func)
     nx = ny = 8
-    nz, n = 4, 8 * 8 * 4
-    f = np.zeros(lbm.Q * n, np.float32)
-    none, planes = np.zeros(0, np.int64), np.zeros(nz + 1, np.int64)
-    kernel(f, *lbm.output_views(np.zeros_like(f), n), nx, ny, nz, np.float32(0.6), np.float32(0.01),
-           np.zeros(nx * ny, np.float32), np.uint64(0), none, planes, np.zeros(0, np.int32), none, planes)
+    nz, nyp, pplane = 4, ny + 2, (nx + 2) * (ny + 2)
+    a = np.ones(lbm.Q * pplane * nz, np.float32)
+    x = np.tile(np.arange(nx), nz)
+    runs = ((x + 1) * nyp + 1, np.full(x.size, ny), x * ny, np.arange(nz + 1) * nx)
+    kernel(*lbm.aa_views(a, pplane * nz), nyp, pplane, nz, *(r.astype(np.int64) for r in runs), np.float32(0.6),
+           np.float32(0.01), np.zeros(nx * ny, np.float32), np.uint64(0))
     sig = kernel.signatures[0]
     return kernel.inspect_llvm(sig), kernel.inspect_asm(sig)
 
@@ -384,12 +436,14 @@ def test_step_kernel_is_noalias_and_vectorised():
     a serial build with it vectorises, one without it stays scalar (the control)."""
     import re
 
-    assert lbm.NOALIAS == {"noalias": True} and lbm._step_kernel.targetoptions.get("noalias") is True
+    assert lbm.NOALIAS == {"noalias": True}
+    for kernel in (lbm._aa_odd_kernel, lbm._aa_even_kernel, lbm._step_kernel):
+        assert kernel.targetoptions.get("noalias") is True
     ir, asm = _build_step_kernel()
     body = [line for line in ir.splitlines() if line.startswith("define") and "parfor_gufunc" in line
             and "@__gufunc__" not in line]
     assert len(body) == 1, "expected one parallel loop body"
-    for name in ["f__in"] + [f"g{q}" for q in range(lbm.Q)]:   # field 4 of a numba array: its data
+    for name in [f"a{q}" for q in range(lbm.Q)]:   # field 4 of a numba array: its data
         assert re.search(rf"ptr noalias [^%,]*%arg\.{name}\.4\b", body[0]), f"{name}: data pointer not noalias"
     assert _packed_float_ops(asm) > 100
     _, serial = _build_step_kernel(parallel=False)
@@ -407,7 +461,7 @@ def test_noalias_fallback_warns_when_numba_internals_change():
             "with warnings.catch_warnings(record=True) as w:\n"
             "    warnings.simplefilter('always')\n"
             "    from urbannav_cli.simulate import lattice\n"
-            "print(lattice.NOALIAS, 'noalias' in lattice._step_kernel.targetoptions, [str(x.message) for x in w])")
+            "print(lattice.NOALIAS, 'noalias' in lattice._aa_odd_kernel.targetoptions, [str(x.message) for x in w])")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("{} False") and "no usable noalias flag" in proc.stdout, proc.stdout
