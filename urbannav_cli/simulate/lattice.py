@@ -610,35 +610,48 @@ def copy_slots(a, src, dst):
         a[dst[k]] = a[src[k]]
 
 
-@nb.njit(parallel=True, **_JIT)
+@nb.njit(inline="always", **_JIT)
+def _moments(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18):
+    """(ρ, u_x, u_y, u_z) of one cell's 19 populations: the float32 arithmetic of :func:`macroscopic`
+    and :func:`velocity_planes` (left-to-right sums in q order, then one division each)."""
+    rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18
+    return (rho, (f1 - f2 + f7 - f8 + f9 - f10 + f11 - f12 + f13 - f14) / rho,
+            (f3 - f4 + f7 - f8 - f9 + f10 + f15 - f16 + f17 - f18) / rho,
+            (f5 - f6 + f11 - f12 - f13 + f14 + f15 - f16 - f17 + f18) / rho)
+
+
+@nb.njit(parallel=True, **NOALIAS, **_JIT)
 def aa_moments(a, odd, nx, ny, nz, solid, rho_out, ux, uy, uz):
     """Density and velocity (lattice units) of the post-collision populations held in AA array ``a``
     after an even (``odd`` False) or odd step, on the unpadded lattice: ``rho_out``, ``ux``, ``uy``,
-    ``uz`` (ncell,) float32 each (any stride). Solid cells (``solid`` (ncell,) uint8) are at rest
-    equilibrium W. Same float32 arithmetic as :func:`macroscopic` and :func:`velocity_planes`."""
+    ``uz`` (ncell,) float32 each, contiguous. Solid cells (``solid`` (ncell,) uint8) are at rest
+    equilibrium W. Same float32 arithmetic as :func:`macroscopic` and :func:`velocity_planes`; the
+    inner loop over y is branch-free (solid cells are overwritten after it)."""
     nyp = ny + 2
     pplane = (nx + 2) * nyp
     ncp = pplane * nz
+    rw, uxw, uyw, uzw = _moments(W[0], W[1], W[2], W[3], W[4], W[5], W[6], W[7], W[8], W[9], W[10], W[11], W[12],
+                                 W[13], W[14], W[15], W[16], W[17], W[18])
     for z in prange(nz):
-        off = np.empty(Q, np.int64)
+        o = np.empty(Q, np.int64)   # slot of population q of the cell at padded in-plane index 0
         for q in range(Q):
             if odd:
-                off[q] = q * ncp + ((z + C[q, 2] + nz) % nz) * pplane + C[q, 0] * nyp + C[q, 1]
+                o[q] = q * ncp + ((z + C[q, 2] + nz) % nz) * pplane + C[q, 0] * nyp + C[q, 1]
             else:
-                off[q] = OPPOSITE[q] * ncp + z * pplane
-        f = np.empty(Q, np.float32)
+                o[q] = OPPOSITE[q] * ncp + z * pplane
         for x in range(nx):
+            c0 = (z * nx + x) * ny
+            m0 = (x + 1) * nyp + 1
             for y in range(ny):
-                c = (z * nx + x) * ny + y
-                m = (x + 1) * nyp + y + 1
-                for q in range(Q):
-                    f[q] = W[q] if solid[c] else a[off[q] + m]
-                rho = (f[0] + f[1] + f[2] + f[3] + f[4] + f[5] + f[6] + f[7] + f[8] + f[9] + f[10] + f[11] + f[12]
-                       + f[13] + f[14] + f[15] + f[16] + f[17] + f[18])
-                rho_out[c] = rho
-                ux[c] = (f[1] - f[2] + f[7] - f[8] + f[9] - f[10] + f[11] - f[12] + f[13] - f[14]) / rho
-                uy[c] = (f[3] - f[4] + f[7] - f[8] - f[9] + f[10] + f[15] - f[16] + f[17] - f[18]) / rho
-                uz[c] = (f[5] - f[6] + f[11] - f[12] - f[13] + f[14] + f[15] - f[16] - f[17] + f[18]) / rho
+                m = m0 + y
+                c = c0 + y
+                rho_out[c], ux[c], uy[c], uz[c] = _moments(
+                    a[o[0] + m], a[o[1] + m], a[o[2] + m], a[o[3] + m], a[o[4] + m], a[o[5] + m], a[o[6] + m],
+                    a[o[7] + m], a[o[8] + m], a[o[9] + m], a[o[10] + m], a[o[11] + m], a[o[12] + m],
+                    a[o[13] + m], a[o[14] + m], a[o[15] + m], a[o[16] + m], a[o[17] + m], a[o[18] + m])
+            for c in range(c0, c0 + ny):
+                if solid[c]:
+                    rho_out[c], ux[c], uy[c], uz[c] = rw, uxw, uyw, uzw
 
 
 def aa_slot(q, x, y, z, odd, shape):

@@ -275,7 +275,8 @@ def aa_fixups(spec: LatticeSpec, layout_odd: bool) -> tuple[np.ndarray, np.ndarr
     src, dst = np.concatenate(src).astype(np.int64), np.concatenate(dst).astype(np.int64)
     if np.unique(dst).size != dst.size or np.intersect1d(src, dst).size:
         raise AssertionError("aa_fixups: a slot is both copied to twice or both source and target")
-    return src, dst
+    order = np.argsort(dst, kind="stable")                 # ascending writes: fewer cache misses
+    return src[order], dst[order]
 
 
 class _Run:
@@ -366,6 +367,7 @@ class LBMRun(_Run):
         self.fixups = (aa_fixups(spec, False), aa_fixups(spec, True))   # by the layout's parity
         self.f = np.zeros(lbm.Q * (self.ncp + ny * nz), np.float32)
         self._views = lbm.aa_views(self.f, self.ncp)
+        self._u_planes = self._wale_u if self.wale else np.empty((3, spec.ncell), np.float32)
         self.initialise()
 
     @property
@@ -422,7 +424,9 @@ class LBMRun(_Run):
 
     def update_macroscopic(self) -> None:
         """Fill ``rho`` and ``u`` (lattice units) from the current populations."""
-        self._velocity(self.u[:, 0], self.u[:, 1], self.u[:, 2])
+        ux, uy, uz = self._u_planes
+        self._velocity(ux, uy, uz)
+        self.u[:] = self._u_planes.T
 
 
 class PullLBMRun(_Run):
