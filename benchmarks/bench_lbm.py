@@ -32,8 +32,8 @@ from urbannav_cli.simulate.solver import LBMRun, PullLBMRun, lattice_spec
 BYTES_PER_UPDATE = lbm.Q * 4 * 2
 
 
-def copy_bandwidth(nbytes: int, repeats: int = 5) -> float:
-    """Best-of ``repeats`` numpy copy bandwidth in B/s (read + write counted)."""
+def copy_bandwidth(nbytes: int, repeats: int = 15) -> float:
+    """Best-of ``repeats`` numpy copy bandwidth in B/s (read + write counted; single-threaded copy)."""
     src = np.ones(nbytes // 4, np.float32)
     dst = np.empty_like(src)
     best = np.inf
@@ -45,12 +45,14 @@ def copy_bandwidth(nbytes: int, repeats: int = 5) -> float:
 
 
 def best_time(fn, steps: int, repeats: int = 3) -> float:
-    """Best-of ``repeats`` seconds per step of ``fn(steps)``."""
+    """Least seconds per step of ``fn(2)`` over ``repeats · steps / 2`` calls. On a shared machine a
+    2-thread step often waits for a core; the least time of short calls is the one that was not
+    descheduled (a mean over many steps measures the load more than the kernel)."""
     best = np.inf
-    for _ in range(repeats):
+    for _ in range(repeats * max(1, steps // 2)):
         t = time.perf_counter()
-        fn(steps)
-        best = min(best, (time.perf_counter() - t) / steps)
+        fn(2)
+        best = min(best, (time.perf_counter() - t) / 2)
     return best
 
 
@@ -80,7 +82,8 @@ def kernel_only(run: LBMRun, kernels=None):
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--steps", type=int, default=30, help="steps per timing (even: AA steps come in pairs)")
+    parser.add_argument("--steps", type=int, default=30,
+                        help="steps per timing round, timed as 2-step calls (AA steps come in pairs)")
     parser.add_argument("--cells-per-h", type=int, nargs="+", default=[16, 32], help="lattices to time")
     parser.add_argument("--fastmath-cost", action="store_true",
                         help="also time the AA kernels built with the old fastmath flags")
