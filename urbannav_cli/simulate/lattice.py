@@ -624,7 +624,7 @@ def _moments(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f1
 def aa_moments(a, odd, nx, ny, nz, solid, rho_out, ux, uy, uz):
     """Density and velocity (lattice units) of the post-collision populations held in AA array ``a``
     after an even (``odd`` False) or odd step, on the unpadded lattice: ``rho_out``, ``ux``, ``uy``,
-    ``uz`` (ncell,) float32 each, contiguous. Solid cells (``solid`` (ncell,) uint8) are at rest
+    ``uz`` (ncell,) float32 each (contiguous, or strided columns of one (ncell, 3) array). Solid cells (``solid`` (ncell,) uint8) are at rest
     equilibrium W. Same float32 arithmetic as :func:`macroscopic` and :func:`velocity_planes`; the
     inner loop over y is branch-free (solid cells are overwritten after it)."""
     nyp = ny + 2

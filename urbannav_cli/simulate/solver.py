@@ -367,7 +367,6 @@ class LBMRun(_Run):
         self.fixups = (aa_fixups(spec, False), aa_fixups(spec, True))   # by the layout's parity
         self.f = np.zeros(lbm.Q * (self.ncp + ny * nz), np.float32)
         self._views = lbm.aa_views(self.f, self.ncp)
-        self._u_planes = self._wale_u if self.wale else np.empty((3, spec.ncell), np.float32)
         self.initialise()
 
     @property
@@ -424,9 +423,7 @@ class LBMRun(_Run):
 
     def update_macroscopic(self) -> None:
         """Fill ``rho`` and ``u`` (lattice units) from the current populations."""
-        ux, uy, uz = self._u_planes
-        self._velocity(ux, uy, uz)
-        self.u[:] = self._u_planes.T
+        self._velocity(self.u[:, 0], self.u[:, 1], self.u[:, 2])   # strided views: no transposing copy
 
 
 class PullLBMRun(_Run):
