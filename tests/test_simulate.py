@@ -187,6 +187,23 @@ def test_resume_with_other_config_is_refused(tmp_path):
         simulate_case(other, out, resume=True, show_progress=False)
 
 
+def test_resume_from_a_two_array_restart_is_refused(tmp_path):
+    """A restart file of the earlier two-array solver (its population array, same config) is
+    refused with a one-line error naming the file and the shapes, and nothing is written."""
+    cfg = load_config(SMOKE)
+    out = tmp_path / "case"
+    simulate_case(cfg, out, show_progress=False, stop_after_steps=10)
+    restart = partial_dir(out) / "restart.npz"
+    with np.load(restart) as data:
+        saved = dict(data)
+    spec = lattice_spec(cfg)
+    saved["f"] = PullLBMRun(spec, make_inflow(cfg, spec)).f
+    np.savez(restart, **saved)
+    with pytest.raises(UrbannavError, match=r"restart.npz: populations have shape \(\d+,\), expected"):
+        simulate_case(cfg, out, resume=True, show_progress=False)
+    assert not out.exists()
+
+
 def simulate_with_override(tmp_path, override: dict):
     """Run ``urbannav simulate`` on the smoke profile with ``override`` ({section: {key: value}})
     merged in; returns (CliRunner result, the profile's path, the case folder asked for)."""
