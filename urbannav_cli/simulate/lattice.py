@@ -620,36 +620,51 @@ def _moments(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f1
             (f5 - f6 + f11 - f12 - f13 + f14 + f15 - f16 - f17 + f18) / rho)
 
 
+@nb.njit(inline="always", **_JIT)
+def _slot_base(q, odd, z, nz, pplane, nyp, ncp):
+    """Index of post-collision population ``q`` of the cell at padded in-plane index 0 of plane ``z``
+    (add the cell's padded in-plane index), after an odd or even step (see :func:`aa_slot`)."""
+    if odd:
+        return np.uint64(q * ncp + ((z + C[q, 2] + nz) % nz) * pplane + C[q, 0] * nyp + C[q, 1] + nyp + 1)
+    return np.uint64(OPPOSITE[q] * ncp + z * pplane + nyp + 1)
+
+
 @nb.njit(parallel=True, **NOALIAS, **_JIT)
 def aa_moments(a, odd, nx, ny, nz, solid, rho_out, ux, uy, uz):
     """Density and velocity (lattice units) of the post-collision populations held in AA array ``a``
     after an even (``odd`` False) or odd step, on the unpadded lattice: ``rho_out``, ``ux``, ``uy``,
-    ``uz`` (ncell,) float32 each (contiguous, or strided columns of one (ncell, 3) array). Solid cells (``solid`` (ncell,) uint8) are at rest
-    equilibrium W. Same float32 arithmetic as :func:`macroscopic` and :func:`velocity_planes`; the
-    inner loop over y is branch-free (solid cells are overwritten after it)."""
+    ``uz`` (ncell,) float32 each (contiguous, or strided columns of one (ncell, 3) array). Solid cells
+    (``solid`` (ncell,) uint8) are at rest equilibrium W. Same float32 arithmetic as
+    :func:`macroscopic` and :func:`velocity_planes`; the inner loop over y is branch-free (solid
+    cells are overwritten after it)."""
     nyp = ny + 2
     pplane = (nx + 2) * nyp
     ncp = pplane * nz
     rw, uxw, uyw, uzw = _moments(W[0], W[1], W[2], W[3], W[4], W[5], W[6], W[7], W[8], W[9], W[10], W[11], W[12],
                                  W[13], W[14], W[15], W[16], W[17], W[18])
     for z in prange(nz):
-        o = np.empty(Q, np.int64)   # slot of population q of the cell at padded in-plane index 0
-        for q in range(Q):
-            if odd:
-                o[q] = q * ncp + ((z + C[q, 2] + nz) % nz) * pplane + C[q, 0] * nyp + C[q, 1]
-            else:
-                o[q] = OPPOSITE[q] * ncp + z * pplane
+        o0, o1, o2, o3 = (_slot_base(0, odd, z, nz, pplane, nyp, ncp), _slot_base(1, odd, z, nz, pplane, nyp, ncp),
+                          _slot_base(2, odd, z, nz, pplane, nyp, ncp), _slot_base(3, odd, z, nz, pplane, nyp, ncp))
+        o4, o5, o6, o7 = (_slot_base(4, odd, z, nz, pplane, nyp, ncp), _slot_base(5, odd, z, nz, pplane, nyp, ncp),
+                          _slot_base(6, odd, z, nz, pplane, nyp, ncp), _slot_base(7, odd, z, nz, pplane, nyp, ncp))
+        o8, o9, o10, o11 = (_slot_base(8, odd, z, nz, pplane, nyp, ncp), _slot_base(9, odd, z, nz, pplane, nyp, ncp),
+                            _slot_base(10, odd, z, nz, pplane, nyp, ncp), _slot_base(11, odd, z, nz, pplane, nyp, ncp))
+        o12, o13, o14, o15 = (_slot_base(12, odd, z, nz, pplane, nyp, ncp), _slot_base(13, odd, z, nz, pplane, nyp, ncp),
+                              _slot_base(14, odd, z, nz, pplane, nyp, ncp), _slot_base(15, odd, z, nz, pplane, nyp, ncp))
+        o16, o17, o18 = (_slot_base(16, odd, z, nz, pplane, nyp, ncp), _slot_base(17, odd, z, nz, pplane, nyp, ncp),
+                         _slot_base(18, odd, z, nz, pplane, nyp, ncp))
         for x in range(nx):
-            c0 = (z * nx + x) * ny
-            m0 = (x + 1) * nyp + 1
-            for y in range(ny):
+            c0 = np.uint64((z * nx + x) * ny)
+            m0 = np.uint64(x * nyp)
+            for y in range(np.uint64(ny)):
                 m = m0 + y
                 c = c0 + y
                 rho_out[c], ux[c], uy[c], uz[c] = _moments(
-                    a[o[0] + m], a[o[1] + m], a[o[2] + m], a[o[3] + m], a[o[4] + m], a[o[5] + m], a[o[6] + m],
-                    a[o[7] + m], a[o[8] + m], a[o[9] + m], a[o[10] + m], a[o[11] + m], a[o[12] + m],
-                    a[o[13] + m], a[o[14] + m], a[o[15] + m], a[o[16] + m], a[o[17] + m], a[o[18] + m])
-            for c in range(c0, c0 + ny):
+                    a[o0 + m], a[o1 + m], a[o2 + m], a[o3 + m], a[o4 + m], a[o5 + m], a[o6 + m], a[o7 + m],
+                    a[o8 + m], a[o9 + m], a[o10 + m], a[o11 + m], a[o12 + m], a[o13 + m], a[o14 + m],
+                    a[o15 + m], a[o16 + m], a[o17 + m], a[o18 + m])
+            for y in range(ny):
+                c = (z * nx + x) * ny + y
                 if solid[c]:
                     rho_out[c], ux[c], uy[c], uz[c] = rw, uxw, uyw, uzw
 
