@@ -274,7 +274,7 @@ def aa_fixups(spec: LatticeSpec, layout_odd: bool) -> tuple[np.ndarray, np.ndarr
         dst.append(target[keep])
     src, dst = np.concatenate(src).astype(np.int64), np.concatenate(dst).astype(np.int64)
     if np.unique(dst).size != dst.size or np.intersect1d(src, dst).size:
-        raise AssertionError("aa_fixups: a slot is both copied to twice or both source and target")
+        raise AssertionError("aa_fixups: a slot is copied to twice, or is both a source and a target")
     order = np.argsort(dst, kind="stable")                 # ascending writes: fewer cache misses
     return src[order], dst[order]
 
