@@ -200,6 +200,7 @@ properties:
       warm_iterations: {type: integer, minimum: 1}
       ftol: {type: number, exclusiveMinimum: 0}
       starts: {type: integer, minimum: 1, maximum: 5}
+      fallback_starts: {type: integer, minimum: 1, maximum: 5}
       seed: {type: integer}
       threads: {type: integer, minimum: 1}
   evaluate:

@@ -149,6 +149,7 @@ zermelo:
   warm_iterations: 10         # SLSQP iterations, warm-started re-plan (zermelo-mpc)
   ftol: 1.0e-4                # SLSQP: converged when J changes by less than this (J is ~2 for a typical pair)
   starts: 2                   # cold starts optimised per plan, lowest initial cost first (of straight, over, left, right, under)
+  fallback_starts: 5          # when none of those ends feasible: further cold starts, same order, up to this many in all, until one does (receding-horizon re-plans: none)
   seed: 0                     # draws the one frozen planning snapshot of each pair
   threads: 2                  # plans solved in parallel
 

@@ -84,6 +84,7 @@ class ZermeloProblem:
     warm_iterations: int
     ftol: float
     n_starts: int  # cold starts optimised per plan (best initial cost first)
+    fallback_starts: int  # cold starts tried in all when none of the first n_starts ends feasible
     target_radius: float
 
     @classmethod
@@ -115,6 +116,7 @@ class ZermeloProblem:
             warm_iterations=int(z["warm_iterations"]),
             ftol=float(z["ftol"]),
             n_starts=int(z["starts"]),
+            fallback_starts=int(z["fallback_starts"]),
             target_radius=float(env["target_radius"]),
         )
 
@@ -203,28 +205,46 @@ class ZermeloProblem:
 
     # ---- solving -------------------------------------------------------------------------------
     def _slsqp(self, x0, model, state0, target, max_iter):
+        """SLSQP from ``x0``: (params, J, iterations, converged, J(x0)).
+
+        SLSQP's first step takes the identity for the Hessian, so it is ‖∇J‖ long; from a start
+        deep in the collision penalty (J ~ 1e4..1e5, ‖∇J‖ ~ 1e5) it leaves the box, the line search
+        finds nothing, and SLSQP reports "success" at the start without one new evaluation (93 of
+        500 cold starts on the analytic flow). So SLSQP minimises J / max(1, J(x0)), with ftol
+        scaled alike: the stopping test, |ΔJ| < ftol in units of J, is unchanged. A "success" with
+        no evaluation past the start is still not counted as converged."""
         grad = np.empty(self.n_params)
+        j0 = self.cost(x0, model, state0, target)
+        scale = 1.0 / max(1.0, j0) if np.isfinite(j0) else 1.0
+        evaluations = 0
 
         def fun(p):
+            nonlocal evaluations
+            evaluations += 1
             j, _ = self.cost_and_gradient(p, model, state0, target, grad)
-            return j, grad.copy()
+            return j * scale, grad * scale
 
         res = minimize(fun, x0, jac=True, method="SLSQP", bounds=self.bounds(),
-                       options={"maxiter": max_iter, "ftol": self.ftol})
+                       options={"maxiter": max_iter, "ftol": self.ftol * scale})
         lo, hi = np.array(self.bounds()).T
         params = np.clip(res.x, lo, hi)
         j = self.cost(params, model, state0, target)
-        return params, j, int(res.nit), bool(res.success)
+        converged = bool(res.success) and (evaluations > 1 or int(res.nit) <= 1)
+        return params, j, int(res.nit), converged, j0
 
     def solve(self, model: Model, state0: np.ndarray, target: np.ndarray, warm: np.ndarray | None = None,
-              n_starts: int | None = None, max_iterations: int | None = None) -> PlanResult:
+              n_starts: int | None = None, max_iterations: int | None = None,
+              fallback_starts: int | None = None) -> PlanResult:
         """Multi-start SLSQP with exact gradients; keeps the best feasible solution.
 
         Starts: ``warm`` (if given) first, then the cold :meth:`guesses` in order of their initial
         cost, ``n_starts`` of them (default ``self.n_starts``; a warm start only adds cold starts when
-        the warm one does not end feasible). Each runs up to ``max_iterations`` (default: the warm
-        or cold budget). The kept solution is the lowest-cost feasible one (see :meth:`feasible`),
-        else the lowest-cost one; a start never makes the result worse than its initial guess.
+        the warm one does not end feasible). Without a warm start, when none of those ends feasible
+        the further cold starts are tried in the same order, up to ``fallback_starts`` cold starts in
+        all (default ``self.fallback_starts``), stopping at the first feasible one. Each runs up to
+        ``max_iterations`` (default: the warm or cold budget). The kept solution is the lowest-cost
+        feasible one (see :meth:`feasible`), else the lowest-cost one; a start never makes the
+        result worse than its initial guess.
         """
         tic = time.perf_counter()
         state0 = np.ascontiguousarray(state0, np.float64)
@@ -233,18 +253,22 @@ class ZermeloProblem:
         cold_cost = np.array([self.cost(g, model, state0, target) for g in cold])
         order = [(1 + int(i), cold[i]) for i in np.argsort(cold_cost, kind="stable")]
         budget = self.n_starts if n_starts is None else int(n_starts)
-        runs = order[:budget]
+        fallback = self.fallback_starts if fallback_starts is None else int(fallback_starts)
         if warm is not None:
-            runs = [(0, np.asarray(warm, np.float64))] + runs
+            runs = [(0, np.asarray(warm, np.float64))] + order[:budget]
+            budget += 1
+        else:
+            runs = order[:max(budget, fallback)]
         best = None  # (feasible, cost, params, iterations, converged, start)
         n_run = 0
         for k, (which, x0) in enumerate(runs):
             if warm is not None and k == 1 and best[0]:
                 break  # the warm start ended feasible: no cold starts
+            if k >= budget and best[0]:
+                break  # fallback starts only while no start has ended feasible
             iters = max_iterations or (self.warm_iterations if which == 0 else self.max_iterations)
-            params, j, nit, ok = self._slsqp(x0, model, state0, target, iters)
+            params, j, nit, ok, j0 = self._slsqp(x0, model, state0, target, iters)
             n_run += 1
-            j0 = self.cost(x0, model, state0, target)
             if not np.isfinite(j) or j0 < j:  # SLSQP can end worse than it began on a nonsmooth cost
                 params, j, ok = np.array(x0), j0, False
             cand = (self.feasible(params, model, state0, target), j, params, nit, ok, which)
