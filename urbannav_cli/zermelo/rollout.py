@@ -331,9 +331,9 @@ def _trilinear_into(data, m, i, j, k, sx, sy, sz, gx, gy, gz, weight, out):
 
 
 @njit(inline="always", **NUMBA)
-def flow_jacobian(data, t0, dts, origin, spacing, x, y, z, t, out):
+def flow_jacobian(data, t0, dts, origin, spacing, x, y, z, t, out, tmp):
     """Velocity of the model at (x, y, z, t) and its derivatives into ``out`` (3, 5):
-    out[c] = (∂u_c/∂x, ∂u_c/∂y, ∂u_c/∂z, ∂u_c/∂t, u_c)."""
+    out[c] = (∂u_c/∂x, ∂u_c/∂y, ∂u_c/∂z, ∂u_c/∂t, u_c) (``tmp``: scratch (3, 5))."""
     nt, nx, ny, nz = data.shape[0], data.shape[1], data.shape[2], data.shape[3]
     i, sx, gx = _axis(x, origin[0], spacing[0], nx)
     j, sy, gy = _axis(y, origin[1], spacing[1], ny)
@@ -356,7 +356,6 @@ def flow_jacobian(data, t0, dts, origin, spacing, x, y, z, t, out):
     a2 = al * al
     dw = (0.5 * (-3.0 * a2 + 4.0 * al - 1.0), 0.5 * (9.0 * a2 - 10.0 * al),
           0.5 * (-9.0 * a2 + 8.0 * al + 1.0), 0.5 * (3.0 * a2 - 2.0 * al))
-    tmp = np.zeros((3, 5))
     for q in range(4):
         if w[q] == 0.0 and dw[q] == 0.0:
             continue
@@ -399,8 +398,9 @@ def box_distance_gradient(x, y, z, box, out):
 
 
 @njit(inline="always", **NUMBA)
-def running_cost_gradient(x, y, z, buildings, lower, upper, weights, grad):
-    """:func:`running_cost` at one point and its gradient w.r.t. (x, y, z) into ``grad`` (3,)."""
+def running_cost_gradient(x, y, z, buildings, lower, upper, weights, grad, g):
+    """:func:`running_cost` at one point and its gradient w.r.t. (x, y, z) into ``grad`` (3,)
+    (``g``: scratch (3,))."""
     alpha = weights[W_ALPHA]
     beta = weights[W_BETA]
     margin = weights[W_MARGIN]
@@ -415,7 +415,6 @@ def running_cost_gradient(x, y, z, buildings, lower, upper, weights, grad):
     else:
         e = alpha * np.exp(-beta * 0.0)
     cost = e
-    g = np.empty(3)
     for b in range(buildings.shape[0]):
         d = box_distance_gradient(x, y, z, buildings[b], g)
         if d > 0.0:
@@ -443,21 +442,20 @@ def running_cost_gradient(x, y, z, buildings, lower, upper, weights, grad):
 
 @njit(inline="always", **NUMBA)
 def _rates_tangent(q, dq, thrust, dthrust, yaw_rate, dyaw, pitch_rate, dpitch, t, dtt, data, t0, dts, origin,
-                   spacing, jac, k, dk, want_grad):
-    """k = f(q) (5,) and, when ``want_grad``, its tangent dk (5, P) = ∂f/∂q dq + ∂f/∂u du + ∂f/∂t dt."""
+                   spacing, jac, tmp, k, dk, n_active):
+    """k = f(q) (5,) and its tangent dk[:, :n_active] = ∂f/∂q dq + ∂f/∂u du + ∂f/∂t dt (none when
+    ``n_active`` is 0; ``jac``, ``tmp``: scratch (3, 5))."""
     psi = q[3]
     th = q[4]
     cp, sp = np.cos(psi), np.sin(psi)
     ct, st = np.cos(th), np.sin(th)
-    flow_jacobian(data, t0, dts, origin, spacing, q[0], q[1], q[2], t, jac)
+    flow_jacobian(data, t0, dts, origin, spacing, q[0], q[1], q[2], t, jac, tmp)
     k[0] = thrust * ct * cp + jac[0, 4]
     k[1] = thrust * st + jac[1, 4]
     k[2] = thrust * ct * sp + jac[2, 4]
     k[3] = yaw_rate
     k[4] = pitch_rate
-    if not want_grad:
-        return
-    for p in range(dq.shape[1]):
+    for p in range(n_active):
         dx, dy, dz, dpsi, dth = dq[0, p], dq[1, p], dq[2, p], dq[3, p], dq[4, p]
         flow0 = jac[0, 0] * dx + jac[0, 1] * dy + jac[0, 2] * dz + jac[0, 3] * dtt[p]
         flow1 = jac[1, 0] * dx + jac[1, 1] * dy + jac[1, 2] * dz + jac[1, 3] * dtt[p]
@@ -479,6 +477,11 @@ def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spaci
     Same discretisation as :func:`plan_cost`: the last step is shortened to end at T_f, the controls of
     step k are the splines at its midpoint, the pitch is clipped after every substep (a clipped pitch
     has zero tangent), φ_obs by the trapezoid rule. Writes the end-of-step positions into ``path``.
+
+    The tangents are held in the order (T_f, then per control point j its yaw, pitch and thrust
+    entries): control point j only enters once step k's spline span reaches it, and the spans only
+    move forward, so before that its tangents are exactly zero and only the first
+    ``1 + 3 (first + 4)`` tangents are propagated (about 3/4 of them on average, n_cp = 8).
     """
     n = knots.shape[0] - 4
     n_par = 3 * n + 1
@@ -501,7 +504,9 @@ def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spaci
     ks = np.empty((4, 5))
     dks = np.zeros((4, 5, npg))
     jac = np.empty((3, 5))
+    tmp = np.empty((3, 5))
     g3 = np.empty(3)
+    gb = np.empty(3)
     dthrust = np.zeros(npg)
     dyaw = np.zeros(npg)
     dpitch = np.zeros(npg)
@@ -513,11 +518,12 @@ def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spaci
     dbasis = np.empty(4)
     work = np.empty((3, 4))
     path[0, 0], path[0, 1], path[0, 2] = s_now[0], s_now[1], s_now[2]
-    c0 = running_cost_gradient(s_now[0], s_now[1], s_now[2], buildings, lower, upper, weights, g3)
+    c0 = running_cost_gradient(s_now[0], s_now[1], s_now[2], buildings, lower, upper, weights, g3, gb)
     cost = weights[W_TIME] * t_final
     if want_grad:
-        dcost[it_f] += weights[W_TIME] * t_max
+        dcost[0] += weights[W_TIME] * t_max
     half = (0.0, 0.5, 0.5, 1.0)
+    na = 0  # tangents propagated this step (0: no gradient)
     for kstep in range(planned):
         last = t_final - kstep * dt < dt
         step = t_final - kstep * dt if last else dt
@@ -547,22 +553,24 @@ def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spaci
         effort = 0.5 * (ry * yaw_rate ** 2 + rp * pitch_rate ** 2 + rt * thrust ** 2)
         h = step / substeps
         if want_grad:
-            for p in range(npg):
+            na = max(na, 1 + 3 * (first + 4))
+            for p in range(na):
                 dyaw[p] = 0.0
                 dpitch[p] = 0.0
                 dthrust[p] = 0.0
                 dh[p] = 0.0
             for r in range(4):
-                dyaw[first + r] = basis[r] * turn_scale
-                dpitch[n + first + r] = basis[r] * turn_scale
-                dthrust[2 * n + first + r] = basis[r] * speed_max
-            dyaw[it_f] = dvy * ds_dp * turn_scale
-            dpitch[it_f] = dvp * ds_dp * turn_scale
-            dthrust[it_f] = dvt * ds_dp * speed_max
+                cp = 1 + 3 * (first + r)
+                dyaw[cp] = basis[r] * turn_scale
+                dpitch[cp + 1] = basis[r] * turn_scale
+                dthrust[cp + 2] = basis[r] * speed_max
+            dyaw[0] = dvy * ds_dp * turn_scale
+            dpitch[0] = dvp * ds_dp * turn_scale
+            dthrust[0] = dvt * ds_dp * speed_max
             if last:
-                dh[it_f] = t_max / substeps
+                dh[0] = t_max / substeps
             # the held control's effort over the step: step * effort
-            for p in range(npg):
+            for p in range(na):
                 deff = ry * yaw_rate * dyaw[p] + rp * pitch_rate * dpitch[p] + rt * thrust * dthrust[p]
                 dcost[p] += substeps * (dh[p] * effort + h * deff)
         t_step = t_start + kstep * dt
@@ -572,43 +580,41 @@ def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spaci
                 c = half[stage]
                 for a in range(5):
                     q[a] = s_now[a] if stage == 0 else s_now[a] + c * h * ks[stage - 1, a]
-                if want_grad:
-                    for p in range(npg):
-                        dtt[p] = (sub + c) * dh[p]
-                        for a in range(5):
-                            if stage == 0:
-                                dq[a, p] = ds_now[a, p]
-                            else:
-                                dq[a, p] = ds_now[a, p] + c * (h * dks[stage - 1, a, p] + dh[p] * ks[stage - 1, a])
+                for p in range(na):
+                    dtt[p] = (sub + c) * dh[p]
+                    for a in range(5):
+                        if stage == 0:
+                            dq[a, p] = ds_now[a, p]
+                        else:
+                            dq[a, p] = ds_now[a, p] + c * (h * dks[stage - 1, a, p] + dh[p] * ks[stage - 1, a])
                 _rates_tangent(q, dq, thrust, dthrust, yaw_rate, dyaw, pitch_rate, dpitch, t_sub + c * h, dtt,
-                               data, t0, dts, origin, spacing, jac, ks[stage], dks[stage], want_grad)
+                               data, t0, dts, origin, spacing, jac, tmp, ks[stage], dks[stage], na)
             for a in range(5):
                 s_now[a] += h / 6.0 * (ks[0, a] + 2.0 * ks[1, a] + 2.0 * ks[2, a] + ks[3, a])
             clipped = s_now[4] < -pitch_max or s_now[4] > pitch_max
             s_now[4] = min(max(s_now[4], -pitch_max), pitch_max)
-            if want_grad:
-                for p in range(npg):
-                    for a in range(5):
-                        incr = ks[0, a] + 2.0 * ks[1, a] + 2.0 * ks[2, a] + ks[3, a]
-                        dincr = dks[0, a, p] + 2.0 * dks[1, a, p] + 2.0 * dks[2, a, p] + dks[3, a, p]
-                        ds_now[a, p] += (dh[p] * incr + h * dincr) / 6.0
-                    if clipped:
-                        ds_now[4, p] = 0.0
-            c1 = running_cost_gradient(s_now[0], s_now[1], s_now[2], buildings, lower, upper, weights, g3)
+            for p in range(na):
+                for a in range(5):
+                    incr = ks[0, a] + 2.0 * ks[1, a] + 2.0 * ks[2, a] + ks[3, a]
+                    dincr = dks[0, a, p] + 2.0 * dks[1, a, p] + 2.0 * dks[2, a, p] + dks[3, a, p]
+                    ds_now[a, p] += (dh[p] * incr + h * dincr) / 6.0
+                if clipped:
+                    ds_now[4, p] = 0.0
+            c1 = running_cost_gradient(s_now[0], s_now[1], s_now[2], buildings, lower, upper, weights, g3, gb)
             cost += 0.5 * h * (c0 + c1) + h * effort
-            if want_grad:
-                for p in range(npg):
-                    dc1 = g3[0] * ds_now[0, p] + g3[1] * ds_now[1, p] + g3[2] * ds_now[2, p]
-                    dcost[p] += 0.5 * dh[p] * (c0 + c1) + 0.5 * h * (dc0[p] + dc1)
-                    dc0[p] = dc1
+            for p in range(na):
+                dc1 = g3[0] * ds_now[0, p] + g3[1] * ds_now[1, p] + g3[2] * ds_now[2, p]
+                dcost[p] += 0.5 * dh[p] * (c0 + c1) + 0.5 * h * (dc0[p] + dc1)
+                dc0[p] = dc1
             c0 = c1
         path[kstep + 1, 0], path[kstep + 1, 1], path[kstep + 1, 2] = s_now[0], s_now[1], s_now[2]
     ex, ey, ez = s_now[0] - target[0], s_now[1] - target[1], s_now[2] - target[2]
     kappa = weights[W_KAPPA]
     cost += kappa * (ex * ex + ey * ey + ez * ez)
     if want_grad:
-        for p in range(n_par):
-            grad[p] = dcost[p] + 2.0 * kappa * (ex * ds_now[0, p] + ey * ds_now[1, p] + ez * ds_now[2, p])
+        for p in range(n_par):  # internal order (T_f, cp 0 yaw/pitch/thrust, cp 1 ...) → params order
+            dest = it_f if p == 0 else ((p - 1) % 3) * n + (p - 1) // 3
+            grad[dest] = dcost[p] + 2.0 * kappa * (ex * ds_now[0, p] + ey * ds_now[1, p] + ez * ds_now[2, p])
     return cost
 
 
@@ -636,6 +642,7 @@ def replay_outcome(params, knots, state0, target, data, t_start, t0, dts, origin
     dq = np.zeros((5, 1))
     zero = np.zeros(1)
     jac = np.empty((3, 5))
+    tmp = np.empty((3, 5))
     half = (0.0, 0.5, 0.5, 1.0)
     r2 = target_radius * target_radius
     for kstep in range(max_steps):
@@ -649,7 +656,7 @@ def replay_outcome(params, knots, state0, target, data, t_start, t0, dts, origin
                 for a in range(5):
                     q[a] = s[a] if stage == 0 else s[a] + c * h * ks[stage - 1, a]
                 _rates_tangent(q, dq, thrust, zero, yaw_rate, zero, pitch_rate, zero, t_step + (sub + c) * h,
-                               zero, data, t0, dts, origin, spacing, jac, ks[stage], dks[stage], False)
+                               zero, data, t0, dts, origin, spacing, jac, tmp, ks[stage], dks[stage], 0)
             for a in range(5):
                 s[a] += h / 6.0 * (ks[0, a] + 2.0 * ks[1, a] + 2.0 * ks[2, a] + ks[3, a])
             s[4] = min(max(s[4], -pitch_max), pitch_max)
