@@ -1,20 +1,27 @@
-"""Zermelo planning speed and quality: the planner (multi-start SLSQP on exact forward-mode gradients)
-against the previous one (single-start SLSQP on forward differences, 40 iterations), both measured in
-the same run on the same pairs and planning snapshots.
+"""Zermelo planning speed and quality: the planner against the previous one, both measured in the
+same run on the same pairs and planning snapshots with the same compiled rollout.
 
     .venv/bin/python benchmarks/bench_zermelo.py [--pairs 40] [--config config/config.yaml] [--index DIR]
 
-Prints, per planner: the distribution of seconds per plan (median, 10th/90th percentile, max) with 1
-and 2 threads, SLSQP iterations, the fraction converged and the fraction feasible in its own model;
-for clairvoyant plans (time-varying model) the same distribution; and the cost of one exact gradient
-against one forward-difference gradient. Targets (issue 12): median <= 0.1 s per plan on 2 threads,
-clairvoyant <= 1 s per plan. Asserts nothing.
+The reference is the planner before issue 12's last changes: SLSQP on the unscaled J (it stalls at
+starts deep in the collision penalty, reporting success), the best ``zermelo.starts`` of the cold
+starts by initial cost, no fallback starts. The planner scales J by max(1, J(x0)) and tries the
+further starts (``zermelo.fallback_starts``) when none ends feasible.
+
+Prints, per planner and thread count (1, 2): the distribution of wall seconds per plan (median,
+10th/90th percentile, max), the median CPU seconds per plan (thread time: on a loaded machine the
+wall time includes waiting for a core, the CPU time does not), SLSQP iterations, starts optimised,
+the fraction converged and feasible in its own model; the clairvoyant (time-varying) planner on 2
+threads; the ratio of the medians planner / reference; the cost of one exact gradient against one
+forward-difference gradient. Targets (issue 12): median <= 0.1 s per plan on 2 threads, clairvoyant
+<= 1 s per plan. Asserts nothing.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.optimize import minimize
@@ -23,46 +30,72 @@ from urbannav_cli.common.config import load_config
 from urbannav_cli.env.episodes import make_flow, sample_pairs
 from urbannav_cli.zermelo import rollout as ro
 from urbannav_cli.zermelo.blas import single_threaded_blas
-from urbannav_cli.zermelo.planner import PlanResult, ZermeloProblem, plan_many
+from urbannav_cli.zermelo.planner import PlanResult, ZermeloProblem
 from urbannav_cli.zermelo.plans import initial_states, plan_models, planning_snapshots
 
-FD_STEP = 1e-6  # the previous planner's forward-difference step (normalised variables)
-FD_ITERATIONS = 40  # and its SLSQP iteration cap
-FD_FTOL = 1e-6
+FD_STEP = 1e-6  # forward-difference step of the first planner (normalised variables), for the gradient timing
 
 
-def solve_fd_reference(problem: ZermeloProblem, model, state0, target) -> PlanResult:
-    """The previous planner: SLSQP from the best initial guess, forward-difference gradient."""
+def solve_reference(problem: ZermeloProblem, model, state0, target) -> PlanResult:
+    """The previous planner: the best ``problem.n_starts`` cold starts by initial cost, SLSQP on the
+    unscaled J, the best feasible (else lowest-cost) solution kept."""
     tic = time.perf_counter()
-    grid = model.data[0]
+    lo, hi = np.array(problem.bounds()).T
     guesses = problem.guesses(state0, target)
-    x0 = guesses[int(np.argmin([problem.cost(g, model, state0, target) for g in guesses]))]
+    order = np.argsort([problem.cost(g, model, state0, target) for g in guesses], kind="stable")
     grad = np.empty(problem.n_params)
-    path = np.empty((problem.max_steps + 1, 3))
+    best = None
 
     def fun(p):
-        j = ro.plan_cost_and_gradient(np.ascontiguousarray(p), problem.knots, state0, target, grid, model.origin,
-                                      model.spacing, problem.buildings, problem.lower, problem.upper,
-                                      problem.weights, FD_STEP, grad, path)
+        j, _ = problem.cost_and_gradient(p, model, state0, target, grad)
         return j, grad.copy()
 
-    res = minimize(fun, x0, jac=True, method="SLSQP", bounds=problem.bounds(),
-                   options={"maxiter": FD_ITERATIONS, "ftol": FD_FTOL})
-    lo, hi = np.array(problem.bounds()).T
-    params = np.clip(res.x, lo, hi)
-    return PlanResult(params, problem.cost(params, model, state0, target), int(res.nit), bool(res.success),
-                      time.perf_counter() - tic, problem.feasible(params, model, state0, target))
+    for i in order[:problem.n_starts]:
+        res = minimize(fun, guesses[i], jac=True, method="SLSQP", bounds=problem.bounds(),
+                       options={"maxiter": problem.max_iterations, "ftol": problem.ftol})
+        params = np.clip(res.x, lo, hi)
+        j, j0 = problem.cost(params, model, state0, target), problem.cost(guesses[i], model, state0, target)
+        ok = bool(res.success)
+        if not np.isfinite(j) or j0 < j:
+            params, j, ok = guesses[i], j0, False
+        cand = (problem.feasible(params, model, state0, target), j, params, int(res.nit), ok, 1 + int(i))
+        if best is None or (cand[0], -cand[1]) > (best[0], -best[1]):
+            best = cand
+    feasible, j, params, nit, ok, which = best
+    return PlanResult(params, float(j), nit, ok, time.perf_counter() - tic, bool(feasible), which,
+                      min(problem.n_starts, len(order)))
 
 
-def describe(name: str, results: list[PlanResult], wall: float) -> None:
+def timed(solve, problem, models, states, targets, threads):
+    """[(PlanResult, CPU seconds)] of ``solve`` on every pair, ``threads`` pairs at a time."""
+
+    def one(i):
+        cpu = time.thread_time()
+        res = solve(problem, models[i], states[i], targets[i])
+        return res, time.thread_time() - cpu
+
+    with single_threaded_blas(), ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(one, range(len(states))))
+
+
+def planner(problem, model, state0, target):
+    return problem.solve(model, state0, target)
+
+
+def describe(name: str, out: list, wall: float) -> float:
+    """Print one line; returns the median wall seconds per plan."""
+    results = [r for r, _ in out]
     s = np.array([r.seconds for r in results])
-    it = np.array([r.iterations for r in results])
+    cpu = np.array([c for _, c in out])
     conv = np.array([r.converged for r in results])
     feas = np.array([r.feasible for r in results])
-    print(f"  {name:<34} s/plan median {np.median(s):.4f}  p10 {np.percentile(s, 10):.4f}  "
-          f"p90 {np.percentile(s, 90):.4f}  max {s.max():.4f}  (wall {wall / len(s):.4f} s/plan); "
-          f"iterations {it.mean():.1f}; converged {conv.mean():.1%}; feasible {feas.mean():.1%}; "
-          f"both {(conv & feas).mean():.1%}")
+    print(f"  {name:<36} s/plan median {np.median(s):.4f}  p10 {np.percentile(s, 10):.4f}  "
+          f"p90 {np.percentile(s, 90):.4f}  max {s.max():.4f}  (wall {wall / len(s):.4f} s/plan; CPU median "
+          f"{np.median(cpu):.4f} p90 {np.percentile(cpu, 90):.4f}); "
+          f"iterations {np.mean([r.iterations for r in results]):.1f}; "
+          f"starts {np.mean([r.starts_run for r in results]):.2f}; converged {conv.mean():.1%}; "
+          f"feasible {feas.mean():.1%}; both {(conv & feas).mean():.1%}")
+    return float(np.median(s))
 
 
 def main() -> None:
@@ -78,35 +111,24 @@ def main() -> None:
     states, targets = initial_states(pairs), pairs["target"]
     frozen = plan_models(flow, pairs, planning_snapshots(cfg, flow, args.pairs), "frozen-random")
     clairvoyant = plan_models(flow, pairs, np.asarray(pairs["snapshot"]), "clairvoyant")
-    plan_many(problem, frozen[:2], states[:2], targets[:2], threads=1)  # compile
-    plan_many(problem, clairvoyant[:1], states[:1], targets[:1], threads=1)
-    with single_threaded_blas():
-        solve_fd_reference(problem, frozen[0], states[0], targets[0])
+    for solve in (planner, solve_reference):  # compile
+        timed(solve, problem, frozen[:2], states[:2], targets[:2], 1)
+    timed(planner, problem, clairvoyant[:1], states[:1], targets[:1], 1)
     print(f"{args.pairs} pairs of {args.config} ({'index ' + args.index if args.index else 'analytic flow'}):")
     medians = {}
     for threads in (1, 2):
-        tic = time.perf_counter()
-        res = plan_many(problem, frozen, states, targets, threads=threads)
-        describe(f"exact gradients, {threads} thread(s)", res, time.perf_counter() - tic)
-        medians[("exact", threads)] = float(np.median([r.seconds for r in res]))
-        tic = time.perf_counter()
-        with single_threaded_blas():
-            if threads == 1:
-                ref = [solve_fd_reference(problem, m, s, t) for m, s, t in zip(frozen, states, targets)]
-            else:
-                from concurrent.futures import ThreadPoolExecutor
-
-                with ThreadPoolExecutor(threads) as pool:
-                    ref = list(pool.map(lambda i: solve_fd_reference(problem, frozen[i], states[i], targets[i]),
-                                        range(args.pairs)))
-        describe(f"reference: FD SLSQP, {threads} thread(s)", ref, time.perf_counter() - tic)
-        medians[("fd", threads)] = float(np.median([r.seconds for r in ref]))
+        for name, solve in (("planner", planner), ("reference", solve_reference)):
+            tic = time.perf_counter()
+            out = timed(solve, problem, frozen, states, targets, threads)
+            medians[(name, threads)] = describe(f"{name}, {threads} thread(s)", out, time.perf_counter() - tic)
     tic = time.perf_counter()
-    res = plan_many(problem, clairvoyant, states, targets, threads=2)
-    describe("clairvoyant (time-varying), 2 thr.", res, time.perf_counter() - tic)
-    print(f"median s/plan on 2 threads: exact {medians[('exact', 2)]:.4f} (target <= 0.1), "
-          f"reference {medians[('fd', 2)]:.4f} -> ratio exact/reference {medians[('exact', 2)] / medians[('fd', 2)]:.2f}")
-    # one gradient: exact forward mode against the previous forward differences
+    out = timed(planner, problem, clairvoyant, states, targets, 2)
+    describe("clairvoyant (time-varying), 2 thr.", out, time.perf_counter() - tic)
+    for threads in (1, 2):
+        print(f"median s/plan on {threads} thread(s): planner {medians[('planner', threads)]:.4f} "
+              f"(target <= 0.1 on 2), reference {medians[('reference', threads)]:.4f} -> ratio planner/reference "
+              f"{medians[('planner', threads)] / medians[('reference', threads)]:.2f}")
+    # one gradient: exact forward mode against forward differences
     model, s0, tg = frozen[0], states[0], targets[0]
     params = problem.guesses(s0, tg)[0]
     grad = np.empty(problem.n_params)

@@ -435,3 +435,45 @@ def test_report_shows_convergence_and_the_decomposition(tmp_path):
     md = (out / "report.md").read_text()
     assert "Zermelo: what open-loop execution costs" in md and "Failure % (ours)¹" in md
     assert "counts every failure" in md and "supports the paper's claim" not in md
+
+
+# ---- starts deep in the penalty, fallback starts (issue 12) -------------------------------------
+
+def test_a_start_deep_in_the_collision_penalty_is_left(cfg, problem):
+    """From the "right" start of this pair (J(x0) ~ 1.6e4, through the collision penalty) SLSQP on
+    the unscaled J stalled at the start, reporting success; on J / J(x0) it makes progress."""
+    flow = uniform_flow(cfg, u=(0.0, 0.0, 0.0))
+    model = frozen_model(flow.data[0], flow.origin, flow.spacing)
+    state0, target = np.array([-1.5, 0.5, 0.1, 0.0, 0.0]), np.array([3.0, 0.3, 0.0])
+    x0 = problem.guesses(state0, target)[3]
+    with single_threaded_blas():
+        params, j, nit, converged, j0 = problem._slsqp(x0, model, state0, target, problem.max_iterations)
+    assert j0 == pytest.approx(problem.cost(x0, model, state0, target)) and j0 > 1e4
+    assert j < j0 / 10 and nit > 5
+    assert j == pytest.approx(problem.cost(params, model, state0, target))
+
+
+def test_fallback_starts_run_only_while_no_start_is_feasible(cfg, monkeypatch):
+    """With only the start "right" feasible, ``starts: 1`` stops after one start without fallback
+    starts, and with ``fallback_starts: 5`` goes on in initial-cost order up to that start, keeps it
+    and stops there; a feasible first start runs no fallback start."""
+    problem = ZermeloProblem.from_config({**cfg, "zermelo": {**cfg["zermelo"], "starts": 1}})
+    flow = uniform_flow(cfg, u=(0.0, 0.0, 0.0))
+    model = frozen_model(flow.data[0], flow.origin, flow.spacing)
+    state0, target = np.array([-1.5, 0.5, 0.1, 0.0, 0.0]), np.array([3.0, 0.3, 0.0])
+    guesses = problem.guesses(state0, target)
+    order = list(np.argsort([problem.cost(g, model, state0, target) for g in guesses], kind="stable"))
+    assert order[0] != 3  # "right" is not the first start
+
+    def fake_slsqp(x0, *args):  # no optimisation: each start ends where it began
+        return np.array(x0), float(np.sum(x0 ** 2)), 1, True, float(np.sum(x0 ** 2))
+
+    monkeypatch.setattr(problem, "_slsqp", fake_slsqp)
+    for feasible_start in (3, order[0]):
+        monkeypatch.setattr(problem, "feasible", lambda p, *a, k=feasible_start: bool(np.array_equal(p, guesses[k])))
+        without = problem.solve(model, state0, target, fallback_starts=1)
+        with_fallback = problem.solve(model, state0, target, fallback_starts=5)
+        assert without.starts_run == 1 and without.start == 1 + order[0]
+        assert with_fallback.feasible and with_fallback.start == 1 + feasible_start
+        assert with_fallback.starts_run == order.index(feasible_start) + 1
+        assert without.feasible == (feasible_start == order[0])
