@@ -477,3 +477,22 @@ def test_fallback_starts_run_only_while_no_start_is_feasible(cfg, monkeypatch):
         assert with_fallback.feasible and with_fallback.start == 1 + feasible_start
         assert with_fallback.starts_run == order.index(feasible_start) + 1
         assert without.feasible == (feasible_start == order[0])
+
+
+def test_report_counts_the_infeasible_plans_another_method_solves(tmp_path):
+    """The report names how many own-model-infeasible plans sit on pairs some method solves in the env."""
+    from urbannav_cli.report.zermelo import solved_elsewhere, statements
+    from urbannav_cli.zermelo.plans import write_plans
+
+    _, out = plans_dir_for(tmp_path, n=3)
+    arrays, meta = read_plans(out)
+    arrays["feasible"] = np.array([False, True, False])
+    res = tmp_path / "results"
+    (res / "zermelo_plans").mkdir(parents=True)
+    write_plans(res / "zermelo_plans", arrays, meta)
+    table = tmp_path / "straight.csv"
+    table.write_text("pair_id,success\n0,1\n1,1\n2,0\n")
+    found = solved_elsewhere(res, {"methods": {"straight": {"tables": {"None": str(table)}}}})
+    assert found == {"infeasible": [0, 2], "solved_by": {"straight": [0]}, "solved_by_none": [2]}
+    text = " ".join(statements({"plans": {}, "decomposition": [], "infeasible": found}))
+    assert "2 paper-protocol plans are infeasible" in text and "on 1 of these pairs" in text and "on 1 none" in text

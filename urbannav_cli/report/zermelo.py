@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..zermelo.plans import read_plans
+from .metrics import read_csv
 
 PLAN_DIRS = {"frozen-random": "zermelo_plans", "frozen-start": "zermelo_plans_start",
              "clairvoyant": "zermelo_plans_clairvoyant"}
@@ -56,8 +57,30 @@ def plan_statistics(results: Path) -> dict:
     return out
 
 
+def solved_elsewhere(results: Path, evaluation: dict) -> dict:
+    """The paper-protocol plans infeasible in their own model, and which evaluated methods reach the
+    target on those pairs in the env: {"infeasible": [pair ids], "solved_by": {method: [pair ids]},
+    "solved_by_none": [pair ids]}; {} without those plans. A success in the env shows that a path
+    exists in the time-varying flow, not necessarily in the frozen planning snapshot."""
+    if not (Path(results) / PLAN_DIRS["frozen-random"] / "plans.npz").is_file():
+        return {}
+    arrays, _ = read_plans(Path(results) / PLAN_DIRS["frozen-random"])
+    bad = [int(p) for p in arrays["pair_id"][~arrays["feasible"].astype(bool)]]
+    solved_by, anyone = {}, set()
+    for method, info in evaluation["methods"].items():
+        hit = set()
+        for path in info["tables"].values():
+            table = read_csv(Path(path), ("pair_id", "success"))
+            ok = {int(p) for p, s in zip(table["pair_id"], table["success"]) if s}
+            hit |= ok & set(bad)
+        solved_by[method] = sorted(hit)
+        anyone |= hit
+    return {"infeasible": bad, "solved_by": solved_by, "solved_by_none": sorted(set(bad) - anyone)}
+
+
 def zermelo_metrics(results: Path, evaluation: dict) -> dict:
-    """{"plans": plan_statistics, "decomposition": [row dicts]} (rates in %); empty when no plans."""
+    """{"plans": plan_statistics, "decomposition": [row dicts], "infeasible": solved_elsewhere}
+    (rates in %); empty when no plans."""
     plans = plan_statistics(results)
     if not plans:
         return {}
@@ -74,7 +97,7 @@ def zermelo_metrics(results: Path, evaluation: dict) -> dict:
         if rates is not None:
             rows.append({"row": number, "method": source, "planned_in": planned, "replayed_in": replayed,
                          "loop": loop, **rates})
-    return {"plans": plans, "decomposition": rows}
+    return {"plans": plans, "decomposition": rows, "infeasible": solved_elsewhere(results, evaluation)}
 
 
 def statements(metrics: dict) -> list[str]:
@@ -85,6 +108,13 @@ def statements(metrics: dict) -> list[str]:
         p = plans["frozen-random"]
         lines.append(f"Of the {p['plans']} paper-protocol plans, {p['converged']:.1f}% converged (SLSQP), "
                      f"{p['feasible']:.1f}% are feasible in their own model and {p['converged_and_feasible']:.1f}% are both.")
+    bad = metrics.get("infeasible") or {}
+    if bad.get("infeasible"):
+        n_bad, none = len(bad["infeasible"]), len(bad["solved_by_none"])
+        by = ", ".join(f"{m} {len(v)}" for m, v in bad["solved_by"].items() if v) or "none"
+        lines.append(f"{n_bad} paper-protocol plans are infeasible in their own model; on {n_bad - none} of these "
+                     f"pairs some evaluated method reaches the target in the env (a path exists in the time-varying "
+                     f"flow; pairs per method: {by}), on {none} none does.")
     rows = {r["row"]: r for r in metrics["decomposition"]}
     pairs = [("1", "2", "replaying in the time-varying flow instead of the planning snapshot"),
              ("2", "3", "planning in the start snapshot instead of a random one"),
