@@ -310,7 +310,14 @@ def _axis(coord, origin, spacing, n):
 
 @njit(inline="always", **NUMBA)
 def _trilinear_into(data, m, i, j, k, sx, sy, sz, gx, gy, gz, weight, out):
-    """out[c, 0:3] += weight ∇u_c, out[c, 4] += weight u_c, for snapshot ``m`` of ``data``."""
+    """out[c, 0:3] += weight ∇u_c, out[c, 4] += weight u_c, for snapshot ``m`` of ``data``.
+
+    Sums in scalars (corners in the order a, b, c) and adds to ``out`` once; ``weight`` is 1 at every
+    call, so the bits equal summing into ``out`` corner by corner."""
+    u0 = u1 = u2 = 0.0
+    x0 = x1 = x2 = 0.0
+    y0 = y1 = y2 = 0.0
+    z0 = z1 = z2 = 0.0
     for a in range(2):
         wa = sx if a else 1.0 - sx
         da = gx if a else -gx
@@ -322,12 +329,36 @@ def _trilinear_into(data, m, i, j, k, sx, sy, sz, gx, gy, gz, weight, out):
                 wzc = sz if c else 1.0 - sz
                 dzc = gz if c else -gz
                 wgt = wb * wzc
-                for comp in range(3):
-                    g = np.float64(data[m, i + a, j + b, k + c, comp])
-                    out[comp, 4] += weight * (wgt * g)
-                    out[comp, 0] += weight * (da * wyb * wzc * g)
-                    out[comp, 1] += weight * (wa * dyb * wzc * g)
-                    out[comp, 2] += weight * (wb * dzc * g)
+                wdx = da * wyb * wzc
+                wdy = wa * dyb * wzc
+                wdz = wb * dzc
+                g0 = np.float64(data[m, i + a, j + b, k + c, 0])
+                g1 = np.float64(data[m, i + a, j + b, k + c, 1])
+                g2 = np.float64(data[m, i + a, j + b, k + c, 2])
+                u0 += wgt * g0
+                u1 += wgt * g1
+                u2 += wgt * g2
+                x0 += wdx * g0
+                x1 += wdx * g1
+                x2 += wdx * g2
+                y0 += wdy * g0
+                y1 += wdy * g1
+                y2 += wdy * g2
+                z0 += wdz * g0
+                z1 += wdz * g1
+                z2 += wdz * g2
+    out[0, 4] += weight * u0
+    out[1, 4] += weight * u1
+    out[2, 4] += weight * u2
+    out[0, 0] += weight * x0
+    out[1, 0] += weight * x1
+    out[2, 0] += weight * x2
+    out[0, 1] += weight * y0
+    out[1, 1] += weight * y1
+    out[2, 1] += weight * y2
+    out[0, 2] += weight * z0
+    out[1, 2] += weight * z1
+    out[2, 2] += weight * z2
 
 
 @njit(inline="always", **NUMBA)
