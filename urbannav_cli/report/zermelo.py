@@ -144,10 +144,13 @@ def zermelo_parts(metrics: dict) -> list[tuple]:
                 for r in metrics["decomposition"]]
     return [
         ("heading", "Zermelo: convergence of the plans"),
-        ("para", "Converged: SLSQP met its convergence test (zermelo.ftol) on exact gradients of J. Feasible: "
-                 "replayed open loop in its own planning model, the plan reaches the target without hitting a "
-                 "building, the ground or the domain boundary. Seconds are per solve (all starts), on the "
-                 "machine that ran `urbannav zermelo`."),
+        ("para", "Converged: SLSQP met its convergence test (zermelo.ftol, |ΔJ| in units of J; it minimises "
+                 "J / max(1, J(x0)) on exact gradients) at the kept solution; a \"success\" with no evaluation "
+                 "past the start is not counted. Feasible: replayed open loop in its own planning model, the plan "
+                 "reaches the target without hitting a building, the ground or the domain boundary. The best "
+                 "zermelo.starts cold starts are optimised, and the further ones (up to zermelo.fallback_starts) "
+                 "only while none ends feasible. Seconds are per solve (all starts), on the machine that ran "
+                 "`urbannav zermelo`."),
         ("table", (["planned in", "plans", "converged %", "feasible %", "both %", "mean iterations",
                     "median s/plan"], plan_rows)),
         ("heading", "Zermelo: what open-loop execution costs (same pairs in every row)"),
