@@ -435,3 +435,64 @@ def test_report_shows_convergence_and_the_decomposition(tmp_path):
     md = (out / "report.md").read_text()
     assert "Zermelo: what open-loop execution costs" in md and "Failure % (ours)¹" in md
     assert "counts every failure" in md and "supports the paper's claim" not in md
+
+
+# ---- starts deep in the penalty, fallback starts (issue 12) -------------------------------------
+
+def test_a_start_deep_in_the_collision_penalty_is_left(cfg, problem):
+    """From the "right" start of this pair (J(x0) ~ 1.6e4, through the collision penalty) SLSQP on
+    the unscaled J stalled at the start, reporting success; on J / J(x0) it makes progress."""
+    flow = uniform_flow(cfg, u=(0.0, 0.0, 0.0))
+    model = frozen_model(flow.data[0], flow.origin, flow.spacing)
+    state0, target = np.array([-1.5, 0.5, 0.1, 0.0, 0.0]), np.array([3.0, 0.3, 0.0])
+    x0 = problem.guesses(state0, target)[3]
+    with single_threaded_blas():
+        params, j, nit, converged, j0 = problem._slsqp(x0, model, state0, target, problem.max_iterations)
+    assert j0 == pytest.approx(problem.cost(x0, model, state0, target)) and j0 > 1e4
+    assert j < j0 / 10 and nit > 5
+    assert j == pytest.approx(problem.cost(params, model, state0, target))
+
+
+def test_fallback_starts_run_only_while_no_start_is_feasible(cfg, monkeypatch):
+    """With only the start "right" feasible, ``starts: 1`` stops after one start without fallback
+    starts, and with ``fallback_starts: 5`` goes on in initial-cost order up to that start, keeps it
+    and stops there; a feasible first start runs no fallback start."""
+    problem = ZermeloProblem.from_config({**cfg, "zermelo": {**cfg["zermelo"], "starts": 1}})
+    flow = uniform_flow(cfg, u=(0.0, 0.0, 0.0))
+    model = frozen_model(flow.data[0], flow.origin, flow.spacing)
+    state0, target = np.array([-1.5, 0.5, 0.1, 0.0, 0.0]), np.array([3.0, 0.3, 0.0])
+    guesses = problem.guesses(state0, target)
+    order = list(np.argsort([problem.cost(g, model, state0, target) for g in guesses], kind="stable"))
+    assert order[0] != 3  # "right" is not the first start
+
+    def fake_slsqp(x0, *args):  # no optimisation: each start ends where it began
+        return np.array(x0), float(np.sum(x0 ** 2)), 1, True, float(np.sum(x0 ** 2))
+
+    monkeypatch.setattr(problem, "_slsqp", fake_slsqp)
+    for feasible_start in (3, order[0]):
+        monkeypatch.setattr(problem, "feasible", lambda p, *a, k=feasible_start: bool(np.array_equal(p, guesses[k])))
+        without = problem.solve(model, state0, target, fallback_starts=1)
+        with_fallback = problem.solve(model, state0, target, fallback_starts=5)
+        assert without.starts_run == 1 and without.start == 1 + order[0]
+        assert with_fallback.feasible and with_fallback.start == 1 + feasible_start
+        assert with_fallback.starts_run == order.index(feasible_start) + 1
+        assert without.feasible == (feasible_start == order[0])
+
+
+def test_report_counts_the_infeasible_plans_another_method_solves(tmp_path):
+    """The report names how many own-model-infeasible plans sit on pairs some method solves in the env."""
+    from urbannav_cli.report.zermelo import solved_elsewhere, statements
+    from urbannav_cli.zermelo.plans import write_plans
+
+    _, out = plans_dir_for(tmp_path, n=3)
+    arrays, meta = read_plans(out)
+    arrays["feasible"] = np.array([False, True, False])
+    res = tmp_path / "results"
+    (res / "zermelo_plans").mkdir(parents=True)
+    write_plans(res / "zermelo_plans", arrays, meta)
+    table = tmp_path / "straight.csv"
+    table.write_text("pair_id,success\n0,1\n1,1\n2,0\n")
+    found = solved_elsewhere(res, {"methods": {"straight": {"tables": {"None": str(table)}}}})
+    assert found == {"infeasible": [0, 2], "solved_by": {"straight": [0]}, "solved_by_none": [2]}
+    text = " ".join(statements({"plans": {}, "decomposition": [], "infeasible": found}))
+    assert "2 paper-protocol plans are infeasible" in text and "on 1 of these pairs" in text and "on 1 none" in text
