@@ -3,6 +3,7 @@
 # Every job reads the merged config of the run, logs/<profile>/config.yaml (workflow/rules/common.smk).
 #   snakemake --cores 2                                   # default profile (config/config.yaml)
 #   snakemake --cores 2 --configfile config/smoke.yaml    # smoke profile (CI, minutes)
+#   snakemake --cores 2 --configfile config/study.yaml    # the study: seeds, ablations, zero-shot (hours)
 #   snakemake --profile workflow/profiles/slurm --configfile config/paper.yaml   # cluster
 
 from snakemake.utils import min_version, validate
@@ -16,6 +17,7 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/flow.smk"
 include: "workflow/rules/train.smk"
 include: "workflow/rules/evaluate.smk"
+include: "workflow/rules/study.smk"
 
 report: "workflow/report/workflow.rst"
 

@@ -145,10 +145,14 @@ def test_typo_in_a_key_is_rejected_naming_the_key_and_the_file(tmp_path):
     assert "agents.ppo.total_timestep" in str(result.exception)
 
 
+# mappings whose keys are names the user chooses (variants, zero-shot conditions): any well-formed name is a key
+NAME_MAPS = {("agents", "variants"), ("evaluate", "conditions")}
+
+
 def test_unknown_keys_are_rejected_at_every_level():
     from urbannav_cli.common.config import defaults
 
-    levels = list(_mappings(defaults()))
+    levels = [p for p in _mappings(defaults()) if p not in NAME_MAPS]
     assert len(levels) > 15
     for path in levels:
         bogus = path + ("bogus_key",)

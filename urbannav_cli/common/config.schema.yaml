@@ -130,6 +130,20 @@ properties:
     required: [seeds, ppo]
     properties:
       seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
+      variants:
+        type: object
+        minProperties: 1
+        propertyNames: {pattern: "^[a-z][a-z0-9-]*$"}
+        additionalProperties:
+          type: object
+          additionalProperties: false
+          required: [arch]
+          properties:
+            arch: {enum: [lstm, gtrxl, flow-gtrxl, mlp]}
+            label: {type: string}
+            seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
+            set: {type: object, description: "overrides deep-merged into the agents section for this variant"}
+      train_variants: {type: [array, "null"], items: {type: string}}
       ppo:
         type: object
         additionalProperties: false
@@ -209,6 +223,19 @@ properties:
       n_pairs: {type: integer, minimum: 1}
       seed: {type: integer}
       n_trajectories: {type: integer, minimum: 0}
+      sensor_noise: {$ref: "#/definitions/sensor_noise"}
+      wind_scale: {type: number, exclusiveMinimum: 0, description: "factor on the whole flow field"}
+      conditions:
+        type: object
+        propertyNames: {pattern: "^[a-z][a-z0-9-]*$"}
+        additionalProperties:
+          type: object
+          additionalProperties: false
+          properties:
+            sensor_noise: {$ref: "#/definitions/sensor_noise"}
+            wind_scale: {type: number, exclusiveMinimum: 0}
+      zero_shot: {type: array, items: {type: string}}
+      realisation_seed: {type: [integer, "null"], minimum: 0}
   influence:
     type: object
     additionalProperties: false
@@ -221,5 +248,13 @@ properties:
     properties:
       moving_average: {type: integer, minimum: 1}
 definitions:
+  sensor_noise:
+    type: object
+    additionalProperties: false
+    properties:
+      rays: {type: number, minimum: 0, description: "fraction of the ray range (uniform half-width)"}
+      position: {type: number, minimum: 0, description: "h (Gaussian s.d.)"}
+      velocity: {type: number, minimum: 0, description: "U_inf (Gaussian s.d.)"}
+      seed: {type: integer}
   interval: {type: array, minItems: 2, maxItems: 2, items: {type: number}}
   index_range: {type: array, minItems: 2, maxItems: 2, items: {type: integer, minimum: 0}}

@@ -96,6 +96,11 @@ reward:                       # the paper's "Reward function"; per-step terms un
 
 agents:
   seeds: [0]
+  variants:                   # name -> what `urbannav train --variant NAME` trains (urbannav_cli/agents/variants.py)
+    lstm: {arch: lstm, label: "PPO+LSTM"}                  # arch: lstm | gtrxl | flow-gtrxl | mlp; label: report name
+    gtrxl: {arch: gtrxl, label: "PPO+GTrXL"}               # optional seeds: [..] (default agents.seeds) and
+    flow-gtrxl: {arch: flow-gtrxl, label: "Flow-aware PPO+GTrXL"}   # set: {..} (deep-merged into agents for this variant)
+  train_variants: null        # null: the workflow trains every agents.variants entry; else a list of names
   torch_threads: 1           # torch CPU threads per training run (the env's numba uses the rest)
   ppo:
     num_envs: 64               # 64 x 64 = 4096 steps per iteration
@@ -156,6 +161,17 @@ evaluate:
   n_pairs: 1000
   seed: 12345
   n_trajectories: 8           # episodes whose positions are saved for the report's pictures
+  sensor_noise:               # observation noise (urbannav_cli/env/noise.py); all 0 = exact sensors (nominal)
+    rays: 0.0                 # ray readings + uniform noise in ±this (fraction of env.ray_max_distance), clipped to [0, 1]
+    position: 0.0             # h: Gaussian s.d. per axis of the position the observation is computed from
+    velocity: 0.0             # U_inf: Gaussian s.d. on every sensed flow velocity (flow_obs, flow_patch)
+    seed: 0                   # seed of the noise RNG (its own numpy default_rng, apart from the episode draws)
+  wind_scale: 1.0             # the whole flow field u(x, t) (mean and fluctuations) multiplied by this
+  conditions:                 # zero-shot conditions: `urbannav evaluate --condition NAME` merges NAME's keys over evaluate
+    noise: {sensor_noise: {rays: 0.05, position: 0.05, velocity: 0.05}}   # noisy sensors (values above)
+    wind: {wind_scale: 1.2}   # a 20 % stronger wind (the whole field scaled, so its gusts too)
+  zero_shot: []               # the conditions the workflow evaluates every method in (names of evaluate.conditions)
+  realisation_seed: null      # int: the workflow also simulates {paths.data}-seed<N> with simulate.seed N and evaluates every method there
 
 influence:                    # flow-influence diagnostic (urbannav influence; urbannav_cli/evaluate/influence.py)
   uniform_wind: [1.0, 0.0, 0.0]   # U_inf (u, v, w): the "uniform wind" flow variant; the inlet free stream U_inf = 1 along +x

@@ -431,3 +431,13 @@ def clip_actions(actions, low, high, out):
                 return i * actions.shape[1] + j
             out[i, j] = min(max(a, low[j]), high[j])
     return -1
+
+
+@njit(**NUMBA_OPTS)
+def main_obs_displaced(obs, state, target, offset, p, rays):
+    """Rewrite the flat observation rows (N, D) as sensed from the position ``state[:, :3] + offset``
+    (offset (N, 3), h: the position noise of :mod:`urbannav_cli.env.noise`); ``rays`` (N, n_rays) are
+    copied in as given. Heading and pitch are the true ones."""
+    for i in range(obs.shape[0]):
+        write_main_obs(obs[i], state[i, 0] + offset[i, 0], state[i, 1] + offset[i, 1], state[i, 2] + offset[i, 2],
+                       state[i, 3], state[i, 4], target[i], p, rays[i])

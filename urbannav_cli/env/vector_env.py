@@ -78,6 +78,10 @@ class UrbanFlowNavVec(VectorEnv):
     (evaluation, Zermelo replay), ``reset_mask`` (N,) bool resets only those envs. The reset info holds
     ``d_target``, ``flow_next``, ``snapshot``, ``start``, ``target``, ``heading``, each with a mask.
 
+    ``sensor_noise``: an :class:`urbannav_cli.env.noise.SensorNoise` (None: exact observations) applied
+    to every returned observation (reset, step, ``final_obs``); reseeded at every seeded ``reset``.
+    The true state, rewards and outcomes are unchanged.
+
     ``get_state()`` / ``set_state(state)``: the episode state (positions, clocks, running totals, the
     per-env RNGs, pending NEXT_STEP resets) as plain arrays and dicts, never the flow (checkpoints).
     """
@@ -86,7 +90,7 @@ class UrbanFlowNavVec(VectorEnv):
 
     def __init__(self, num_envs: int, cfg: dict | None = None, flow=None, split: str = "train",
                  obs_mode: str = "flat", autoreset: bool | str | AutoresetMode = True, index_dir=None,
-                 parallel: bool = True):
+                 parallel: bool = True, sensor_noise=None):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or int(num_envs) < 1:
             fail(f"num_envs: expected a positive integer, got {num_envs!r}")
         self.autoreset_mode = autoreset_mode(autoreset)
@@ -107,6 +111,12 @@ class UrbanFlowNavVec(VectorEnv):
         self._rngs: list[np.random.Generator] | None = None
         self._all = np.ones(self.num_envs, np.bool_)
         self._pending = np.zeros(self.num_envs, np.bool_)  # NEXT_STEP: ended, reset on the next step
+        self.sensor_noise = sensor_noise  # env.noise.SensorNoise or None (exact observations)
+
+    def _observation(self):
+        """The observation of every env, with the sensor noise when there is one."""
+        obs = self._core.observation()
+        return obs if self.sensor_noise is None else self.sensor_noise.apply(self._core, obs)
 
     def _seed(self, seed) -> None:
         if seed is None:
@@ -142,6 +152,8 @@ class UrbanFlowNavVec(VectorEnv):
 
     def reset(self, *, seed=None, options: dict | None = None):
         self._seed(seed)
+        if seed is not None and self.sensor_noise is not None:
+            self.sensor_noise.reseed()
         options = dict(options or {})
         for key in ("start", "target", "snapshot", "heading"):
             if options.get(key) is not None and len(np.asarray(options[key])) != self.num_envs:
@@ -149,7 +161,7 @@ class UrbanFlowNavVec(VectorEnv):
         mask = options.pop("reset_mask", None)
         mask = self._all if mask is None else np.asarray(mask, np.bool_).reshape(self.num_envs)
         info = self._start(np.flatnonzero(mask), options)
-        return self._core.observation(), info
+        return self._observation(), info
 
     def step(self, actions):
         core, mode = self._core, self.autoreset_mode
@@ -168,7 +180,7 @@ class UrbanFlowNavVec(VectorEnv):
         if ended.size:
             info[EPISODE_KEY], info["_" + EPISODE_KEY] = episode_info(core.episode_totals(), done), done.copy()
             if mode == AutoresetMode.SAME_STEP:
-                info["final_obs"], info["_final_obs"] = core.observation(), done.copy()
+                info["final_obs"], info["_final_obs"] = self._observation(), done.copy()
                 info["final_info"] = {k: info[k].copy() for k in STEP_KEYS}
                 info["_final_info"] = done.copy()
             core.active[ended] = False
@@ -187,7 +199,7 @@ class UrbanFlowNavVec(VectorEnv):
             info.update(reset_info)
         if mode == AutoresetMode.DISABLED:
             info["active"] = stepped
-        return core.observation(), rewards, terminated, truncated, info
+        return self._observation(), rewards, terminated, truncated, info
 
     # ---- checkpoint state -------------------------------------------------------------------------
     def get_state(self) -> dict:

@@ -15,7 +15,7 @@ from ..common.config import load_config
 from ..common.errors import fail
 from ..common.manifest import write_record
 from ..common.progress import make_progress, summary
-from .protocol import METHODS, evaluate_method
+from .protocol import BASELINE_METHODS, evaluate_method, methods, with_condition
 from .runner import trajectories_path, write_table
 
 
@@ -27,23 +27,29 @@ def stage_name(method: str, out: Path) -> str:
 
 def command(
     config: Path = typer.Option(..., "--config", help="Profile YAML (config/*.yaml)."),
-    method: str = typer.Option(..., "--method", help="One of: " + ", ".join(METHODS) + "."),
+    method: str = typer.Option(..., "--method", help="A variant of agents.variants, or one of: "
+                                                     + ", ".join(BASELINE_METHODS) + "."),
     out: Path = typer.Option(..., "--out", help="Per-episode table (CSV); trajectories go beside it."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="checkpoint.pt (lstm, gtrxl, flow-gtrxl)."),
     plans: Optional[Path] = typer.Option(None, "--plans", help="Zermelo plans directory (zermelo, zermelo-mpc)."),
     index: Optional[Path] = typer.Option(None, "--index", help="Flow index directory (default: the analytic flow)."),
     split: str = typer.Option("test", "--split", help="Snapshot split; only 'test' is allowed."),
+    condition: str = typer.Option("nominal", "--condition",
+                                  help="Zero-shot condition: nominal or a name in evaluate.conditions."),
+    trained_index: Optional[Path] = typer.Option(None, "--trained-index",
+                                                 help="Flow index the checkpoint was trained on, when --index is "
+                                                      "another flow realisation (default: --index)."),
 ) -> None:
     """Run the cfg.evaluate.n_pairs fixed pairs (seed cfg.evaluate.seed, test split) and write one row
     per episode: outcome, steps, energy, path length, return and every reward term."""
-    cfg = load_config(config)
+    cfg = with_condition(load_config(config), condition)
     if split == "train":
         fail(f"--split train: evaluation on the training snapshots {cfg['snapshots']['train']} is refused; "
              "evaluate on the test split")
     if split != "test":
         fail(f"--split {split!r}: expected 'test'")
-    if method not in METHODS:
-        fail(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    if method not in methods(cfg):
+        fail(f"--method {method!r}: expected one of {', '.join(methods(cfg))}")
     tic = time.perf_counter()
     n_pairs = int(cfg["evaluate"]["n_pairs"])
     with make_progress() as progress:
@@ -53,18 +59,18 @@ def command(
             progress.update(task, completed=n_pairs - running)
 
         table, trajectories, extra = evaluate_method(cfg, method, checkpoint=checkpoint, plans_dir=plans,
-                                                     index_dir=index, on_step=on_step)
+                                                     index_dir=index, on_step=on_step, trained_index=trained_index)
     with atomic_file(out) as tmp:
         write_table(tmp, table)
         npz = trajectories_path(out)
         with atomic_file(npz) as tmp_npz:
             with open(tmp_npz, "wb") as f:
                 np.savez(f, method=method, **trajectories)
-    inputs = [p for p in (config, checkpoint, plans, index) if p is not None]
+    inputs = [p for p in (config, checkpoint, plans, index, trained_index) if p is not None]
     wall = time.perf_counter() - tic
     write_record(cfg, stage_name(method, out),
                  params={"method": method, "n_pairs": n_pairs, "seed": int(cfg["evaluate"]["seed"]), "split": split,
-                         "evaluate": cfg["evaluate"], **extra},
+                         "evaluate": cfg["evaluate"], "condition": condition, **extra},
                  inputs=inputs, outputs=[out, trajectories_path(out)])
     n = len(table["pair_id"])
     summary("evaluate", f"{method}: {n} episodes, success {100 * table['success'].mean():.1f}%, "

@@ -5,7 +5,12 @@ deterministic controllers.
 The Zermelo methods (the report's decomposition table): ``zermelo`` replays plans made in one random
 frozen snapshot (the paper's protocol), ``zermelo-start`` plans made in the start snapshot,
 ``zermelo-clairvoyant`` plans made in the true time-varying flow, all open loop in the time-varying
-env; ``zermelo-mpc`` re-plans every ``zermelo.replan_every`` steps in the current snapshot."""
+env; ``zermelo-mpc`` re-plans every ``zermelo.replan_every`` steps in the current snapshot.
+
+Trained agents are named by their variant (``agents.variants``, :mod:`urbannav_cli.agents.variants`).
+Zero-shot conditions (:func:`with_condition`): ``evaluate.sensor_noise`` on the observations
+(:mod:`urbannav_cli.env.noise`) and ``evaluate.wind_scale`` on the whole flow field (:func:`scaled_flow`);
+another flow realisation is another ``--index``. The pairs are the same in every condition."""
 
 from __future__ import annotations
 
@@ -13,19 +18,44 @@ from pathlib import Path
 
 import numpy as np
 
+from ..common.variants import resolve_variant, variant_names
+from ..common.config import deep_merge
 from ..common.errors import fail
 from ..env.episodes import make_flow, sample_pairs
+from ..env.noise import sensor_noise
 from ..zermelo.planner import ZermeloProblem
 from ..zermelo.plans import plan_config_hash, read_plans
 from .controllers import OpenLoopController, PolicyController, RecedingHorizonController, StraightController
 from .runner import run_episodes
 
-AGENT_METHODS = ("lstm", "gtrxl", "flow-gtrxl")
 # method → the planning model (`urbannav zermelo --model`) its plans must come from
 ZERMELO_PLAN_MODEL = {"zermelo": "frozen-random", "zermelo-mpc": "frozen-random", "zermelo-start": "frozen-start",
                       "zermelo-clairvoyant": "clairvoyant"}
 ZERMELO_METHODS = tuple(ZERMELO_PLAN_MODEL)
-METHODS = (*AGENT_METHODS, *ZERMELO_METHODS, "straight")
+BASELINE_METHODS = (*ZERMELO_METHODS, "straight")
+
+
+def methods(cfg: dict) -> tuple[str, ...]:
+    """Every method ``urbannav evaluate --method`` accepts: the registered variants, then the baselines."""
+    return (*variant_names(cfg), *BASELINE_METHODS)
+
+
+def with_condition(cfg: dict, condition: str | None) -> dict:
+    """``cfg`` with the zero-shot condition ``evaluate.conditions[condition]`` merged over its
+    ``evaluate`` section (None or "nominal": ``cfg`` itself)."""
+    if condition in (None, "nominal"):
+        return cfg
+    conditions = cfg["evaluate"].get("conditions") or {}
+    if condition not in conditions:
+        fail(f"--condition {condition!r}: not in evaluate.conditions (known: nominal, {', '.join(conditions)})")
+    return {**cfg, "evaluate": deep_merge(cfg["evaluate"], conditions[condition])}
+
+
+def scaled_flow(flow, scale: float):
+    """``flow`` with its velocity field multiplied by ``scale`` (float32; ``flow`` itself when 1)."""
+    if float(scale) == 1.0:
+        return flow
+    return flow._replace(data=(np.asarray(flow.data, np.float32) * np.float32(scale)).astype(np.float32))
 
 
 def evaluation_pairs(cfg: dict) -> dict:
@@ -58,17 +88,18 @@ def checked_plans(cfg: dict, plans_dir: Path | None, pairs: dict, model: str = "
 
 def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path | None, plans_dir: Path | None,
                     index_dir: Path | None = None):
-    """(controller, obs_mode, extra manifest params) for ``method`` (``index_dir``: the flow source,
-    which an agent's checkpoint must have been trained on; None = the analytic flow)."""
+    """(controller, obs_mode, extra manifest params) for ``method`` (``index_dir``: the flow source
+    an agent's checkpoint must have been trained on; None = the analytic flow)."""
     env = cfg["env"]
-    if method in AGENT_METHODS:
+    if method in variant_names(cfg):
         if checkpoint is None:
             fail(f"--checkpoint: required for --method {method}")
         from ..agents.policy import load_policy  # torch is imported only for the agents
 
         policy = load_policy(checkpoint, cfg, index_dir)
-        if getattr(policy, "variant", method) != method:
-            fail(f"{checkpoint}: a {policy.variant} checkpoint, but --method is {method}")
+        arch, _ = resolve_variant(cfg, method)
+        if getattr(policy, "variant", method) not in (method, arch):
+            fail(f"{checkpoint}: a {policy.variant} checkpoint, but --method {method} is a {arch}")
         return PolicyController(policy), policy.obs_mode, {"checkpoint": str(checkpoint)}
     if method == "straight":
         return StraightController(env["speed_max"], env["turn_max"]), "flat", {}
@@ -86,15 +117,23 @@ def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path 
 
 
 def evaluate_method(cfg: dict, method: str, checkpoint: Path | None = None, plans_dir: Path | None = None,
-                    index_dir: Path | None = None, on_step=None) -> tuple[dict, dict, dict]:
-    """(per-episode table, trajectories, extra manifest params) of ``method`` on the evaluation pairs."""
-    if method not in METHODS:
-        fail(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+                    index_dir: Path | None = None, on_step=None,
+                    trained_index: Path | None = None) -> tuple[dict, dict, dict]:
+    """(per-episode table, trajectories, extra manifest params) of ``method`` on the evaluation pairs,
+    flown in the test split of ``index_dir`` under ``cfg["evaluate"]``'s sensor noise and wind scale
+    (see :func:`with_condition`). ``trained_index``: the flow source the checkpoint was trained on,
+    when it is another realisation than ``index_dir`` (default: ``index_dir``)."""
+    if method not in methods(cfg):
+        fail(f"--method {method!r}: expected one of {', '.join(methods(cfg))}")
     pairs = evaluation_pairs(cfg)
-    flow = make_flow(cfg, index_dir, split="test")
-    controller, obs_mode, extra = make_controller(cfg, method, flow, pairs, checkpoint, plans_dir, index_dir)
+    scale = float(cfg["evaluate"]["wind_scale"])
+    flow = scaled_flow(make_flow(cfg, index_dir, split="test"), scale)
+    noise = sensor_noise(cfg["evaluate"]["sensor_noise"])
+    controller, obs_mode, extra = make_controller(cfg, method, flow, pairs, checkpoint, plans_dir,
+                                                  index_dir if trained_index is None else trained_index)
     table, trajectories = run_episodes(cfg, flow, pairs, controller, obs_mode=obs_mode,
-                                       n_trajectories=int(cfg["evaluate"]["n_trajectories"]), on_step=on_step)
+                                       n_trajectories=int(cfg["evaluate"]["n_trajectories"]), on_step=on_step,
+                                       sensor_noise=noise)
     if isinstance(controller, RecedingHorizonController):
         extra = {**extra, "replans": controller.n_replans, "replan_seconds": controller.replan_seconds}
     return table, trajectories, extra

@@ -20,15 +20,22 @@ from ..env.core import OUTCOME_NAMES
 from ..env.vector_env import UrbanFlowNavVec
 
 COLUMNS = ("pair_id", "outcome", "success", "crash", "out_of_bounds", "timeout", "steps", "energy",
-           "path_length", "return", *K.TERM_NAMES, "d_target_final", "start_snapshot")
+           "path_length", "return", *K.TERM_NAMES, "d_target_final", "start_snapshot", "thrust", "action_change",
+           "start_x", "start_y", "start_z", "target_x", "target_y", "target_z")
+# thrust: mean commanded V over the episode's steps (U_inf); action_change: mean over its steps t >= 1 of
+# the mean over (V, Δψ, Δϑ) of |a_t − a_{t−1}| / (its bound) (0: constant control; NaN for a 1-step episode)
 
 
 def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat", n_trajectories: int = 8,
-                 on_step=None) -> tuple[dict, dict]:
+                 on_step=None, sensor_noise=None) -> tuple[dict, dict]:
     """Play one episode per pair (start, target, snapshot, heading arrays of ``pairs``) with
-    ``controller``; ``on_step(n_running)`` after each env step (progress bars)."""
+    ``controller``; ``on_step(n_running)`` after each env step (progress bars); ``sensor_noise``: an
+    :class:`urbannav_cli.env.noise.SensorNoise` on the observations (None: exact)."""
     n = len(pairs["start"])
-    venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False)
+    venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False,
+                           sensor_noise=sensor_noise)
+    bound = np.asarray(venv.single_action_space.high, np.float64)  # (V_max, Δψ_max, Δϑ_max)
+    thrust_sum, change_sum, previous = np.zeros(n), np.zeros(n), None
     obs, _ = venv.reset(seed=0, options={k: pairs[k] for k in ("start", "target", "snapshot", "heading")})
     max_steps = int(cfg["env"]["max_steps"])
     k = min(int(n_trajectories), n)
@@ -41,6 +48,11 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
         actions = controller.act(venv, obs, step)
         obs, _, _, _, info = venv.step(actions)
         active = info["active"]
+        applied = np.clip(np.asarray(actions, np.float64), -bound, bound)
+        thrust_sum[active] += applied[active, 0]
+        if previous is not None:
+            change_sum[active] += np.mean(np.abs(applied[active] - previous[active]) / bound, axis=1)
+        previous = applied
         for t, name in enumerate(K.TERM_NAMES):
             term_sums[active, t] += info[name][active]
         last["d_target"] = np.where(active, info["d_target"], last["d_target"])
@@ -60,6 +72,10 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
         "steps": totals["l"], "energy": totals["energy"], "path_length": totals["path_length"],
         "return": totals["r"], **{name: term_sums[:, t] for t, name in enumerate(K.TERM_NAMES)},
         "d_target_final": last["d_target"], "start_snapshot": np.asarray(pairs["snapshot"]),
+        "thrust": thrust_sum / np.maximum(totals["l"], 1),
+        "action_change": np.where(totals["l"] > 1, change_sum / np.maximum(totals["l"] - 1, 1), np.nan),
+        **{f"{key}_{axis}": np.asarray(pairs[key], np.float64)[:, a] for key in ("start", "target")
+           for a, axis in enumerate("xyz")},
     }
     trajectories = {"positions": positions, "start": pairs["start"][:k], "target": pairs["target"][:k],
                     "outcome": outcome[:k], "steps": totals["l"][:k], **streamwise_slice(flow, int(pairs["snapshot"][0]))}

@@ -6,6 +6,7 @@ import yaml
 from urbannav_cli.common.atomic import atomic_file
 from urbannav_cli.common.config import defaults, deep_merge, read_yaml, section_hash
 from urbannav_cli.common.config import validate as validate_config
+from urbannav_cli.common.variants import train_variants, variant_seeds
 
 # The profile files of this run (every --configfile, in order), else config/config.yaml.
 PROFILE_FILES = list(workflow.overwrite_configfiles) or ["config/config.yaml"]
@@ -22,8 +23,11 @@ DATA = CFG["paths"]["data"]
 RESULTS = CFG["paths"]["results"]
 LOGS = f"logs/{PROFILE}"
 BENCH = f"{LOGS}/bench"
-VARIANTS = ["lstm", "gtrxl", "flow-gtrxl"]
-SEEDS = CFG["agents"]["seeds"]
+# The trained variants (agents.variants, or agents.train_variants) and the (variant, seed) runs.
+VARIANTS = train_variants(CFG)
+RUNS = [(v, s) for v in VARIANTS for s in variant_seeds(CFG, v)]
+RUN_NAMES = [f"{v}_s{s}" for v, s in RUNS]
+VARIANT_PATTERN = "|".join(sorted(VARIANTS, key=len, reverse=True))  # longest first: flow-gtrxl-nce0 before flow-gtrxl
 USER_CASE = CFG["paths"].get("case")  # a user's Nek5000 series: skips `simulate`
 CASE = USER_CASE if USER_CASE else f"{DATA}/case/urban.nek5000"
 CONVERT_RANKS = max(1, int(CFG["grid"]["mpi_ranks"]))  # ranks of the MPI `convert` job
@@ -78,3 +82,31 @@ def _available_cores(default=2):
 
 
 THREADS = _available_cores()
+
+
+# ---- zero-shot evaluation (workflow/rules/study.smk; REALISATION*, ZERMELO_PLANS are defined there and in
+# evaluate.smk, read when Snakemake calls these) ----
+
+def zero_shot_index(condition):
+    """The flow index a condition is flown in (the realisation's own, else the training dataset's)."""
+    return f"{REALISATION_DATA}/index" if condition == REALISATION else f"{DATA}/index"
+
+
+def zero_shot_inputs(w):
+    """Inputs of one zero-shot table: the flow index, and the run directory or the Zermelo plans."""
+    inputs = {"index": zero_shot_index(w.condition), "trained": f"{DATA}/index"}
+    if w.method in ZERMELO_PLANS:
+        inputs["plans"] = f"{RESULTS}/{ZERMELO_PLANS[w.method]}"
+    elif w.method != "straight":
+        inputs["run"] = f"{RESULTS}/train/{w.method}"
+    return inputs
+
+
+def zero_shot_args(w, input):
+    """The `urbannav evaluate` arguments of one zero-shot table."""
+    if w.method in ZERMELO_PLANS:
+        return f"--method {w.method} --plans {input.plans}"
+    if w.method == "straight":
+        return "--method straight"
+    variant = w.method.rsplit("_s", 1)[0]
+    return f"--method {variant} --checkpoint {input.run}/checkpoint.pt --trained-index {input.trained}"

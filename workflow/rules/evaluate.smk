@@ -1,6 +1,7 @@
 # Zermelo plans, zero-shot evaluation of every method on the same fixed test pairs, the report.
 
-AGENT_TABLES = expand(f"{RESULTS}/eval/{{variant}}_s{{seed}}.csv", variant=VARIANTS, seed=SEEDS)
+AGENT_TABLES = [f"{RESULTS}/eval/{name}.csv" for name in RUN_NAMES]
+RUN_DIRS = [f"{RESULTS}/train/{name}" for name in RUN_NAMES]
 ZERMELO_METHODS = ["zermelo", "zermelo-start", "zermelo-clairvoyant", "zermelo-mpc"]
 BASELINE_TABLES = expand(f"{RESULTS}/eval/{{method}}.csv", method=ZERMELO_METHODS + ["straight"])
 # method -> the plans directory it replays (urbannav zermelo --model ...; see urbannav_cli/zermelo/plans.py)
@@ -65,7 +66,7 @@ rule evaluate_agent:
     output:
         table=f"{RESULTS}/eval/{{variant}}_s{{seed}}.csv",
     wildcard_constraints:
-        variant="lstm|gtrxl|flow-gtrxl",
+        variant=VARIANT_PATTERN,
         seed=r"\d+",
     params:
         cfg=CFG_PATH,
@@ -137,7 +138,7 @@ rule evaluate_straight:
 rule influence:
     input:
         index=f"{DATA}/index",
-        runs=expand(f"{RESULTS}/train/{{variant}}_s{{seed}}", variant=VARIANTS, seed=SEEDS),
+        runs=RUN_DIRS,
     output:
         summary=f"{RESULTS}/influence/influence.json",
         outcomes=f"{RESULTS}/influence/outcomes.csv",
@@ -166,7 +167,8 @@ rule report:
         tables=AGENT_TABLES + BASELINE_TABLES,
         plans=sorted({f"{RESULTS}/{d}" for d in ZERMELO_PLANS.values()}),
         influence=f"{RESULTS}/influence/influence.json",
-        runs=expand(f"{RESULTS}/train/{{variant}}_s{{seed}}", variant=VARIANTS, seed=SEEDS),
+        runs=RUN_DIRS,
+        zero_shot=lambda w: ZERO_SHOT_TABLES,  # workflow/rules/study.smk
     output:
         md=report(f"{RESULTS}/report.md", category="Report"),
         metrics=f"{RESULTS}/metrics.json",

@@ -1,4 +1,4 @@
-# One training rule instance per variant × seed (the paper profile trains >= 3 seeds).
+# One training rule instance per (variant, seed) of RUNS (agents.variants and their seeds).
 
 
 rule train:
@@ -7,7 +7,7 @@ rule train:
     output:
         run=directory(f"{RESULTS}/train/{{variant}}_s{{seed}}"),
     wildcard_constraints:
-        variant="lstm|gtrxl|flow-gtrxl",
+        variant=VARIANT_PATTERN,
         seed=r"\d+",
     params:  # settings: hash of the config sections the stage reads (a change reruns it)
         cfg=CFG_PATH,
