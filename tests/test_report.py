@@ -21,16 +21,19 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_zermelo import smoke_yaml  # noqa: E402
 
 
-def write_eval(path: Path, success: np.ndarray, rng) -> None:
+def write_eval(path: Path, success: np.ndarray, rng, thrust: float = 1.0) -> None:
+    """A per-episode table of ``evaluate``'s columns: ``success`` (N,) bool, the others crash;
+    pair i starts at (-1, 0.5, z_i) and ends at (3, 0.5, z_i) with z_i spread over [-0.8, 0.8]."""
     n = len(success)
     outcome = np.where(success, "success", "crash")
+    z = np.linspace(-0.8, 0.8, n)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS)
         for i in range(n):
             terms = rng.normal(size=K.N_TERMS)
             w.writerow([i, outcome[i], int(success[i]), int(not success[i]), 0, 0, 10 + i, 1.5, 3.0,
-                        terms.sum(), *terms, 0.1, 8])
+                        terms.sum(), *terms, 0.1, 8, thrust, 0.05, -1.0, 0.5, z[i], 3.0, 0.5, z[i]])
 
 
 @pytest.fixture
@@ -94,7 +97,7 @@ def test_moving_average_is_exact():
     x = np.random.default_rng(1).normal(size=500)
     ma = moving_average(x, 200)
     np.testing.assert_allclose(ma[199:], np.convolve(x, np.ones(200) / 200, mode="valid"))
-    np.testing.assert_allclose(ma[:5], np.cumsum(x[:5]) / np.arange(1, 6))
+    assert np.isnan(ma[:199]).all()  # the curves start at a full window
 
 
 def test_bad_inputs(tmp_path, results):

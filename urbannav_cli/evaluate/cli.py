@@ -19,10 +19,15 @@ from .protocol import BASELINE_METHODS, evaluate_method, methods, with_condition
 from .runner import trajectories_path, write_table
 
 
-def stage_name(method: str, out: Path) -> str:
-    """Manifest stage ``evaluate-<method>[-s<seed>]``; the seed comes from an ``<name>_s<seed>.csv`` output."""
+def stage_name(method: str, out: Path, condition: str = "nominal", realisation: str | None = None) -> str:
+    """Manifest stage ``evaluate-[<condition>-]<method>[-s<seed>]``; the seed comes from an
+    ``<name>_s<seed>.csv`` output; the condition is a zero-shot condition's name, or for another flow
+    realisation (``realisation``: the name of its dataset directory) ``realisation-<name>``."""
     match = re.search(r"_s(\d+)$", out.stem)
-    return f"evaluate-{method}" + (f"-s{match.group(1)}" if match else "")
+    tag = "" if condition == "nominal" else f"{condition}-"
+    if realisation:
+        tag += f"realisation-{realisation}-"
+    return f"evaluate-{tag}{method}" + (f"-s{match.group(1)}" if match else "")
 
 
 def command(
@@ -68,7 +73,8 @@ def command(
                 np.savez(f, method=method, **trajectories)
     inputs = [p for p in (config, checkpoint, plans, index, trained_index) if p is not None]
     wall = time.perf_counter() - tic
-    write_record(cfg, stage_name(method, out),
+    other_flow = trained_index is not None and index is not None and Path(trained_index).resolve() != Path(index).resolve()
+    write_record(cfg, stage_name(method, out, condition, Path(index).parent.name if other_flow else None),
                  params={"method": method, "n_pairs": n_pairs, "seed": int(cfg["evaluate"]["seed"]), "split": split,
                          "evaluate": cfg["evaluate"], "condition": condition, **extra},
                  inputs=inputs, outputs=[out, trajectories_path(out)])

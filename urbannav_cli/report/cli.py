@@ -17,20 +17,38 @@ from ..common.manifest import verify_inputs, write_record
 from ..common.progress import summary
 from . import document, figures
 from . import influence as influence_section
+from . import study
 from . import zermelo as zermelo_report
-from .metrics import benchmark_files, evaluation_metrics, learning_curves, learning_logs, stage_times
+from .metrics import (benchmark_files, display_names, evaluation_metrics, learning_curves, learning_logs,
+                      read_eval_tables, stage_times)
+
+FAILURE_MAP_METHODS = ("flow-gtrxl", "gtrxl", "lstm", "mlp", "zermelo", "straight")
+
+
+def zero_shot_tables(results: Path, cfg: dict) -> dict:
+    """``{condition: {method: {seed: columns}}}`` from ``results/zeroshot/<condition>/*.csv``."""
+    root = results / "zeroshot"
+    conditions = sorted(p.name for p in root.iterdir() if p.is_dir() and any(p.glob("*.csv"))) if root.is_dir() else []
+    return {c: read_eval_tables(results, cfg, f"zeroshot/{c}")[1] for c in conditions}
 
 
 def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = None) -> dict:
     """Write the report files into ``out`` (an existing directory); returns the metrics dict."""
     window = int(cfg["report"]["moving_average"])
-    evaluation = evaluation_metrics(results)
+    labels = display_names(cfg)
+    evaluation = evaluation_metrics(results, cfg)
+    _, tables = read_eval_tables(results, cfg)
     curves = learning_curves(learning_logs(results), window)
     times = stage_times(bench_dir)
     made = {}
     if curves:
-        figures.plot_learning_curves(curves, out / "learning_curves.png", window)
+        figures.plot_learning_curves(curves, out / "learning_curves.png", window, labels)
         made["learning_curves"] = "learning_curves.png"
+    mapped = [m for m in FAILURE_MAP_METHODS if m in tables]
+    if mapped and "start_x" in next(iter(tables[mapped[0]].values())):
+        figures.plot_failure_maps(tables, cfg["domain"], out / "failure_maps.png", labels, mapped)
+        made["failure_maps"] = "failure_maps.png"
+    statistics = study.study_statistics(cfg, tables, evaluation, zero_shot_tables(results, cfg))
     for method, m in evaluation["methods"].items():
         for _seed, table in sorted(m["tables"].items()):
             npz = Path(table).with_name(Path(table).stem + "_trajectories.npz")
@@ -41,7 +59,8 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
                 break
     zermelo = zermelo_report.zermelo_metrics(results, evaluation)
     parts = zermelo_report.insert_after_findings(document.sections(cfg, evaluation, times, made, window),
-                                                 zermelo_report.zermelo_parts(zermelo))
+                                                 study.study_parts(statistics, labels, cfg, made)
+                                                 + zermelo_report.zermelo_parts(zermelo))
     parts, influence, influence_figure = influence_section.add_section(parts, results, out)
     if influence_figure:
         made["influence"] = influence_figure
@@ -49,7 +68,7 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
     (out / "report.html").write_text(document.render_html(parts))
     metrics = {"profile": cfg.get("profile"), "n_pairs": cfg["evaluate"]["n_pairs"],
                "evaluate_seed": cfg["evaluate"]["seed"], **evaluation, "findings": document.findings(evaluation),
-               "zermelo": zermelo,
+               "zermelo": zermelo, "study": statistics,
                "stage_seconds": times, "figures": sorted(made.values()),
                "constants": {s: cfg.get(s) for s in ("env", "reward", "zermelo")}}
     if influence is not None:
@@ -69,7 +88,8 @@ def command(
     if not results.is_dir():
         fail(f"{results}: results directory not found")
     tic = time.perf_counter()
-    verify_inputs(cfg, [results / "eval", *sorted((results / "train").glob("*/episodes.csv"))])
+    zero_shot_dirs = sorted(p for p in (results / "zeroshot").glob("*") if p.is_dir())
+    verify_inputs(cfg, [results / "eval", *zero_shot_dirs, *sorted((results / "train").glob("*/episodes.csv"))])
     out.mkdir(parents=True, exist_ok=True)
     staging = out / ".report-staging"
     with atomic_dir(staging) as tmp:  # build everything aside, then move the files in
@@ -78,7 +98,7 @@ def command(
         for name in written:
             shutil.move(str(tmp / name), str(out / name))
     shutil.rmtree(staging, ignore_errors=True)
-    inputs = [config, results / "eval", *sorted((results / "train").glob("*/episodes.csv")),
+    inputs = [config, results / "eval", *zero_shot_dirs, *sorted((results / "train").glob("*/episodes.csv")),
               results / influence_section.RELATIVE_PATH]
     write_record(cfg, "report", params={"window": int(cfg["report"]["moving_average"]),
                                         "methods": list(metrics["methods"])},

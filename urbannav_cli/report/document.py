@@ -5,7 +5,7 @@ from __future__ import annotations
 import html
 import math
 
-from .metrics import DISPLAY, PAPER
+from .metrics import PAPER
 
 AGENTS = ("flow-gtrxl", "gtrxl", "lstm")
 PAPER_ORDER = ("flow-gtrxl", "gtrxl", "lstm", "zermelo")  # the paper's ranking by success rate
@@ -19,11 +19,17 @@ def fmt(stat: dict, digits: int = 1) -> str:
     return f"{mean:.{digits}f}" + (f" ± {sd:.{digits}f}" if math.isfinite(sd) else "")
 
 
-def table1(evaluation: dict) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of Table 1: our numbers beside the paper's, one row per method."""
+def thrust_fraction(stat: dict, v_max: float) -> dict:
+    """A thrust statistic (U_inf) as a fraction of V_max."""
+    return {"mean": stat["mean"] / v_max, "sd": stat["sd"] / v_max}
+
+
+def table1(evaluation: dict, v_max: float = 2.0) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of Table 1: our numbers beside the paper's, one row per method (``v_max``:
+    env.speed_max, for the thrust column)."""
     header = ["Method", "Success % (paper)", "Success % (ours)", "Crash % (paper)¹", "Failure % (ours)¹",
-              "Crash % (ours)", "Out of bounds %", "Timeout %", "Steps to target", "Energy", "Path length",
-              "Norm. return", "Seeds"]
+              "Crash % (ours)", "Out of bounds %", "Timeout %", "Steps to target (successes)", "Energy (all ep.)",
+              "Path length (all ep.)", "Eval. return, norm.²", "Thrust V/V_max", "Seeds"]
     rows = []
     for method, m in evaluation["methods"].items():
         a, paper = m["aggregate"], PAPER.get(method)
@@ -31,7 +37,8 @@ def table1(evaluation: dict) -> tuple[list[str], list[list[str]]]:
         rows.append([m["display"], f"{paper['success']:.1f}" if paper else "–", fmt(a["success"]),
                      f"{paper['crash']:.1f}" if paper else "–", fmt(failure), fmt(a["crash"]), fmt(a["out_of_bounds"]),
                      fmt(a["timeout"]), fmt(a["steps_to_target"]), fmt(a["energy"], 2), fmt(a["path_length"], 2),
-                     fmt(a["normalised_return"], 3), str(a["success"]["n_seeds"])])
+                     fmt(a["normalised_return"], 3), fmt(thrust_fraction(a["thrust"], v_max), 2),
+                     str(a["success"]["n_seeds"])])
     return header, rows
 
 
@@ -39,12 +46,13 @@ def findings(evaluation: dict) -> list[str]:
     """Plain statements comparing our ranking with the paper's (no spin)."""
     methods = evaluation["methods"]
     success = {m: v["aggregate"]["success"]["mean"] for m, v in methods.items()}
+    display = {m: v["display"] for m, v in methods.items()}
     lines = []
     if "zermelo" in success:
         agents = {m: success[m] for m in AGENTS if m in success}
         for m, s in agents.items():
             verdict = "beats" if s > success["zermelo"] else "does NOT beat"
-            lines.append(f"{DISPLAY[m]} ({s:.1f}% success) {verdict} open-loop Zermelo ({success['zermelo']:.1f}%).")
+            lines.append(f"{display[m]} ({s:.1f}% success) {verdict} open-loop Zermelo ({success['zermelo']:.1f}%).")
         if not agents:
             lines.append("No trained agent was evaluated, so the paper's main comparison cannot be made here.")
     if "zermelo" in success and "zermelo-mpc" in success:
@@ -57,16 +65,25 @@ def findings(evaluation: dict) -> list[str]:
                          "points; the Zermelo decomposition table below separates how much of that is the optimiser, "
                          "the planning snapshot, unsteadiness and feedback.")
     if "straight" in success:
-        better = [DISPLAY[m] for m in methods if m != "straight" and success[m] > success["straight"]]
+        better = [display[m] for m in methods if m != "straight" and success[m] > success["straight"]]
         lines.append(f"The straight-line baseline succeeds in {success['straight']:.1f}% of the pairs; methods above it: "
                      + (", ".join(better) if better else "none") + ".")
     ours = [m for m in PAPER_ORDER if m in success]
     if len(ours) >= 2:
         ranked = sorted(ours, key=lambda m: -success[m])
         same = ranked == ours
-        lines.append("Ranking of the paper's four methods by success: " + " > ".join(DISPLAY[m] for m in ranked) + (
+        lines.append("Ranking of the paper's four methods by success: " + " > ".join(display[m] for m in ranked) + (
             " (the same order as the paper)." if same else
-            f" — this DIFFERS from the paper's order ({' > '.join(DISPLAY[m] for m in ours)})."))
+            f" — this DIFFERS from the paper's order ({' > '.join(display[m] for m in ours)})."))
+    direct = {m: methods[m]["aggregate"]["path_length"]["mean"] for m in AGENTS if m in methods}
+    if len(direct) >= 2:
+        thrust = {m: methods[m]["aggregate"]["thrust"]["mean"] for m in direct}
+        shortest = min(direct, key=direct.get)
+        lines.append(f"Shortest mean path among the agents: {display[shortest]} ({direct[shortest]:.2f} h over all "
+                     "episodes, failures included); read it against thrust: "
+                     + ", ".join(f"{display[m]} {direct[m]:.2f} h at mean thrust {thrust[m]:.2f} U_inf"
+                                 for m in direct)
+                     + ". A path is short for a slow, cautious agent as well as for a direct one.")
     return lines
 
 
@@ -96,12 +113,16 @@ def sections(cfg: dict, evaluation: dict, times: dict, figures: dict, window: in
     out = [("title", f"urbannav report — profile {cfg['profile']}"),
            ("para", f"All methods ran on the same {n_pairs} start–goal pairs (seed {cfg['evaluate']['seed']}, "
                     "test-split snapshots). Agents act deterministically (distribution mean). Rates are % of episodes; "
-                    "steps to target are over successful episodes; energy is ∫‖u_g − u_flow‖dt; the normalised return "
-                    "is (R − min R_all)/(max R_all − min R_all) over every evaluated episode of every method "
-                    f"(range {evaluation['return_range'][0]:.1f} … {evaluation['return_range'][1]:.1f}). "
+                    "steps to target are means over the successful episodes only; energy (∫‖u_g − u_flow‖dt) and "
+                    "path length are means over ALL episodes, failures included, so a method whose failures end "
+                    "early (e.g. the straight line's crashes) looks cheaper for that reason alone; thrust is the "
+                    "mean commanded V over all steps of all episodes, over V_max. ² The evaluation return, "
+                    "normalised: (R − min R_all)/(max R_all − min R_all) over every evaluated episode of every method "
+                    f"(range {evaluation['return_range'][0]:.1f} … {evaluation['return_range'][1]:.1f}); it is not "
+                    "the training return of the learning curves, which is normalised over the training episodes. "
                     "Mean ± s.d. over training seeds (s.d. omitted with one seed)."),
            ("heading", "Table 1: our results beside the paper's"),
-           ("table", table1(evaluation)),
+           ("table", table1(evaluation, float(cfg["env"]["speed_max"]))),
            ("para", "¹ The paper's \"crash rate\" counts every failure (its success and crash rates add up to "
                     "100%), so it compares with our failure rate (100 − success); our crash rate counts only hits "
                     "of a building or the ground, out of bounds and timeouts are listed separately."),
@@ -109,17 +130,23 @@ def sections(cfg: dict, evaluation: dict, times: dict, figures: dict, window: in
            ("list", findings(evaluation))]
     if "learning_curves" in figures:
         out += [("heading", "Learning curves (paper Figure 1)"),
-                ("para", f"{window}-episode moving averages of the normalised training return, success and crash "
-                         "rates against training iteration: PPO+LSTM blue, GTrXL orange, Flow-GTrXL green."),
+                ("para", f"{window}-episode moving averages, from the first full window on, of the training return "
+                         "(min–max normalised over every training episode of every run: a different range from "
+                         "Table 1's evaluation return), success and crash rates against env steps: PPO+LSTM blue, "
+                         "PPO+GTrXL orange, flow-aware PPO+GTrXL green; line the mean over seeds, band min–max."),
                 ("image", figures["learning_curves"])]
     traj = {k: v for k, v in figures.items() if k.startswith("trajectories_")}
     if traj:
         out.append(("heading", "Trajectories"))
         for key, name in traj.items():
-            out += [("para", DISPLAY.get(key[len("trajectories_"):], key)), ("image", name)]
+            method = key[len("trajectories_"):]
+            out += [("para", evaluation["methods"].get(method, {}).get("display", method)), ("image", name)]
     if times:
         rows = [[stage, f"{s:.1f}"] for stage, s in times.items()] + [["total", f"{sum(times.values()):.1f}"]]
-        out += [("heading", "Wall time per stage (Snakemake benchmarks)"), ("table", (["stage", "seconds"], rows))]
+        out += [("heading", "Wall time per stage (Snakemake benchmarks, from a single run)"),
+                ("para", "One run of each stage on this machine, not an average over repeats; other work on the "
+                         "machine at the time changes them."),
+                ("table", (["stage", "seconds"], rows))]
     out += [("heading", "Env, reward and Zermelo constants used"), ("table", (["key", "value"], constants_rows(cfg)))]
     return out
 

@@ -1,8 +1,8 @@
-"""The report's pictures: learning curves (matplotlib) and 3D trajectories (pyvista, offscreen)."""
+"""The report's pictures (matplotlib, Agg): learning curves with seed bands, trajectories (side and
+top view, axes in h), failure maps."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -10,60 +10,155 @@ import numpy as np
 from .metrics import DISPLAY, read_trajectories
 
 VARIANT_COLORS = {"lstm": "tab:blue", "gtrxl": "tab:orange", "flow-gtrxl": "tab:green"}  # paper's Figure 1
+EXTRA_COLORS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray", "black")
 OUTCOME_COLORS = {1: "limegreen", 2: "red", 3: "orange", 4: "gray", 0: "white"}
+OUTCOME_NAMES = {"success": 1, "crash": 2, "out_of_bounds": 3, "timeout": 4}
 
 
-def plot_learning_curves(curves: dict, path: Path, window: int) -> None:
-    """Figure 1: normalised return, success and crash (moving averages) vs training iteration."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 1, figsize=(7, 9), sharex=True)
+    return plt
+
+
+def variant_colors(variants) -> dict[str, str]:
+    """The paper's colours for its three agents, then a fixed cycle for the others (in the given order)."""
+    extra = iter(EXTRA_COLORS * 4)
+    return {v: VARIANT_COLORS.get(v) or next(extra) for v in variants}
+
+
+def seed_band(curves: dict, key: str, n_points: int = 200) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(env steps (n,), mean, min, max over seeds) of ``curves[seed][key]`` interpolated onto a common
+    env-step grid, from the latest first full window of any seed to the shortest run's end (empty when
+    no seed has a full window)."""
+    series = []
+    for c in curves.values():
+        ok = np.isfinite(c[key])
+        if ok.any():
+            series.append((np.asarray(c["global_step"], float)[ok], np.asarray(c[key], float)[ok]))
+    if not series:
+        return (np.empty(0),) * 4
+    lo, hi = max(s[0][0] for s in series), min(s[0][-1] for s in series)
+    if hi <= lo:
+        return (np.empty(0),) * 4
+    grid = np.linspace(lo, hi, n_points)
+    values = np.array([np.interp(grid, x, y) for x, y in series])
+    return grid, values.mean(axis=0), values.min(axis=0), values.max(axis=0)
+
+
+def plot_learning_curves(curves: dict, path: Path, window: int, labels: dict | None = None) -> None:
+    """Figure 1 with seed bands: the training return (min–max normalised over every training episode of
+    every run: not the evaluation's normalised return), success and crash, ``window``-episode moving
+    averages (from the first full window on) against env steps; line: mean over seeds, band: min–max."""
+    plt = _pyplot()
+    labels = DISPLAY if labels is None else labels
+    colors = variant_colors(curves)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 10), sharex=True)
     for ax, key, label in zip(axes, ("return", "success", "crash"),
-                              ("normalised return", "success rate", "crash rate")):
-        for variant in ("lstm", "gtrxl", "flow-gtrxl"):
-            for n, (_seed, c) in enumerate(sorted(curves.get(variant, {}).items())):
-                ax.plot(c["iteration"], c[key], color=VARIANT_COLORS[variant], lw=1.2, alpha=0.9,
-                        label=DISPLAY[variant] if n == 0 else None)
+                              ("training return\n(min–max over training episodes)", "success rate", "crash rate")):
+        for variant, seeds in curves.items():
+            x, mean, low, high = seed_band(seeds, key)
+            if not x.size:
+                continue
+            n = len(seeds)
+            ax.plot(x, mean, color=colors[variant], lw=1.4, label=f"{labels.get(variant, variant)} ({n} seed{'s' * (n > 1)})")
+            if n > 1:
+                ax.fill_between(x, low, high, color=colors[variant], alpha=0.2, lw=0)
         ax.set_ylabel(label)
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="lower right")
-    axes[0].set_title(f"Training ({window}-episode moving averages)")
-    axes[-1].set_xlabel("training iteration")
+    axes[0].legend(loc="lower right", fontsize=7)
+    axes[0].set_title(f"Training ({window}-episode moving averages; band: min–max over seeds)")
+    axes[-1].set_xlabel("env steps")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def plot_trajectories(npz_path: Path, domain: dict, path: Path, title: str) -> None:
-    """3D picture of the saved episodes of one method over a slice of u at z ≈ 0 (offscreen)."""
-    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-    import pyvista as pv
+def _buildings(ax, domain: dict, axes_idx: tuple[int, int]) -> None:
+    from matplotlib.patches import Rectangle
 
-    pv.OFF_SCREEN = True
+    for b in np.asarray(domain["buildings"], float).reshape(-1, 3, 2):
+        (a0, a1), (b0, b1) = b[axes_idx[0]], b[axes_idx[1]]
+        ax.add_patch(Rectangle((a0, b0), a1 - a0, b1 - b0, color="0.55", zorder=3))
+
+
+def _frame(ax, domain: dict, axes_idx: tuple[int, int], names: tuple[str, str]) -> None:
+    keys = ("x", "y", "z")
+    ax.set_xlim(*domain[keys[axes_idx[0]]])
+    ax.set_ylim(*domain[keys[axes_idx[1]]])
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"{names[0]} / h")
+    ax.set_ylabel(f"{names[1]} / h")
+
+
+def plot_trajectories(npz_path: Path, domain: dict, path: Path, title: str) -> None:
+    """The saved episodes of one method: side view (x–y over the u slice near z = 0, colour bar with
+    rounded ticks) beside the top view (x–z, building footprints); lines coloured by outcome."""
+    from matplotlib.ticker import MaxNLocator
+
+    plt = _pyplot()
     data = read_trajectories(npz_path)
     u = data["slice_u"]  # (nx, ny)
     origin, spacing = data["grid_origin"], data["grid_spacing"]
-    nx, ny = u.shape
-    plane = pv.ImageData(dimensions=(nx, ny, 1), spacing=(spacing[0], spacing[1], 1.0),
-                         origin=(origin[0], origin[1], float(data["slice_z"])))
-    plane.point_data["u"] = u.ravel(order="F")
-    plotter = pv.Plotter(off_screen=True, window_size=(1400, 700))
-    plotter.add_mesh(plane, scalars="u", cmap="coolwarm", opacity=0.6,
-                     scalar_bar_args={"title": "u / U_inf (z = %.2f h)" % float(data["slice_z"])})
-    for b in np.asarray(domain["buildings"], float).reshape(-1, 3, 2):
-        plotter.add_mesh(pv.Box(bounds=b.reshape(-1)), color="lightgray", opacity=0.9)
-    plotter.add_mesh(pv.Box(bounds=(*domain["x"], *domain["y"], *domain["z"])).outline(), color="black")
-    for pos, outcome, start, target in zip(data["positions"], data["outcome"], data["start"], data["target"]):
-        pts = pos[np.isfinite(pos[:, 0])]
-        if len(pts) >= 2:
-            plotter.add_mesh(pv.lines_from_points(pts), color=OUTCOME_COLORS.get(int(outcome), "white"), line_width=4)
-        plotter.add_mesh(pv.Sphere(radius=0.05, center=start), color="blue")
-        plotter.add_mesh(pv.Sphere(radius=0.2, center=target), color="gold", opacity=0.5)
-    plotter.add_text(f"{title}: green success, red crash, orange out of bounds, gray timeout", font_size=11)
-    plotter.camera_position = [(1.5, 5.5, 9.0), (1.5, 0.8, 0.0), (0.0, 1.0, 0.0)]
-    plotter.screenshot(str(path))
-    plotter.close()
+    x = origin[0] + spacing[0] * np.arange(u.shape[0])
+    y = origin[1] + spacing[1] * np.arange(u.shape[1])
+    fig, (side, top) = plt.subplots(1, 2, figsize=(14, 4.6), gridspec_kw={"width_ratios": [1.0, 1.0]})
+    mesh = side.pcolormesh(x, y, u.T, cmap="coolwarm", shading="auto", alpha=0.75)
+    bar = fig.colorbar(mesh, ax=side, shrink=0.85)
+    bar.locator = MaxNLocator(nbins=6, steps=[1, 2, 2.5, 5, 10])
+    bar.formatter.set_useOffset(False)
+    bar.update_ticks()
+    bar.set_label(f"u / U_inf (z = {float(data['slice_z']):.2f} h)")
+    for ax, idx, names in ((side, (0, 1), ("x", "y")), (top, (0, 2), ("x", "z"))):
+        _buildings(ax, domain, idx)
+        for pos, outcome, start, target in zip(data["positions"], data["outcome"], data["start"], data["target"]):
+            pts = pos[np.isfinite(pos[:, 0])]
+            color = OUTCOME_COLORS.get(int(outcome), "black")
+            if len(pts) >= 2:
+                ax.plot(pts[:, idx[0]], pts[:, idx[1]], color=color, lw=1.8, zorder=4)
+            ax.plot(start[idx[0]], start[idx[1]], "o", color="blue", ms=4, zorder=5)
+            ax.plot(target[idx[0]], target[idx[1]], "*", color="gold", mec="k", ms=10, zorder=5)
+        _frame(ax, domain, idx, names)
+    side.set_title("side view")
+    top.set_title("top view")
+    fig.suptitle(f"{title}: green success, red crash, orange out of bounds, gray timeout; "
+                 "blue start, gold target")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_failure_maps(tables: dict, domain: dict, path: Path, labels: dict, methods: list[str]) -> None:
+    """Top view (x–z, h) per method of every pair's start (circle) and target (cross) coloured by the
+    outcome of its first seed's table (columns start_x/z, target_x/z, outcome); failures on top."""
+    plt = _pyplot()
+    n = len(methods)
+    cols = min(3, n)
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 2.4 * rows + 0.6), squeeze=False)
+    for ax, method in zip(axes.ravel(), methods):
+        seeds = tables[method]
+        table = seeds[sorted(seeds, key=lambda s: -1 if s is None else s)[0]]
+        code = np.array([OUTCOME_NAMES.get(str(o), 0) for o in table["outcome"]])
+        _buildings(ax, domain, (0, 2))
+        for c in (1, 4, 3, 2):  # successes first, so failures are drawn on top
+            sel = code == c
+            color = OUTCOME_COLORS[c]
+            ax.scatter(table["start_x"][sel], table["start_z"][sel], s=6, color=color, marker="o",
+                       alpha=0.35 if c == 1 else 0.9, lw=0)
+            ax.scatter(table["target_x"][sel], table["target_z"][sel], s=10, color=color, marker="x",
+                       alpha=0.35 if c == 1 else 0.9, lw=0.8)
+        fails = int(np.sum(code != 1))
+        ax.set_title(f"{labels.get(method, method)}: {fails} of {len(code)} failed", fontsize=9)
+        _frame(ax, domain, (0, 2), ("x", "z"))
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    fig.suptitle("Failure maps (first seed): start ○, target ×; green success, red crash, orange out of bounds, "
+                 "gray timeout", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

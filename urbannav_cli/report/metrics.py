@@ -14,20 +14,31 @@ from pathlib import Path
 
 import numpy as np
 
+from ..common.config import defaults
 from ..common.errors import fail
+from ..common.variants import variant_label, variant_names
 
-METHOD_ORDER = ("zermelo", "zermelo-start", "zermelo-clairvoyant", "zermelo-mpc", "straight", "flow-gtrxl", "gtrxl",
-                "lstm")
-DISPLAY = {"zermelo": "Zermelo", "zermelo-start": "Zermelo, planned in the start snapshot",
-           "zermelo-clairvoyant": "Zermelo, clairvoyant", "zermelo-mpc": "Zermelo, receding horizon",
-           "straight": "Straight line",
-           "flow-gtrxl": "Flow-GTrXL", "gtrxl": "GTrXL", "lstm": "PPO+LSTM"}
+BASELINE_DISPLAY = {"zermelo": "Zermelo", "zermelo-start": "Zermelo, planned in the start snapshot",
+                    "zermelo-clairvoyant": "Zermelo, clairvoyant", "zermelo-mpc": "Zermelo, receding horizon",
+                    "straight": "Straight line"}
+
+
+def display_names(cfg: dict | None = None) -> dict[str, str]:
+    """Method → display name, in report order: the baselines, then the registered variants
+    (``agents.variants`` labels) in reverse registration order (flow-aware first for the defaults)."""
+    cfg = defaults() if cfg is None else cfg
+    return {**BASELINE_DISPLAY, **{v: variant_label(cfg, v) for v in reversed(variant_names(cfg))}}
+
+
+DISPLAY = display_names()  # the packaged defaults' names (a profile's own: display_names(cfg))
+METHOD_ORDER = tuple(DISPLAY)
 # Table 1 of Tonti & Vinuesa 2025: success and crash rates (%) on 1000 start-goal pairs; the paper's
 # "crash" counts every failure (its success + crash = 100), ours only building/ground hits
 PAPER = {"zermelo": {"success": 61.3, "crash": 38.7}, "flow-gtrxl": {"success": 97.6, "crash": 0.2},
          "gtrxl": {"success": 95.7, "crash": 0.4}, "lstm": {"success": 86.7, "crash": 0.5}}
 METRICS = ("success", "crash", "out_of_bounds", "timeout", "steps_to_target", "energy", "path_length",
-           "normalised_return")
+           "normalised_return", "thrust", "action_change")
+OPTIONAL_COLUMNS = ("thrust", "action_change")  # written by evaluate since the study; NaN for older tables
 RATE_COLUMNS = ("success", "crash", "out_of_bounds", "timeout")
 TABLE_NAME = re.compile(r"^(?P<method>[a-z][a-z0-9-]*?)(?:_s(?P<seed>\d+))?$")
 EVAL_COLUMNS = ("outcome", "success", "crash", "out_of_bounds", "timeout", "steps", "energy", "path_length",
@@ -79,18 +90,21 @@ def read_csv(path: Path, required: tuple[str, ...], delimiter: str = ",") -> dic
     return out
 
 
-def find_eval_tables(results: Path) -> dict[str, dict[int | None, Path]]:
-    """``{method: {seed or None: path}}`` from ``results/eval/*.csv``."""
+def find_eval_tables(results: Path, names: dict | None = None,
+                     directory: str = "eval") -> dict[str, dict[int | None, Path]]:
+    """``{method: {seed or None: path}}`` from ``results/<directory>/*.csv``; ``names``: the known
+    methods (:func:`display_names`; default the packaged defaults')."""
+    names = DISPLAY if names is None else names
     tables: dict[str, dict] = {}
-    for path in sorted((results / "eval").glob("*.csv")):
+    for path in sorted((results / directory).glob("*.csv")):
         match = TABLE_NAME.match(path.stem)
-        if not match or match.group("method") not in DISPLAY:
+        if not match or match.group("method") not in names:
             fail(f"{path}: not an evaluation table name (expected <method>.csv or <method>_s<seed>.csv, "
-                 f"method one of {', '.join(DISPLAY)})")
+                 f"method one of {', '.join(names)})")
         seed = match.group("seed")
         tables.setdefault(match.group("method"), {})[None if seed is None else int(seed)] = path
     if not tables:
-        fail(f"{results / 'eval'}: no evaluation tables (*.csv)")
+        fail(f"{results / directory}: no evaluation tables (*.csv)")
     return tables
 
 
@@ -103,6 +117,9 @@ def table_metrics(table: dict, r_min: float, r_max: float) -> dict:
     out["energy"] = float(np.mean(table["energy"]))
     out["path_length"] = float(np.mean(table["path_length"]))
     out["normalised_return"] = float(np.mean((table["return"] - r_min) / span))
+    for c in OPTIONAL_COLUMNS:  # mean over episodes with a value (action_change: NaN for a one-step episode)
+        values = np.asarray(table[c], float) if c in table else np.array([np.nan])
+        out[c] = float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
     out["episodes"] = int(len(success))
     return out
 
@@ -119,16 +136,30 @@ def aggregate(per_seed: list[dict]) -> dict:
     return out
 
 
-def evaluation_metrics(results: Path) -> dict:
-    """Per method: its tables, per-seed metrics and the aggregate; the return range used to normalise."""
-    found = find_eval_tables(results)
-    tables = {m: {s: read_csv(p, EVAL_COLUMNS) for s, p in seeds.items()} for m, seeds in found.items()}
-    returns = np.concatenate([t["return"] for seeds in tables.values() for t in seeds.values()])
-    r_min, r_max = float(returns.min()), float(returns.max())
+def read_eval_tables(results: Path, cfg: dict | None = None, directory: str = "eval") -> tuple[dict, dict]:
+    """(``{method: {seed: path}}``, ``{method: {seed: columns}}``) of ``results/<directory>``, methods in
+    report order."""
+    names = display_names(cfg)
+    found = find_eval_tables(results, names, directory)
+    order = list(names)
+    found = {m: found[m] for m in sorted(found, key=order.index)}
+    return found, {m: {s: read_csv(p, EVAL_COLUMNS) for s, p in seeds.items()} for m, seeds in found.items()}
+
+
+def evaluation_metrics(results: Path, cfg: dict | None = None, directory: str = "eval",
+                       return_range: tuple[float, float] | None = None) -> dict:
+    """Per method: its tables, per-seed metrics and the aggregate; the return range used to normalise
+    (``return_range``, else min/max over every episode read here)."""
+    names = display_names(cfg)
+    found, tables = read_eval_tables(results, cfg, directory)
+    if return_range is None:
+        returns = np.concatenate([t["return"] for seeds in tables.values() for t in seeds.values()])
+        return_range = (float(returns.min()), float(returns.max()))
+    r_min, r_max = return_range
     methods = {}
-    for method in sorted(tables, key=lambda m: METHOD_ORDER.index(m) if m in METHOD_ORDER else 99):
+    for method in tables:
         per_seed = {s: table_metrics(t, r_min, r_max) for s, t in tables[method].items()}
-        methods[method] = {"display": DISPLAY[method], "tables": {str(s): str(found[method][s]) for s in per_seed},
+        methods[method] = {"display": names[method], "tables": {str(s): str(found[method][s]) for s in per_seed},
                            "per_seed": {str(s): v for s, v in per_seed.items()},
                            "aggregate": aggregate(list(per_seed.values())), "paper": PAPER.get(method)}
     return {"methods": methods, "return_range": [r_min, r_max]}
@@ -145,16 +176,17 @@ def learning_logs(results: Path) -> dict[str, dict[int, dict]]:
         if not path.is_file():
             fail(f"{path}: training episode log not found")
         logs.setdefault(match.group("method"), {})[int(match.group("seed"))] = read_csv(
-            path, ("iteration", "return", "success", "crash"))
+            path, ("iteration", "global_step", "return", "success", "crash"))
     return logs
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average over ``window`` samples (shorter at the start)."""
+    """Trailing moving average over ``window`` samples; NaN until the first full window (the curves
+    start at episode ``window``, not with a shorter, noisier average)."""
     c = np.cumsum(np.insert(np.asarray(values, float), 0, 0.0))
     n = np.arange(1, len(values) + 1)
     lo = np.maximum(n - window, 0)
-    return (c[n] - c[lo]) / (n - lo)
+    return np.where(n >= window, (c[n] - c[lo]) / np.maximum(n - lo, 1), np.nan)
 
 
 def learning_curves(logs: dict, window: int = 200) -> dict:
@@ -170,7 +202,7 @@ def learning_curves(logs: dict, window: int = 200) -> dict:
         curves[variant] = {}
         for seed, log in seeds.items():
             curves[variant][seed] = {
-                "iteration": log["iteration"],
+                "iteration": log["iteration"], "global_step": log["global_step"],
                 "return": moving_average((log["return"] - r_min) / span, window),
                 "success": moving_average(log["success"], window),
                 "crash": moving_average(log["crash"], window),

@@ -1,0 +1,252 @@
+"""The study's statistics (issue 13): intervals over seeds, paired tests, ranking with ties, the
+paper's ordering phrased from the intervals, the success split by a blocked straight segment, and the
+zero-shot conditions. Functions take the per-episode tables of :func:`metrics.read_eval_tables`
+(``{method: {seed: columns}}``; a baseline has one table under seed ``None``) and return plain dicts;
+:func:`study_parts` turns them into report sections.
+
+Intervals: a method with several seeds gets the 95 % stratified-bootstrap interval of its mean rate
+over seeds (rliable style, :func:`urbannav_cli.common.stats.stratified_bootstrap_ci`, 2000
+replicates, bootstrap seed 0) and the interquartile mean over seeds; a deterministic baseline (one
+run) gets the Wilson 95 % interval over its episodes. Rates are % of the evaluation episodes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..common.stats import iqm, mcnemar, rank_with_ties, stratified_bootstrap_ci, wilson_interval
+from ..common.variants import resolve_variant, variant_names
+
+# the paper's ordering by success rate, as claims "a beats b" (Tonti & Vinuesa 2025, Table 1)
+PAPER_CLAIMS = (("flow-gtrxl", "gtrxl"), ("gtrxl", "lstm"), ("lstm", "zermelo"), ("flow-gtrxl", "zermelo"))
+MEMORY_VARIANTS = ("lstm", "gtrxl", "flow-gtrxl")
+ALPHA = 0.05  # McNemar significance level per seed
+
+
+def rate_summary(tables: dict, column: str) -> dict:
+    """Rate (%) of ``column`` (a 0/1 column) of one method over its seeds: mean, s.d., 95 % interval,
+    IQM (with its bootstrap interval), the worst seed (lowest success / highest crash)."""
+    seeds = sorted(tables, key=lambda s: -1 if s is None else s)
+    rates = np.array([100.0 * float(np.mean(tables[s][column])) for s in seeds])
+    out = {"mean": float(rates.mean()), "sd": float(rates.std(ddof=1)) if len(rates) > 1 else math.nan,
+           "n_seeds": len(rates), "per_seed": {str(s): float(r) for s, r in zip(seeds, rates)}}
+    if len(rates) > 1:
+        _, lo, hi = stratified_bootstrap_ci(rates)
+        iqm_point, iqm_lo, iqm_hi = stratified_bootstrap_ci(rates, statistic=iqm)
+        out.update(ci95=[lo, hi], interval="bootstrap over seeds", iqm=iqm_point, iqm_ci95=[iqm_lo, iqm_hi])
+    else:
+        values = np.asarray(tables[seeds[0]][column])
+        lo, hi = wilson_interval(int(values.sum()), int(values.size))
+        out.update(ci95=[100.0 * lo, 100.0 * hi], interval="Wilson over episodes", iqm=float(rates[0]),
+                   iqm_ci95=[100.0 * lo, 100.0 * hi])
+    worst = int(np.argmin(rates) if column == "success" else np.argmax(rates))
+    out["worst"] = {"seed": seeds[worst], "value": float(rates[worst])}
+    return out
+
+
+def overlap(a: list, b: list) -> bool:
+    return a[0] <= b[1] and b[0] <= a[1]
+
+
+def verdict(better: dict, worse: dict) -> str:
+    """'reproduced' when the claimed better method's success interval lies wholly above the other's,
+    'not reproduced' when wholly below, else 'not resolved at this sample size'."""
+    if better["ci95"][0] > worse["ci95"][1]:
+        return "reproduced"
+    if better["ci95"][1] < worse["ci95"][0]:
+        return "not reproduced"
+    return "not resolved at this sample size"
+
+
+def paired_tests(tables: dict, a: str, b: str) -> dict:
+    """McNemar tests of success of ``a`` against ``b`` on the same pairs, one per seed (a baseline's
+    single table is paired with every seed of the other). Counts seeds where a (or b) is significantly
+    better at level :data:`ALPHA`."""
+    sa, sb = sorted(tables[a], key=str), sorted(tables[b], key=str)
+    if None in sa or None in sb:
+        pairs = [(x, y) for x in sa for y in sb]
+    else:
+        pairs = [(s, s) for s in sa if s in sb]
+    tests = []
+    for x, y in pairs:
+        t = mcnemar(tables[a][x]["success"], tables[b][y]["success"])
+        tests.append({"seed": x if x is not None else y, **t})
+    better_a = sum(t["p_value"] < ALPHA and t["a_only"] > t["b_only"] for t in tests)
+    better_b = sum(t["p_value"] < ALPHA and t["b_only"] > t["a_only"] for t in tests)
+    return {"a": a, "b": b, "tests": tests, "a_better": better_a, "b_better": better_b,
+            "no_difference": len(tests) - better_a - better_b}
+
+
+def comparisons(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
+    """The pairs tested: the paper's claims, each variant against the memory variant of its
+    architecture (ablations), the memoryless MLP against every memory variant."""
+    pairs = [c for c in PAPER_CLAIMS if c[0] in methods and c[1] in methods]
+    for v in variant_names(cfg):
+        if v not in methods or v in MEMORY_VARIANTS:
+            continue
+        arch, _ = resolve_variant(cfg, v)
+        refs = [arch] if arch in MEMORY_VARIANTS else list(MEMORY_VARIANTS)
+        pairs += [(r, v) for r in refs if r in methods]
+    return pairs
+
+
+def segment_crosses_boxes(start: np.ndarray, target: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(N,) bool: does the segment start→target ((N, 3) each, h) pass through any box
+    ((nb, 3, 2): [[x0, x1], [y0, y1], [z0, z1]])? Slab test on the parameter t ∈ [0, 1]."""
+    start, target = np.asarray(start, float), np.asarray(target, float)
+    d = target - start
+    hit = np.zeros(len(start), bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for box in np.asarray(boxes, float).reshape(-1, 3, 2):
+            t0 = (box[:, 0][None] - start) / d
+            t1 = (box[:, 1][None] - start) / d
+            lo = np.where(d == 0, np.where((start >= box[:, 0]) & (start <= box[:, 1]), -np.inf, np.inf),
+                          np.minimum(t0, t1))
+            hi = np.where(d == 0, np.where((start >= box[:, 0]) & (start <= box[:, 1]), np.inf, -np.inf),
+                          np.maximum(t0, t1))
+            enter, leave = np.max(lo, axis=1), np.min(hi, axis=1)
+            hit |= (enter <= leave) & (leave >= 0.0) & (enter <= 1.0)
+    return hit
+
+
+def crossing_split(cfg: dict, tables: dict) -> dict | None:
+    """Success (% mean over seeds) on the pairs whose straight segment crosses a building and on the
+    others; None when the tables have no start/target columns (written before the study)."""
+    first = next(iter(next(iter(tables.values())).values()))
+    if "start_x" not in first:
+        return None
+    start = np.stack([first[f"start_{a}"] for a in "xyz"], axis=1)
+    target = np.stack([first[f"target_{a}"] for a in "xyz"], axis=1)
+    crosses = segment_crosses_boxes(start, target, cfg["domain"]["buildings"])
+    out = {"n_crossing": int(crosses.sum()), "n_clear": int((~crosses).sum()), "methods": {}}
+    for method, seeds in tables.items():
+        rates = np.array([[np.mean(t["success"][crosses]) if crosses.any() else np.nan,
+                           np.mean(t["success"][~crosses]) if (~crosses).any() else np.nan]
+                          for t in seeds.values()]) * 100.0
+        out["methods"][method] = {"crossing": float(np.mean(rates[:, 0])), "clear": float(np.mean(rates[:, 1]))}
+    return out
+
+
+def study_statistics(cfg: dict, tables: dict, evaluation: dict, zero_shot: dict | None = None) -> dict:
+    """Everything the study section reports (JSON-ready). ``zero_shot``: {condition: tables}."""
+    methods = list(tables)
+    rates = {m: {c: rate_summary(tables[m], c) for c in ("success", "crash")} for m in methods}
+    success = [rates[m]["success"] for m in methods]
+    ranking = rank_with_ties(methods, [s["ci95"] for s in success], [s["mean"] for s in success])
+    claims = [{"better": a, "worse": b, "verdict": verdict(rates[a]["success"], rates[b]["success"])}
+              for a, b in PAPER_CLAIMS if a in rates and b in rates]
+    out = {"rates": rates, "ranking": [{"rank": r, "method": m} for r, m in ranking], "paper_claims": claims,
+           "paired": [paired_tests(tables, a, b) for a, b in comparisons(cfg, methods)],
+           "crossing": crossing_split(cfg, tables),
+           "aggregate": {m: evaluation["methods"][m]["aggregate"] for m in methods}}
+    if zero_shot:
+        out["zero_shot"] = {c: {m: rate_summary(t[m], "success") for m in t} for c, t in zero_shot.items()}
+    return out
+
+
+# ---- report sections ---------------------------------------------------------------------------
+
+def _pm(stat: dict, digits: int = 1) -> str:
+    mean, sd = stat["mean"], stat["sd"]
+    if not math.isfinite(mean):
+        return "–"
+    return f"{mean:.{digits}f}" + (f" ± {sd:.{digits}f}" if math.isfinite(sd) else "")
+
+
+def _ci(stat: dict) -> str:
+    return f"[{stat['ci95'][0]:.1f}, {stat['ci95'][1]:.1f}]"
+
+
+def _condition_text(cfg: dict, name: str) -> str:
+    """What zero-shot condition ``name`` changes, in words with units."""
+    cond = cfg["evaluate"]["conditions"].get(name)
+    if cond is None:
+        return "an independent flow realisation (another simulate.seed), the agents trained on the default one"
+    words = []
+    noise = cond.get("sensor_noise") or {}
+    if any(noise.get(k, 0) for k in ("rays", "position", "velocity")):
+        words.append(f"ray readings ± uniform {noise.get('rays', 0)} of the sensor range, Gaussian position noise "
+                     f"s.d. {noise.get('position', 0)} h and flow-velocity noise s.d. {noise.get('velocity', 0)} U_inf")
+    if cond.get("wind_scale", 1.0) != 1.0:
+        words.append(f"the whole flow field (mean and fluctuations) × {cond['wind_scale']}")
+    return ", ".join(words) or "as nominal"
+
+
+def study_table(stats: dict, display: dict, v_max: float) -> tuple[list[str], list[list[str]]]:
+    header = ["Method", "Seeds", "Success %", "Success 95% CI", "Success IQM", "Worst seed", "Crash %",
+              "Crash 95% CI", "Thrust V/V_max", "|Δa| per step", "Energy (all ep.)", "Path length (all ep.)"]
+    rows = []
+    for m, r in stats["rates"].items():
+        s, c, a = r["success"], r["crash"], stats["aggregate"][m]
+        worst = s["worst"]
+        thrust = {"mean": a["thrust"]["mean"] / v_max, "sd": a["thrust"]["sd"] / v_max}
+        rows.append([display[m], str(s["n_seeds"]), _pm(s), _ci(s), f"{s['iqm']:.1f}",
+                     "–" if worst["seed"] is None else f"s{worst['seed']}: {worst['value']:.1f}", _pm(c), _ci(c),
+                     _pm(thrust, 2), _pm(a["action_change"], 3), _pm(a["energy"], 2), _pm(a["path_length"], 2)])
+    return header, rows
+
+
+def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tuple]:
+    """The study's report sections ((kind, payload) as in :mod:`document`)."""
+    v_max = float(cfg["env"]["speed_max"])
+    parts = [("heading", "The study: every method over its seeds, with intervals"),
+             ("para", "Rates are % of the evaluation episodes. Mean ± s.d. over training seeds. For a method with "
+                      "several seeds the 95% CI is the stratified-bootstrap interval of the mean over seeds and the "
+                      "IQM the interquartile mean over seeds (rliable style); a deterministic baseline has one run, "
+                      "its interval is the Wilson interval over its episodes. Worst seed: the seed with the lowest "
+                      "success. Thrust: the mean commanded V over all steps of all episodes, over V_max. |Δa| per "
+                      "step: the mean over steps of |a_t − a_{t−1}| averaged over (V, Δψ, Δϑ), each over its bound "
+                      "(0 = constant control). Energy and path length are means over ALL episodes, failures "
+                      "included: a method whose failures end early (crashes) looks cheaper for that reason alone."),
+             ("table", study_table(stats, display, v_max))]
+    rank_rows = [[str(r["rank"]), display[r["method"]], _ci(stats["rates"][r["method"]]["success"])]
+                 for r in stats["ranking"]]
+    parts += [("heading", "Ranking by success (ties where the 95% intervals overlap)"),
+              ("table", (["Rank", "Method", "Success 95% CI"], rank_rows))]
+    if stats["paper_claims"]:
+        lines = [f"{display[c['better']]} beats {display[c['worse']]}: {c['verdict']} "
+                 f"({_ci(stats['rates'][c['better']]['success'])} vs {_ci(stats['rates'][c['worse']]['success'])})."
+                 for c in stats["paper_claims"]]
+        parts += [("heading", "The paper's ordering, judged from the intervals"),
+                  ("para", "Reproduced: the claimed better method's success interval lies wholly above the other's; "
+                           "not reproduced: wholly below; otherwise not resolved at this sample size."),
+                  ("list", lines)]
+    if stats["paired"]:
+        rows = [[display[p["a"]], display[p["b"]], str(len(p["tests"])), str(p["a_better"]), str(p["b_better"]),
+                 str(p["no_difference"]),
+                 ", ".join(f"{t['a_only']}/{t['b_only']}" for t in p["tests"])] for p in stats["paired"]]
+        parts += [("heading", "Paired per-episode tests (McNemar, within seeds)"),
+                  ("para", f"Each seed's success on the same pairs, exact McNemar test at p < {ALPHA}; a baseline's "
+                           "single run is paired with every seed. Discordant pairs: A only / B only, one per seed."),
+                  ("table", (["A", "B", "Seeds", "A better", "B better", "No significant difference",
+                              "Discordant A/B"], rows))]
+    if stats.get("crossing"):
+        cr = stats["crossing"]
+        rows = [[display[m], f"{v['crossing']:.1f}", f"{v['clear']:.1f}"] for m, v in cr["methods"].items()]
+        parts += [("heading", "Success split by whether the straight segment crosses a building"),
+                  ("table", (["Method", f"Blocked pairs (n = {cr['n_crossing']}) %",
+                              f"Clear pairs (n = {cr['n_clear']}) %"], rows))]
+    if stats.get("zero_shot"):
+        conditions = list(stats["zero_shot"])
+        header = ["Method", "nominal success % [95% CI]"] + [f"{c} [95% CI]" for c in conditions]
+        rows = []
+        for m, r in stats["rates"].items():
+            cells = [display[m], f"{_pm(r['success'])} {_ci(r['success'])}"]
+            for c in conditions:
+                z = stats["zero_shot"][c].get(m)
+                cells.append("–" if z is None else f"{_pm(z)} {_ci(z)}")
+            rows.append(cells)
+        parts += [("heading", "Zero-shot: beyond the held-out snapshots"),
+                  ("para", "The same pairs, no retraining and no re-planning (Zermelo replays its plans; its receding-"
+                           "horizon version re-plans in the flow it flies). Conditions (evaluate.conditions): "
+                           + "; ".join(f"{c}: {_condition_text(cfg, c)}" for c in conditions) + "."),
+                  ("table", (header, rows))]
+    if "failure_maps" in figures:
+        parts += [("heading", "Failure maps"),
+                  ("para", "Top view (x–z, h) of each pair's start (circle) and target (cross), coloured by the "
+                           "outcome of the method's first seed: green success, red crash, orange out of bounds, "
+                           "gray timeout; buildings gray."),
+                  ("image", figures["failure_maps"])]
+    return parts
