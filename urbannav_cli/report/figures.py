@@ -106,9 +106,9 @@ def plot_trajectories(npz_path: Path, domain: dict, path: Path, title: str) -> N
     origin, spacing = data["grid_origin"], data["grid_spacing"]
     x = origin[0] + spacing[0] * np.arange(u.shape[0])
     y = origin[1] + spacing[1] * np.arange(u.shape[1])
-    fig, (side, top) = plt.subplots(1, 2, figsize=(14, 4.6), gridspec_kw={"width_ratios": [1.0, 1.0]})
+    fig, (side, top) = plt.subplots(1, 2, figsize=(14, 3.9), gridspec_kw={"width_ratios": [1.0, 1.0]})
     mesh = side.pcolormesh(x, y, u.T, cmap="coolwarm", shading="auto", alpha=0.75)
-    bar = fig.colorbar(mesh, ax=side, shrink=0.85)
+    bar = fig.colorbar(mesh, ax=side, fraction=0.03, pad=0.02)
     bar.locator = MaxNLocator(nbins=6, steps=[1, 2, 2.5, 5, 10])
     bar.formatter.set_useOffset(False)
     bar.update_ticks()

@@ -176,7 +176,7 @@ def _condition_text(cfg: dict, name: str) -> str:
 
 def study_table(stats: dict, display: dict, v_max: float) -> tuple[list[str], list[list[str]]]:
     header = ["Method", "Seeds", "Success %", "Success 95% CI", "Success IQM", "Worst seed", "Crash %",
-              "Crash 95% CI", "Thrust V/V_max", "|Δa| per step", "Energy (all ep.)", "Path length (all ep.)"]
+              "Crash 95% CI", "Thrust V/V_max", "Mean abs. Δa per step", "Energy (all ep.)", "Path length (all ep.)"]
     rows = []
     for m, r in stats["rates"].items():
         s, c, a = r["success"], r["crash"], stats["aggregate"][m]
@@ -195,9 +195,11 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
              ("para", "Rates are % of the evaluation episodes. Mean ± s.d. over training seeds. For a method with "
                       "several seeds the 95% CI is the stratified-bootstrap interval of the mean over seeds and the "
                       "IQM the interquartile mean over seeds (rliable style); a deterministic baseline has one run, "
-                      "its interval is the Wilson interval over its episodes. Worst seed: the seed with the lowest "
-                      "success. Thrust: the mean commanded V over all steps of all episodes, over V_max. |Δa| per "
-                      "step: the mean over steps of |a_t − a_{t−1}| averaged over (V, Δψ, Δϑ), each over its bound "
+                      "its interval is the Wilson interval over its episodes; so is an agent's with one seed, and that "
+                      "interval then covers the sampling of pairs only, not the spread between training runs. "
+                      "Worst seed: the seed with the lowest "
+                      "success. Thrust: the mean commanded V over all steps of all episodes, over V_max. Mean abs. Δa "
+                      "per step: the mean over steps of |a_t − a_{t−1}| averaged over (V, Δψ, Δϑ), each over its bound "
                       "(0 = constant control). Energy and path length are means over ALL episodes, failures "
                       "included: a method whose failures end early (crashes) looks cheaper for that reason alone."),
              ("table", study_table(stats, display, v_max))]
@@ -206,9 +208,16 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
     parts += [("heading", "Ranking by success (ties where the 95% intervals overlap)"),
               ("table", (["Rank", "Method", "Success 95% CI"], rank_rows))]
     if stats["paper_claims"]:
-        lines = [f"{display[c['better']]} beats {display[c['worse']]}: {c['verdict']} "
-                 f"({_ci(stats['rates'][c['better']]['success'])} vs {_ci(stats['rates'][c['worse']]['success'])})."
-                 for c in stats["paper_claims"]]
+        lines = []
+        for c in stats["paper_claims"]:
+            a, b = stats["rates"][c["better"]]["success"], stats["rates"][c["worse"]]["success"]
+            single = [display[m] for m in (c["better"], c["worse"])
+                      if stats["rates"][m]["success"]["worst"]["seed"] is not None  # an agent (seeded) ...
+                      and stats["rates"][m]["success"]["n_seeds"] == 1]  # ... with one training seed
+            note = (f"; one training seed of {', '.join(single)}: the seed-to-seed spread is not in the interval"
+                    if single else "")
+            lines.append(f"{display[c['better']]} beats {display[c['worse']]}: {c['verdict']} "
+                         f"({_ci(a)} vs {_ci(b)}{note}).")
         parts += [("heading", "The paper's ordering, judged from the intervals"),
                   ("para", "Reproduced: the claimed better method's success interval lies wholly above the other's; "
                            "not reproduced: wholly below; otherwise not resolved at this sample size."),

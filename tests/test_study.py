@@ -1,0 +1,183 @@
+"""The study's report statistics on synthetic evaluation tables with known answers (several seeds):
+intervals, IQM, worst seed, ranking with ties, the paper's ordering verdicts, McNemar, the blocked-
+segment split, zero-shot tables, the figures; and the workflow's study profile plans."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from urbannav_cli.cli import app
+from urbannav_cli.common.config import load_config
+from urbannav_cli.common.errors import UrbannavError
+from urbannav_cli.common.variants import resolve_variant, train_variants, variant_label, variant_names, variant_seeds
+from urbannav_cli.report.study import segment_crosses_boxes, verdict
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_report import write_eval  # noqa: E402
+from test_zermelo import smoke_yaml  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+N = 100
+RATES = {"flow-gtrxl": [90, 92, 94, 96, 98], "gtrxl": [89, 91, 93, 95, 97], "lstm": [50, 52, 54, 56, 58],
+         "flow-gtrxl-nce0": [60, 62, 64]}
+BASELINES = {"zermelo": 80, "straight": 30}
+NCE0 = {"arch": "flow-gtrxl", "label": "Flow-aware, λ = 0", "seeds": [0, 1, 2], "set": {"flow_gtrxl": {"aux_coef": 0.0}}}
+
+
+def nested(k: int) -> np.ndarray:
+    """Success on the first k of the N pairs (so the successes of two tables are nested)."""
+    return np.arange(N) < k
+
+
+def write_episodes(path: Path, rate: float, rng) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["iteration", "global_step", "return", "length", "outcome", "success", "crash", "out_of_bounds"])
+        for i in range(400):
+            s = rng.random() < rate * i / 400
+            w.writerow([i // 20, i * 50, 50.0 if s else -50.0, 20, 1 if s else 2, int(s), int(not s), 0])
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("study")
+    cfg_path = smoke_yaml(tmp, agents={"variants": {"flow-gtrxl-nce0": NCE0}}, report={"moving_average": 50})
+    rng = np.random.default_rng(0)
+    res = tmp / "results"
+    (res / "eval").mkdir(parents=True)
+    (res / "zeroshot" / "wind").mkdir(parents=True)
+    for method, rates in RATES.items():
+        for seed, r in enumerate(rates):
+            write_eval(res / "eval" / f"{method}_s{seed}.csv", nested(r), rng, thrust=1.0 + 0.1 * seed)
+            write_eval(res / "zeroshot" / "wind" / f"{method}_s{seed}.csv", nested(r - 20), rng)
+            if seed < 2 and method in ("flow-gtrxl", "lstm"):
+                write_episodes(res / "train" / f"{method}_s{seed}" / "episodes.csv", r / 100, rng)
+    for method, k in BASELINES.items():
+        write_eval(res / "eval" / f"{method}.csv", nested(k), rng, thrust=2.0)
+        write_eval(res / "zeroshot" / "wind" / f"{method}.csv", nested(k - 10), rng, thrust=2.0)
+    result = CliRunner().invoke(app, ["report", "--config", str(cfg_path), "--results", str(res), "--out", str(res)])
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((res / "metrics.json").read_text())
+    return {"res": res, "cfg": load_config(cfg_path), "study": metrics["study"], "metrics": metrics,
+            "md": (res / "report.md").read_text()}
+
+
+def test_mean_sd_iqm_interval_and_worst_seed(study):
+    s = study["study"]["rates"]["flow-gtrxl"]["success"]
+    assert s["mean"] == pytest.approx(94.0) and s["sd"] == pytest.approx(np.std(RATES["flow-gtrxl"], ddof=1))
+    assert s["iqm"] == pytest.approx(94.0)  # middle three of five seeds
+    assert 90.0 <= s["ci95"][0] < 94.0 < s["ci95"][1] <= 98.0 and s["interval"] == "bootstrap over seeds"
+    assert s["worst"] == {"seed": 0, "value": 90.0}
+    crash = study["study"]["rates"]["lstm"]["crash"]
+    assert crash["mean"] == pytest.approx(46.0) and crash["worst"] == {"seed": 0, "value": 50.0}
+    z = study["study"]["rates"]["zermelo"]["success"]  # one deterministic run: Wilson over the 100 episodes
+    assert z["interval"] == "Wilson over episodes" and z["ci95"][0] == pytest.approx(71.1, abs=0.1)
+    assert z["ci95"][1] == pytest.approx(86.7, abs=0.1) and np.isnan(z["sd"])
+
+
+def test_ranking_declares_ties_where_intervals_overlap(study):
+    ranks = {r["method"]: r["rank"] for r in study["study"]["ranking"]}
+    assert ranks["flow-gtrxl"] == ranks["gtrxl"] == 1  # 94 vs 93, overlapping
+    assert ranks["zermelo"] == 3 and ranks["flow-gtrxl-nce0"] == 4 and ranks["lstm"] == 5 and ranks["straight"] == 6
+
+
+def test_paper_ordering_verdicts(study):
+    verdicts = {(c["better"], c["worse"]): c["verdict"] for c in study["study"]["paper_claims"]}
+    assert verdicts[("flow-gtrxl", "gtrxl")] == "not resolved at this sample size"
+    assert verdicts[("gtrxl", "lstm")] == "reproduced"
+    assert verdicts[("lstm", "zermelo")] == "not reproduced"
+    assert verdicts[("flow-gtrxl", "zermelo")] == "reproduced"
+    assert "PPO+GTrXL beats PPO+LSTM: reproduced" in study["md"]
+    assert verdict({"ci95": [1, 2]}, {"ci95": [2, 3]}) == "not resolved at this sample size"
+
+
+def test_mcnemar_within_seeds(study):
+    paired = {(p["a"], p["b"]): p for p in study["study"]["paired"]}
+    fz = paired[("flow-gtrxl", "zermelo")]  # 90..98 nested over 80: 10..18 discordant, all one way
+    assert [t["a_only"] for t in fz["tests"]] == [10, 12, 14, 16, 18] and all(t["b_only"] == 0 for t in fz["tests"])
+    assert fz["tests"][0]["p_value"] == pytest.approx(2 * 0.5 ** 10)
+    assert fz["a_better"] == 5 and fz["b_better"] == 0
+    fg = paired[("flow-gtrxl", "gtrxl")]  # one discordant pair per seed: never significant
+    assert fg["no_difference"] == 5 and all(t["a_only"] == 1 for t in fg["tests"])
+    ablation = paired[("flow-gtrxl", "flow-gtrxl-nce0")]  # the ablation against its base, on its 3 seeds
+    assert len(ablation["tests"]) == 3 and ablation["a_better"] == 3
+    assert "Paired per-episode tests (McNemar, within seeds)" in study["md"]
+
+
+def test_blocked_segment_split(study):
+    z = np.linspace(-0.8, 0.8, N)
+    blocked = np.abs(z) <= 0.25  # x from -1 to 3 at y = 0.5 passes B1 (and B2's top face) iff |z| <= 1/4
+    cr = study["study"]["crossing"]
+    assert cr["n_crossing"] == int(blocked.sum()) and cr["n_clear"] == int((~blocked).sum())
+    expect = 100 * np.mean([nested(k)[blocked].mean() for k in RATES["lstm"]])
+    assert cr["methods"]["lstm"]["crossing"] == pytest.approx(expect)
+
+
+def test_segment_box_test():
+    box = np.array([[[0.0, 1.0], [0.0, 1.0], [0.0, 1.0]]])
+    start = np.array([[-1.0, 0.5, 0.5], [-1.0, 0.5, 0.5], [-1.0, 2.0, 0.5], [0.5, 0.5, 0.5], [-1.0, 0.5, 0.5]])
+    target = np.array([[2.0, 0.5, 0.5], [-0.1, 0.5, 0.5], [2.0, 2.0, 0.5], [0.6, 0.6, 0.6], [-1.0, 0.5, 3.0]])
+    np.testing.assert_array_equal(segment_crosses_boxes(start, target, box), [True, False, False, True, False])
+
+
+def test_thrust_smoothness_scope_and_zero_shot_in_the_report(study):
+    a = study["metrics"]["methods"]["flow-gtrxl"]["aggregate"]
+    assert a["thrust"]["mean"] == pytest.approx(1.2) and a["action_change"]["mean"] == pytest.approx(0.05)
+    wind = study["study"]["zero_shot"]["wind"]
+    assert wind["flow-gtrxl"]["mean"] == pytest.approx(74.0) and wind["zermelo"]["mean"] == pytest.approx(70.0)
+    md = study["md"]
+    assert "Zero-shot: beyond the held-out snapshots" in md and "wind [95% CI]" in md
+    assert "means over ALL episodes, failures included" in md
+    assert "Flow-aware, λ = 0" in md  # the registry's label
+    assert "Eval. return, norm." in md and "Thrust V/V_max" in md
+
+
+def test_figures(study):
+    res = study["res"]
+    for name in ("learning_curves.png", "failure_maps.png", "trajectories_flow-gtrxl.png"):
+        if name.startswith("trajectories"):
+            continue  # synthetic tables have no trajectories file
+        assert (res / name).stat().st_size > 20_000, name
+
+
+def test_registry_functions():
+    cfg = load_config(ROOT / "config" / "study.yaml")
+    names = variant_names(cfg)
+    assert names[:3] == ["lstm", "gtrxl", "flow-gtrxl"] and "flow-gtrxl-onboard" in names and len(names) == 10
+    assert variant_seeds(cfg, "lstm") == [0, 1, 2, 3, 4] and variant_seeds(cfg, "gtrxl-paperheads") == [0, 1, 2]
+    arch, agents = resolve_variant(cfg, "gtrxl-paperheads")
+    assert arch == "gtrxl" and agents["ppo"]["feedforward_skip"] is False and cfg["agents"]["ppo"]["feedforward_skip"]
+    assert resolve_variant(cfg, "flow-gtrxl-nce0")[1]["flow_gtrxl"]["aux_coef"] == 0.0
+    assert variant_label(cfg, "flow-gtrxl") == "Flow-aware PPO+GTrXL" and train_variants(cfg) == names
+    with pytest.raises(UrbannavError, match="agents.variants: no variant 'nope'"):
+        resolve_variant(cfg, "nope")
+    cfg["agents"]["train_variants"] = ["lstm", "nope"]
+    with pytest.raises(UrbannavError, match="agents.train_variants: 'nope' not in agents.variants"):
+        train_variants(cfg)
+
+
+def test_study_profile_plans_every_run_and_zero_shot_table():
+    """`snakemake -n` of the study profile: one train and one evaluate job per (variant, seed), the
+    zero-shot tables of every method in every condition, and the second realisation's data rules."""
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--forceall", "--configfile", "config/study.yaml",
+                           "--quiet", "rules"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    counts = {}
+    for line in (proc.stdout + proc.stderr).splitlines():
+        parts = line.split()
+        if len(parts) == 2 and parts[1].isdigit():
+            counts[parts[0]] = int(parts[1])
+    runs = 3 * 5 + 5 + 6 * 3
+    assert counts["train"] == runs and counts["evaluate_agent"] == runs
+    assert counts["evaluate_zero_shot"] == 3 * (runs + 5)  # noise, wind, seed1 × (runs + 4 Zermelo + straight)
+    for rule in ("simulate_realisation", "convert_realisation", "decompose_realisation", "index_realisation"):
+        assert counts[rule] == 1, rule
