@@ -77,3 +77,15 @@ def test_ranking_declares_ties_where_intervals_overlap():
     assert stats.rank_with_ties(names, intervals, points) == [(1, "A"), (1, "B"), (3, "C"), (4, "D")]
     # lower is better (e.g. crash rate)
     assert stats.rank_with_ties(names, intervals, points, higher_is_better=False)[0] == (1, "D")
+
+
+def test_iqm_bootstrap_matches_the_per_replicate_loop():
+    """The vectorised IQM bootstrap gives the quantiles of the loop over replicates (to rounding)."""
+    from urbannav_cli.common.stats import iqm, stratified_bootstrap_ci
+
+    x = np.random.default_rng(3).normal(size=(7, 2))
+    point, lo, hi = stratified_bootstrap_ci(x, iqm, n_boot=500, seed=4)
+    idx = np.random.default_rng(4).integers(0, 7, size=(500, 7, 2))
+    ref = np.array([iqm(x[idx[b], np.arange(2)]) for b in range(500)])
+    assert point == iqm(x)
+    np.testing.assert_allclose([lo, hi], np.quantile(ref, [0.025, 0.975]), rtol=1e-12, atol=1e-15)

@@ -54,7 +54,7 @@ def stratified_bootstrap_ci(scores: np.ndarray, statistic: Callable[[np.ndarray]
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, n_runs, size=(n_boot, n_runs, n_tasks))
     cols = np.arange(n_tasks)[None, None, :]
-    if statistic is iqm:  # one vectorised call instead of n_boot scipy calls (the same trimmed means)
+    if statistic is iqm:  # one vectorised call instead of n_boot scipy calls (the same trimmed means to rounding)
         replicates = _st.trim_mean(x[idx, cols].reshape(n_boot, -1), 0.25, axis=1)
     else:
         replicates = np.array([statistic(x[idx[b], cols[0]]) for b in range(n_boot)])

@@ -179,6 +179,7 @@ rule report:
             category="Figures",
         ),
         influence=report(f"{RESULTS}/influence.png", category="Figures"),
+        failure_maps=report(f"{RESULTS}/failure_maps.png", category="Figures"),
     params:
         cfg=CFG_PATH,
         settings=rerun_key("report"),
