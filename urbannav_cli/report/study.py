@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from ..common.config import deep_merge
 from ..common.stats import iqm, mcnemar, rank_with_ties, stratified_bootstrap_ci, wilson_interval
 from ..common.variants import resolve_variant, variant_names
 
@@ -164,13 +165,13 @@ def _condition_text(cfg: dict, name: str) -> str:
     cond = cfg["evaluate"]["conditions"].get(name)
     if cond is None:
         return "an independent flow realisation (another simulate.seed), the agents trained on the default one"
-    words = []
-    noise = cond.get("sensor_noise") or {}
-    if any(noise.get(k, 0) for k in ("rays", "position", "velocity")):
-        words.append(f"ray readings ± uniform {noise.get('rays', 0)} of the sensor range, Gaussian position noise "
-                     f"s.d. {noise.get('position', 0)} h and flow-velocity noise s.d. {noise.get('velocity', 0)} U_inf")
-    if cond.get("wind_scale", 1.0) != 1.0:
-        words.append(f"the whole flow field (mean and fluctuations) × {cond['wind_scale']}")
+    evaluate = deep_merge(cfg["evaluate"], cond)  # the condition over the nominal evaluate section
+    noise, scale, words = evaluate["sensor_noise"], evaluate["wind_scale"], []
+    if any(noise[k] for k in ("rays", "position", "velocity")):
+        words.append(f"ray readings ± uniform {noise['rays']} of the sensor range, Gaussian position noise "
+                     f"s.d. {noise['position']} h and flow-velocity noise s.d. {noise['velocity']} U_inf")
+    if scale != 1.0:
+        words.append(f"the whole flow field (mean and fluctuations) × {scale}")
     return ", ".join(words) or "as nominal"
 
 
