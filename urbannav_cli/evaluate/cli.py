@@ -16,41 +16,52 @@ from ..common.errors import fail
 from ..common.lock import output_lock
 from ..common.manifest import write_record
 from ..common.progress import make_progress, summary
-from .protocol import METHODS, evaluate_method
+from .protocol import BASELINE_METHODS, evaluate_method, methods, with_condition
 from .runner import trajectories_path, write_table
 
 
-def stage_name(method: str, out: Path) -> str:
-    """Manifest stage ``evaluate-<method>[-s<seed>]``; the seed comes from an ``<name>_s<seed>.csv`` output."""
+def stage_name(method: str, out: Path, condition: str = "nominal", realisation: str | None = None) -> str:
+    """Manifest stage ``evaluate-[<condition>-]<method>[-s<seed>]``; the seed comes from an
+    ``<name>_s<seed>.csv`` output; the condition is a zero-shot condition's name, or for another flow
+    realisation (``realisation``: the name of its dataset directory) ``realisation-<name>``."""
     match = re.search(r"_s(\d+)$", out.stem)
-    return f"evaluate-{method}" + (f"-s{match.group(1)}" if match else "")
+    tag = "" if condition == "nominal" else f"{condition}-"
+    if realisation:
+        tag += f"realisation-{realisation}-"
+    return f"evaluate-{tag}{method}" + (f"-s{match.group(1)}" if match else "")
 
 
 def command(
     config: Path = typer.Option(..., "--config", help="Profile YAML (config/*.yaml)."),
-    method: str = typer.Option(..., "--method", help="One of: " + ", ".join(METHODS) + "."),
+    method: str = typer.Option(..., "--method", help="A variant of agents.variants, or one of: "
+                                                     + ", ".join(BASELINE_METHODS) + "."),
     out: Path = typer.Option(..., "--out", help="Per-episode table (CSV); trajectories go beside it."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="checkpoint.pt (lstm, gtrxl, flow-gtrxl)."),
     plans: Optional[Path] = typer.Option(None, "--plans", help="Zermelo plans directory (zermelo, zermelo-mpc)."),
     index: Optional[Path] = typer.Option(None, "--index", help="Flow index directory (default: the analytic flow)."),
     split: str = typer.Option("test", "--split", help="Snapshot split; only 'test' is allowed."),
+    condition: str = typer.Option("nominal", "--condition",
+                                  help="Zero-shot condition: nominal or a name in evaluate.conditions."),
+    trained_index: Optional[Path] = typer.Option(None, "--trained-index",
+                                                 help="Flow index the checkpoint was trained on, when --index is "
+                                                      "another flow realisation (default: --index)."),
 ) -> None:
     """Run the cfg.evaluate.n_pairs fixed pairs (seed cfg.evaluate.seed, test split) and write one row
     per episode: outcome, steps, energy, path length, return and every reward term."""
-    cfg = load_config(config)
+    cfg = with_condition(load_config(config), condition)
     if split == "train":
         fail(f"--split train: evaluation on the training snapshots {cfg['snapshots']['train']} is refused; "
              "evaluate on the test split")
     if split != "test":
         fail(f"--split {split!r}: expected 'test'")
-    if method not in METHODS:
-        fail(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    if method not in methods(cfg):
+        fail(f"--method {method!r}: expected one of {', '.join(methods(cfg))}")
     with output_lock(out):  # a second evaluate writing the same table is refused (common/lock.py)
-        _run(cfg, config, method, out, checkpoint, plans, index, split)
+        _run(cfg, config, method, out, checkpoint, plans, index, split, condition, trained_index)
 
 
 def _run(cfg: dict, config: Path, method: str, out: Path, checkpoint: Optional[Path], plans: Optional[Path],
-         index: Optional[Path], split: str) -> None:
+         index: Optional[Path], split: str, condition: str, trained_index: Optional[Path]) -> None:
     """Evaluate, write the table + trajectories and the record, under ``out``'s write lock."""
     tic = time.perf_counter()
     n_pairs = int(cfg["evaluate"]["n_pairs"])
@@ -61,18 +72,19 @@ def _run(cfg: dict, config: Path, method: str, out: Path, checkpoint: Optional[P
             progress.update(task, completed=n_pairs - running)
 
         table, trajectories, extra = evaluate_method(cfg, method, checkpoint=checkpoint, plans_dir=plans,
-                                                     index_dir=index, on_step=on_step)
+                                                     index_dir=index, on_step=on_step, trained_index=trained_index)
     with atomic_file(out) as tmp:
         write_table(tmp, table)
         npz = trajectories_path(out)
         with atomic_file(npz) as tmp_npz:
             with open(tmp_npz, "wb") as f:
                 np.savez(f, method=method, **trajectories)
-    inputs = [p for p in (config, checkpoint, plans, index) if p is not None]
+    inputs = [p for p in (config, checkpoint, plans, index, trained_index) if p is not None]
     wall = time.perf_counter() - tic
-    write_record(cfg, stage_name(method, out),
+    other_flow = trained_index is not None and index is not None and Path(trained_index).resolve() != Path(index).resolve()
+    write_record(cfg, stage_name(method, out, condition, Path(index).parent.name if other_flow else None),
                  params={"method": method, "n_pairs": n_pairs, "seed": int(cfg["evaluate"]["seed"]), "split": split,
-                         "evaluate": cfg["evaluate"], **extra},
+                         "evaluate": cfg["evaluate"], "condition": condition, **extra},
                  inputs=inputs, outputs=[out, trajectories_path(out)])
     n = len(table["pair_id"])
     summary("evaluate", f"{method}: {n} episodes, success {100 * table['success'].mean():.1f}%, "
