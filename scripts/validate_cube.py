@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from urbannav_cli.common.config import load_config
-from urbannav_cli.simulate.inflow import make_inflow
+from urbannav_cli.simulate.inflow import SyntheticEddyInflow
 from urbannav_cli.simulate.solver import LBMRun, lattice_spec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,26 +39,73 @@ IMG = ROOT / "docs" / "img"
 H_MM = 25.0
 X_R_PUBLISHED = 1.61          # H, rear face to mean reattachment on the centre plane
 STATIONS = (-3.0, 1.5, 2.0, 2.5)
-COMPARE_BELOW = 1.5           # H: profiles are compared below this height (free-slip top vs the channel's wall)
+
+
+WALL_TOP = 2.0                # H: the channel's upper wall (a solid slab from here to the domain top)
+RE_BULK = 4.0e4               # U_b H / ν of the experiment (workshop case 6.3)
+STRESS_RATIOS = (2.0, 1.0, 1.3)   # (σ_u, σ_v, σ_w)/u_τ in a smooth channel (Pope 2000 §7.3): σ_v/σ_u, σ_w/σ_u
+RHO_UV_WALL = -0.5            # correlation -<u'v'>/(σ_u σ_v) near the wall (= -1/(2.0·1.0)), linear to 0 at y = H
 
 
 def case_config(cells_per_h: int, re: float, smagorinsky: float | None = None, sgs_model: str | None = None) -> dict:
-    """The default profile with the cube channel's domain, inflow and resolution."""
-    extra = {"simulate": {}}
+    """The default profile with the cube channel's domain (a solid slab above ``WALL_TOP`` is the
+    channel's upper no-slip wall) and resolution; the inflow is :class:`ChannelInflow` (built in
+    :func:`main`), so the ``inflow_*`` keys are not used."""
+    sim = {"cells_per_h": cells_per_h, "re_h": re, "element_cells": 4, "inflow_model": "sem"}
     if smagorinsky is not None:
-        extra["simulate"]["smagorinsky"] = smagorinsky
+        sim["smagorinsky"] = smagorinsky
     if sgs_model is not None:
-        extra["simulate"]["sgs_model"] = sgs_model
-    cfg = load_config(None, overrides={
-        "domain": {"x": [-4.0, 8.0], "y": [0.0, 2.0], "z": [-2.5, 2.5],
-                   "buildings": [[[0.0, 1.0], [0.0, 1.0], [-0.5, 0.5]]]},
-        "simulate": {"cells_per_h": cells_per_h, "re_h": re, "element_cells": 4, "inflow_model": "sem",
-                     "inflow_z0": 1.7e-4, "boundary_layer_delta": 1.0, "inflow_ti": 0.076,
-                     "inflow_ti_height": 0.4, "inflow_stress_ratios": [2.0, 1.0, 1.3],
-                     "inflow_length_scale": 0.3},
+        sim["sgs_model"] = sgs_model
+    return load_config(None, overrides={
+        "domain": {"x": [-4.0, 8.0], "y": [0.0, WALL_TOP + 0.25], "z": [-2.5, 2.5],
+                   "buildings": [[[0.0, 1.0], [0.0, 1.0], [-0.5, 0.5]],
+                                 [[-4.0, 8.0], [WALL_TOP, WALL_TOP + 0.25], [-2.5, 2.5]]]},
+        "simulate": sim,
     })
-    cfg["simulate"].update(extra["simulate"])
-    return cfg
+
+
+class ChannelInflow(SyntheticEddyInflow):
+    """Synthetic eddies (the simulate solver's :class:`SyntheticEddyInflow`, same eddies and
+    hashing) on the measured approach flow of the channel: mean U(y) and σ_u(y) interpolated from
+    the workshop profile at x/H = -3 over the whole channel height (0 at both walls), σ_v and σ_w
+    from the smooth-channel ratios ``STRESS_RATIOS`` and a u'v' correlation going linearly from
+    ``RHO_UV_WALL`` at the ground through 0 at the centre line (y = H) to −``RHO_UV_WALL`` at the upper
+    wall (the sign of −dU/dy). Zero above ``WALL_TOP`` (inside the slab). ``y``, ``z``: inlet nodes (H)."""
+
+    def __init__(self, y, z, *, y_meas, u_meas, urms_meas, length_scale, span, seed):
+        r_u, r_v, r_w = STRESS_RATIOS
+        super().__init__(y, z, ti=0.1, ti_height=0.5, z0=1e-3, delta=1.0, length_scale=length_scale,
+                         span=span, stress_ratios=STRESS_RATIOS, seed=seed, y_top=WALL_TOP)
+        yy = np.concatenate([[0.0], y_meas, [WALL_TOP]])
+        y = np.asarray(y, float)
+        mean = np.interp(y, yy, np.concatenate([[0.0], u_meas, [0.0]]), right=0.0)
+        sigma_u = np.interp(y, yy, np.concatenate([[0.0], urms_meas, [0.0]]), right=0.0)
+        rho = RHO_UV_WALL * (1.0 - np.clip(y, 0.0, WALL_TOP) / (0.5 * WALL_TOP))
+        s_v, s_w = r_v / r_u, r_w / r_u
+        self.mean = mean
+        self._mean32 = mean.astype(np.float32)
+        self.cholesky = np.stack([sigma_u, rho * s_v * sigma_u, s_v * np.sqrt(1.0 - rho ** 2) * sigma_u,
+                                  s_w * sigma_u], axis=1).astype(np.float32)
+        self.target_stress = np.stack([sigma_u ** 2, (s_v * sigma_u) ** 2, (s_w * sigma_u) ** 2,
+                                       rho * s_v * sigma_u ** 2], axis=1)
+        self.u_convect = float(mean[y < WALL_TOP].mean())
+
+
+def channel_inflow(spec, exp: dict, seed: int = 0, length_scale: float = 0.3) -> ChannelInflow:
+    """:class:`ChannelInflow` on the inlet nodes of ``spec`` from the x/H = -3 profile of ``exp``."""
+    ye, ue, re_ = exp[-3.0]
+    ok = np.isfinite(ue) & np.isfinite(re_)
+    return ChannelInflow(spec.node_coords(1), spec.node_coords(2), y_meas=ye[ok], u_meas=ue[ok], urms_meas=re_[ok],
+                         length_scale=length_scale, span=float(spec.shape[2] * spec.dx), seed=seed)
+
+
+def bulk_ratio(exp: dict) -> float:
+    """U_b / U_max of the measured approach flow (trapezoid over the channel, 0 at both walls)."""
+    ye, ue, _ = exp[-3.0]
+    ok = np.isfinite(ue)
+    yy = np.concatenate([[0.0], ye[ok], [WALL_TOP]])
+    uu = np.concatenate([[0.0], ue[ok], [0.0]])
+    return float(np.sum(0.5 * (uu[1:] + uu[:-1]) * np.diff(yy)) / WALL_TOP)
 
 
 def reattachment_length(x: np.ndarray, near: np.ndarray, gap: float = 0.25) -> float:
@@ -102,7 +149,8 @@ def load_experiment() -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cells-per-h", type=int, default=16)
-    ap.add_argument("--re", type=float, default=1.0e4)
+    ap.add_argument("--re", type=float, default=None,
+                    help="U_max H / nu (default: the experiment's U_b H / nu = 4e4 over its measured U_b / U_max)")
     ap.add_argument("--spinup", type=float, default=10.0, help="H/U before averaging")
     ap.add_argument("--average", type=float, default=30.0, help="H/U averaged")
     ap.add_argument("--every", type=int, default=10, help="lattice steps between samples")
@@ -112,6 +160,9 @@ def main() -> None:
     ap.add_argument("--load", default=None, help="plot statistics saved by --save instead of running")
     ap.add_argument("--tag", default="", help="picture name suffix")
     args = ap.parse_args()
+    exp = load_experiment()
+    if args.re is None:
+        args.re = RE_BULK / bulk_ratio(exp)
     cfg = case_config(args.cells_per_h, args.re, args.smagorinsky, args.sgs_model)
     cs = cfg["simulate"]["smagorinsky"]
     spec = lattice_spec(cfg)
@@ -121,8 +172,11 @@ def main() -> None:
             cs = float(d["cs"])
         report(args, spec, mean, rms, n, wall, steps, cs)
         return
-    run = LBMRun(spec, make_inflow(cfg, spec))
-    k0 = int(np.argmin(np.abs(spec.node_coords(2))))
+    run = LBMRun(spec, channel_inflow(spec, exp, seed=int(cfg["simulate"]["seed"])))
+    zc = spec.node_coords(2)
+    k0 = np.flatnonzero(np.abs(zc) < 0.6 * spec.dx)      # the nodes at z = ±Δx/2 (z = 0 is a cell face): mirror pair
+    if k0.size == 0:
+        k0 = np.array([int(np.argmin(np.abs(zc)))])
     spin = round(args.spinup / spec.dt_step)
     total = spin + round(args.average / spec.dt_step)
     t0 = time.perf_counter()
@@ -136,10 +190,11 @@ def main() -> None:
     while run.step_count < total:
         run.advance(args.every)
         run.update_macroscopic()
-        u = run.velocity_field()[:, :, k0, 0].astype(np.float64)
-        s1 += u
-        s2 += u * u
-        n += 1
+        for k in k0:
+            u = run.velocity_field()[:, :, k, 0].astype(np.float64)
+            s1 += u
+            s2 += u * u
+            n += 1
         if n % 50 == 0:
             run.check()
     run.check()
@@ -156,7 +211,8 @@ def report(args, spec, mean, rms, n, wall, steps, cs) -> None:
     x, y = spec.node_coords(0), spec.node_coords(1)
     x_r = reattachment_length(x, mean[:, 0])
     exp = load_experiment()
-    print(f"lattice {spec.shape} (H/{args.cells_per_h}), Re_H = {args.re:g}, Smagorinsky Cs = {cs:g}, {n} samples over "
+    model = spec.sgs_model if spec.sgs_model == "wale" else f"smagorinsky Cs = {cs:g}"
+    print(f"lattice {spec.shape} (H/{args.cells_per_h}), Re_H = U_max H/nu = {args.re:.4g}, SGS {model}, {n} samples over "
           f"{args.average:g} H/U after {args.spinup:g} H/U; {steps} steps in {wall:.0f} s")
     print(f"mean reattachment length X_R = {x_r:.3f} H (published {X_R_PUBLISHED} H): "
           f"error {100 * (x_r / X_R_PUBLISHED - 1):+.1f} %")
@@ -164,12 +220,12 @@ def report(args, spec, mean, rms, n, wall, steps, cs) -> None:
     for st in STATIONS:
         i = int(np.argmin(np.abs(x - st)))
         ye, ue, re_ = exp[st]
-        lower = ye <= COMPARE_BELOW                   # above, the experiment's top wall differs
+        lower = ye <= WALL_TOP                   # above, the experiment's top wall differs
         ye, ue, re_ = ye[lower], ue[lower], re_[lower]
         um = np.interp(ye, y, mean[i])
         ur = np.interp(ye, y, rms[i])
         errors[st] = (np.sqrt(np.mean((um - ue) ** 2)), np.sqrt(np.mean((ur - re_) ** 2)))
-        print(f"x/H = {st:+.1f}, y <= {COMPARE_BELOW} H: rms difference U {errors[st][0]:.3f} U_max, "
+        print(f"x/H = {st:+.1f}, y <= {WALL_TOP} H: rms difference U {errors[st][0]:.3f} U_max, "
               f"u_rms {errors[st][1]:.3f} U_max "
               f"(max measured u_rms {re_.max():.3f}, LBM {ur.max():.3f})")
 
@@ -185,6 +241,9 @@ def report(args, spec, mean, rms, n, wall, steps, cs) -> None:
     im = ax.pcolormesh(x[view], y, mean[view].T, cmap="RdBu_r", norm=TwoSlopeNorm(0.0, -0.5, 1.2), shading="nearest")
     ax.contour(x[view], y, mean[view].T, levels=[0.0], colors="k", linewidths=0.8)
     ax.add_patch(plt.Rectangle((0, 0), 1, 1, color="0.5"))
+    ax.add_patch(plt.Rectangle((-2, WALL_TOP), 8, 0.25, color="0.5"))
+    ax.text(2.0, WALL_TOP + 0.07, "channel wall (no slip)", fontsize=8, ha="center")
+    ax.set_ylim(0, WALL_TOP + 0.25)
     ax.axvline(1 + X_R_PUBLISHED, color="g", ls="--", lw=1.2, label=f"published reattachment (X_R = {X_R_PUBLISHED} H)")
     if np.isfinite(x_r):
         ax.axvline(1 + x_r, color="m", ls=":", lw=1.5, label=f"LBM reattachment (X_R = {x_r:.2f} H)")
@@ -195,8 +254,8 @@ def report(args, spec, mean, rms, n, wall, steps, cs) -> None:
     ax.set_aspect("equal")
     ax.set_xlabel("x / H (front face at 0)")
     ax.set_ylabel("y / H")
-    ax.set_title(f"LBM mean u / U_max, centre plane z = 0 (black: u = 0), Re_H = {args.re:g}, "
-                 f"H/{args.cells_per_h}, Cs = {cs:g}")
+    ax.set_title(f"LBM mean u / U_max, centre plane z = 0 (black: u = 0), Re_H = {args.re:.3g}, "
+                 f"H/{args.cells_per_h}, {model}")
     ax.legend(loc="upper right", fontsize=8)
     fig.colorbar(im, ax=ax, shrink=0.8, label="u / U_max")
     for c, st in enumerate(STATIONS):
