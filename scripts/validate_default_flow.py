@@ -10,13 +10,15 @@ the stations below are GLL points of the case itself, no interpolation) and prin
   and side shear layers (y = 0.5 h plane, within 0.25 h of a side face, 0.25 <= |z| <= 0.5), from B1's
   leading edge (x = -0.25) to its lee face (x = 0.25), and to 0.5 h behind it (x = 0.75);
 * the mean reversed-flow extent behind B1 (y = 0.5 h, z = 0);
-* probe spectra (Welch) of u' in the wake, with the fitted log-log slope over f h/U∞ ∈ [0.3, 2.5]
+* probe spectra (Welch) of u' in the wake, at the probe point and averaged over the GLL points within
+  ±0.125 h of it (less variance, same scales), with the fitted log-log slope over f h/U∞ ∈ [0.3, 2.5]
   (wavelengths U∞/f from 3.3 h down to 0.4 h, i.e. 13 cells of the h/32 lattice: the scales the LES
   resolves) and over [0.5, 4].
 
 Pictures in docs/img/: ``simulate_urms_maps.png`` (u_rms, x–y at z = 0 and x–z at y = 0.5 h),
 ``simulate_u_maps.png`` (instantaneous and mean u, diverging colour map centred at u = 0),
-``simulate_spectra.png``. Axes in h, flow from left to right (arrow).
+``simulate_spectra.png`` (the point-averaged spectra and the compensated f^{5/3} E(f)). Axes in h,
+flow from left to right (arrow).
 
     python scripts/validate_default_flow.py --case data/default/case/urban.nek5000 [--tag default]
 """
@@ -36,6 +38,8 @@ BUILDINGS = [((-0.25, 0.25), (0.0, 1.0), (-0.25, 0.25)), ((1.25, 1.75), (0.0, 0.
 PROBES = {"wake B1 (0.75, 0.5, 0)": (0.75, 0.5, 0.0), "B1 roof layer (0.5, 1.0, 0)": (0.5, 1.0, 0.0),
           "wake B2 (2.5, 0.5, 0)": (2.5, 0.5, 0.0), "far wake (4.0, 1.0, 0)": (4.0, 1.0, 0.0)}
 TOL = 1e-4
+CLUSTER_HALF = 0.125          # h: spectra are also averaged over the GLL points in a box of this half-size about each probe
+BANDS = ((0.3, 2.5), (0.5, 4.0))   # f h/U∞ bands of the fitted slopes
 
 
 class Plane:
@@ -70,6 +74,17 @@ def nearest_point(pts: np.ndarray, where) -> int:
     if d[i] > 1e-3:
         raise SystemExit(f"no GLL point at {where} (nearest at distance {d[i]:.3g} h)")
     return i
+
+
+def probe_cluster(pts: np.ndarray, where, half: float = CLUSTER_HALF) -> np.ndarray:
+    """Indices of the GLL points within the box of half-size ``half`` (h) about ``where``."""
+    return np.flatnonzero((np.abs(pts - np.asarray(where)[None, :]) <= half + TOL).all(axis=1))
+
+
+def slope(f: np.ndarray, psd: np.ndarray, lo: float, hi: float) -> float:
+    """Least-squares log-log slope of ``psd`` over ``lo`` <= f <= ``hi``."""
+    band = (f >= lo) & (f <= hi)
+    return float(np.polyfit(np.log(f[band]), np.log(psd[band]), 1)[0])
 
 
 def welch(x: np.ndarray, dt: float, nseg: int = 4):
@@ -112,12 +127,16 @@ def main() -> None:
     stations = {f"x=-0.5, y={yy}, z=0": nearest_point(pts, (-0.5, yy, 0.0)) for yy in (0.5, 1.0)}
     probes = {name: nearest_point(pts, p) for name, p in PROBES.items()}
     series_u = {name: [] for name in list(stations) + list(probes)}
+    clusters = {name: probe_cluster(pts, p) for name, p in PROBES.items()}
+    series_c = {name: [] for name in probes}
     for i in range(count):
         u = series.read(i, fields=("U",)).velocity[:, 0].reshape(-1)           # streamwise, (npts,)
         z0_plane.add(u)
         y05_plane.add(u)
         for name, p in {**stations, **probes}.items():
             series_u[name].append(float(u[p]))
+        for name, idx in clusters.items():
+            series_c[name].append(u[idx].astype(np.float64))
     dt = float(np.median(np.diff(series.times[:count])))
     print(f"case {args.case}: {series.nelgt} elements, lx1 = {series.lx1}, {count} snapshots, "
           f"Δt = {dt:.4f} h/U∞ ({count * dt:.1f} h/U∞ averaged)")
@@ -150,14 +169,16 @@ def main() -> None:
     spectra = {}
     for name in probes:
         f, psd = welch(np.array(series_u[name]), dt)
-        fits = {}
-        for lo, hi in ((0.3, 2.5), (0.5, 4.0)):
-            band = (f >= lo) & (f <= hi)
-            fits[(lo, hi)] = np.polyfit(np.log(f[band]), np.log(psd[band]), 1)[0]
-        slopes[name] = fits[(0.3, 2.5)]
-        spectra[name] = (f, psd)
-        print(f"probe {name}: u_rms = {np.std(series_u[name]):.3f} U∞, spectral slope over f h/U∞ in [0.3, 2.5]: "
-              f"{fits[(0.3, 2.5)]:.2f}, in [0.5, 4]: {fits[(0.5, 4.0)]:.2f} (inertial range: -5/3)")
+        block = np.array(series_c[name])                                     # (count, npoints)
+        psd_c = np.mean([welch(block[:, j], dt)[1] for j in range(block.shape[1])], axis=0)
+        fits = {band: slope(f, psd, *band) for band in BANDS}
+        fits_c = {band: slope(f, psd_c, *band) for band in BANDS}
+        slopes[name] = (fits[BANDS[0]], fits_c[BANDS[0]])
+        spectra[name] = (f, psd, psd_c, block.shape[1])
+        print(f"probe {name}: u_rms = {np.std(series_u[name]):.3f} U∞, spectral slope over f h/U∞ in "
+              f"{list(BANDS[0])}: {fits[BANDS[0]]:.2f}, in {list(BANDS[1])}: {fits[BANDS[1]]:.2f}; averaged over "
+              f"the {block.shape[1]} GLL points within ±{CLUSTER_HALF} h: {fits_c[BANDS[0]]:.2f} and "
+              f"{fits_c[BANDS[1]]:.2f} (inertial range: -5/3)")
 
     import matplotlib
     matplotlib.use("Agg")
@@ -207,17 +228,24 @@ def main() -> None:
     fig.savefig(IMG / f"simulate_u_maps_{args.tag}.png", dpi=110)
     plt.close(fig)
 
-    # Spectra.
-    fig, ax = plt.subplots(figsize=(7.5, 5))
-    for name, (f, psd) in spectra.items():
-        ax.loglog(f[1:], psd[1:], label=f"{name}: slope {slopes[name]:.2f}")
-    ref_f = np.array([0.3, 2.5])
-    top = max(psd[1:].max() for _, psd in spectra.values())
+    # Spectra: point-averaged E(f), and compensated f^{5/3} E(f) (flat over an inertial range).
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5))
+    for name, (f, _, psd_c, npts) in spectra.items():
+        label = f"{name}: slope {slopes[name][1]:.2f} ({npts} pts; one point {slopes[name][0]:.2f})"
+        line, = ax.loglog(f[1:], psd_c[1:], label=label)
+        bx.loglog(f[1:], f[1:] ** (5 / 3) * psd_c[1:], color=line.get_color(), label=name)
+    ref_f = np.array(BANDS[0])
+    top = max(v[2][1:].max() for v in spectra.values())
     ax.loglog(ref_f, 0.3 * top * (ref_f / 0.3) ** (-5 / 3), "k--", label="-5/3 (slopes fitted over this band)")
-    ax.set_xlabel("f h / U∞")
+    for a in (ax, bx):
+        a.axvspan(*BANDS[0], color="0.9", zorder=0)
+        a.set_xlabel("f h / U∞")
+        a.legend(fontsize=7)
     ax.set_ylabel("E_uu(f)  (U∞² h/U∞)")
-    ax.set_title(f"probe spectra of u' ({count} snapshots, Δt = {dt:.4f} h/U∞; Nyquist {0.5 / dt:.1f})")
-    ax.legend(fontsize=7)
+    ax.set_title(f"u' spectra, Welch, averaged over the GLL points within ±{CLUSTER_HALF} h of each probe\n"
+                 f"({count} snapshots, Δt = {dt:.4f} h/U∞; Nyquist {0.5 / dt:.1f})", fontsize=9)
+    bx.set_ylabel("f^(5/3) E_uu(f)  (flat over an inertial range)")
+    bx.set_title("compensated spectra (grey: fitted band)", fontsize=9)
     fig.tight_layout()
     fig.savefig(IMG / f"simulate_spectra_{args.tag}.png", dpi=110)
     plt.close(fig)

@@ -452,7 +452,7 @@ def test_wale_vanishes_for_pure_shear_at_the_ground_and_a_building():
 def test_wale_equals_analytic_value_for_rotation_and_linear_fields():
     """Solid-body rotation about z, u = ω ẑ × r: ν_t = Cw² (2/3)^{1/4} ω at interior nodes (WALE
     does not vanish in pure rotation; Sd:Sd = 2ω⁴/3, S = 0). A random linear field u = G x: interior
-    nodes equal the float64 formula for G (central differences are exact on linear fields)."""
+    nodes equal the float64 formula for G (one-sided differences are exact on linear fields)."""
     w, cw = 0.02, 0.5
     nu = _wale_on(lambda x, y, z: (-w * (y - 4), w * (x - 5), 0 * z), cw=cw)
     interior = nu[:, 1:-1, 1:-1]
@@ -463,6 +463,23 @@ def test_wale_equals_analytic_value_for_rotation_and_linear_fields():
         nu = _wale_on(lambda x, y, z, g=g: tuple(g[i, 0] * x + g[i, 1] * y + g[i, 2] * z for i in range(3)), cw=cw)
         # z is periodic, so only planes whose z-neighbours do not wrap are linear there
         np.testing.assert_allclose(nu[1:-1, 1:-1, 1:-1], _wale_reference(g, cw), rtol=2e-4)
+
+
+def test_wale_sees_grid_scale_modes_that_central_differences_miss():
+    """An odd-even (k = π) mode u_x = U + a (−1)^x on a uniform stream: its central differences are 0
+    (the blind spot that let WALE blow up at Re_h = 10⁴, h/32), but the one-sided gradients that
+    lattice.wale_viscosity averages over are ±2a (−1)^x along x, so ν_t = WALE(diag(2a, 0, 0)) > 0
+    at every node off the inlet/outlet faces and the ground row (where the wall's shear adds in);
+    the smooth uniform stream alone still gives 0."""
+    a, cw = 0.003, 0.5
+    checker = lambda x, y, z: (0.08 + a * (-1.0) ** np.floor(x), 0 * y, 0 * z)   # noqa: E731
+    x = np.arange(10) + 0.5
+    u = 0.08 + a * (-1.0) ** np.floor(x)
+    assert np.all(u[2:] - u[:-2] == 0.0)                  # central differences see nothing
+    nu = _wale_on(checker, cw=cw)
+    g = np.diag([2 * a, 0.0, 0.0])
+    np.testing.assert_allclose(nu[:, 1:-1, 1:], _wale_reference(g, cw), rtol=1e-4)   # y = 0: the wall's shear too
+    assert np.all(_wale_on(lambda x, y, z: (0.08 + 0 * x, 0 * y, 0 * z)) == 0.0)
 
 
 def test_wale_run_is_stable_and_differs_from_smagorinsky():

@@ -423,50 +423,70 @@ def _neighbour(u, solid, a, c, sign):
 def wale_viscosity(ux, uy, uz, solid, nx, ny, nz, cw2, nu_out):
     """WALE eddy viscosity (ncell,) float32 (lattice units) from the velocity ``ux, uy, uz`` (ncell,)
     float32 each (lattice units; :func:`velocity_planes` of the current populations, i.e. the
-    previous step's velocity) by second-order central differences on the lattice (Δ = 1).
-    ``solid`` (ncell,) uint8.
+    previous step's velocity). ``solid`` (ncell,) uint8; ``cw2``: WALE constant Cw² (float32).
+
+    ν_t = ½ (ν_WALE(g⁺) + ν_WALE(g⁻)): the mean of the WALE operator on the forward-difference
+    gradient g⁺_ij = u_i(x + e_j) − u_i(x) and on the backward one g⁻_ij = u_i(x) − u_i(x − e_j)
+    (Δ = 1: the links the lattice streams along). On smooth fields this is the WALE value of the
+    central gradient to O(Δ²), exact on linear fields, and 0 in pure shear (each one-sided gradient
+    of u_x(y) is pure shear). Unlike central differences, which are blind to the grid-scale
+    (odd-even, k = π) modes that go unstable in an LBM at τ0 → ½, the one-sided gradients see them,
+    so WALE damps them where the resolved flow gives it no viscosity (issue 11: WALE with central
+    differences blew up at Re_h = 10⁴ on h/32; docs/simulate.md).
 
     Neighbours that are not fluid nodes get ghost values: across the ground and building walls
     (half-way between nodes, no slip) ``−u`` of the node itself, across the free-slip top its
-    mirror image (u_x, −u_y, u_z); along x the inlet and outlet faces use one-sided differences, z is
-    periodic. Solid cells get 0. ``cw2``: WALE constant Cw² (float32).
+    mirror image (u_x, −u_y, u_z); at the inlet and outlet faces the missing one-sided difference is
+    the other one; z is periodic. Solid cells get 0.
     """
     plane = nx * ny
     m1 = _F32(-1.0)
     for z in prange(nz):
         zm, zp = ((z + nz - 1) % nz) * plane, ((z + 1) % nz) * plane
         for x in range(nx):
-            # x: central (weight 1/2); one-sided (weight 1, the node itself as the missing side) at
-            # the inlet and outlet faces
-            dxm = ny if x > 0 else 0
-            dxp = ny if x < nx - 1 else 0
-            hx = _HALF if (x > 0 and x < nx - 1) else _ONE
             for y in range(ny):
                 c = z * plane + x * ny + y
                 if solid[c]:
                     nu_out[c] = _F32(0.0)
                     continue
-                a, b = c - dxm, c + dxp
-                gx0 = hx * (_neighbour(ux, solid, b, c, m1) - _neighbour(ux, solid, a, c, m1))
-                gx1 = hx * (_neighbour(uy, solid, b, c, m1) - _neighbour(uy, solid, a, c, m1))
-                gx2 = hx * (_neighbour(uz, solid, b, c, m1) - _neighbour(uz, solid, a, c, m1))
-                # y: the ground below y = 0 is a no-slip wall (ghost −u); the top is free slip
+                u0, v0, w0 = ux[c], uy[c], uz[c]
+                # x: the inlet (x = 0) and outlet (x = nx - 1) faces reuse the other side's difference
+                px0 = px1 = px2 = mx0 = mx1 = mx2 = _F32(0.0)
+                if x < nx - 1:
+                    b = c + ny
+                    px0 = _neighbour(ux, solid, b, c, m1) - u0
+                    px1 = _neighbour(uy, solid, b, c, m1) - v0
+                    px2 = _neighbour(uz, solid, b, c, m1) - w0
+                if x > 0:
+                    a = c - ny
+                    mx0 = u0 - _neighbour(ux, solid, a, c, m1)
+                    mx1 = v0 - _neighbour(uy, solid, a, c, m1)
+                    mx2 = w0 - _neighbour(uz, solid, a, c, m1)
+                else:
+                    mx0, mx1, mx2 = px0, px1, px2
+                if x == nx - 1:
+                    px0, px1, px2 = mx0, mx1, mx2
+                # y: the ground below y = 0 is a no-slip wall (ghost −u); the top is free slip (mirror)
                 if y > 0:
-                    ym0 = _neighbour(ux, solid, c - 1, c, m1)
-                    ym1 = _neighbour(uy, solid, c - 1, c, m1)
-                    ym2 = _neighbour(uz, solid, c - 1, c, m1)
+                    my0 = u0 - _neighbour(ux, solid, c - 1, c, m1)
+                    my1 = v0 - _neighbour(uy, solid, c - 1, c, m1)
+                    my2 = w0 - _neighbour(uz, solid, c - 1, c, m1)
                 else:
-                    ym0, ym1, ym2 = -ux[c], -uy[c], -uz[c]
+                    my0, my1, my2 = u0 + u0, v0 + v0, w0 + w0
                 if y < ny - 1:
-                    yp0 = _neighbour(ux, solid, c + 1, c, m1)
-                    yp1 = _neighbour(uy, solid, c + 1, c, m1)
-                    yp2 = _neighbour(uz, solid, c + 1, c, m1)
+                    py0 = _neighbour(ux, solid, c + 1, c, m1) - u0
+                    py1 = _neighbour(uy, solid, c + 1, c, m1) - v0
+                    py2 = _neighbour(uz, solid, c + 1, c, m1) - w0
                 else:
-                    yp0, yp1, yp2 = ux[c], -uy[c], uz[c]
+                    py0, py1, py2 = _F32(0.0), -v0 - v0, _F32(0.0)
                 # z: periodic
                 a, b = zm + x * ny + y, zp + x * ny + y
-                gz0 = _HALF * (_neighbour(ux, solid, b, c, m1) - _neighbour(ux, solid, a, c, m1))
-                gz1 = _HALF * (_neighbour(uy, solid, b, c, m1) - _neighbour(uy, solid, a, c, m1))
-                gz2 = _HALF * (_neighbour(uz, solid, b, c, m1) - _neighbour(uz, solid, a, c, m1))
-                nu_out[c] = _wale_nut(gx0, _HALF * (yp0 - ym0), gz0, gx1, _HALF * (yp1 - ym1), gz1,
-                                      gx2, _HALF * (yp2 - ym2), gz2, cw2)
+                pz0 = _neighbour(ux, solid, b, c, m1) - u0
+                pz1 = _neighbour(uy, solid, b, c, m1) - v0
+                pz2 = _neighbour(uz, solid, b, c, m1) - w0
+                mz0 = u0 - _neighbour(ux, solid, a, c, m1)
+                mz1 = v0 - _neighbour(uy, solid, a, c, m1)
+                mz2 = w0 - _neighbour(uz, solid, a, c, m1)
+                nu_p = _wale_nut(px0, py0, pz0, px1, py1, pz1, px2, py2, pz2, cw2)
+                nu_m = _wale_nut(mx0, my0, mz0, mx1, my1, mz1, mx2, my2, mz2, cw2)
+                nu_out[c] = _HALF * (nu_p + nu_m)
