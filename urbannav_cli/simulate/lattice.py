@@ -388,9 +388,9 @@ def _wale_nut(g00, g01, g02, g10, g11, g12, g20, g21, g22, cw2):
     ss = g00 * g00 + g11 * g11 + g22 * g22 + _TWO * (s01 * s01 + s02 * s02 + s12 * s12)
     sd_half = np.sqrt(sd2)                                # (Sd:Sd)^{1/2}
     den = ss * ss * np.sqrt(ss) + sd2 * np.sqrt(sd_half)  # (S:S)^{5/2} + (Sd:Sd)^{5/4}
-    if den <= _F32(0.0):
-        return _F32(0.0)
-    return cw2 * sd2 * sd_half / den
+    pos = den > _F32(0.0)
+    nut = cw2 * sd2 * sd_half / (den if pos else _ONE)     # selects, no branch: the loop vectorises
+    return nut if pos else _F32(0.0)
 
 
 @nb.njit(parallel=True, **_JIT)
@@ -444,28 +444,30 @@ def wale_viscosity(ux, uy, uz, solid, nx, ny, nz, cw2, nu_out):
     for z in prange(nz):
         zm, zp = ((z + nz - 1) % nz) * plane, ((z + 1) % nz) * plane
         for x in range(nx):
+            # x: at the inlet (x = 0) and outlet (x = nx - 1) faces the missing side is the node itself,
+            # and that side's one-sided difference is replaced by the other one (loop-invariant selects)
+            dxm = ny if x > 0 else 0
+            dxp = ny if x < nx - 1 else 0
+            inlet, outlet = x == 0, x == nx - 1
             for y in range(ny):
                 c = z * plane + x * ny + y
                 if solid[c]:
                     nu_out[c] = _F32(0.0)
                     continue
                 u0, v0, w0 = ux[c], uy[c], uz[c]
-                # x: the inlet (x = 0) and outlet (x = nx - 1) faces reuse the other side's difference
-                px0 = px1 = px2 = mx0 = mx1 = mx2 = _F32(0.0)
-                if x < nx - 1:
-                    b = c + ny
-                    px0 = _neighbour(ux, solid, b, c, m1) - u0
-                    px1 = _neighbour(uy, solid, b, c, m1) - v0
-                    px2 = _neighbour(uz, solid, b, c, m1) - w0
-                if x > 0:
-                    a = c - ny
-                    mx0 = u0 - _neighbour(ux, solid, a, c, m1)
-                    mx1 = v0 - _neighbour(uy, solid, a, c, m1)
-                    mx2 = w0 - _neighbour(uz, solid, a, c, m1)
-                else:
-                    mx0, mx1, mx2 = px0, px1, px2
-                if x == nx - 1:
-                    px0, px1, px2 = mx0, mx1, mx2
+                a, b = c - dxm, c + dxp
+                px0 = _neighbour(ux, solid, b, c, m1) - u0
+                px1 = _neighbour(uy, solid, b, c, m1) - v0
+                px2 = _neighbour(uz, solid, b, c, m1) - w0
+                mx0 = u0 - _neighbour(ux, solid, a, c, m1)
+                mx1 = v0 - _neighbour(uy, solid, a, c, m1)
+                mx2 = w0 - _neighbour(uz, solid, a, c, m1)
+                qx0 = mx0 if not inlet else px0
+                qx1 = mx1 if not inlet else px1
+                qx2 = mx2 if not inlet else px2
+                px0 = px0 if not outlet else mx0
+                px1 = px1 if not outlet else mx1
+                px2 = px2 if not outlet else mx2
                 # y: the ground below y = 0 is a no-slip wall (ghost −u); the top is free slip (mirror)
                 if y > 0:
                     my0 = u0 - _neighbour(ux, solid, c - 1, c, m1)
@@ -488,5 +490,5 @@ def wale_viscosity(ux, uy, uz, solid, nx, ny, nz, cw2, nu_out):
                 mz1 = v0 - _neighbour(uy, solid, a, c, m1)
                 mz2 = w0 - _neighbour(uz, solid, a, c, m1)
                 nu_p = _wale_nut(px0, py0, pz0, px1, py1, pz1, px2, py2, pz2, cw2)
-                nu_m = _wale_nut(mx0, my0, mz0, mx1, my1, mz1, mx2, my2, mz2, cw2)
+                nu_m = _wale_nut(qx0, my0, mz0, qx1, my1, mz1, qx2, my2, mz2, cw2)
                 nu_out[c] = _HALF * (nu_p + nu_m)
