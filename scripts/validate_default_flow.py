@@ -39,7 +39,9 @@ PROBES = {"wake B1 (0.75, 0.5, 0)": (0.75, 0.5, 0.0), "B1 roof layer (0.5, 1.0, 
           "wake B2 (2.5, 0.5, 0)": (2.5, 0.5, 0.0), "far wake (4.0, 1.0, 0)": (4.0, 1.0, 0.0)}
 TOL = 1e-4
 CLUSTER_HALF = 0.125          # h: spectra are also averaged over the GLL points in a box of this half-size about each probe
-BANDS = ((0.3, 2.5), (0.5, 4.0))   # f h/U∞ bands of the fitted slopes
+# f h/U∞ bands of the fitted slopes: the LES-resolved scales (wavelengths 3.3 h to 0.4 h), a higher band,
+# and the part where the compensated spectra of the default dataset are flat (read off that plot)
+BANDS = ((0.3, 2.5), (0.5, 4.0), (0.35, 1.1))
 
 
 class Plane:
@@ -175,10 +177,10 @@ def main() -> None:
         fits_c = {band: slope(f, psd_c, *band) for band in BANDS}
         slopes[name] = (fits[BANDS[0]], fits_c[BANDS[0]])
         spectra[name] = (f, psd, psd_c, block.shape[1])
-        print(f"probe {name}: u_rms = {np.std(series_u[name]):.3f} U∞, spectral slope over f h/U∞ in "
-              f"{list(BANDS[0])}: {fits[BANDS[0]]:.2f}, in {list(BANDS[1])}: {fits[BANDS[1]]:.2f}; averaged over "
-              f"the {block.shape[1]} GLL points within ±{CLUSTER_HALF} h: {fits_c[BANDS[0]]:.2f} and "
-              f"{fits_c[BANDS[1]]:.2f} (inertial range: -5/3)")
+        one = ", ".join(f"{list(band)}: {fits[band]:.2f}" for band in BANDS)
+        avg = ", ".join(f"{list(band)}: {fits_c[band]:.2f}" for band in BANDS)
+        print(f"probe {name}: u_rms = {np.std(series_u[name]):.3f} U∞, spectral slope over f h/U∞ in {one}; "
+              f"averaged over the {block.shape[1]} GLL points within ±{CLUSTER_HALF} h: {avg} (inertial range: -5/3)")
 
     import matplotlib
     matplotlib.use("Agg")
