@@ -239,7 +239,8 @@ def report(args, spec, mean, rms, n, wall, steps, cs) -> None:
     ax = fig.add_subplot(2, 1, 1)
     view = (x > -2) & (x < 6)
     im = ax.pcolormesh(x[view], y, mean[view].T, cmap="RdBu_r", norm=TwoSlopeNorm(0.0, -0.5, 1.2), shading="nearest")
-    ax.contour(x[view], y, mean[view].T, levels=[0.0], colors="k", linewidths=0.8)
+    fluid = y < WALL_TOP                                      # below the upper wall's slab
+    ax.contour(x[view], y[fluid], mean[view][:, fluid].T, levels=[0.0], colors="k", linewidths=0.8)
     ax.add_patch(plt.Rectangle((0, 0), 1, 1, color="0.5"))
     ax.add_patch(plt.Rectangle((-2, WALL_TOP), 8, 0.25, color="0.5"))
     ax.text(2.0, WALL_TOP + 0.07, "channel wall (no slip)", fontsize=8, ha="center")
@@ -263,7 +264,7 @@ def report(args, spec, mean, rms, n, wall, steps, cs) -> None:
         ye, ue, re_ = exp[st]
         a = fig.add_subplot(2, 8, 9 + 2 * c)
         a.plot(ue, ye, "ko", ms=3, label="experiment")
-        a.plot(mean[i], y, "r-", label="LBM")
+        a.plot(np.r_[0.0, mean[i][fluid], 0.0], np.r_[0.0, y[fluid], WALL_TOP], "r-", label="LBM (0 at the walls)")
         a.axvline(0, color="0.6", lw=0.5)
         a.set_title(f"U, x/H = {st:g}", fontsize=9)
         a.set_ylim(0, 2)
@@ -273,7 +274,7 @@ def report(args, spec, mean, rms, n, wall, steps, cs) -> None:
             a.legend(fontsize=7)
         b = fig.add_subplot(2, 8, 10 + 2 * c)
         b.plot(re_, ye, "ko", ms=3)
-        b.plot(rms[i], y, "r-")
+        b.plot(rms[i][fluid], y[fluid], "r-")
         b.set_title(f"u_rms, x/H = {st:g}", fontsize=9)
         b.set_ylim(0, 2)
         b.set_yticklabels([])
