@@ -51,7 +51,8 @@ def case_config(cells_per_h: int, re: float, smagorinsky: float | None = None, s
     """The default profile with the cube channel's domain (a solid slab above ``WALL_TOP`` is the
     channel's upper no-slip wall) and resolution; the inflow is :class:`ChannelInflow` (built in
     :func:`main`), so the ``inflow_*`` keys are not used."""
-    sim = {"cells_per_h": cells_per_h, "re_h": re, "element_cells": 4, "inflow_model": "sem"}
+    sim = {"cells_per_h": cells_per_h, "re_h": re, "element_cells": max(1, cells_per_h // 4),   # 0.25 H elements
+           "inflow_model": "sem"}
     if smagorinsky is not None:
         sim["smagorinsky"] = smagorinsky
     if sgs_model is not None:
