@@ -419,6 +419,16 @@ def _neighbour(u, solid, a, c, sign):
     return u[a] if solid[a] == 0 else sign * u[c]
 
 
+@nb.njit(inline="always", **_JIT)
+def _one_sided(ux, uy, uz, solid, a, b, c, m1):
+    """Forward (to neighbour ``b``) and backward (from neighbour ``a``) differences of (u_x, u_y, u_z)
+    at node ``c``, ghost values as in :func:`_neighbour`: (p0, p1, p2, m0, m1, m2)."""
+    u0, v0, w0 = ux[c], uy[c], uz[c]
+    return (_neighbour(ux, solid, b, c, m1) - u0, _neighbour(uy, solid, b, c, m1) - v0,
+            _neighbour(uz, solid, b, c, m1) - w0, u0 - _neighbour(ux, solid, a, c, m1),
+            v0 - _neighbour(uy, solid, a, c, m1), w0 - _neighbour(uz, solid, a, c, m1))
+
+
 @nb.njit(parallel=True, **_JIT)
 def wale_viscosity(ux, uy, uz, solid, nx, ny, nz, cw2, nu_out):
     """WALE eddy viscosity (ncell,) float32 (lattice units) from the velocity ``ux, uy, uz`` (ncell,)
@@ -455,13 +465,7 @@ def wale_viscosity(ux, uy, uz, solid, nx, ny, nz, cw2, nu_out):
                     nu_out[c] = _F32(0.0)
                     continue
                 u0, v0, w0 = ux[c], uy[c], uz[c]
-                a, b = c - dxm, c + dxp
-                px0 = _neighbour(ux, solid, b, c, m1) - u0
-                px1 = _neighbour(uy, solid, b, c, m1) - v0
-                px2 = _neighbour(uz, solid, b, c, m1) - w0
-                mx0 = u0 - _neighbour(ux, solid, a, c, m1)
-                mx1 = v0 - _neighbour(uy, solid, a, c, m1)
-                mx2 = w0 - _neighbour(uz, solid, a, c, m1)
+                px0, px1, px2, mx0, mx1, mx2 = _one_sided(ux, uy, uz, solid, c - dxm, c + dxp, c, m1)
                 qx0 = mx0 if not inlet else px0
                 qx1 = mx1 if not inlet else px1
                 qx2 = mx2 if not inlet else px2
@@ -482,13 +486,7 @@ def wale_viscosity(ux, uy, uz, solid, nx, ny, nz, cw2, nu_out):
                 else:
                     py0, py1, py2 = _F32(0.0), -v0 - v0, _F32(0.0)
                 # z: periodic
-                a, b = zm + x * ny + y, zp + x * ny + y
-                pz0 = _neighbour(ux, solid, b, c, m1) - u0
-                pz1 = _neighbour(uy, solid, b, c, m1) - v0
-                pz2 = _neighbour(uz, solid, b, c, m1) - w0
-                mz0 = u0 - _neighbour(ux, solid, a, c, m1)
-                mz1 = v0 - _neighbour(uy, solid, a, c, m1)
-                mz2 = w0 - _neighbour(uz, solid, a, c, m1)
+                pz0, pz1, pz2, mz0, mz1, mz2 = _one_sided(ux, uy, uz, solid, zm + x * ny + y, zp + x * ny + y, c, m1)
                 nu_p = _wale_nut(px0, py0, pz0, px1, py1, pz1, px2, py2, pz2, cw2)
                 nu_m = _wale_nut(qx0, my0, mz0, qx1, my1, mz1, qx2, my2, mz2, cw2)
                 nu_out[c] = _HALF * (nu_p + nu_m)
