@@ -1,24 +1,23 @@
 """Validation: a surface-mounted cube in a channel (Martinuzzi & Tropea 1993) with the urbannav LBM.
 
 The experiment (ERCOFTAC/IAHR workshop case 6.3; data in ``scripts/data/martinuzzi_tropea_1993.csv``):
-a cube of height H in a fully developed channel of height 2H, Re = U_b H/ν ≈ 3·10⁴ (4·10⁴ on the
-channel's centre-line velocity). Its mean reattachment length behind the cube on the centre plane
-is X_R = 1.61 H from the rear face (Martinuzzi & Tropea 1993; Hussein & Martinuzzi 1996), and the
-workshop gives profiles of U and <u'u'> at x/H = -3 (approach flow), 1.5, 2.0 and 2.5 (front face
-at x = 0, rear face at x = H).
+a cube of height H in a fully developed channel of height 2H, Re = U_b H/ν = 4·10⁴ on the bulk
+velocity. Its mean reattachment length behind the cube on the centre plane is X_R = 1.61 H from the
+rear face (Martinuzzi & Tropea 1993; Hussein & Martinuzzi 1996), and the workshop gives profiles of
+U and <u'u'> at x/H = -3 (approach flow), 1.5, 2.0 and 2.5 (front face at x = 0, rear face at x = H).
 
 The LBM run uses the solver of ``urbannav simulate`` as it is (``simulate`` keys from the default
-profile, ``sgs_model`` included) on a box x ∈ [-4, 8] H, y ∈ [0, 2] H, z ∈ [-2.5, 2.5] H at
-``--cells-per-h`` (16), Re_H = ``--re`` (10⁴): ground no-slip, **free-slip top at 2H** (the
-experiment has a second wall there — a documented difference), periodic span (5H: the experiment's
-channel is wider), and the synthetic-eddy inflow fitted to the measured approach flow at x/H = -3 (a
-log law U/U_max = ln(y/z0)/ln(H/z0) with z0 = 1.7·10⁻⁴ H up to y = H, σ_u/U = 7.6 % at y = 0.4 H and
-smooth-channel stress ratios (σ_u, σ_v, σ_w)/u_τ = (2.0, 1.0, 1.3), Pope 2000 §7.3). Velocities
-are scaled by the approach flow's maximum U_max (21.7 m/s measured; U∞ = 1 in the LBM).
+profile, ``sgs_model`` from ``--sgs-model``) on the published setup: a box x ∈ [-4, 8] H,
+y ∈ [0, 2.25] H, z ∈ [-2.5, 2.5] H at ``--cells-per-h`` (16) with a solid slab over y ∈ [2, 2.25] H
+as the channel's no-slip upper wall; Re on U_max = the experiment's U_b H/ν over its measured
+U_b/U_max (4.5·10⁴); the synthetic-eddy inflow (:class:`ChannelInflow`) on the measured x/H = -3
+profile of U and σ_u over the whole channel height with smooth-channel ratios for σ_v, σ_w and an
+antisymmetric u'v'; periodic span (5 H: the experiment's channel is wider). Velocities are scaled
+by the approach flow's maximum U_max (21.7 m/s measured; U∞ = 1 in the LBM).
 
 Prints X_R and the profile errors, and writes ``docs/img/simulate_validation_cube.png``.
 
-    python scripts/validate_cube.py [--spinup 10] [--average 30]
+    python scripts/validate_cube.py [--sgs-model wale] [--spinup 10] [--average 30] [--save s.npz | --load s.npz]
 """
 
 from __future__ import annotations
