@@ -11,26 +11,29 @@ from ..common.config import load_config
 from ..common.lock import output_lock
 from ..common.manifest import write_record
 from ..common.runtime import set_torch_threads
-from .networks import VARIANTS
 from .train import train
+from .variants import resolve_variant
 
 
 def command(
     config: Path = typer.Option(..., "--config", help="profile YAML (config/*.yaml)"),
-    variant: str = typer.Option(..., "--variant", help=f"one of {', '.join(VARIANTS)}"),
+    variant: str = typer.Option(..., "--variant", help="a name of agents.variants (default: lstm, gtrxl, flow-gtrxl)"),
     seed: int = typer.Option(0, "--seed", help="training seed"),
     out: Path = typer.Option(..., "--out", help="run directory (checkpoint.pt, checkpoints/, progress.csv, episodes.csv)"),
     index: Optional[Path] = typer.Option(None, "--index", help="flow index directory; omitted → packaged analytic flow"),
     resume: bool = typer.Option(False, "--resume", help="continue from the last checkpoint in --out"),
     total_timesteps: Optional[int] = typer.Option(None, "--total-timesteps", help="override agents.ppo.total_timesteps"),
 ) -> None:
-    """Train PPO+LSTM, PPO+GTrXL or the flow-aware PPO+GTrXL on the train split."""
+    """Train one variant of agents.variants (PPO+LSTM, PPO+GTrXL, the flow-aware PPO+GTrXL, an MLP or
+    an ablation of the profile) on the train split."""
     cfg = load_config(config)
-    set_torch_threads(int(cfg["agents"]["torch_threads"]))  # a process-wide setting: the CLI's, not train()'s
+    arch, agents = resolve_variant(cfg, variant)  # an unknown name fails here, before anything is written
+    set_torch_threads(int(agents["torch_threads"]))  # a process-wide setting: the CLI's, not train()'s
     with output_lock(out):  # one writer per run directory: a second `train --out` here is refused
         result = train(cfg, variant, seed, out, index_dir=index, resume=resume, total_timesteps=total_timesteps)
     write_record(cfg, f"train-{variant}-s{seed}",
-                 params={"variant": variant, "seed": seed, "total_timesteps": total_timesteps, "agents": cfg["agents"],
+                 params={"variant": variant, "arch": arch, "seed": seed, "total_timesteps": total_timesteps,
+                         "agents": agents,
                          "global_step": result.get("global_step")},
                  inputs=[index] if index else [],
                  outputs=[out / "checkpoint.pt", out / "progress.csv", out / "episodes.csv"])

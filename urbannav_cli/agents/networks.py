@@ -1,4 +1,4 @@
-"""The three recurrent actor-critics: PPO+LSTM, PPO+GTrXL and the flow-aware PPO+GTrXL.
+"""The actor-critics: PPO+LSTM, PPO+GTrXL, the flow-aware PPO+GTrXL and a memoryless MLP.
 
 Every agent speaks the same interface to the PPO core (:mod:`.ppo`):
 
@@ -456,11 +456,48 @@ class FlowGTrXLAgent(TransformerAgentBase):
         return self.contrastive(predicted.reshape(-1, 3), target.reshape(-1, 3))
 
 
-VARIANTS = ("lstm", "gtrxl", "flow-gtrxl")
+# ---------------------------------------------------------------------------------------------
+# Memoryless MLP (is memory needed?)
+# ---------------------------------------------------------------------------------------------
+
+
+class MLPAgent(nn.Module):
+    """PPO with a memoryless policy on the flat observation (CleanRL's continuous-action PPO):
+    the shared 2-layer tanh encoder of width ``encoder_dim`` (:func:`mlp_encoder`, as the LSTM's),
+    then the same :class:`ActorCriticHeads`. No recurrence: the state is an empty tuple and the
+    update is one batched forward over the (T, B) rollout."""
+
+    obs_mode = "flat"
+
+    def __init__(self, obs_dim: int, action_dim: int, encoder_dim: int = 64, heads: dict | None = None):
+        super().__init__()
+        self.encoder = mlp_encoder(obs_dim, encoder_dim)
+        self.heads = ActorCriticHeads(encoder_dim, action_dim, obs_dim, **(heads or {}))
+
+    def initial_state(self, n: int) -> tuple:
+        return ()
+
+    @staticmethod
+    def select_state(state, env_index):
+        return ()
+
+    def _out(self, main_obs: torch.Tensor) -> AgentOutput:
+        return AgentOutput(*self.heads(self.encoder(main_obs), main_obs))
+
+    def step(self, obs: dict, state, episode_start: torch.Tensor):
+        return self._out(obs["main_obs"]), (), None
+
+    def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records=None) -> AgentOutput:
+        return self._out(obs["main_obs"])
+
+
+ARCHS = ("lstm", "gtrxl", "flow-gtrxl", "mlp")  # network families (agents.variants.*.arch)
+VARIANTS = ARCHS  # the older name of ARCHS (a variant of the registry names one of these)
 
 
 def make_agent(variant: str, obs_dim: int, action_dim: int, cfg: dict) -> nn.Module:
-    """Build the agent of ``variant`` from the full config (``agents.*`` and ``env.*`` sections)."""
+    """Build the agent of network family ``variant`` (one of :data:`ARCHS`; a registry entry's
+    ``arch``) from the full config (``agents.*`` and ``env.*`` sections)."""
     agents = cfg["agents"]
     ppo = agents["ppo"]
     heads = {"log_std_init": float(ppo["log_std_init"]), "separate_critic": ppo["critic"] == "separate"}
@@ -472,6 +509,8 @@ def make_agent(variant: str, obs_dim: int, action_dim: int, cfg: dict) -> nn.Mod
         return LSTMAgent(obs_dim, action_dim, int(agents["lstm"]["hidden_size"]), encoder_dim, heads, skip)
     if variant == "gtrxl":
         return GTrXLAgent(obs_dim, action_dim, agents["gtrxl"], heads, skip)
+    if variant == "mlp":
+        return MLPAgent(obs_dim, action_dim, int(agents["mlp"]["encoder_dim"]), heads)
     if variant == "flow-gtrxl":
         env = cfg["env"]
         return FlowGTrXLAgent(obs_dim, action_dim, agents["gtrxl"], int(env["flow_history"]),

@@ -16,6 +16,7 @@ from ..common.manifest import verify_inputs
 from .networks import make_agent
 from .normalize import ObservationNormalizer, as_obs_dict
 from .ppo import obs_to_tensors
+from .variants import flow_input
 
 ENV_SECTIONS = ("env", "reward", "domain", "snapshots")
 
@@ -50,12 +51,24 @@ def model_config(cfg: dict) -> dict:
     """The sub-config that fixes the network architecture (stored in checkpoints)."""
     ppo = cfg["agents"]["ppo"]
     heads = {k: ppo[k] for k in HEAD_KEYS if k in ppo}
-    return {"agents": {"ppo": heads, **{k: cfg["agents"][k] for k in ("lstm", "gtrxl", "flow_gtrxl")}},
+    return {"agents": {"ppo": heads, **{k: cfg["agents"][k] for k in ("lstm", "gtrxl", "flow_gtrxl", "mlp")}},
             "env": {k: cfg["env"][k] for k in ("flow_history", "flow_patch_channels")}}
 
 
+def checkpoint_arch(checkpoint: dict) -> str:
+    """The network family of a checkpoint: its ``arch``; checkpoints written before the variant
+    registry (results/default/train/*) have none, and there the variant name is the arch."""
+    return str(checkpoint.get("arch", checkpoint["variant"]))
+
+
+def checkpoint_flow_input(checkpoint: dict) -> str:
+    """``agents.flow_gtrxl.flow_input`` the checkpoint trained with (``simulated`` before the key existed)."""
+    return str(checkpoint.get("flow_input", flow_input(checkpoint["model_cfg"]["agents"])))
+
+
 def build_agent(checkpoint: dict) -> torch.nn.Module:
-    return make_agent(checkpoint["variant"], checkpoint["obs_dim"], checkpoint["action_dim"], checkpoint["model_cfg"])
+    return make_agent(checkpoint_arch(checkpoint), checkpoint["obs_dim"], checkpoint["action_dim"],
+                      checkpoint["model_cfg"])
 
 
 class Policy:
@@ -64,11 +77,17 @@ class Policy:
     ``obs`` is a vector-env batch (flat array (n, 53) or dict of arrays); ``episode_start`` bool (n,)
     marks obs that begin an episode (the recurrent state is reset there). Actions are (n, 3) in env
     units: (V, Δψ, Δϑ), clipped to the action box.
+
+    ``variant``: the registry name it was trained as; ``arch``: its network family; ``flow_input``:
+    what its flow inputs held in training, which the evaluation env must reproduce
+    (:func:`urbannav_cli.agents.flow_input.apply_flow_input`, ``flow_obs`` of the env).
     """
 
     def __init__(self, agent: torch.nn.Module, normalizer: ObservationNormalizer, action_scale: np.ndarray,
-                 variant: str):
+                 variant: str, arch: str | None = None, flow_input: str = "simulated"):
         self.agent, self.normalizer, self.variant = agent.eval(), normalizer, variant
+        self.arch = variant if arch is None else arch
+        self.flow_input = flow_input
         self.action_scale = np.asarray(action_scale, np.float32)
         self.obs_mode = agent.obs_mode
 
@@ -119,4 +138,5 @@ def load_policy(checkpoint_path: str | Path, cfg: dict, index_dir: str | Path | 
         action_scale = checkpoint["action_scale"]
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # a well-formed file with a damaged model
         fail(f"{checkpoint_path}: checkpoint model does not load ({type(exc).__name__}: {str(exc)[:200]})")
-    return Policy(agent, normalizer, action_scale, checkpoint["variant"])
+    return Policy(agent, normalizer, action_scale, checkpoint["variant"], checkpoint_arch(checkpoint),
+                  checkpoint_flow_input(checkpoint))

@@ -1,7 +1,8 @@
 """``urbannav train``: build the env and agent from the config, run the PPO core, log and checkpoint.
 
 Run directory layout:
-- ``checkpoint.pt``: final policy (variant, model config, obs-normalisation stats, env-config hash);
+- ``checkpoint.pt``: final policy (variant name, arch, the variant's merged ``agents`` section, model
+  config, flow input, obs-normalisation stats, env-config hash);
 - ``checkpoints/iter_NNNNNN.pt``: periodic full trainer state (``--resume`` continues from the last);
 - ``progress.csv``: one row per iteration (:data:`PROGRESS_COLUMNS`);
 - ``episodes.csv``: one row per finished episode (:data:`EPISODE_COLUMNS`);
@@ -21,9 +22,11 @@ import torch
 
 from ..common.atomic import atomic_file
 from ..common.errors import fail
-from .networks import VARIANTS, make_agent
+from .flow_input import apply_flow_input, env_flow_obs
+from .networks import make_agent
 from .policy import env_config_hash, model_config, read_checkpoint
 from .ppo import PPO, PPOConfig
+from .variants import flow_input, variant_config
 
 PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", "return", "normalized_return",
                     "success", "crash", "out_of_bounds", "timeout", "episode_length", "pg_loss", "v_loss",
@@ -33,17 +36,20 @@ EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", "s
 KEEP_CHECKPOINTS = 2
 
 
-def variant_obs_mode(variant: str) -> str:
-    return "dict" if variant == "flow-gtrxl" else "flat"
+def variant_obs_mode(arch: str) -> str:
+    """The env observation mode of network family ``arch``: ``dict`` for flow-gtrxl, else ``flat``."""
+    return "dict" if arch == "flow-gtrxl" else "flat"
 
 
-def make_env(cfg: dict, variant: str, index_dir: Path | None, num_envs: int):
-    """The batched training env on the train split (analytic flow when ``index_dir`` is None)."""
+def make_env(cfg: dict, arch: str, index_dir: Path | None, num_envs: int):
+    """The batched training env on the train split (analytic flow when ``index_dir`` is None);
+    ``cfg`` is the variant's config, whose ``agents.flow_gtrxl.flow_input`` ``onboard`` makes the
+    env build the onboard flow history."""
     from ..env import UrbanFlowNavVec, make_flow
 
     flow = make_flow(cfg, index_dir=index_dir, split="train")
-    return UrbanFlowNavVec(num_envs, cfg=cfg, flow=flow, split="train", obs_mode=variant_obs_mode(variant),
-                           autoreset=True)
+    return UrbanFlowNavVec(num_envs, cfg=cfg, flow=flow, split="train", obs_mode=variant_obs_mode(arch),
+                           autoreset=True, flow_obs=env_flow_obs(flow_input(cfg["agents"])))
 
 
 def env_snapshot(venv) -> dict:
@@ -125,9 +131,13 @@ def _tensorboard(run_dir: Path):
 def train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: str | Path | None = None,
           resume: bool = False, total_timesteps: int | None = None, env_factory: Callable | None = None,
           on_iteration: Callable[[int, dict], None] | None = None, show_progress: bool = True) -> dict:
-    """Train ``variant`` with ``seed`` into ``run_dir``; returns the final summary row.
+    """Train ``variant`` (a name of the ``agents.variants`` registry) with ``seed`` into ``run_dir``;
+    returns the final summary row. The variant's ``arch`` picks the network, its merged ``agents``
+    section (:func:`urbannav_cli.agents.variants.resolve_variant`) is what the PPO core, the network
+    and the env read, and what the checkpoints record.
 
-    ``env_factory(cfg, variant, num_envs)`` replaces the real env (tests, benchmarks).
+    ``env_factory(cfg, arch, num_envs)`` replaces the real env (tests, benchmarks); ``cfg`` is the
+    variant's config. Either env is wrapped for ``flow_input`` zero/shuffle (:mod:`.flow_input`).
     ``on_iteration(iteration, row)`` is called after each logged iteration (tests use it to stop).
     The seed initialises the networks through torch's global RNG inside :func:`torch.random.fork_rng`,
     so the caller's global RNG state is the same after the call; torch's thread count is the
@@ -142,8 +152,8 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
            total_timesteps: int | None, env_factory: Callable | None,
            on_iteration: Callable[[int, dict], None] | None, show_progress: bool) -> dict:
     """:func:`train`'s body, run inside its forked torch RNG."""
-    if variant not in VARIANTS:
-        fail(f"--variant: expected one of {', '.join(VARIANTS)}, got {variant!r}")
+    arch, cfg = variant_config(cfg, variant)  # from here on, cfg["agents"] is the variant's section
+    feed = flow_input(cfg["agents"])
     run_dir = Path(run_dir)
     index_dir = None if index_dir is None else Path(index_dir)
     ppo_cfg = PPOConfig.from_config(cfg)
@@ -164,12 +174,13 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
                 fail(f"{checkpoint_path}: checkpoint has {key}={saved.get(key)!r}, this run has {value!r}")
 
     torch.manual_seed(seed)  # network initialisation (the forked global RNG); the PPO core has its own generator
-    venv = env_factory(cfg, variant, num_envs) if env_factory else make_env(cfg, variant, index_dir, num_envs)
+    venv = env_factory(cfg, arch, num_envs) if env_factory else make_env(cfg, arch, index_dir, num_envs)
+    venv = apply_flow_input(venv, feed, seed)
     obs_space = venv.single_observation_space
-    obs_dim = int((obs_space["main_obs"] if variant_obs_mode(variant) == "dict" else obs_space).shape[0])
+    obs_dim = int((obs_space["main_obs"] if variant_obs_mode(arch) == "dict" else obs_space).shape[0])
     action_dim = int(venv.single_action_space.shape[0])
     action_scale = np.asarray(venv.single_action_space.high, np.float32)
-    agent = make_agent(variant, obs_dim, action_dim, cfg)
+    agent = make_agent(arch, obs_dim, action_dim, cfg)
     ppo = PPO(agent, venv, ppo_cfg, seed, action_scale, iterations)
     stats = EpisodeStats()
     wall_before = 0.0
@@ -187,9 +198,9 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     progress_log = CsvLog(run_dir / "progress.csv", PROGRESS_COLUMNS, keep)
     episode_log = CsvLog(run_dir / "episodes.csv", EPISODE_COLUMNS, keep)
     writer = _tensorboard(run_dir)
-    meta = {"variant": variant, "seed": seed, "env_hash": env_hash, "model_cfg": model_config(cfg),
-            "obs_dim": obs_dim, "action_dim": action_dim, "action_scale": action_scale,
-            "obs_mode": variant_obs_mode(variant)}
+    meta = {"variant": variant, "arch": arch, "agents_cfg": cfg["agents"], "flow_input": feed, "seed": seed,
+            "env_hash": env_hash, "model_cfg": model_config(cfg), "obs_dim": obs_dim, "action_dim": action_dim,
+            "action_scale": action_scale, "obs_mode": variant_obs_mode(arch)}
     checkpoint_every = ppo_cfg.checkpoint_every  # >= 1 (schema)
     start = time.perf_counter()
     row: dict = {}

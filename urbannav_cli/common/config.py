@@ -23,7 +23,7 @@ from pathlib import Path
 
 import yaml
 
-from .errors import fail
+from .errors import UrbannavError, fail
 
 SCHEMA_PATH = Path(__file__).resolve().parent / "config.schema.yaml"
 
@@ -126,7 +126,8 @@ def check_cross_fields(cfg: dict, source: str = "config") -> None:
       ``[0, snapshots.count)`` that do not overlap;
     - ``agents.ppo.num_envs`` is a multiple of ``agents.ppo.num_minibatches`` (every minibatch
       holds the same number of whole env sequences);
-    - ``agents.gtrxl.attention_dim`` is a multiple of ``agents.gtrxl.attention_num_heads``.
+    - ``agents.gtrxl.attention_dim`` is a multiple of ``agents.gtrxl.attention_num_heads``;
+    - every ``agents.variants`` entry's ``set``, merged into ``agents``, is a valid ``agents`` section.
     """
     snaps = cfg["snapshots"]
     count = int(snaps["count"])
@@ -147,6 +148,12 @@ def check_cross_fields(cfg: dict, source: str = "config") -> None:
     if gtrxl["attention_dim"] % gtrxl["attention_num_heads"]:
         fail(f"{source}: agents.gtrxl.attention_num_heads: {gtrxl['attention_num_heads']} does not divide "
              f"agents.gtrxl.attention_dim = {gtrxl['attention_dim']}")
+    from .variants import check_variants  # here: variants imports this module
+
+    try:
+        check_variants(cfg)
+    except UrbannavError as exc:
+        fail(f"{source}: {exc}")
 
 
 def check_snapshot_count(cfg: dict, available: int, source: str) -> None:

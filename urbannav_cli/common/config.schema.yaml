@@ -177,11 +177,31 @@ properties:
       flow_gtrxl:
         type: object
         additionalProperties: false
-        required: [aux_coef, temperature, projection_dim]
+        required: [aux_coef, temperature, projection_dim, flow_input]
         properties:
           aux_coef: {type: number, minimum: 0}
           temperature: {type: number, exclusiveMinimum: 0}
           projection_dim: {type: integer, minimum: 1}
+          flow_input: {enum: [simulated, zero, shuffle, onboard]}
+      mlp:
+        type: object
+        additionalProperties: false
+        required: [encoder_dim]
+        properties:
+          encoder_dim: {type: integer, minimum: 1}
+      variants:
+        type: object
+        minProperties: 1
+        propertyNames: {pattern: "^[a-z0-9][a-z0-9-]*$"}
+        additionalProperties:
+          type: object
+          additionalProperties: false
+          required: [arch, label]
+          properties:
+            arch: {enum: [lstm, gtrxl, flow-gtrxl, mlp]}
+            label: {type: string, minLength: 1}
+            seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
+            set: {type: object, description: "deep-merged into the agents section for this variant (checked against it)"}
       torch_threads: {type: integer, minimum: 1}
   zermelo:
     type: object

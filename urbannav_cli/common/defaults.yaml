@@ -130,10 +130,20 @@ agents:
     attention_num_heads: 2
     attention_memory_inference: 16
     init_gru_gate_bias: 2.0
+  mlp:
+    encoder_dim: 64           # width of the memoryless MLP policy's 2-layer tanh encoder (= agents.lstm.encoder_dim)
   flow_gtrxl:
     aux_coef: 0.1             # lambda
     temperature: 0.1          # tau
     projection_dim: 32
+    flow_input: simulated     # what fills flow_obs/flow_patch: simulated (the flow at the UAV) | zero (both zeroed)
+                              # | shuffle (permuted between the UAVs of the batch each step) | onboard (flow history =
+                              # ground minus commanded air velocity over each step, U_inf; no patch). docs/agents.md
+  variants:                   # the training variants: name -> network family (arch) and display label;
+                              # optional seeds: [..] (default agents.seeds) and set: {..} (deep-merged into agents)
+    lstm: {arch: lstm, label: "PPO+LSTM"}
+    gtrxl: {arch: gtrxl, label: "PPO+GTrXL"}
+    flow-gtrxl: {arch: flow-gtrxl, label: "Flow-aware PPO+GTrXL"}
 
 zermelo:
   n_control_points: 8         # B-spline control points per control (yaw change, pitch change, thrust)

@@ -6,6 +6,8 @@ both run the same kernels on the same arrays, so their trajectories agree to the
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from gymnasium import spaces
 
@@ -17,6 +19,7 @@ from .episodes import sample_episode
 from .params import EnvSpec
 
 OBS_MODES = ("flat", "dict")
+FLOW_OBS_MODES = ("simulated", "onboard")  # what the dict observation's flow_obs/flow_patch hold
 OUTCOME_NAMES = ("running", "success", "crash", "out_of_bounds", "timeout")
 # The info key of an ended episode's totals. Not "episode": gymnasium's RecordEpisodeStatistics
 # (single and vector) writes that key itself and refuses an env that already does.
@@ -79,9 +82,19 @@ class BatchCore:
 
     ``parallel``: numba threads over the UAVs (``numba.set_num_threads`` bounds them), on the
     ``workqueue`` layer unless the process chose a layer first; else one thread.
+    ``flow_obs``: ``simulated`` or ``onboard`` (see :class:`~urbannav_cli.env.UrbanFlowNavVec`); it
+    sets the ``P_FLOW_OBS`` slot of this core's copy of the params.
     """
 
-    def __init__(self, n: int, spec: EnvSpec, flow: DenseFlow, obs_mode: str, parallel: bool = False):
+    def __init__(self, n: int, spec: EnvSpec, flow: DenseFlow, obs_mode: str, parallel: bool = False,
+                 flow_obs: str = "simulated"):
+        if flow_obs not in FLOW_OBS_MODES:
+            fail(f"flow_obs: expected one of {', '.join(FLOW_OBS_MODES)}, got {flow_obs!r}")
+        if flow_obs == "onboard":
+            params = spec.params.copy()
+            params[K.P_FLOW_OBS] = 1.0
+            spec = dataclasses.replace(spec, params=params)
+        self.flow_obs = flow_obs
         if parallel:
             prefer_workqueue_threads()
         self.n = int(n)

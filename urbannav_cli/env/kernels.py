@@ -38,7 +38,8 @@ P_RAY_MAX, P_SIGMA, P_XI, P_BETA, P_R_FREE, P_BEST_COEF, P_R_STEP = 11, 12, 13, 
 P_PROX_COEF, P_PROX_RADIUS, P_ENERGY_COEF = 18, 19, 20
 P_TARGET_BONUS, P_COLLISION, P_OOB, P_NEAR_BONUS, P_NEAR_BAND, P_MAX_STEPS = 21, 22, 23, 24, 25, 26
 P_PATCH_SPACING, P_FLOW_CLIP, P_PITCH_MAX = 27, 28, 29
-N_PARAMS = 30
+P_FLOW_OBS = 30  # 0: flow_obs/flow_patch hold the simulated flow; 1: onboard (see observe_one)
+N_PARAMS = 31
 
 # columns of the reward-terms array, in info order
 TERM_NAMES = ("r_trans", "r_obs", "r_free", "r_best", "r_step", "r_prox", "r_energy", "r_terminal")
@@ -212,11 +213,11 @@ def write_flow_patch(patch, x, y, z, psi, t, data, fg, p):
 
 @njit(inline="always", **NUMBA_OPTS)
 def _rhs(x, y, z, psi, theta, t, speed, yaw_rate, pitch_rate, data, fg):
-    """State derivative and the propulsion speed ‖u_g − u_flow‖ at one RK4 stage."""
+    """State derivative, the propulsion speed ‖u_g − u_flow‖ and the air velocity V e at one RK4 stage."""
     ex, ey, ez = heading_vector(psi, theta)
     uf, vf, wf = flow_at(data, fg, x, y, z, t)
     ax, ay, az = speed * ex, speed * ey, speed * ez
-    return ax + uf, ay + vf, az + wf, yaw_rate, pitch_rate, math.sqrt(ax * ax + ay * ay + az * az)
+    return ax + uf, ay + vf, az + wf, yaw_rate, pitch_rate, math.sqrt(ax * ax + ay * ay + az * az), ax, ay, az
 
 
 @njit(inline="always", **NUMBA_OPTS)
@@ -226,7 +227,8 @@ def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildi
     Events are checked after every substep: success (inside the target sphere) keeps the substep;
     a collision or leaving the domain discards it, so the UAV stops at its last free position (within
     one substep, ≤ (V_max + |u|) Δt / substeps, of the wall) and never passes through.
-    Returns (outcome, time reached, energy ∫‖u_g − u_flow‖dt, path length).
+    Returns (outcome, time reached, energy ∫‖u_g − u_flow‖dt, path length, air displacement
+    ∫ V e(ψ, ϑ) dt (3 values, h) over the kept substeps, from the same RK4 stages as the position).
     """
     n_sub = int(p[P_SUBSTEPS])
     dt = p[P_DT]
@@ -239,6 +241,9 @@ def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildi
     t = t_start
     energy = 0.0
     path = 0.0
+    air_x = 0.0
+    air_y = 0.0
+    air_z = 0.0
     outcome = RUNNING
     for _ in range(n_sub):
         k1 = _rhs(x, y, z, psi, th, t, speed, yaw_rate, pitch_rate, data, fg)
@@ -263,6 +268,9 @@ def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildi
             break
         energy += w6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
         path += math.sqrt((nx - x) ** 2 + (ny - y) ** 2 + (nz - z) ** 2)
+        air_x += w6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+        air_y += w6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+        air_z += w6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
         x, y, z, psi, th = nx, ny, nz, npsi, nth
         t += h
         tx = x - target[0]
@@ -272,13 +280,19 @@ def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildi
             outcome = SUCCESS
             break
     state[0], state[1], state[2], state[3], state[4] = x, y, z, wrap_angle(psi), th
-    return outcome, t, energy, path
+    return outcome, t, energy, path, air_x, air_y, air_z
 
 
 @njit(inline="always", **NUMBA_OPTS)
 def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azimuths,
-                rays, obs, flow_hist, patch, with_flow, fresh):
+                rays, obs, flow_hist, patch, with_flow, fresh, mx, my, mz):
     """Sense and write env i's observation; ``fresh`` (reset) fills the flow history with the current flow.
+
+    The newest flow-history entry is the simulated flow at the UAV, or with ``p[P_FLOW_OBS] = 1``
+    (onboard) the wind the UAV measured over the step just flown, ``(mx, my, mz)`` in U_inf
+    (:func:`_step_row`), and the patch stays zeros. At a reset both modes fill the history with the
+    flow at the start point: the UAV starts at rest relative to the air (u_g = u_flow), so its
+    ground velocity minus its zero air velocity is that flow.
 
     Returns (d_target, d_min, forward_free, best_dpsi, best_dtheta, uf, vf, wf)."""
     x, y, z, psi, th = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4]
@@ -286,6 +300,7 @@ def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azim
     d = write_main_obs(obs[i], x, y, z, psi, th, target[i], p, rays[i])
     uf, vf, wf = flow_at(data, fg, x, y, z, time[i])
     if with_flow:
+        onboard = p[P_FLOW_OBS] != 0.0
         clip = p[P_FLOW_CLIP]
         n_hist = flow_hist.shape[1]
         if fresh:
@@ -295,11 +310,15 @@ def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azim
             for k in range(n_hist - 1):
                 for c in range(3):
                     flow_hist[i, k, c] = flow_hist[i, k + 1, c]
-            flow_hist[i, n_hist - 1, 0], flow_hist[i, n_hist - 1, 1], flow_hist[i, n_hist - 1, 2] = uf, vf, wf
+            if onboard:
+                flow_hist[i, n_hist - 1, 0], flow_hist[i, n_hist - 1, 1], flow_hist[i, n_hist - 1, 2] = mx, my, mz
+            else:
+                flow_hist[i, n_hist - 1, 0], flow_hist[i, n_hist - 1, 1], flow_hist[i, n_hist - 1, 2] = uf, vf, wf
         for k in range(n_hist):
             for c in range(3):
                 flow_hist[i, k, c] = min(max(flow_hist[i, k, c], -clip), clip)
-        write_flow_patch(patch[i], x, y, z, psi, time[i], data, fg, p)
+        if not onboard:
+            write_flow_patch(patch[i], x, y, z, psi, time[i], data, fg, p)
     return d, d_min, free, bpsi, bth, uf, vf, wf
 
 
@@ -307,7 +326,7 @@ def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azim
 def _reset_row(i, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                rays, obs, flow_hist, patch, with_flow, flow_now):
     d, _, _, _, _, uf, vf, wf = observe_one(i, state, target, time, data, fg, buildings, p, elevations,
-                                            azimuths, rays, obs, flow_hist, patch, with_flow, True)
+                                            azimuths, rays, obs, flow_hist, patch, with_flow, True, 0.0, 0.0, 0.0)
     d_target[i] = d
     flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
 
@@ -344,13 +363,24 @@ def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_
         return
     speed, dpsi, dth = action[i, 0], action[i, 1], action[i, 2]
     d_prev = d_target[i]
-    code, t_end, e, length = integrate_step(state[i], target[i], time[i], speed, dpsi, dth,
-                                            data, fg, buildings, p)
+    x0, y0, z0, t0 = state[i, 0], state[i, 1], state[i, 2], time[i]
+    code, t_end, e, length, air_x, air_y, air_z = integrate_step(state[i], target[i], time[i], speed, dpsi, dth,
+                                                                data, fg, buildings, p)
+    # Onboard wind over the step (U_inf): (x(t+τ) − x(t))/τ − (1/τ)∫V e(ψ, ϑ)dt, τ the time flown;
+    # without a kept substep (τ = 0) the newest history entry is repeated.
+    tau = t_end - t0
+    last = flow_hist.shape[1] - 1
+    if tau > 0.0:
+        mx = (state[i, 0] - x0 - air_x) / tau
+        my = (state[i, 1] - y0 - air_y) / tau
+        mz = (state[i, 2] - z0 - air_z) / tau
+    else:
+        mx, my, mz = flow_hist[i, last, 0], flow_hist[i, last, 1], flow_hist[i, last, 2]
     time[i] = t_end
     steps[i] += 1
     d, d_min, free, bpsi, bth, uf, vf, wf = observe_one(
         i, state, target, time, data, fg, buildings, p, elevations, azimuths, rays, obs, flow_hist,
-        patch, with_flow, False)
+        patch, with_flow, False, mx, my, mz)
     ex, ey, ez = heading_vector(state[i, 3], state[i, 4])
     ground_velocity[i, 0] = speed * ex + uf
     ground_velocity[i, 1] = speed * ey + vf

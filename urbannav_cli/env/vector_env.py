@@ -78,6 +78,23 @@ class UrbanFlowNavVec(VectorEnv):
     (evaluation, Zermelo replay), ``reset_mask`` (N,) bool resets only those envs. The reset info holds
     ``d_target``, ``flow_next``, ``snapshot``, ``start``, ``target``, ``heading``, each with a mask.
 
+    ``flow_obs`` (dict observations): what ``flow_obs`` (L, 3) and ``flow_patch`` hold.
+
+    - ``"simulated"`` (default): the simulated flow u_flow(x, t) at the UAV after each of the last L
+      steps, and the flow on the patch around it (U_inf, clipped to ±``env.flow_obs_clip``).
+    - ``"onboard"``: what a real UAV can measure. The newest history entry after step k is its
+      ground velocity minus its commanded air velocity, averaged over the step::
+
+          ŵ_k = (x_k − x_{k−1}) / τ_k − (1/τ_k) ∫ V_k e(ψ(t), ϑ(t)) dt      [U_inf]
+
+      x the position (h), τ_k the time flown in the step (h/U_inf; Δt, or less when the episode
+      ends inside it), V_k the commanded speed, e the heading unit vector; the integral uses the
+      same RK4 stages as the position, so ŵ_k is the path mean of u_flow over the step (exactly the
+      wind in a uniform wind) and never the flow ahead of or around the UAV. At a reset the history
+      is filled with the flow at the start point (the UAV starts at rest relative to the air:
+      u_g = u_flow, air velocity 0). ``flow_patch`` is zeros (no onboard sensor sees the flow
+      around the UAV). ``info["flow_next"]`` (the auxiliary target) is the simulated flow in both.
+
     ``get_state()`` / ``set_state(state)``: the episode state (positions, clocks, running totals, the
     per-env RNGs, pending NEXT_STEP resets) as plain arrays and dicts, never the flow (checkpoints).
     """
@@ -86,7 +103,7 @@ class UrbanFlowNavVec(VectorEnv):
 
     def __init__(self, num_envs: int, cfg: dict | None = None, flow=None, split: str = "train",
                  obs_mode: str = "flat", autoreset: bool | str | AutoresetMode = True, index_dir=None,
-                 parallel: bool = True):
+                 parallel: bool = True, flow_obs: str = "simulated"):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or int(num_envs) < 1:
             fail(f"num_envs: expected a positive integer, got {num_envs!r}")
         self.autoreset_mode = autoreset_mode(autoreset)
@@ -103,7 +120,8 @@ class UrbanFlowNavVec(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = None
-        self._core = BatchCore(self.num_envs, self.nav_spec, self.flow, obs_mode, parallel=parallel)
+        self._core = BatchCore(self.num_envs, self.nav_spec, self.flow, obs_mode, parallel=parallel, flow_obs=flow_obs)
+        self.flow_obs = flow_obs
         self._rngs: list[np.random.Generator] | None = None
         self._all = np.ones(self.num_envs, np.bool_)
         self._pending = np.zeros(self.num_envs, np.bool_)  # NEXT_STEP: ended, reset on the next step

@@ -15,7 +15,7 @@ from ..common.config import load_config
 from ..common.errors import fail
 from ..common.manifest import write_record
 from ..common.progress import make_progress, summary
-from .protocol import METHODS, evaluate_method
+from .protocol import BASELINE_METHODS, check_method, evaluate_method
 from .runner import trajectories_path, write_table
 
 
@@ -27,9 +27,10 @@ def stage_name(method: str, out: Path) -> str:
 
 def command(
     config: Path = typer.Option(..., "--config", help="Profile YAML (config/*.yaml)."),
-    method: str = typer.Option(..., "--method", help="One of: " + ", ".join(METHODS) + "."),
+    method: str = typer.Option(..., "--method", help="A name of the config's agents.variants (default: lstm, gtrxl, "
+                                                     "flow-gtrxl) or one of: " + ", ".join(BASELINE_METHODS) + "."),
     out: Path = typer.Option(..., "--out", help="Per-episode table (CSV); trajectories go beside it."),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="checkpoint.pt (lstm, gtrxl, flow-gtrxl)."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="checkpoint.pt of a training variant."),
     plans: Optional[Path] = typer.Option(None, "--plans", help="Zermelo plans directory (zermelo, zermelo-mpc)."),
     index: Optional[Path] = typer.Option(None, "--index", help="Flow index directory (default: the analytic flow)."),
     split: str = typer.Option("test", "--split", help="Snapshot split; only 'test' is allowed."),
@@ -42,8 +43,7 @@ def command(
              "evaluate on the test split")
     if split != "test":
         fail(f"--split {split!r}: expected 'test'")
-    if method not in METHODS:
-        fail(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    check_method(cfg, method)
     tic = time.perf_counter()
     n_pairs = int(cfg["evaluate"]["n_pairs"])
     with make_progress() as progress:

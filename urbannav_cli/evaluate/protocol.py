@@ -14,18 +14,36 @@ from pathlib import Path
 import numpy as np
 
 from ..common.errors import fail
+from ..common.variants import variant_names
 from ..env.episodes import make_flow, sample_pairs
 from ..zermelo.planner import ZermeloProblem
 from ..zermelo.plans import plan_config_hash, read_plans
 from .controllers import OpenLoopController, PolicyController, RecedingHorizonController, StraightController
 from .runner import run_episodes
 
-AGENT_METHODS = ("lstm", "gtrxl", "flow-gtrxl")
+# The agent methods are the config's training variants (agents.variants, read through
+# urbannav_cli.common.variants.variant_names): `--method NAME --checkpoint train/NAME_sS/checkpoint.pt`.
 # method → the planning model (`urbannav zermelo --model`) its plans must come from
 ZERMELO_PLAN_MODEL = {"zermelo": "frozen-random", "zermelo-mpc": "frozen-random", "zermelo-start": "frozen-start",
                       "zermelo-clairvoyant": "clairvoyant"}
 ZERMELO_METHODS = tuple(ZERMELO_PLAN_MODEL)
-METHODS = (*AGENT_METHODS, *ZERMELO_METHODS, "straight")
+BASELINE_METHODS = (*ZERMELO_METHODS, "straight")
+
+
+def agent_methods(cfg: dict) -> list[str]:
+    """The trained-policy methods of ``cfg``: the names of ``agents.variants``."""
+    return variant_names(cfg)
+
+
+def methods(cfg: dict) -> list[str]:
+    """Every method ``--method`` accepts under ``cfg``: its variants, then the baselines."""
+    return [*agent_methods(cfg), *BASELINE_METHODS]
+
+
+def check_method(cfg: dict, method: str) -> None:
+    """One-line error unless ``method`` is one of :func:`methods`."""
+    if method not in methods(cfg):
+        fail(f"--method {method!r}: expected one of {', '.join(methods(cfg))}")
 
 
 def evaluation_pairs(cfg: dict) -> dict:
@@ -59,9 +77,10 @@ def checked_plans(cfg: dict, plans_dir: Path | None, pairs: dict, model: str = "
 def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path | None, plans_dir: Path | None,
                     index_dir: Path | None = None):
     """(controller, obs_mode, extra manifest params) for ``method`` (``index_dir``: the flow source,
-    which an agent's checkpoint must have been trained on; None = the analytic flow)."""
+    which an agent's checkpoint must have been trained on; None = the analytic flow). For an agent,
+    ``extra["flow_input"]`` is the checkpoint's flow input, which the evaluation env reproduces."""
     env = cfg["env"]
-    if method in AGENT_METHODS:
+    if method in agent_methods(cfg):
         if checkpoint is None:
             fail(f"--checkpoint: required for --method {method}")
         from ..agents.policy import load_policy  # torch is imported only for the agents
@@ -69,7 +88,8 @@ def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path 
         policy = load_policy(checkpoint, cfg, index_dir)
         if getattr(policy, "variant", method) != method:
             fail(f"{checkpoint}: a {policy.variant} checkpoint, but --method is {method}")
-        return PolicyController(policy), policy.obs_mode, {"checkpoint": str(checkpoint)}
+        extra = {"checkpoint": str(checkpoint), "arch": policy.arch, "flow_input": policy.flow_input}
+        return PolicyController(policy), policy.obs_mode, extra
     if method == "straight":
         return StraightController(env["speed_max"], env["turn_max"]), "flat", {}
     plans = checked_plans(cfg, plans_dir, pairs, ZERMELO_PLAN_MODEL[method])
@@ -88,13 +108,13 @@ def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path 
 def evaluate_method(cfg: dict, method: str, checkpoint: Path | None = None, plans_dir: Path | None = None,
                     index_dir: Path | None = None, on_step=None) -> tuple[dict, dict, dict]:
     """(per-episode table, trajectories, extra manifest params) of ``method`` on the evaluation pairs."""
-    if method not in METHODS:
-        fail(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    check_method(cfg, method)
     pairs = evaluation_pairs(cfg)
     flow = make_flow(cfg, index_dir, split="test")
     controller, obs_mode, extra = make_controller(cfg, method, flow, pairs, checkpoint, plans_dir, index_dir)
     table, trajectories = run_episodes(cfg, flow, pairs, controller, obs_mode=obs_mode,
-                                       n_trajectories=int(cfg["evaluate"]["n_trajectories"]), on_step=on_step)
+                                       n_trajectories=int(cfg["evaluate"]["n_trajectories"]), on_step=on_step,
+                                       flow_input=extra.get("flow_input", "simulated"))
     if isinstance(controller, RecedingHorizonController):
         extra = {**extra, "replans": controller.n_replans, "replan_seconds": controller.replan_seconds}
     return table, trajectories, extra

@@ -24,11 +24,20 @@ COLUMNS = ("pair_id", "outcome", "success", "crash", "out_of_bounds", "timeout",
 
 
 def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat", n_trajectories: int = 8,
-                 on_step=None) -> tuple[dict, dict]:
+                 on_step=None, flow_input: str = "simulated") -> tuple[dict, dict]:
     """Play one episode per pair (start, target, snapshot, heading arrays of ``pairs``) with
-    ``controller``; ``on_step(n_running)`` after each env step (progress bars)."""
+    ``controller``; ``on_step(n_running)`` after each env step (progress bars). ``flow_input``: what
+    a flow-aware policy's flow inputs hold (``agents.flow_gtrxl.flow_input`` of its checkpoint):
+    the env builds the onboard history; zero/shuffle wrap the env (shuffle seeded by ``evaluate.seed``)."""
     n = len(pairs["start"])
-    venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False)
+    if flow_input == "simulated":
+        venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False)
+    else:  # numpy only, but under the agents package (whose __init__ imports torch): imported when needed
+        from ..agents.flow_input import apply_flow_input, env_flow_obs
+
+        venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False,
+                               flow_obs=env_flow_obs(flow_input))
+        venv = apply_flow_input(venv, flow_input, int(cfg["evaluate"]["seed"]))
     obs, _ = venv.reset(seed=0, options={k: pairs[k] for k in ("start", "target", "snapshot", "heading")})
     max_steps = int(cfg["env"]["max_steps"])
     k = min(int(n_trajectories), n)

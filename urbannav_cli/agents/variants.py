@@ -1,0 +1,12 @@
+"""The training-variant registry, as the agents code and its callers use it (registry.md):
+``resolve_variant(cfg, name) -> (arch, agents_cfg)``, ``variant_names(cfg)``, ``variant_label(cfg, name)``.
+
+The functions are defined in :mod:`urbannav_cli.common.variants` (torch-free, so the config loader
+and the Snakefile can use them without importing torch) and re-exported here unchanged.
+"""
+
+from ..common.variants import (ARCHS, FLOW_INPUTS, check_variants, flow_input, resolve_variant, variant_config,
+                               variant_label, variant_names, variant_seeds)
+
+__all__ = ["ARCHS", "FLOW_INPUTS", "check_variants", "flow_input", "resolve_variant", "variant_config",
+           "variant_label", "variant_names", "variant_seeds"]
