@@ -332,7 +332,7 @@ def test_cli_bad_input_exits_nonzero_with_one_line_message(tmp_path):
 
     runner = CliRunner()
     out = tmp_path / "run"
-    result = runner.invoke(app, ["train", "--config", "config/smoke.yaml", "--variant", "mlp", "--out", str(out)])
+    result = runner.invoke(app, ["train", "--config", "config/smoke.yaml", "--variant", "nonesuch", "--out", str(out)])
     assert result.exit_code != 0 and "--variant" in str(result.exception)
     assert not out.exists()
     result = runner.invoke(app, ["train", "--config", str(tmp_path / "missing.yaml"), "--variant", "lstm",

@@ -172,9 +172,12 @@ def eulerian_rms_change(flow: DenseFlow, points: np.ndarray, dt: float) -> dict:
 
 # ---- runs ---------------------------------------------------------------------------------------
 
-def fly(cfg: dict, flow: DenseFlow, pairs: dict, controller, obs_mode: str) -> tuple[dict, dict]:
-    """``run_episodes`` keeping every episode's positions (for the Lagrangian velocity change)."""
-    return run_episodes(cfg, flow, pairs, controller, obs_mode=obs_mode, n_trajectories=len(pairs["start"]))
+def fly(cfg: dict, flow: DenseFlow, pairs: dict, controller, obs_mode: str,
+        flow_input: str = "simulated") -> tuple[dict, dict]:
+    """``run_episodes`` keeping every episode's positions (for the Lagrangian velocity change);
+    ``flow_input``: a flow-aware policy's (its checkpoint's ``agents.flow_gtrxl.flow_input``)."""
+    return run_episodes(cfg, flow, pairs, controller, obs_mode=obs_mode, n_trajectories=len(pairs["start"]),
+                        flow_input=flow_input)
 
 
 def straight_controller(cfg: dict) -> StraightController:
@@ -241,7 +244,8 @@ def diagnose(cfg: dict, flow: DenseFlow, pairs: dict, checkpoints: list[tuple[st
     for run, checkpoint, policy in policies:
         result = {"variant": policy.variant, "checkpoint": str(checkpoint)}
         for name, variant in flow_variants(flow, cfg, agent_variants, mean_flow):
-            table, traj = fly(cfg, variant, pairs, PolicyController(policy), policy.obs_mode)
+            table, traj = fly(cfg, variant, pairs, PolicyController(policy), policy.obs_mode,
+                              getattr(policy, "flow_input", "simulated"))
             columns[f"{run}_{name}"] = table["outcome"]
             result[name] = {"success": fraction(int(table["success"].sum()), n)}
             if name == "real":

@@ -6,6 +6,7 @@ import yaml
 from urbannav_cli.common.atomic import atomic_file
 from urbannav_cli.common.config import defaults, deep_merge, read_yaml, section_hash
 from urbannav_cli.common.config import validate as validate_config
+from urbannav_cli.common.variants import resolve_variant, variant_names
 
 # The profile files of this run (every --configfile, in order), else config/config.yaml.
 PROFILE_FILES = list(workflow.overwrite_configfiles) or ["config/config.yaml"]
@@ -22,7 +23,8 @@ DATA = CFG["paths"]["data"]
 RESULTS = CFG["paths"]["results"]
 LOGS = f"logs/{PROFILE}"
 BENCH = f"{LOGS}/bench"
-VARIANTS = ["lstm", "gtrxl", "flow-gtrxl"]
+VARIANTS = variant_names(CFG)  # agents.variants, the registry (urbannav_cli/common/variants.py)
+VARIANT_PATTERN = "|".join(VARIANTS)
 SEEDS = CFG["agents"]["seeds"]
 USER_CASE = CFG["paths"].get("case")  # a user's Nek5000 series: skips `simulate`
 CASE = USER_CASE if USER_CASE else f"{DATA}/case/urban.nek5000"
@@ -67,6 +69,17 @@ def rerun_key(*sections):
     stripped = {s: {k: v for k, v in CFG[s].items() if k not in EXECUTION_KNOBS.get(s, ())}
                 if isinstance(CFG.get(s), dict) else CFG.get(s) for s in sections}
     return section_hash(stripped, *sections)
+
+
+def train_rerun_key(wildcards):
+    """The `settings` of one training job: what `urbannav train --variant V` reads, i.e. the env
+    sections and V's arch and resolved agents section (the registry itself, the execution knobs and
+    agents.train_variants left out), so adding or relabelling another variant reruns nothing."""
+    arch, agents = resolve_variant(CFG, wildcards.variant)
+    skip = ("variants", "train_variants", *EXECUTION_KNOBS["agents"])
+    own = {"env": rerun_key("domain", "snapshots", "flow", "env", "reward"), "arch": arch,
+           "agents": {k: v for k, v in agents.items() if k not in skip}}
+    return section_hash(own, "env", "arch", "agents")
 
 
 def _available_cores(default=2):

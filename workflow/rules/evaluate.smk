@@ -65,7 +65,7 @@ rule evaluate_agent:
     output:
         table=f"{RESULTS}/eval/{{variant}}_s{{seed}}.csv",
     wildcard_constraints:
-        variant="lstm|gtrxl|flow-gtrxl",
+        variant=VARIANT_PATTERN,
         seed=r"\d+",
     params:
         cfg=CFG_PATH,

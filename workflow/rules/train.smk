@@ -7,11 +7,11 @@ rule train:
     output:
         run=directory(f"{RESULTS}/train/{{variant}}_s{{seed}}"),
     wildcard_constraints:
-        variant="lstm|gtrxl|flow-gtrxl",
+        variant=VARIANT_PATTERN,
         seed=r"\d+",
     params:  # settings: hash of the config sections the stage reads (a change reruns it)
         cfg=CFG_PATH,
-        settings=rerun_key("domain", "snapshots", "flow", "env", "reward", "agents"),
+        settings=train_rerun_key,
     log:
         f"{LOGS}/train_{{variant}}_s{{seed}}.log",
     benchmark:
