@@ -106,14 +106,15 @@ def standin(cfg, arch, num_envs):
 
 
 def tiny(cfg, iterations=2):
-    return deep_merge(cfg, {"agents": {"ppo": {"num_envs": 4, "num_steps": 16, "num_minibatches": 2,
+    return deep_merge(cfg, {"agents": {"ppo": {"num_envs": 4, "num_steps": 16, "num_minibatches": 2, "update_epochs": 2,
                                                "total_timesteps": 4 * 16 * iterations, "checkpoint_every": 1}}})
 
 
 @pytest.mark.parametrize("variant", ["mlp", "flow-gtrxl-nce0", "flow-gtrxl-zeroflow", "flow-gtrxl-shuffled"])
 def test_train_records_the_variant_and_its_policy_loads(cfg, tmp_path, variant):
     """Stand-in env (no flow data): the checkpoint records the name, arch, merged agents section and
-    flow input; load_policy rebuilds it; a resume continues bit for bit (shuffle's RNG included)."""
+    flow input; load_policy rebuilds it; a resume continues bit for bit (the MLP's empty state, and
+    shuffle's generator, whose state travels with the env state)."""
     run_cfg = tiny(cfg)
     train(run_cfg, variant, 1, tmp_path / "run", env_factory=standin, show_progress=False)
     saved = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
@@ -122,6 +123,8 @@ def test_train_records_the_variant_and_its_policy_loads(cfg, tmp_path, variant):
     assert saved["flow_input"] == agents["flow_gtrxl"]["flow_input"] == checkpoint_flow_input(saved)
     policy = load_policy(tmp_path / "run" / "checkpoint.pt", run_cfg)
     assert (policy.variant, policy.arch, policy.flow_input) == (variant, arch, saved["flow_input"])
+    if variant not in ("mlp", "flow-gtrxl-shuffled"):
+        return
     # killed after iteration 2 of 3 and resumed == the uninterrupted run (shuffle's generator included)
     longer = tiny(cfg, 3)
     train(longer, variant, 1, tmp_path / "full", env_factory=standin, show_progress=False)

@@ -103,4 +103,5 @@ def check_variants(cfg: dict) -> None:
 def flow_input(agents_cfg: dict) -> str:
     """``agents.flow_gtrxl.flow_input`` of an agents section; ``simulated`` for sections written
     before the key existed (the checkpoints of results/default), which is what they trained with."""
+    # fallback for old checkpoints only: their model_cfg predates the key (they trained on the simulated flow)
     return str(agents_cfg.get("flow_gtrxl", {}).get("flow_input", "simulated"))
