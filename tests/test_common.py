@@ -152,6 +152,10 @@ def test_unknown_keys_are_rejected_at_every_level():
     assert len(levels) > 15
     for path in levels:
         bogus = path + ("bogus_key",)
+        if path == ("agents", "variants"):  # the registry's keys are names: a new one is a new (here invalid) variant
+            with pytest.raises(UrbannavError, match=r"defaults: agents\.variants: 'bogus_key' does not match"):
+                load_config(overrides=_nest(bogus, 1))
+            continue
         with pytest.raises(UrbannavError, match=r"defaults: " + r"\.".join(bogus) + ": unknown key"):
             load_config(overrides=_nest(bogus, 1))
 

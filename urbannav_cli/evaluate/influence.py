@@ -173,7 +173,7 @@ def eulerian_rms_change(flow: DenseFlow, points: np.ndarray, dt: float) -> dict:
 # ---- runs ---------------------------------------------------------------------------------------
 
 def fly(cfg: dict, flow: DenseFlow, pairs: dict, controller, obs_mode: str,
-        flow_input: str = "simulated") -> tuple[dict, dict]:
+        flow_input: str | None = None) -> tuple[dict, dict]:
     """``run_episodes`` keeping every episode's positions (for the Lagrangian velocity change);
     ``flow_input``: a flow-aware policy's (its checkpoint's ``agents.flow_gtrxl.flow_input``)."""
     return run_episodes(cfg, flow, pairs, controller, obs_mode=obs_mode, n_trajectories=len(pairs["start"]),
@@ -245,7 +245,7 @@ def diagnose(cfg: dict, flow: DenseFlow, pairs: dict, checkpoints: list[tuple[st
         result = {"variant": policy.variant, "checkpoint": str(checkpoint)}
         for name, variant in flow_variants(flow, cfg, agent_variants, mean_flow):
             table, traj = fly(cfg, variant, pairs, PolicyController(policy), policy.obs_mode,
-                              getattr(policy, "flow_input", "simulated"))
+                              getattr(policy, "flow_input", None))
             columns[f"{run}_{name}"] = table["outcome"]
             result[name] = {"success": fraction(int(table["success"].sum()), n)}
             if name == "real":

@@ -114,7 +114,7 @@ def evaluate_method(cfg: dict, method: str, checkpoint: Path | None = None, plan
     controller, obs_mode, extra = make_controller(cfg, method, flow, pairs, checkpoint, plans_dir, index_dir)
     table, trajectories = run_episodes(cfg, flow, pairs, controller, obs_mode=obs_mode,
                                        n_trajectories=int(cfg["evaluate"]["n_trajectories"]), on_step=on_step,
-                                       flow_input=extra.get("flow_input", "simulated"))
+                                       flow_input=getattr(getattr(controller, "policy", None), "flow_input", None))
     if isinstance(controller, RecedingHorizonController):
         extra = {**extra, "replans": controller.n_replans, "replan_seconds": controller.replan_seconds}
     return table, trajectories, extra

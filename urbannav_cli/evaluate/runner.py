@@ -24,13 +24,14 @@ COLUMNS = ("pair_id", "outcome", "success", "crash", "out_of_bounds", "timeout",
 
 
 def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat", n_trajectories: int = 8,
-                 on_step=None, flow_input: str = "simulated") -> tuple[dict, dict]:
+                 on_step=None, flow_input: str | None = None) -> tuple[dict, dict]:
     """Play one episode per pair (start, target, snapshot, heading arrays of ``pairs``) with
     ``controller``; ``on_step(n_running)`` after each env step (progress bars). ``flow_input``: what
     a flow-aware policy's flow inputs hold (``agents.flow_gtrxl.flow_input`` of its checkpoint):
-    the env builds the onboard history; zero/shuffle wrap the env (shuffle seeded by ``evaluate.seed``)."""
+    the env builds the onboard history; zero/shuffle wrap the env (shuffle seeded by ``evaluate.seed``);
+    None or ``simulated``: the env's simulated flow inputs (every controller without a policy)."""
     n = len(pairs["start"])
-    if flow_input == "simulated":
+    if flow_input in (None, "simulated"):
         venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False)
     else:  # numpy only, but under the agents package (whose __init__ imports torch): imported when needed
         from ..agents.flow_input import apply_flow_input, env_flow_obs
