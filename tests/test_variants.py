@@ -186,12 +186,16 @@ class RecordingFlowEnv(StandInNavVec):
 def test_flow_input_zero_really_zeroes_obs_and_final_obs():
     env = FlowInputWrapper(RecordingFlowEnv(4, obs_mode="dict", max_steps=3), "zero", seed=0)
     obs, _ = env.reset(seed=0)
-    for _ in range(4):
+    ended = 0
+    for _ in range(5):
         assert not obs["flow_obs"].any() and not obs["flow_patch"].any()
         np.testing.assert_array_equal(obs["main_obs"], env.env.raw["main_obs"])
         assert np.abs(env.env.raw["flow_obs"]).min() >= 1  # the env itself did give non-zero flow
         obs, _, term, trunc, info = env.step(np.zeros((4, 3)))
-    assert (term | trunc).any() and not info["final_obs"]["flow_obs"].any()
+        if (term | trunc).any():
+            ended += 1
+            assert not info["final_obs"]["flow_obs"].any() and not info["final_obs"]["flow_patch"].any()
+    assert ended
 
 
 def test_flow_input_shuffle_gives_each_uav_another_uavs_flow_deterministically():
