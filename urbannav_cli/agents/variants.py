@@ -1,6 +1,12 @@
-"""The variant registry, where the agents package reads it (implementation: :mod:`urbannav_cli.common.variants`,
-torch-free so the workflow, evaluate and report can use it without importing torch)."""
+"""The training-variant registry, as the agents code and its callers use it:
+``resolve_variant(cfg, name) -> (arch, agents_cfg)``, ``variant_names(cfg)``, ``variant_label(cfg, name)``.
 
-from ..common.variants import ARCHS, resolve_variant, train_variants, variant_label, variant_names, variant_seeds
+The functions are defined in :mod:`urbannav_cli.common.variants` (torch-free, so the config loader,
+the Snakefile, evaluate and report can use them without importing torch) and re-exported here unchanged.
+"""
 
-__all__ = ["ARCHS", "resolve_variant", "train_variants", "variant_label", "variant_names", "variant_seeds"]
+from ..common.variants import (ARCHS, FLOW_INPUTS, check_variants, flow_input, resolve_variant, train_variants,
+                               variant_config, variant_label, variant_names, variant_seeds)
+
+__all__ = ["ARCHS", "FLOW_INPUTS", "check_variants", "flow_input", "resolve_variant", "train_variants",
+           "variant_config", "variant_label", "variant_names", "variant_seeds"]

@@ -16,7 +16,7 @@ from ..common.errors import fail
 from ..common.lock import output_lock
 from ..common.manifest import write_record
 from ..common.progress import make_progress, summary
-from .protocol import BASELINE_METHODS, evaluate_method, methods, with_condition
+from .protocol import BASELINE_METHODS, check_method, evaluate_method, with_condition
 from .runner import trajectories_path, write_table
 
 
@@ -36,7 +36,7 @@ def command(
     method: str = typer.Option(..., "--method", help="A variant of agents.variants, or one of: "
                                                      + ", ".join(BASELINE_METHODS) + "."),
     out: Path = typer.Option(..., "--out", help="Per-episode table (CSV); trajectories go beside it."),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="checkpoint.pt (lstm, gtrxl, flow-gtrxl)."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="checkpoint.pt of a training variant."),
     plans: Optional[Path] = typer.Option(None, "--plans", help="Zermelo plans directory (zermelo, zermelo-mpc)."),
     index: Optional[Path] = typer.Option(None, "--index", help="Flow index directory (default: the analytic flow)."),
     split: str = typer.Option("test", "--split", help="Snapshot split; only 'test' is allowed."),
@@ -54,8 +54,7 @@ def command(
              "evaluate on the test split")
     if split != "test":
         fail(f"--split {split!r}: expected 'test'")
-    if method not in methods(cfg):
-        fail(f"--method {method!r}: expected one of {', '.join(methods(cfg))}")
+    check_method(cfg, method)
     with output_lock(out):  # a second evaluate writing the same table is refused (common/lock.py)
         _run(cfg, config, method, out, checkpoint, plans, index, split, condition, trained_index)
 

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..common.variants import resolve_variant, variant_names
 from ..common.config import deep_merge
 from ..common.errors import fail
+from ..common.variants import variant_names
 from ..env.episodes import make_flow, sample_pairs
 from ..env.noise import sensor_noise
 from ..zermelo.planner import ZermeloProblem
@@ -28,16 +28,13 @@ from ..zermelo.plans import plan_config_hash, read_plans
 from .controllers import OpenLoopController, PolicyController, RecedingHorizonController, StraightController
 from .runner import run_episodes
 
+# The agent methods are the config's training variants (agents.variants, read through
+# urbannav_cli.common.variants.variant_names): `--method NAME --checkpoint train/NAME_sS/checkpoint.pt`.
 # method → the planning model (`urbannav zermelo --model`) its plans must come from
 ZERMELO_PLAN_MODEL = {"zermelo": "frozen-random", "zermelo-mpc": "frozen-random", "zermelo-start": "frozen-start",
                       "zermelo-clairvoyant": "clairvoyant"}
 ZERMELO_METHODS = tuple(ZERMELO_PLAN_MODEL)
 BASELINE_METHODS = (*ZERMELO_METHODS, "straight")
-
-
-def methods(cfg: dict) -> tuple[str, ...]:
-    """Every method ``urbannav evaluate --method`` accepts: the registered variants, then the baselines."""
-    return (*variant_names(cfg), *BASELINE_METHODS)
 
 
 def with_condition(cfg: dict, condition: str | None) -> dict:
@@ -56,6 +53,22 @@ def scaled_flow(flow, scale: float):
     if float(scale) == 1.0:
         return flow
     return flow._replace(data=(np.asarray(flow.data, np.float32) * np.float32(scale)).astype(np.float32))
+
+
+def agent_methods(cfg: dict) -> list[str]:
+    """The trained-policy methods of ``cfg``: the names of ``agents.variants``."""
+    return variant_names(cfg)
+
+
+def methods(cfg: dict) -> list[str]:
+    """Every method ``--method`` accepts under ``cfg``: its variants, then the baselines."""
+    return [*agent_methods(cfg), *BASELINE_METHODS]
+
+
+def check_method(cfg: dict, method: str) -> None:
+    """One-line error unless ``method`` is one of :func:`methods`."""
+    if method not in methods(cfg):
+        fail(f"--method {method!r}: expected one of {', '.join(methods(cfg))}")
 
 
 def evaluation_pairs(cfg: dict) -> dict:
@@ -88,19 +101,20 @@ def checked_plans(cfg: dict, plans_dir: Path | None, pairs: dict, model: str = "
 
 def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path | None, plans_dir: Path | None,
                     index_dir: Path | None = None):
-    """(controller, obs_mode, extra manifest params) for ``method`` (``index_dir``: the flow source
-    an agent's checkpoint must have been trained on; None = the analytic flow)."""
+    """(controller, obs_mode, extra manifest params) for ``method`` (``index_dir``: the flow source,
+    which an agent's checkpoint must have been trained on; None = the analytic flow). For an agent,
+    ``extra["flow_input"]`` is the checkpoint's flow input, which the evaluation env reproduces."""
     env = cfg["env"]
-    if method in variant_names(cfg):
+    if method in agent_methods(cfg):
         if checkpoint is None:
             fail(f"--checkpoint: required for --method {method}")
         from ..agents.policy import load_policy  # torch is imported only for the agents
 
         policy = load_policy(checkpoint, cfg, index_dir)
-        arch, _ = resolve_variant(cfg, method)
-        if getattr(policy, "variant", method) not in (method, arch):
-            fail(f"{checkpoint}: a {policy.variant} checkpoint, but --method {method} is a {arch}")
-        return PolicyController(policy), policy.obs_mode, {"checkpoint": str(checkpoint)}
+        if getattr(policy, "variant", method) != method:
+            fail(f"{checkpoint}: a {policy.variant} checkpoint, but --method is {method}")
+        extra = {"checkpoint": str(checkpoint), "arch": policy.arch, "flow_input": policy.flow_input}
+        return PolicyController(policy), policy.obs_mode, extra
     if method == "straight":
         return StraightController(env["speed_max"], env["turn_max"]), "flat", {}
     plans = checked_plans(cfg, plans_dir, pairs, ZERMELO_PLAN_MODEL[method])
@@ -123,8 +137,7 @@ def evaluate_method(cfg: dict, method: str, checkpoint: Path | None = None, plan
     flown in the test split of ``index_dir`` under ``cfg["evaluate"]``'s sensor noise and wind scale
     (see :func:`with_condition`). ``trained_index``: the flow source the checkpoint was trained on,
     when it is another realisation than ``index_dir`` (default: ``index_dir``)."""
-    if method not in methods(cfg):
-        fail(f"--method {method!r}: expected one of {', '.join(methods(cfg))}")
+    check_method(cfg, method)
     pairs = evaluation_pairs(cfg)
     scale = float(cfg["evaluate"]["wind_scale"])
     flow = scaled_flow(make_flow(cfg, index_dir, split="test"), scale)
@@ -133,7 +146,8 @@ def evaluate_method(cfg: dict, method: str, checkpoint: Path | None = None, plan
                                                   index_dir if trained_index is None else trained_index)
     table, trajectories = run_episodes(cfg, flow, pairs, controller, obs_mode=obs_mode,
                                        n_trajectories=int(cfg["evaluate"]["n_trajectories"]), on_step=on_step,
-                                       sensor_noise=noise)
+                                       sensor_noise=noise,
+                                       flow_input=getattr(getattr(controller, "policy", None), "flow_input", None))
     if isinstance(controller, RecedingHorizonController):
         extra = {**extra, "replans": controller.n_replans, "replan_seconds": controller.replan_seconds}
     return table, trajectories, extra

@@ -27,13 +27,23 @@ COLUMNS = ("pair_id", "outcome", "success", "crash", "out_of_bounds", "timeout",
 
 
 def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat", n_trajectories: int = 8,
-                 on_step=None, sensor_noise=None) -> tuple[dict, dict]:
+                 on_step=None, sensor_noise=None, flow_input: str | None = None) -> tuple[dict, dict]:
     """Play one episode per pair (start, target, snapshot, heading arrays of ``pairs``) with
     ``controller``; ``on_step(n_running)`` after each env step (progress bars); ``sensor_noise``: an
-    :class:`urbannav_cli.env.noise.SensorNoise` on the observations (None: exact)."""
+    :class:`urbannav_cli.env.noise.SensorNoise` on the observations (None: exact). ``flow_input``: what
+    a flow-aware policy's flow inputs hold (``agents.flow_gtrxl.flow_input`` of its checkpoint):
+    the env builds the onboard history; zero/shuffle wrap the env (shuffle seeded by ``evaluate.seed``);
+    None or ``simulated``: the env's simulated flow inputs (every controller without a policy)."""
     n = len(pairs["start"])
-    venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False,
-                           sensor_noise=sensor_noise)
+    if flow_input in (None, "simulated"):
+        venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False,
+                               sensor_noise=sensor_noise)
+    else:  # numpy only, but under the agents package (whose __init__ imports torch): imported when needed
+        from ..agents.flow_input import apply_flow_input, env_flow_obs
+
+        venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False,
+                               flow_obs=env_flow_obs(flow_input), sensor_noise=sensor_noise)
+        venv = apply_flow_input(venv, flow_input, int(cfg["evaluate"]["seed"]))
     bound = np.asarray(venv.single_action_space.high, np.float64)  # (V_max, Δψ_max, Δϑ_max)
     thrust_sum, change_sum, previous = np.zeros(n), np.zeros(n), None
     obs, _ = venv.reset(seed=0, options={k: pairs[k] for k in ("start", "target", "snapshot", "heading")})

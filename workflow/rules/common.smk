@@ -7,7 +7,7 @@ import yaml
 from urbannav_cli.common.atomic import atomic_file
 from urbannav_cli.common.config import defaults, deep_merge, read_yaml, section_hash
 from urbannav_cli.common.config import validate as validate_config
-from urbannav_cli.common.variants import train_variants, variant_seeds
+from urbannav_cli.common.variants import resolve_variant, train_variants, variant_seeds
 
 # The profile files of this run (every --configfile, in order), else config/config.yaml.
 PROFILE_FILES = list(workflow.overwrite_configfiles) or ["config/config.yaml"]
@@ -72,6 +72,17 @@ def rerun_key(*sections):
     stripped = {s: {k: v for k, v in CFG[s].items() if k not in EXECUTION_KNOBS.get(s, ())}
                 if isinstance(CFG.get(s), dict) else CFG.get(s) for s in sections}
     return section_hash(stripped, *sections)
+
+
+def train_rerun_key(wildcards):
+    """The `settings` of one training job: what `urbannav train --variant V` reads, i.e. the env
+    sections and V's arch and resolved agents section (the registry itself, the execution knobs and
+    agents.train_variants left out), so adding or relabelling another variant reruns nothing."""
+    arch, agents = resolve_variant(CFG, wildcards.variant)
+    skip = ("variants", "train_variants", *EXECUTION_KNOBS["agents"])
+    own = {"env": rerun_key("domain", "snapshots", "flow", "env", "reward"), "arch": arch,
+           "agents": {k: v for k, v in agents.items() if k not in skip}}
+    return section_hash(own, "env", "arch", "agents")
 
 
 def _available_cores(default=2):

@@ -155,7 +155,7 @@ rule influence:
     resources:
         mem_mb=EVAL_MB,
         # every trained run in the real flow and in each agent_flows variant
-        runtime=EVAL_MINUTES * len(VARIANTS) * len(SEEDS) * (1 + len(CFG["influence"]["agent_flows"])),
+        runtime=EVAL_MINUTES * len(RUNS) * (1 + len(CFG["influence"]["agent_flows"])),
     conda:
         ENV_YAML
     shell:
