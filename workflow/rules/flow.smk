@@ -7,7 +7,7 @@ if not USER_CASE:
         output:
             case=directory(f"{DATA}/case"),
         params:
-            cfg=CFG_PATH,
+            cfg=DATA_CFG_PATH,
             settings=rerun_key("domain", "snapshots", "simulate"),
         log:
             f"{LOGS}/simulate.log",
@@ -33,7 +33,7 @@ rule convert:
     output:
         grid=grid_output(f"{DATA}/grid"),  # temp() when grid.temporary (common.smk)
     params:
-        cfg=CFG_PATH,
+        cfg=DATA_CFG_PATH,
         settings=rerun_key("domain", "snapshots", "simulate", "grid"),
         series=CASE,
     log:
@@ -60,7 +60,7 @@ rule decompose:
     output:
         blocks=directory(f"{DATA}/blocks"),
     params:
-        cfg=CFG_PATH,
+        cfg=DATA_CFG_PATH,
         settings=rerun_key("blocks"),
     log:
         f"{LOGS}/decompose.log",
@@ -83,7 +83,7 @@ rule index:
     output:
         index=directory(f"{DATA}/index"),
     params:
-        cfg=CFG_PATH,
+        cfg=DATA_CFG_PATH,
         settings=rerun_key("snapshots", "blocks"),
     log:
         f"{LOGS}/index.log",
