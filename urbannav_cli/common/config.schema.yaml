@@ -132,19 +132,6 @@ properties:
     properties:
       seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
       device: {enum: [auto, cpu, cuda]}
-      variants:
-        type: object
-        minProperties: 1
-        propertyNames: {pattern: "^[a-z][a-z0-9-]*$"}
-        additionalProperties:
-          type: object
-          additionalProperties: false
-          required: [arch]
-          properties:
-            arch: {enum: [lstm, gtrxl, flow-gtrxl, mlp]}
-            label: {type: string}
-            seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
-            set: {type: object, description: "overrides deep-merged into the agents section for this variant"}
       train_variants: {type: [array, "null"], items: {type: string}}
       ppo:
         type: object

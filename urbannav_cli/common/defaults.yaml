@@ -147,11 +147,6 @@ agents:
     flow_input: simulated     # what fills flow_obs/flow_patch: simulated (the flow at the UAV) | zero (both zeroed)
                               # | shuffle (permuted between the UAVs of the batch each step) | onboard (flow history =
                               # ground minus commanded air velocity over each step, U_inf; no patch). docs/agents.md
-  variants:                   # the training variants: name -> network family (arch) and display label;
-                              # optional seeds: [..] (default agents.seeds) and set: {..} (deep-merged into agents)
-    lstm: {arch: lstm, label: "PPO+LSTM"}
-    gtrxl: {arch: gtrxl, label: "PPO+GTrXL"}
-    flow-gtrxl: {arch: flow-gtrxl, label: "Flow-aware PPO+GTrXL"}
 
 zermelo:
   n_control_points: 8         # B-spline control points per control (yaw change, pitch change, thrust)
