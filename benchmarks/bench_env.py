@@ -4,14 +4,17 @@ Both run 64 UAVs with full physics (40 RK4 substeps with the flow at every stage
 default config's dataset-sized DenseFlow (113×49×33 points × 200 train snapshots). Without a
 pipeline index (``--index DIR``) that DenseFlow is the packaged analytic flow. Prints the ratios
 and a profile of where one batched step's time goes (flow queries, rays, the rest, Python).
-Asserts nothing about time.
+With ``--index`` it also runs the same steps on the block pool (flow.dense_max_mb = 0, a warm pool
+of ``--pool-mb``) and prints its steps/s as a ratio to the dense env of the same run, the pool's hit
+rate and the peak RSS. Asserts nothing about time.
 
-    .venv/bin/python benchmarks/bench_env.py [--envs 64] [--steps 200] [--index DIR]
+    .venv/bin/python benchmarks/bench_env.py [--envs 64] [--steps 200] [--index DIR [--pool-mb 2048]]
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 
 import gymnasium as gym
@@ -59,11 +62,44 @@ def cast_all_rays(state, buildings, p, elevations, azimuths, rays):
                 azimuths, rays[i])
 
 
+def block_pool_figures(cfg: dict, args, actions, dense_parallel: float, dense_serial: float) -> None:
+    """The same steps on the block pool (flow.dense_max_mb = 0) beside the dense figures of this run:
+    a warm pool (a first pass over the actions fills it; ``--pool-mb``), then the pool's hit rate,
+    stall and prefetch loads, and this process's peak RSS."""
+    n = args.envs
+    block_cfg = {**cfg, "flow": {**cfg["flow"], "dense_max_mb": 0, "pool_mb": args.pool_mb}}
+    flow = make_flow(block_cfg, args.index, "train")
+    rates = {}
+    for parallel in (True, False):
+        venv = UrbanFlowNavVec(n, block_cfg, flow=flow, parallel=parallel)
+        venv.reset(seed=0)
+        for a in actions:  # warm-up pass: the pool fills with the blocks these episodes read
+            venv.step(a)
+        before = dict(flow.counts)
+        venv.reset(seed=0)
+        rates[parallel] = steps_per_second(venv, actions, repeats=2)
+        warm = {k: flow.counts[k] - before[k] for k in before}
+    stats = flow.stats()
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 10
+    hit = warm["hits"] / max(warm["needed"], 1)
+    print(f"block pool ({stats['flow_pool_mb']:.0f} MB pool, {stats['flow_resident_mb']:.0f} MB resident, split "
+          f"{flow.dense_mb:.0f} MB dense), warm:")
+    print(f"UrbanFlowNavVec({n}) on blocks, {numba.get_num_threads()} threads : {rates[True]:9.0f} env steps/s"
+          f"  = {rates[True] / dense_parallel:.2f} x dense (target >= 0.6 x)")
+    print(f"UrbanFlowNavVec({n}) on blocks, parallel=False : {rates[False]:9.0f} env steps/s"
+          f"  = {rates[False] / dense_serial:.2f} x dense")
+    print(f"  timed passes: hit rate {hit:.4f}, {warm['stall_loads']} stall loads, {warm['prefetch_loads']} "
+          f"prefetched; since opening: hit rate {stats['flow_hit_rate']:.4f}, {stats['flow_stall_loads']} stall "
+          f"loads, {stats['flow_prefetch_loads']} prefetched; peak RSS {rss:.0f} MB (dense split included)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--envs", type=int, default=64)
     ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--index", default=None, help="pipeline index dir (default: the analytic flow)")
+    ap.add_argument("--index", default=None, help="pipeline index dir (default: the analytic flow); with it the "
+                    "block-pool figures are printed beside the dense ones")
+    ap.add_argument("--pool-mb", type=float, default=2048, help="block pool for the block-pool figures (MB)")
     args = ap.parse_args()
 
     cfg = load_config()
@@ -97,6 +133,8 @@ def main() -> None:
     print(f"ratio batched ({threads} threads) / SyncVectorEnv : {batched / reference:6.1f} x  (target >= 10 x)")
     print(f"ratio batched (1 thread) / SyncVectorEnv  : {batched_serial / reference:6.1f} x")
     print(f"best batched / 20k env steps/s target     : {max(batched, batched_serial) / 20000:6.2f}")
+    if args.index:
+        block_pool_figures(cfg, args, actions, batched, batched_serial)
 
     # ---- profile of one step of n UAVs, all active, on one thread --------------------------------
     core = serial._core

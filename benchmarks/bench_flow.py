@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/bench_flow.py [--paper-snapshots 4] [--skip-paper]
 
-1. batched in memory (default 113×49×33 grid): space-time queries/s of FlowField and DenseFlow;
+1. batched in memory (default 113×49×33 grid): space-time queries/s of FlowField and DenseFlow, and
+   of the env's block source (BlockFlow) beside a serial DenseFlow;
    spatial-only at 64³ against scipy RegularGridInterpolator (cubic incl. its build, and linear);
 2. the scalar call ``velocity_at``: µs per query;
 3. trajectory-like streams vs random points, with the cache hit rate;
@@ -29,6 +30,7 @@ from flow_fixtures import LOWER, UPPER, build_dataset, smooth_field  # noqa: E40
 
 from urbannav_cli.common.config import load_config  # noqa: E402
 from urbannav_cli.flow import FlowField  # noqa: E402
+from urbannav_cli.flow.blockflow import BlockFlow  # noqa: E402
 from urbannav_cli.flow.dense import from_function  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -72,6 +74,12 @@ def section_memory(cfg, tmp: Path, n_snap: int):
     t_cold = _timed(lambda: ff.velocity(pts, ts))  # fills the pool from disk
     r_ff, _ = best_rate(lambda: ff.velocity(pts, ts), n)
     r_dense, _ = best_rate(lambda: dense.velocity(pts, ts), n)
+    # the env's block source (one owning block per query, serial, as inside the env's step kernel)
+    blocks = BlockFlow(FlowField.open(index, "all", cfg=cfg, pool_mb=4096, cache=False), 0.0)
+    m_blk = 200_000
+    t_blk_cold = _timed(lambda: blocks.velocity(pts[:m_blk], ts[:m_blk]))
+    r_blk, _ = best_rate(lambda: blocks.velocity(pts[:m_blk], ts[:m_blk]), m_blk)
+    r_dense_serial, _ = best_rate(lambda: dense.velocity(pts[:m_blk // 100], ts[:m_blk // 100]), m_blk // 100)
     # scipy on the same space-time grid and the same points (a subset: it is slow), linear in x, y, z, t
     lay = ff.index.layout
     axes4 = [lay.origin[a] + lay.spacing[a] * np.arange(lay.shape[a]) for a in range(3)] + [ff.times]
@@ -86,6 +94,9 @@ def section_memory(cfg, tmp: Path, n_snap: int):
     print(f"    FlowField (blocks, pool warm) {r_ff / 1e6:6.2f} M q/s   DenseFlow {r_dense / 1e6:6.2f} M q/s   "
           f"target 4 M q/s: FlowField x{r_ff / 4e6:.2f}, DenseFlow x{r_dense / 4e6:.2f}")
     print(f"    cold first call (loads all {ff.pool.loads} blocks from disk): {t_cold:.2f} s")
+    print(f"    env block source (BlockFlow, 1 thread, warm pool) {r_blk / 1e6:6.2f} M q/s beside DenseFlow on 1 "
+          f"thread (batch under PARALLEL_MIN) {r_dense_serial / 1e6:6.2f} M q/s: x{r_blk / r_dense_serial:.2f}; "
+          f"its cold first call {t_blk_cold:.2f} s, hit rate {blocks.stats()['flow_hit_rate']:.3f}")
     print(f"    scipy RGI linear 4-D (x,y,z,t) on the same grid/points: {r_lin4 / 1e6:.3f} M q/s (build "
           f"{t_lin_build:.2f} s) → FlowField x{r_ff / r_lin4:.1f}, DenseFlow x{r_dense / r_lin4:.1f} "
           f"(and ours is cubic)")

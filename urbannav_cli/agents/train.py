@@ -28,7 +28,7 @@ from .ppo import PPO, PPOConfig
 PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", "return", "normalized_return",
                     "success", "crash", "out_of_bounds", "timeout", "episode_length", "pg_loss", "v_loss",
                     "entropy", "aux_loss", "approx_kl", "clipfrac", "explained_variance", "learning_rate",
-                    "ent_coef"]
+                    "ent_coef", "flow_hit_rate"]
 EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", "success", "crash", "out_of_bounds"]
 KEEP_CHECKPOINTS = 2
 
@@ -208,7 +208,8 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
             iteration_time = time.perf_counter() - iter_start
             row = {"iteration": ppo.iteration, "global_step": ppo.global_step,
                    "wall_time": wall_before + time.perf_counter() - start,
-                   "sps": num_envs * num_steps / iteration_time, **stats.summarize(episodes), **losses}
+                   "sps": num_envs * num_steps / iteration_time, **stats.summarize(episodes), **losses,
+                   **getattr(venv, "flow_stats", dict)()}  # flow_hit_rate: block pool only (else empty)
             progress_log.write([row])
             episode_log.write([{"iteration": ppo.iteration, **e, "success": int(e["outcome"] == 1),
                                 "crash": int(e["outcome"] == 2), "out_of_bounds": int(e["outcome"] == 3)}

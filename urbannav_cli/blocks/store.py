@@ -153,6 +153,12 @@ class BlockFileReader:
 
         Returns the first position q whose block holds a non-finite value, or -1.
         """
+        rows = self.read_raw(snapshot, blocks, dest, slots)
+        return int(first_nonfinite(rows, np.ascontiguousarray(slots, np.int64)))
+
+    def read_raw(self, snapshot: int, blocks: np.ndarray, dest: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """:meth:`read_many` without the finiteness check (no numba thread pool: safe on a second
+        thread); returns ``dest`` as rows (n_slots, P³·3)."""
         rows = dest.reshape(dest.shape[0], -1)
         blocks = np.ascontiguousarray(blocks, np.int64)
         slots = np.ascontiguousarray(slots, np.int64)
@@ -173,7 +179,7 @@ class BlockFileReader:
                 got = os.preadv(fd, bufs, int(offs[lo]))
                 if got != (hi - lo) * nbytes:
                     fail(f"{block_file(self.blocks_dir, snapshot)}: short read of blocks ({got} bytes)")
-        return int(first_nonfinite(rows, slots))
+        return rows
 
     def close(self) -> None:
         for got in self._maps.values():

@@ -82,6 +82,7 @@ properties:
       cache_precision: {type: integer, minimum: 0}
       cache_size: {type: integer, minimum: 0}
       pool_mb: {type: number, exclusiveMinimum: 0}
+      dense_max_mb: {type: number, minimum: 0}
       mode: {enum: [tricubic, trilinear]}
   env:
     type: object

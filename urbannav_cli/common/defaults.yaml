@@ -55,6 +55,7 @@ flow:
   cache_precision: 3          # decimals of the quantised (t, position) cache key
   cache_size: 200000          # entries
   pool_mb: 1024               # in-memory block pool bound (LRU)
+  dense_max_mb: 2048          # MB: a split up to this size (float32 T×nx×ny×nz×3) is loaded whole into memory for the env, Zermelo and evaluation; a larger one is read from the block pool (same numbers)
   mode: tricubic              # tricubic | trilinear
 
 env:                          # UrbanFlowNav (urbannav_cli/env); lengths h, speeds U_inf, times h/U_inf, angles rad

@@ -17,6 +17,7 @@ from .episodes import sample_episode
 from .params import EnvSpec
 
 OBS_MODES = ("flat", "dict")
+MISS_RETRIES = 8  # a kernel that met a block not resident is rerun with the reach doubled, at most this often
 OUTCOME_NAMES = ("running", "success", "crash", "out_of_bounds", "timeout")
 # The info key of an ended episode's totals. Not "episode": gymnasium's RecordEpisodeStatistics
 # (single and vector) writes that key itself and refuses an env that already does.
@@ -91,8 +92,16 @@ class BatchCore:
         self.flow = flow
         self.obs_mode = obs_mode
         self.with_flow = obs_mode == "dict"
-        self.data = np.ascontiguousarray(flow.data, dtype=np.float32)
-        self.data.setflags(write=False)  # constant: never part of the episode state (STATE_FIELDS)
+        self.blocks = flow if hasattr(flow, "kernel_source") else None  # a BlockFlow: the block pool
+        if self.blocks is None:
+            self.data = np.ascontiguousarray(flow.data, dtype=np.float32)
+            self.data.setflags(write=False)  # constant: never part of the episode state (STATE_FIELDS)
+        else:
+            self.data = flow.kernel_source
+            self._patch_reach = (0.5 * (spec.patch_size - 1) * float(spec.params[K.P_PATCH_SPACING]) * np.sqrt(2.0)
+                                 if obs_mode == "dict" else 0.0)
+            self.blocks.check_capacity(int(n), self._step_reach(0.0), float(spec.params[K.P_DT]),
+                                       f"{int(n)} UAVs")
         self.flow_geom = np.array([*flow.origin, *flow.spacing, flow.t0, flow.dt], np.float64)
         self.snapshot_range = (int(flow.first_snapshot), int(flow.first_snapshot) + int(flow.n_times))
         n, s = self.n, spec
@@ -184,9 +193,16 @@ class BatchCore:
         self.active[rows] = True
         self.ep_totals[rows] = 0.0
         self.outcome[rows] = K.RUNNING
-        self._reset_kernel(rows, self.state, self.target, self.time, self.d_target, self.data, self.flow_geom,
-                      self.spec.buildings, self.spec.params, self.spec.elevations, self.spec.azimuths,
-                      self.rays, self.obs, self.flow_hist, self.patch, self.with_flow, self.flow_now)
+        for attempt in range(MISS_RETRIES):
+            if self.blocks is not None:  # the start's neighbourhood (the reset does not move the UAV)
+                self.blocks.prepare(rows, self.state, self.time, self._patch_reach * 2 ** attempt, 0.0)
+            self._reset_kernel(rows, self.state, self.target, self.time, self.d_target, self.data, self.flow_geom,
+                               self.spec.buildings, self.spec.params, self.spec.elevations, self.spec.azimuths,
+                               self.rays, self.obs, self.flow_hist, self.patch, self.with_flow, self.flow_now)
+            if not self._missed():
+                break  # the kernel rewrites every output of ``rows``: a rerun needs no restore
+        else:
+            self._unresolved()
         self.ground_velocity[rows] = self.flow_now[rows]  # at rest relative to the air: u_g = u_flow
 
     # ---- stepping -------------------------------------------------------------------------------
@@ -206,11 +222,55 @@ class BatchCore:
     def step(self, actions) -> None:
         """Advance all active UAVs one Δt; results land in reward/terms/outcome/energy/path/flow_now."""
         a = self.checked_actions(actions)
-        self._step_kernel(self.active, a, self.state, self.ground_velocity, self.target, self.time, self.steps,
-                     self.d_target, self.data, self.flow_geom, self.spec.buildings, self.spec.params,
-                     self.spec.elevations, self.spec.azimuths, self.rays, self.obs, self.flow_hist,
-                     self.patch, self.with_flow, self.reward, self.terms, self.outcome, self.energy,
-                     self.path, self.flow_now, self.ep_totals)
+        saved = None
+        for attempt in range(MISS_RETRIES):
+            if self.blocks is not None:
+                saved = self._prepare_step(attempt, saved)
+            self._step_kernel(self.active, a, self.state, self.ground_velocity, self.target, self.time, self.steps,
+                              self.d_target, self.data, self.flow_geom, self.spec.buildings, self.spec.params,
+                              self.spec.elevations, self.spec.azimuths, self.rays, self.obs, self.flow_hist,
+                              self.patch, self.with_flow, self.reward, self.terms, self.outcome, self.energy,
+                              self.path, self.flow_now, self.ep_totals)
+            if not self._missed():
+                break
+        else:
+            self._unresolved()
+
+    # ---- the block pool (BlockFlow) --------------------------------------------------------------
+    def _step_reach(self, u_bound: float) -> float:
+        """How far (h) from a UAV one step's flow queries can lie: its travel at V_max + u_bound over
+        Δt plus one RK4 substep, and the flow patch's half-diagonal."""
+        p = self.spec.params
+        dt = float(p[K.P_DT])
+        return (self.spec.speed_max + u_bound) * dt * (1.0 + 1.0 / float(p[K.P_SUBSTEPS])) + self._patch_reach
+
+    def _prepare_step(self, attempt: int, saved: dict | None) -> dict:
+        """Make the active UAVs' step neighbourhoods resident (the reach doubled per retry, after the
+        state was restored) and start prefetching the next step's; returns the pre-step state."""
+        if saved is None:
+            saved = {name: getattr(self, name).copy() for name in STATE_FIELDS}
+        else:
+            for name in STATE_FIELDS:
+                getattr(self, name)[...] = saved[name]
+        dt = float(self.spec.params[K.P_DT])
+        reach = self._step_reach(self.blocks.u_bound()) * 2 ** attempt
+        self.blocks.prepare(np.flatnonzero(self.active), self.state, self.time, reach, dt, ahead=dt)
+        return saved
+
+    def _missed(self) -> bool:
+        """True (and the flag cleared) if the last kernel met a block that was not resident."""
+        if self.blocks is None or not self.blocks.flag[0]:
+            return False
+        self.blocks.flag[0] = 0
+        return True
+
+    def _unresolved(self) -> None:
+        fail(f"{self.blocks.field.index.blocks_dir}: the env's flow queries still miss blocks after "
+             f"{MISS_RETRIES} larger prefetches (position or time outside the grid?)")
+
+    def flow_stats(self) -> dict:
+        """The block pool's counters (:meth:`BlockFlow.stats`); empty for a DenseFlow."""
+        return {} if self.blocks is None else self.blocks.stats()
 
     def observation(self, rows=slice(None)):
         """A copy of the observation of ``rows``: (k, D) float32, or the dict of arrays."""

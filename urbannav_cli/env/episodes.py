@@ -62,9 +62,12 @@ def analytic_flow(cfg: dict, split: str = "train") -> DenseFlow:
     return _analytic_flow_cached(key)
 
 
-def make_flow(cfg: dict | None = None, index_dir: str | Path | None = None, split: str = "train") -> DenseFlow:
-    """The DenseFlow of ``split``: the analytic flow when ``index_dir`` is None, else the pipeline's
-    index (``FlowField.open(index_dir, split=split).dense()``, only that split's snapshots)."""
+def make_flow(cfg: dict | None = None, index_dir: str | Path | None = None, split: str = "train"):
+    """The flow of ``split`` every consumer (env, training, evaluation, Zermelo, ``urbannav env``) uses:
+    the analytic DenseFlow when ``index_dir`` is None; else the pipeline's index, only that split's
+    snapshots, as a DenseFlow in memory when the split fits ``flow.dense_max_mb``, otherwise a
+    :class:`~urbannav_cli.flow.blockflow.BlockFlow` on the block pool (``flow.pool_mb``). Both give
+    the same numbers, bit for bit."""
     cfg = load_config() if cfg is None else cfg
     split_range(cfg, split)
     if index_dir is None:
@@ -72,12 +75,9 @@ def make_flow(cfg: dict | None = None, index_dir: str | Path | None = None, spli
     index_dir = Path(index_dir)
     if not index_dir.exists():
         fail(f"{index_dir}: flow index not found")
-    try:
-        from ..flow import FlowField
-    except ImportError:
-        fail(f"{index_dir}: urbannav_cli.flow.FlowField is not available in this install")
-    field = FlowField.open(index_dir, split=split, cfg=cfg)
-    return field.dense()
+    from ..flow.blockflow import open_flow
+
+    return open_flow(index_dir, split, cfg)
 
 
 def _inside_any_building(point: np.ndarray, buildings: np.ndarray, clearance: float) -> bool:

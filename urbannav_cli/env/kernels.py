@@ -14,9 +14,12 @@ Conventions (lengths in h, velocity in U_inf, time in h/U_inf, angles in rad):
 
 ``params`` is a float64 vector; its slots are the ``P_*`` constants below (built by
 :func:`urbannav_cli.env.params.env_spec` into ``EnvSpec.params``). ``flow_geom`` is ``[ox, oy, oz, hx, hy, hz, t0, dt]``
-of the DenseFlow. ``buildings`` is ``(nb, 6)`` rows ``[x0, x1, y0, y1, z0, z1]``.
+of the flow (``data`` its float32 (T, nx, ny, nz, 3) array, or a BlockFlow's block source tuple,
+which sets its miss flag instead of reading a block that is not resident). ``buildings`` is
+``(nb, 6)`` rows ``[x0, x1, y0, y1, z0, z1]``.
 
-numba's cache of these kernels embeds :func:`urbannav_cli.flow.kernels.velocity_at`; numba itself
+numba's cache of these kernels embeds :func:`urbannav_cli.flow.kernels.velocity_at` (and the block
+kernels); numba itself
 keys it on this file only, so :mod:`urbannav_cli.common.numba_cache` keys the whole cache folder
 on a digest of every kernel file of the package (docs/architecture.md, "numba cache").
 """
@@ -27,7 +30,7 @@ import math
 
 from numba import njit, prange
 
-from ..flow.kernels import velocity_at
+from ..flow.block_kernels import flow_sample
 
 NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
 
@@ -64,8 +67,9 @@ def wrap_angle(a):
 
 @njit(inline="always", **NUMBA_OPTS)
 def flow_at(data, fg, x, y, z, t):
-    """Local flow (u, v, w) at (x, y, z, t) from the DenseFlow arrays."""
-    return velocity_at(data, fg[0], fg[1], fg[2], fg[3], fg[4], fg[5], fg[6], fg[7], x, y, z, t)
+    """Local flow (u, v, w) at (x, y, z, t): ``data`` the DenseFlow array or a BlockFlow's
+    ``kernel_source`` tuple (:func:`urbannav_cli.flow.block_kernels.flow_sample`; same bits)."""
+    return flow_sample(data, fg, x, y, z, t)
 
 
 @njit(inline="always", **NUMBA_OPTS)
@@ -312,7 +316,7 @@ def _reset_row(i, state, target, time, d_target, data, fg, buildings, p, elevati
     flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
 
 
-@njit(parallel=True, **NUMBA_OPTS)
+@njit(parallel=True, nogil=True, **NUMBA_OPTS)
 def reset_batch(rows, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                 rays, obs, flow_hist, patch, with_flow, flow_now):
     """Write the first observation of the envs listed in ``rows`` (int64 (k,)) after their state was set
@@ -322,7 +326,7 @@ def reset_batch(rows, state, target, time, d_target, data, fg, buildings, p, ele
                    rays, obs, flow_hist, patch, with_flow, flow_now)
 
 
-@njit(**NUMBA_OPTS)
+@njit(nogil=True, **NUMBA_OPTS)
 def reset_batch_serial(rows, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                        rays, obs, flow_hist, patch, with_flow, flow_now):
     """:func:`reset_batch` on the calling thread (the single env: no thread-pool launch)."""
@@ -390,7 +394,7 @@ def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_
     ep_totals[i, 2] += length
 
 
-@njit(parallel=True, **NUMBA_OPTS)
+@njit(parallel=True, nogil=True, **NUMBA_OPTS)
 def step_batch(active, action, state, ground_velocity, target, time, steps, d_target, data, fg, buildings, p,
                elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
                reward, terms, outcome, energy, path, flow_now, ep_totals):
@@ -409,7 +413,7 @@ def step_batch(active, action, state, ground_velocity, target, time, steps, d_ta
                   reward, terms, outcome, energy, path, flow_now, ep_totals)
 
 
-@njit(**NUMBA_OPTS)
+@njit(nogil=True, **NUMBA_OPTS)
 def step_batch_serial(active, action, state, ground_velocity, target, time, steps, d_target, data, fg,
                       buildings, p, elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
                       reward, terms, outcome, energy, path, flow_now, ep_totals):

@@ -225,6 +225,11 @@ class UrbanFlowNavVec(VectorEnv):
         c = self._core
         return np.concatenate([c.state[:, :3], c.ground_velocity, c.state[:, 3:5]], axis=1)
 
+    def flow_stats(self) -> dict:
+        """The block pool's counters when the flow is a BlockFlow (``flow_hit_rate``, stall and prefetch
+        loads, pool and resident MB); empty for a DenseFlow."""
+        return self._core.flow_stats()
+
     def close_extras(self, **kwargs):
         pass
 

@@ -19,10 +19,11 @@ is keyed on this file only: after changing that core, delete ``flow/__pycache__/
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import overload
 
 from .kernels import NUMBA_OPTS, PARALLEL_MIN, UIDX, _cell, catmull_rom_weights, flat_view, grid_strides, \
-    linear_weights, parallel_chunks, stencil_indices, stencil_sum, time_bracket
+    linear_weights, parallel_chunks, stencil_indices, stencil_sum, time_bracket, velocity_at
 
 COMPUTED, MISSING, CACHE_HIT = 0, 1, 2
 MAX_KEYS = 32  # 8 containing blocks × 4 time levels
@@ -365,3 +366,167 @@ def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_b
     if st == MISSING and ip[9]:
         counters[1] -= 1
     return u, v, w, st
+
+
+# ---------------------------------------------------------------------------------------------
+# The env's block source: one owning block per query, read-only pool access inside numba kernels.
+#
+# ``src`` = (pool, slot_table, block_int, gp, flag): the pool (n_slots, P, P, P, 3) float32, its
+# slot table int32 (n_snap, nb), the block table int64 (nb, 6), ``gp`` int64
+# ``[nx, ny, nz, nbx, nby, nbz, B, n_snap]`` and ``flag`` int64 (1,), set to 1 by a query that finds
+# a block it needs not resident (it then returns 0; the caller discards the result, loads the blocks
+# and reruns). ``fg`` float64 ``[ox, oy, oz, hx, hy, hz, t0, dt]``: the DenseFlow geometry.
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _owning_block(i, B, nb):
+    """Block along one axis that owns cell ``i`` (its stored points hold the cell's whole stencil)."""
+    return min(i // B, nb - 1)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def block_velocity_at(pool, slot_table, block_int, gp, flag, fg, x, y, z, t):
+    """Tricubic/cubic velocity at one point from the pool: bit-identical to ``kernels.velocity_at``
+    on the assembled grid (same clamping, same weights, the same stencil core on a copy of the same
+    values, read from the block that owns the point's cell). Returns (u, v, w)."""
+    nx, ny, nz, B = gp[0], gp[1], gp[2], gp[6]
+    i, sx = _cell(x, fg[0], fg[3], nx)
+    j, sy = _cell(y, fg[1], fg[4], ny)
+    k, sz = _cell(z, fg[2], fg[5], nz)
+    b = (_owning_block(i, B, gp[3]) * gp[4] + _owning_block(j, B, gp[4])) * gp[5] + _owning_block(k, B, gp[5])
+    ix = stencil_indices(i, nx)
+    iy = stencil_indices(j, ny)
+    iz = stencil_indices(k, nz)
+    lx = (ix[0] - block_int[b, 0], ix[1] - block_int[b, 0], ix[2] - block_int[b, 0], ix[3] - block_int[b, 0])
+    ly = (iy[0] - block_int[b, 1], iy[1] - block_int[b, 1], iy[2] - block_int[b, 1], iy[3] - block_int[b, 1])
+    lz = (iz[0] - block_int[b, 2], iz[1] - block_int[b, 2], iz[2] - block_int[b, 2], iz[3] - block_int[b, 2])
+    wx = catmull_rom_weights(sx)
+    wy = catmull_rom_weights(sy)
+    wz = catmull_rom_weights(sz)
+    stride_slot, stride_x, stride_y = grid_strides(pool)
+    flat = flat_view(pool)
+    s0, s1, s2, s3, alpha = time_bracket(t, fg[6], fg[7], gp[7])
+    if alpha == 0.0:
+        k1 = slot_table[s1, b]
+        if k1 < 0:
+            flag[0] = 1
+            return 0.0, 0.0, 0.0
+        return stencil_sum(flat, (UIDX(k1 * stride_slot),), (1.0,), lx, ly, lz, wx, wy, wz, stride_x, stride_y)
+    k0 = slot_table[s0, b]
+    k1 = slot_table[s1, b]
+    k2 = slot_table[s2, b]
+    k3 = slot_table[s3, b]
+    if k0 < 0 or k1 < 0 or k2 < 0 or k3 < 0:
+        flag[0] = 1
+        return 0.0, 0.0, 0.0
+    offsets = (UIDX(k0 * stride_slot), UIDX(k1 * stride_slot), UIDX(k2 * stride_slot), UIDX(k3 * stride_slot))
+    return stencil_sum(flat, offsets, catmull_rom_weights(alpha), lx, ly, lz, wx, wy, wz, stride_x, stride_y)
+
+
+def flow_sample(data, fg, x, y, z, t):
+    """Velocity (u, v, w) at one point from the env's flow source, inside numba code: ``data`` is the
+    dense float32 (T, nx, ny, nz, 3) array (:func:`velocity_at`) or the block source tuple (see above,
+    :func:`block_velocity_at`). numba compiles one specialisation per source type."""
+    raise NotImplementedError("flow_sample is called from numba kernels only")
+
+
+@overload(flow_sample, jit_options=dict(cache=True))
+def _flow_sample_impl(data, fg, x, y, z, t):
+    if isinstance(data, types.Array):
+        def dense_impl(data, fg, x, y, z, t):
+            return velocity_at(data, fg[0], fg[1], fg[2], fg[3], fg[4], fg[5], fg[6], fg[7], x, y, z, t)
+        return dense_impl
+    if isinstance(data, types.BaseTuple):
+        def block_impl(data, fg, x, y, z, t):
+            return block_velocity_at(data[0], data[1], data[2], data[3], data[4], fg, x, y, z, t)
+        return block_impl
+    return None
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _axis_blocks(c, reach, o, h, n, B, nb):
+    """Owning blocks [lo, hi] along one axis of the cells within ``reach`` of coordinate ``c``."""
+    lo, _ = _cell(c - reach, o, h, n)
+    hi, _ = _cell(c + reach, o, h, n)
+    return _owning_block(lo, B, nb), _owning_block(hi, B, nb)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _time_levels(ta, tb, t0, dt, n_snap):
+    """Split-local snapshots [lo, hi] the cubic time stencil reads for any time in [ta, tb]."""
+    if n_snap == 1:
+        return 0, 0
+    fa = (ta - t0) / dt
+    fb = (tb - t0) / dt
+    lo = 0 if not fa > 1.0 else min(int(np.floor(fa)) - 1, n_snap - 1)
+    hi = 0 if not fb > 0.0 else min(int(np.floor(fb)) + 2, n_snap - 1)
+    return lo, hi
+
+
+@njit(**NUMBA_OPTS)
+def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_table, stamps, tick, seen,
+                       missing):
+    """The (snapshot * nb + block) keys the queries of ``rows`` (int64 (k,)) may read in the coming step.
+
+    Row r needs the blocks owning every cell within ``reach`` (h) of ``pos[r, :3]`` (clamped to the
+    grid), at every snapshot of the time stencil over [time[r] + t_ahead, time[r] + t_ahead + t_span].
+    Resident keys get ``stamps[slot] = tick`` (``tick`` > 0: pinned against eviction this step); the
+    keys not resident are listed once each in ``missing`` (``seen`` int64 (n_keys,) holds the tick of
+    the last call that met a key, so it is never cleared). Returns (unique keys needed, keys missing).
+    """
+    nb = slot_table.shape[1]
+    n_needed = 0
+    n_missing = 0
+    for q in range(rows.shape[0]):
+        r = rows[q]
+        bx0, bx1 = _axis_blocks(pos[r, 0], reach, fg[0], fg[3], gp[0], gp[6], gp[3])
+        by0, by1 = _axis_blocks(pos[r, 1], reach, fg[1], fg[4], gp[1], gp[6], gp[4])
+        bz0, bz1 = _axis_blocks(pos[r, 2], reach, fg[2], fg[5], gp[2], gp[6], gp[5])
+        ta = time[r] + t_ahead
+        s_lo, s_hi = _time_levels(ta, ta + t_span, fg[6], fg[7], gp[7])
+        for s in range(s_lo, s_hi + 1):
+            for bx in range(bx0, bx1 + 1):
+                for by in range(by0, by1 + 1):
+                    for bz in range(bz0, bz1 + 1):
+                        b = (bx * gp[4] + by) * gp[5] + bz
+                        key = s * nb + b
+                        if seen[key] == tick:
+                            continue
+                        seen[key] = tick
+                        n_needed += 1
+                        slot = slot_table[s, b]
+                        if slot >= 0:
+                            stamps[slot] = tick
+                        else:
+                            missing[n_missing] = key
+                            n_missing += 1
+    return n_needed, n_missing
+
+
+@njit(**NUMBA_OPTS)
+def block_velocity_batch(pool, slot_table, block_int, gp, flag, fg, points, times, out):
+    """:func:`block_velocity_at` at ``points`` (n, 3), ``times`` (n,) into ``out`` (n, 3). Serial."""
+    for p in range(points.shape[0]):
+        u, v, w = block_velocity_at(pool, slot_table, block_int, gp, flag, fg, points[p, 0], points[p, 1],
+                                    points[p, 2], times[p])
+        out[p, 0] = u
+        out[p, 1] = v
+        out[p, 2] = w
+
+
+@njit(nogil=True, **NUMBA_OPTS)
+def scan_rows(rows, slots):
+    """(first q whose row ``rows[slots[q]]`` holds a non-finite value or -1, max |value| over the rows).
+
+    Serial and GIL-free: the prefetch thread runs it beside the env's parallel kernels (numba's
+    workqueue layer refuses two parallel regions at once)."""
+    vmax = 0.0
+    for q in range(slots.shape[0]):
+        row = rows[slots[q]]
+        for e in range(row.shape[0]):
+            a = abs(row[e])
+            if not np.isfinite(a):
+                return q, vmax
+            if a > vmax:
+                vmax = a
+    return -1, vmax

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..blocks.store import BlockFileReader, block_file
-from ..common.errors import fail
+from ..common.errors import UrbannavError, fail
+from .block_kernels import scan_rows
 
 MIN_SLOTS = 64  # > 32 = the most (snapshot, block) pairs one query needs
 
@@ -51,34 +52,73 @@ class BlockPool:
         """Make every (snapshot * nb + block) key in ``keys`` (unique, ≤ n_slots) resident."""
         nb = self.n_blocks
         snaps, blocks = np.divmod(keys, nb)
-        missing = np.sort(keys[self.slot_table[snaps, blocks] < 0])
+        resident = self.slot_table[snaps, blocks]
+        missing = np.sort(keys[resident < 0])
         if len(missing) == 0:
             return
+        protect = self.tick()
+        self.stamps[resident[resident >= 0]] = protect  # pinned: needed by this batch
+        slots = self.reserve(missing, protect)
+        self.fill(missing, slots)
+        self.publish(missing, slots)
+
+    def reserve(self, keys: np.ndarray, protect: int, limit: int | None = None) -> np.ndarray:
+        """Slots for the sorted, non-resident ``keys``: free slots first, then the least recently used
+        slots stamped before ``protect`` (those are evicted). Fails if they are too few, unless ``limit``
+        is given: then at most that many (and no more than can be had) are reserved, for ``keys[:len]``.
+        Reserved slots belong to their key (``slot_key``) but are not in ``slot_table`` until published.
+        Never called while a :meth:`fill` is in flight on another thread (the caller joins it first)."""
+        need = len(keys) if limit is None else min(len(keys), limit)
         free = np.flatnonzero(self.slot_key < 0)
-        if len(free) < len(missing):
-            resident = self.slot_table[snaps, blocks]
-            evictable_mask = self.slot_key >= 0
-            evictable_mask[resident[resident >= 0]] = False  # pinned: needed by this batch
-            evictable = np.flatnonzero(evictable_mask)
-            need = len(missing) - len(free)
-            if need < len(evictable):  # the `need` least recently used (O(n_slots), no full sort)
-                evictable = evictable[np.argpartition(self.stamps[evictable], need - 1)[:need]]
-            victims = evictable[:need]
-            vs, vb = np.divmod(self.slot_key[victims], nb)
+        if len(free) < need:
+            evictable = np.flatnonzero((self.slot_key >= 0) & (self.stamps < protect))
+            more = need - len(free)
+            if more < len(evictable):  # the `more` least recently used (O(n_slots), no full sort)
+                evictable = evictable[np.argpartition(self.stamps[evictable], more - 1)[:more]]
+            if len(evictable) < more and limit is None:
+                need_mb = (len(keys) + int(np.count_nonzero(self.stamps >= protect))) * self.pool[0].nbytes / 2 ** 20
+                fail(f"flow.pool_mb: the pool holds {self.n_slots} blocks "
+                     f"({self.n_slots * self.pool[0].nbytes / 2 ** 20:.1f} MB), this step needs {need_mb:.1f} MB")
+            victims = evictable[:more]
+            vs, vb = np.divmod(self.slot_key[victims], self.n_blocks)
             self.slot_table[vs, vb] = -1
             self.slot_key[victims] = -1
             free = np.concatenate([free, victims])
-        slots = free[:len(missing)]
-        snaps, blocks = np.divmod(missing, nb)
+        slots = free[:need]
+        self.slot_key[slots] = keys[:len(slots)]
+        return slots
+
+    def fill(self, keys: np.ndarray, slots: np.ndarray) -> float:
+        """Read the sorted ``keys`` into their reserved ``slots``; returns max |velocity component| read.
+
+        Safe on a second thread (no numba thread pool). A missing, unreadable or changed block file or
+        a non-finite value is a one-line error naming the file, block and snapshot; the slots are then
+        released."""
+        nb = self.n_blocks
+        snaps, blocks = np.divmod(keys, nb)
         cuts = np.flatnonzero(np.diff(snaps)) + 1  # keys are sorted: one run per snapshot file
-        for lo, hi in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(missing)].tolist()):
+        vmax = 0.0
+        for lo, hi in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(keys)].tolist()):
             s = int(snaps[lo])
-            bad = self.reader.read_many(self.first_snapshot + s, blocks[lo:hi], self.pool, slots[lo:hi])
+            snapshot = self.first_snapshot + s
+            where = f"block {int(blocks[lo])} of snapshot {snapshot} (t={self.times[s]:g})"
+            try:
+                rows = self.reader.read_raw(snapshot, blocks[lo:hi], self.pool, slots[lo:hi])
+            except UrbannavError as exc:
+                self.slot_key[slots] = -1
+                fail(f"{exc}; needed for {where}")
+            bad, peak = scan_rows(rows, np.ascontiguousarray(slots[lo:hi], np.int64))
             if bad >= 0:
-                self.slot_table[snaps[lo:hi], blocks[lo:hi]] = -1
-                path = block_file(self.reader.blocks_dir, self.first_snapshot + s)
-                fail(f"{path}: block {int(blocks[lo + bad])} has non-finite velocity at t={self.times[s]:g}")
-        self.slot_table[snaps, blocks] = slots
-        self.slot_key[slots] = missing
+                self.slot_key[slots] = -1
+                path = block_file(self.reader.blocks_dir, snapshot)
+                fail(f"{path}: block {int(blocks[lo + bad])} of snapshot {snapshot} has non-finite velocity "
+                     f"at t={self.times[s]:g}")
+            vmax = max(vmax, float(peak))
+        return vmax
+
+    def publish(self, keys: np.ndarray, slots: np.ndarray) -> None:
+        """Enter filled ``slots`` into the slot table (after :meth:`fill`)."""
+        snaps, blocks = np.divmod(keys[:len(slots)], self.n_blocks)
         self.stamps[slots] = self.stamp
-        self.loads += len(missing)
+        self.slot_table[snaps, blocks] = slots
+        self.loads += len(slots)

@@ -57,7 +57,7 @@ EXECUTION_KNOBS = {
     "grid": ("mpi_ranks",),
     "agents": ("seeds", "torch_threads"),
     "zermelo": ("threads",),
-    "flow": ("pool_mb", "cache_size"),
+    "flow": ("pool_mb", "cache_size", "dense_max_mb"),
 }
 
 

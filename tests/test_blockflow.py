@@ -1,0 +1,139 @@
+"""The env's block-pool flow source (flow/blockflow.py): the same bits as the dense split, the pool
+bound, the prefetch counters, and the one-line errors for a too small pool and a bad block file."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from flow_fixtures import build_dataset, smooth_field
+from urbannav_cli.common.errors import UrbannavError
+from urbannav_cli.env import UrbanFlowNav, UrbanFlowNavVec, make_flow
+from urbannav_cli.flow.blockflow import BlockFlow
+from urbannav_cli.flow.dense import DenseFlow
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A smooth synthetic 43×19×13 × 12-snapshot dataset (20 blocks of 10 cells per snapshot), built
+    with the project's own decompose and index code, and the smoke config."""
+    from urbannav_cli.common.config import load_config
+    from conftest import REPO
+    cfg = load_config(REPO / "config" / "smoke.yaml")
+    root = tmp_path_factory.mktemp("blockflow")
+    return build_dataset(root, cfg, func=smooth_field), cfg
+
+
+def on_blocks(cfg: dict, pool_mb: float | None = None) -> dict:
+    """``cfg`` with flow.dense_max_mb forced to 0 (always the block pool) and optionally another pool."""
+    flow = {**cfg["flow"], "dense_max_mb": 0}
+    if pool_mb is not None:
+        flow["pool_mb"] = pool_mb
+    return {**cfg, "flow": flow}
+
+
+def rollout(env, n_steps: int, seed: int) -> list[np.ndarray]:
+    """Observations, rewards, flags and flows of ``n_steps`` random-action steps (autoreset on)."""
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = [info["flow_next"]]
+    for _ in range(n_steps):
+        obs, reward, term, trunc, info = env.step(rng.uniform(-2, 2, (env.num_envs, 3)))
+        parts = list(obs.values()) if isinstance(obs, dict) else [obs]
+        out += [*parts, reward, term, trunc, info["flow_next"]]
+    return out
+
+
+def test_make_flow_picks_dense_when_it_fits_and_blocks_otherwise(dataset):
+    index, cfg = dataset
+    assert isinstance(make_flow(cfg, index, "train"), DenseFlow)
+    flow = make_flow(on_blocks(cfg), index, "test")
+    assert isinstance(flow, BlockFlow)
+    assert (flow.first_snapshot, flow.n_times) == (8, 4)
+    assert flow.data.shape == (4, 43, 19, 13, 3)
+
+
+def test_block_velocity_equals_dense_bit_for_bit(dataset):
+    index, cfg = dataset
+    dense = make_flow(cfg, index, "train")
+    blocks = make_flow(on_blocks(cfg), index, "train")
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-2.3, -0.2, -1.2], [5.3, 3.2, 1.2], (3000, 3))  # edges and outside: clamped
+    times = rng.uniform(-0.2, 0.8, 3000)  # before, inside and past the split
+    times[:50] = np.round(times[:50] / dense.dt) * dense.dt  # on snapshots: one time level
+    assert np.array_equal(dense.velocity(points, times), blocks.velocity(points, times))
+    assert np.array_equal(blocks.data[3], dense.data[3])
+    assert np.array_equal(blocks.data[2, :, :, 4, 0], dense.data[2, :, :, 4, 0])
+
+
+@pytest.mark.parametrize("obs_mode, parallel", [("flat", True), ("dict", False)])
+def test_env_on_the_block_pool_equals_dense_env_bit_for_bit(dataset, obs_mode, parallel):
+    """A pool smaller than the split (3.5 MB: 106 of 160 blocks), so blocks are evicted and re-read."""
+    index, cfg = dataset
+    runs = []
+    for c in (cfg, on_blocks(cfg, pool_mb=3.5)):
+        env = UrbanFlowNavVec(8, cfg=c, index_dir=index, obs_mode=obs_mode, parallel=parallel)
+        runs.append(rollout(env, 120, seed=4))
+        stats = env.flow_stats()
+    assert all(np.array_equal(a, b) for a, b in zip(*runs))
+    assert stats["flow_pool_mb"] < 3.5 and stats["flow_resident_mb"] <= stats["flow_pool_mb"]
+    assert 0.0 < stats["flow_hit_rate"] < 1.0 and stats["flow_stall_loads"] > 0
+    assert stats["flow_prefetch_loads"] > 0  # the next step's blocks were read ahead
+
+
+def test_single_env_on_blocks_equals_dense(dataset):
+    index, cfg = dataset
+    trajectories = []
+    for c in (cfg, on_blocks(cfg)):
+        env = UrbanFlowNav(cfg=c, index_dir=index)
+        env.reset(seed=11)
+        for _ in range(40):
+            _, _, term, trunc, _ = env.step(np.array([1.5, 0.1, 0.05]))
+            if term or trunc:
+                break
+        trajectories.append(env.trajectory)
+    assert np.array_equal(*trajectories)
+
+
+def test_pool_smaller_than_one_time_level_of_the_batch_is_refused_naming_the_minimum(tmp_path):
+    """4-cell blocks: 165 blocks (6 KB each) per snapshot, all within reach of 8 UAVs; 0.5 MB holds 85."""
+    from urbannav_cli.common.config import load_config
+    from conftest import REPO
+    cfg = load_config(REPO / "config" / "smoke.yaml")
+    index = build_dataset(tmp_path, cfg, func=smooth_field, size=4)
+    with pytest.raises(UrbannavError, match=r"flow.pool_mb=0.49.*too small for 8 UAVs.*165 blocks.*at least 0\.97 MB"):
+        UrbanFlowNavVec(8, cfg=on_blocks(cfg, pool_mb=0.5), index_dir=index)
+    UrbanFlowNavVec(8, cfg=on_blocks(cfg, pool_mb=1.0), index_dir=index)  # one level fits: accepted
+
+
+def test_whole_split_is_refused_with_the_size_and_the_key(dataset):
+    index, cfg = dataset
+    flow = make_flow(on_blocks(cfg), index, "test")
+    with pytest.raises(UrbannavError, match=r"whole test split in memory .* > flow.dense_max_mb=0"):
+        np.asarray(flow.data)
+
+
+def copy_dataset(dataset, tmp_path):
+    index, cfg = dataset
+    root = tmp_path / "copy"
+    shutil.copytree(index.parent, root)
+    return root, cfg
+
+
+@pytest.mark.parametrize("damage", ["missing", "corrupted"])
+def test_bad_block_file_met_while_stepping_names_file_block_and_snapshot(dataset, tmp_path, damage):
+    root, cfg = copy_dataset(dataset, tmp_path)
+    env = UrbanFlowNavVec(4, cfg=on_blocks(cfg), index_dir=root / "index")
+    bad = root / "blocks" / "blocks_00005.h5"
+    if damage == "missing":
+        bad.unlink()
+    else:
+        raw = bytearray(bad.read_bytes())
+        raw[len(raw) // 2] ^= 0xFF
+        bad.write_bytes(bytes(raw))
+    env.reset(seed=0, options={"snapshot": np.full(4, 1)})  # reads snapshots 0..3: not the bad file yet
+    with pytest.raises(UrbannavError, match=r"blocks_00005\.h5: .*block \d+ of snapshot 5 \(t=0\.4375\)"):
+        for _ in range(5):
+            env.step(np.zeros((4, 3)))

@@ -1,0 +1,250 @@
+"""``BlockFlow``: the env's flow read from the bounded block pool, for splits too large for memory.
+
+It has the geometry attributes of :class:`~urbannav_cli.flow.dense.DenseFlow` (``origin``,
+``spacing``, ``t0``, ``dt``, ``first_snapshot``, ``n_times``, ``t_end``, ``lower``, ``upper``) and
+gives the same numbers, bit for bit: numba kernels sample it through
+:func:`~urbannav_cli.flow.block_kernels.flow_sample` with :attr:`kernel_source`, which reads each
+query from the block owning its cell (docs/architecture.md, "Flow sources").
+
+Before a kernel runs, :meth:`prepare` makes the blocks of the coming queries resident: every block
+within ``reach`` of each position at every snapshot of the time stencil over the coming interval
+(one small numba call; nothing to do in a warm pool). It then reserves slots for the blocks of the
+*next* interval (``ahead``) and reads them on a background thread while the kernel runs, so the
+steady state does not wait on disk. A query that still finds a block missing (a UAV faster than the
+reach assumed) sets :attr:`flag`; the caller then discards the kernel's results, calls
+:meth:`prepare` with a larger reach and reruns, so results never depend on what was resident.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from ..common.errors import fail
+from . import block_kernels as bk
+from .field import FlowField
+
+AHEAD_FACTOR = 2.0  # the look-ahead covers this many reaches around the current position
+
+
+def dense_megabytes(field: FlowField) -> float:
+    """MB (2**20 bytes) of the split as one float32 (T, nx, ny, nz, 3) array."""
+    first, stop = field.snapshot_range
+    return (stop - first) * math.prod(field.index.layout.shape) * 3 * 4 / 2 ** 20
+
+
+class SnapshotArray:
+    """Read-only stand-in for ``DenseFlow.data`` (T, nx, ny, nz, 3): ``a[n]`` or ``a[n, ...]`` assembles
+    split-local snapshot n from its blocks (one snapshot is small); the whole array is refused."""
+
+    def __init__(self, flow: "BlockFlow"):
+        self._flow = flow
+        self.shape = (flow.n_times, *flow.field.index.layout.shape, 3)
+        self.dtype = np.dtype(np.float32)
+        self.ndim = 5
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, key):
+        head, rest = (key[0], key[1:]) if isinstance(key, tuple) else (key, ())
+        if not isinstance(head, (int, np.integer)):
+            self._refuse(f"indexing by {type(head).__name__}")
+        n = int(head) + (self.shape[0] if int(head) < 0 else 0)
+        if not 0 <= n < self.shape[0]:
+            fail(f"BlockFlow: snapshot {int(head)} outside the split's {self.shape[0]} snapshots")
+        grid = self._flow.snapshot(n)
+        return grid[rest] if rest else grid
+
+    def _refuse(self, what: str):
+        f = self._flow
+        fail(f"{f.field.index.blocks_dir}: {what} needs the whole {f.field.split} split in memory "
+             f"({f.dense_mb:.0f} MB > flow.dense_max_mb={f.dense_max_mb:g}); raise flow.dense_max_mb")
+
+    def __array__(self, dtype=None, copy=None):
+        self._refuse("this consumer")
+
+
+class BlockFlow:
+    """The flow of one split served from the FlowField's block pool (see the module docstring)."""
+
+    def __init__(self, field: FlowField, dense_max_mb: float):
+        lay = field.index.layout
+        self.field = field
+        self.pool = field.pool
+        self.origin = np.asarray(lay.origin, np.float64)
+        self.spacing = np.asarray(lay.spacing, np.float64)
+        first, stop = field.snapshot_range
+        self.first_snapshot = first
+        self.n_times = stop - first
+        self.t0 = float(field.index.times[first])
+        self.dt = float(field.index.dt)
+        self.dense_max_mb = float(dense_max_mb)
+        self.dense_mb = dense_megabytes(field)
+        self.fg = np.array([*self.origin, *self.spacing, self.t0, self.dt], np.float64)
+        self.gp = np.array([*lay.shape, *lay.blocks_per_axis, lay.size, self.n_times], np.int64)
+        self.block_int = np.ascontiguousarray(field.block_int)
+        self.flag = np.zeros(1, np.int64)
+        n_keys = self.pool.slot_table.size
+        self._seen = np.zeros(n_keys, np.int64)
+        self._missing = np.empty(n_keys, np.int64)
+        self._executor: ThreadPoolExecutor | None = None
+        self._inflight = None
+        self.u_peak = 0.0  # max |velocity component| (U_inf) over the blocks read so far
+        self.counts = {"needed": 0, "hits": 0, "stall_loads": 0, "prefetch_loads": 0, "prepares": 0}
+        self.data = SnapshotArray(self)
+
+    # ---- DenseFlow's geometry ------------------------------------------------------------------
+    @property
+    def t_end(self) -> float:
+        return self.t0 + (self.n_times - 1) * self.dt
+
+    @property
+    def lower(self) -> np.ndarray:
+        return self.origin.copy()
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.origin + self.spacing * (np.asarray(self.field.index.layout.shape) - 1)
+
+    @property
+    def kernel_source(self) -> tuple:
+        """The tuple the numba kernels sample (``data`` argument of :func:`block_kernels.flow_sample`)."""
+        return (self.pool.pool, self.pool.slot_table, self.block_int, self.gp, self.flag)
+
+    @property
+    def block_bytes(self) -> int:
+        return self.pool.pool[0].nbytes
+
+    def u_bound(self) -> float:
+        """Bound (U_inf) on the flow speed met so far: √3 × the largest velocity component read."""
+        return math.sqrt(3.0) * self.u_peak
+
+    # ---- residency -----------------------------------------------------------------------------
+    def blocks_within(self, reach: float) -> int:
+        """Most blocks the cells within ``reach`` (h) of one position can span."""
+        lay = self.field.index.layout
+        n = 1
+        for a in range(3):
+            cells = 2.0 * reach / lay.spacing[a] + 2
+            n *= min(int(math.ceil(cells / lay.size)) + 1, lay.blocks_per_axis[a])
+        return n
+
+    def levels_within(self, t_span: float) -> int:
+        """Most snapshots the cubic time stencil reads over an interval of ``t_span``."""
+        return min(self.n_times, int(math.ceil(t_span / self.dt)) + 4)
+
+    def check_capacity(self, n_queries: int, reach: float, t_span: float, what: str) -> None:
+        """Refuse, before the first read, a pool smaller than one time level of the blocks ``n_queries``
+        positions can touch within ``reach`` (the most blocks one snapshot of a step can need). A pool
+        between that and a whole step's need (× the stencil's snapshots) fails later, at the step
+        that does not fit, also naming its size: the real working set is usually far smaller."""
+        lay = self.field.index.layout
+        per_level = min(lay.n_blocks, n_queries * self.blocks_within(reach))
+        if per_level > self.pool.n_slots:
+            fail(f"flow.pool_mb={self.pool.n_slots * self.block_bytes / 2 ** 20:g}: too small for {what}: one "
+                 f"time level of the blocks they can touch in a step is {per_level} blocks; the pool needs at "
+                 f"least {per_level * self.block_bytes / 2 ** 20:.2f} MB (a whole step up to "
+                 f"{per_level * self.levels_within(t_span) * self.block_bytes / 2 ** 20:.2f} MB)")
+
+    def _join(self) -> None:
+        if self._inflight is not None:
+            job, self._inflight = self._inflight, None
+            job.result()  # re-raises the reader's one-line error on this thread
+
+    def prepare(self, rows: np.ndarray, pos: np.ndarray, time: np.ndarray, reach: float, t_span: float,
+                ahead: float | None = None) -> None:
+        """Make resident the blocks rows ``rows`` of ``pos`` (k, ≥3) at ``time`` (k,) can read within
+        ``reach`` (h) over [time, time + t_span]; then start reading, on the prefetch thread, those of
+        the next interval [time + ahead, time + ahead + t_span] within AHEAD_FACTOR × reach."""
+        self._join()
+        pool = self.pool
+        rows = np.ascontiguousarray(rows, np.int64)
+        tick = pool.tick()
+        needed, n_missing = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, float(reach), 0.0,
+                                                  float(t_span), pool.slot_table, pool.stamps, tick, self._seen,
+                                                  self._missing)
+        c = self.counts
+        c["prepares"] += 1
+        c["needed"] += needed
+        c["hits"] += needed - n_missing
+        if n_missing:
+            keys = np.sort(self._missing[:n_missing])
+            slots = pool.reserve(keys, tick)
+            self.u_peak = max(self.u_peak, pool.fill(keys, slots))
+            pool.publish(keys, slots)
+            c["stall_loads"] += n_missing
+        if ahead is None:
+            return
+        _, n_ahead = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, AHEAD_FACTOR * float(reach),
+                                           float(ahead), float(t_span), pool.slot_table, pool.stamps, tick,
+                                           self._seen, self._missing)
+        if not n_ahead:
+            return
+        keys = np.sort(self._missing[:n_ahead])
+        slots = pool.reserve(keys, tick, limit=pool.n_slots)
+        if len(slots):
+            self._inflight = self._prefetcher().submit(self._prefetch, keys[:len(slots)], slots)
+
+    def _prefetcher(self) -> ThreadPoolExecutor:
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="urbannav-prefetch")
+        return self._executor
+
+    def _prefetch(self, keys: np.ndarray, slots: np.ndarray) -> None:
+        peak = self.pool.fill(keys, slots)
+        self.pool.publish(keys, slots)
+        self.u_peak = max(self.u_peak, peak)
+        self.counts["prefetch_loads"] += len(slots)
+
+    def stats(self) -> dict:
+        """Counters since opening: ``flow_hit_rate`` (blocks needed by a step that were resident when it
+        was prepared, prefetched ones included), stall and prefetch loads, pool size and fill (MB)."""
+        c = self.counts
+        return {"flow_hit_rate": c["hits"] / max(c["needed"], 1), "flow_stall_loads": c["stall_loads"],
+                "flow_prefetch_loads": c["prefetch_loads"],
+                "flow_pool_mb": self.pool.n_slots * self.block_bytes / 2 ** 20,
+                "flow_resident_mb": int(np.count_nonzero(self.pool.slot_key >= 0)) * self.block_bytes / 2 ** 20}
+
+    # ---- queries outside the env ----------------------------------------------------------------
+    def velocity(self, points, t) -> np.ndarray:
+        """Velocity (n, 3) at ``points`` (n, 3) and time(s) ``t``: equal to ``DenseFlow.velocity``."""
+        points = np.ascontiguousarray(np.atleast_2d(points), dtype=np.float64)
+        times = np.ascontiguousarray(np.broadcast_to(np.asarray(t, np.float64), (points.shape[0],)))
+        out = np.empty((points.shape[0], 3), np.float64)
+        chunk = max(1, self.pool.n_slots // (8 * self.levels_within(0.0)))  # 8 blocks x 4 levels per point, at most
+        for lo in range(0, len(points), chunk):
+            sl = slice(lo, lo + chunk)
+            self.prepare(np.arange(len(points[sl])), points[sl], times[sl], 0.0, 0.0)
+            bk.block_velocity_batch(*self.kernel_source, self.fg, points[sl], times[sl], out[sl])
+        if self.flag[0]:
+            self.flag[0] = 0
+            fail("BlockFlow.velocity: a block was not resident after prepare (a bug)")
+        return out
+
+    def snapshot(self, n: int) -> np.ndarray:
+        """Split-local snapshot ``n`` assembled from its blocks, float32 (nx, ny, nz, 3)."""
+        self._join()
+        return self.field.snapshot(self.first_snapshot + int(n))
+
+    def close(self) -> None:
+        self._join()
+        if self._executor is not None:
+            self._executor.shutdown()
+            self._executor = None
+        self.field.close()
+
+
+def open_flow(index_dir, split: str, cfg: dict):
+    """The split's flow: a :class:`DenseFlow` when it fits ``flow.dense_max_mb``, else a :class:`BlockFlow`
+    on a pool of ``flow.pool_mb``."""
+    limit = float(cfg["flow"]["dense_max_mb"])
+    field = FlowField.open(index_dir, split=split, cfg=cfg, cache=False)
+    if dense_megabytes(field) <= limit:
+        try:
+            return field.dense()
+        finally:
+            field.close()
+    return BlockFlow(field, limit)
