@@ -62,35 +62,38 @@ def cast_all_rays(state, buildings, p, elevations, azimuths, rays):
                 azimuths, rays[i])
 
 
-def block_pool_figures(cfg: dict, args, actions, dense_parallel: float, dense_serial: float) -> None:
-    """The same steps on the block pool (flow.dense_max_mb = 0) beside the dense figures of this run:
-    a warm pool (a first pass over the actions fills it; ``--pool-mb``), then the pool's hit rate,
-    stall and prefetch loads, and this process's peak RSS."""
+def block_pool_figures(cfg: dict, args, actions, dense_flow) -> None:
+    """The same steps on the block pool (flow.dense_max_mb = 0) beside the dense env, passes of the two
+    alternating (the best of each kept; a loaded machine drifts): a warm pool (a first pass over the
+    actions fills it; ``--pool-mb``), then the pool's hit rate, stall and prefetch loads, and this
+    process's peak RSS."""
     n = args.envs
     block_cfg = {**cfg, "flow": {**cfg["flow"], "dense_max_mb": 0, "pool_mb": args.pool_mb}}
     flow = make_flow(block_cfg, args.index, "train")
-    rates = {}
+    print(f"block pool vs dense, {args.rounds} alternating rounds of {len(actions)} steps:")
     for parallel in (True, False):
+        dense = UrbanFlowNavVec(n, cfg, flow=dense_flow, parallel=parallel)
         venv = UrbanFlowNavVec(n, block_cfg, flow=flow, parallel=parallel)
         venv.reset(seed=0)
         for a in actions:  # warm-up pass: the pool fills with the blocks these episodes read
             venv.step(a)
         before = dict(flow.counts)
-        venv.reset(seed=0)
-        rates[parallel] = steps_per_second(venv, actions, repeats=2)
+        best = {"dense": 0.0, "blocks": 0.0}
+        for _ in range(args.rounds):
+            for name, env in (("dense", dense), ("blocks", venv)):
+                env.reset(seed=0)
+                best[name] = max(best[name], steps_per_second(env, actions))
         warm = {k: flow.counts[k] - before[k] for k in before}
+        hit = warm["hits"] / max(warm["needed"], 1)
+        label = f"{numba.get_num_threads()} threads" if parallel else "parallel=False"
+        print(f"UrbanFlowNavVec({n}), {label}: dense {best['dense']:8.0f}, blocks {best['blocks']:8.0f} env steps/s "
+              f"= {best['blocks'] / best['dense']:.2f} x dense (target >= 0.6 x); timed passes: hit rate {hit:.4f}, "
+              f"{warm['stall_loads']} stall loads, {warm['prefetch_loads']} prefetched")
     stats = flow.stats()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 10
-    hit = warm["hits"] / max(warm["needed"], 1)
-    print(f"block pool ({stats['flow_pool_mb']:.0f} MB pool, {stats['flow_resident_mb']:.0f} MB resident, split "
-          f"{flow.dense_mb:.0f} MB dense), warm:")
-    print(f"UrbanFlowNavVec({n}) on blocks, {numba.get_num_threads()} threads : {rates[True]:9.0f} env steps/s"
-          f"  = {rates[True] / dense_parallel:.2f} x dense (target >= 0.6 x)")
-    print(f"UrbanFlowNavVec({n}) on blocks, parallel=False : {rates[False]:9.0f} env steps/s"
-          f"  = {rates[False] / dense_serial:.2f} x dense")
-    print(f"  timed passes: hit rate {hit:.4f}, {warm['stall_loads']} stall loads, {warm['prefetch_loads']} "
-          f"prefetched; since opening: hit rate {stats['flow_hit_rate']:.4f}, {stats['flow_stall_loads']} stall "
-          f"loads, {stats['flow_prefetch_loads']} prefetched; peak RSS {rss:.0f} MB (dense split included)")
+    print(f"  pool {stats['flow_pool_mb']:.0f} MB, {stats['flow_resident_mb']:.0f} MB resident (split {flow.dense_mb:.0f} "
+          f"MB dense); since opening: hit rate {stats['flow_hit_rate']:.4f}, {stats['flow_stall_loads']} stall "
+          f"loads, {stats['flow_prefetch_loads']} prefetched; peak RSS {rss:.0f} MB (the dense split included)")
 
 
 def main() -> None:
@@ -100,6 +103,8 @@ def main() -> None:
     ap.add_argument("--index", default=None, help="pipeline index dir (default: the analytic flow); with it the "
                     "block-pool figures are printed beside the dense ones")
     ap.add_argument("--pool-mb", type=float, default=2048, help="block pool for the block-pool figures (MB)")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating dense/block passes")
+    ap.add_argument("--blocks-only", action="store_true", help="with --index: only the dense/block comparison")
     args = ap.parse_args()
 
     cfg = load_config()
@@ -116,6 +121,9 @@ def main() -> None:
     actions[..., 0] = np.abs(actions[..., 0])  # mostly forward: episodes of realistic length
 
     threads = numba.get_num_threads()
+    if args.blocks_only and args.index:
+        block_pool_figures(cfg, args, actions, flow)
+        return
     venv.reset(seed=0)
     batched = steps_per_second(venv, actions, repeats=2)
     serial = UrbanFlowNavVec(n, cfg, flow=flow, parallel=False)
@@ -134,7 +142,7 @@ def main() -> None:
     print(f"ratio batched (1 thread) / SyncVectorEnv  : {batched_serial / reference:6.1f} x")
     print(f"best batched / 20k env steps/s target     : {max(batched, batched_serial) / 20000:6.2f}")
     if args.index:
-        block_pool_figures(cfg, args, actions, batched, batched_serial)
+        block_pool_figures(cfg, args, actions, flow)
 
     # ---- profile of one step of n UAVs, all active, on one thread --------------------------------
     core = serial._core
