@@ -1,6 +1,6 @@
 """Where the env's flow comes from, and how start–goal episodes are drawn.
 
-Split rule (docs/architecture.md, "Conventions"): a DenseFlow holds only its split's snapshots,
+Split rule (docs/architecture.md, "Conventions"): a flow (DenseFlow or BlockFlow) holds only its split's snapshots,
 ``first_snapshot`` .. ``first_snapshot + n_times - 1``; an episode starts on one of them, and time
 past the split's last snapshot clamps (the flow is frozen at that snapshot), so an episode never
 reads the other split.

@@ -96,8 +96,8 @@ class UrbanFlowNav(gym.Env):
 
     ## Arguments
     ``UrbanFlowNav(cfg=None, flow=None, split="train", obs_mode="flat", render_mode=None, index_dir=None)``:
-    ``cfg`` a loaded config (None: packaged defaults); ``flow`` a DenseFlow (None: ``make_flow(cfg,
-    index_dir, split)``, the analytic flow without ``index_dir``); ``split`` "train" | "test";
+    ``cfg`` a loaded config (None: packaged defaults); ``flow`` a DenseFlow or a BlockFlow (None:
+    ``make_flow(cfg, index_dir, split)``, the analytic flow without ``index_dir``); ``split`` "train" | "test";
     ``obs_mode`` "flat" | "dict"; ``render_mode`` None | "rgb_array".
 
     ``get_state()`` / ``set_state(state)``: the episode state (UAV arrays, ``np_random``, trajectory) as
