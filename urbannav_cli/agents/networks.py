@@ -91,18 +91,19 @@ def lstm_segments(episode_starts: torch.Tensor) -> tuple[torch.Tensor, torch.Ten
     (so it continues the stored hidden state), the segment count ``S`` and the longest length.
     """
     steps, envs = episode_starts.shape
+    device = episode_starts.device
     boundary = episode_starts.clone()
     boundary[0] = True
     flat = boundary.T.reshape(-1)  # env-major (B*T,)
     segment_flat = torch.cumsum(flat.long(), 0) - 1
     count = int(segment_flat[-1]) + 1
-    step_index = torch.arange(steps).repeat(envs)
-    seg_begin = torch.zeros(count, dtype=torch.long)
+    step_index = torch.arange(steps, device=device).repeat(envs)
+    seg_begin = torch.zeros(count, dtype=torch.long, device=device)
     seg_begin[segment_flat[flat]] = step_index[flat]
     position_flat = step_index - seg_begin[segment_flat]
     segment = segment_flat.view(envs, steps).T
     position = position_flat.view(envs, steps).T
-    continues = torch.zeros(count, dtype=torch.bool)
+    continues = torch.zeros(count, dtype=torch.bool, device=device)
     env_of_first = segment[0]
     continues[env_of_first] = ~episode_starts[0]
     return segment, position, continues, count, int(position.max()) + 1
@@ -240,8 +241,47 @@ class GTrXLBlock(nn.Module):
         bias = torch.cat([memory_bias, memory_bias.new_zeros(batch, heads, tokens)], dim=2)  # (B, H, M+S)
         attn = F.scaled_dot_product_attention(q, k, v, attn_mask=bias.unsqueeze(2))
         y = self.out(attn.transpose(1, 2).reshape(batch, -1, dim))
+        return self._gates(x, y)
+
+    def _gates(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """The two gated sub-layers after the attention output ``y`` (same shape as ``x``)."""
         x = self.gate_attn(x, F.relu(y))
         return self.gate_ff(x, F.relu(self.ff(self.norm_ff(x))))
+
+    def forward_history(self, x: torch.Tensor, history_kv: torch.Tensor, ages: torch.Tensor,
+                        query_index: list[int] | None = None) -> torch.Tensor:
+        """The update's :meth:`forward` for ``T`` consecutive steps at once, without gathering windows.
+
+        ``x`` (T, B, S, D) the tokens of every step, ``history_kv`` (B, M+T, 2D) the keys/values of
+        ``[window before step 0; entries of steps 0..T-1]``, ``ages`` (T, B). Step ``t`` attends to
+        history entries ``t .. t+M-1`` (its window; the valid slots by age, each with its slot's
+        relative bias, :func:`memory.history_bias`) and to its own ``S`` tokens: the attention
+        :meth:`forward` computes on that step's window, as one (T·S_q × (M+T)) product per env and
+        head instead of T·B tiny ones. Returns the updated tokens ``query_index`` (all when None),
+        (T, B, S_q, D).
+        """
+        steps, batch, tokens, dim = x.shape
+        heads = self.num_heads
+        head_dim = dim // heads
+        context = self.norm_attn(x)
+        if query_index is not None:
+            x, context_q = x[:, :, query_index], context[:, :, query_index]
+        else:
+            context_q = context
+        queries = x.shape[2]
+        q = self.query(context_q).view(steps, batch, queries, heads, head_dim).permute(1, 3, 0, 2, 4)
+        q = q * head_dim ** -0.5  # (B, H, T, S_q, hd)
+        k_own, v_own = self.key_value(context).view(steps, batch, tokens, 2, heads, head_dim).permute(3, 1, 4, 0, 2, 5)
+        k_hist, v_hist = history_kv.view(batch, -1, 2, heads, head_dim).permute(2, 0, 3, 1, 4)  # (B, H, M+T, hd)
+        n_hist = k_hist.shape[2]
+        scores_hist = torch.matmul(q.reshape(batch, heads, steps * queries, head_dim), k_hist.transpose(-1, -2))
+        scores_hist = scores_hist.view(batch, heads, steps, queries, n_hist)
+        bias = mem.history_bias(self.memory_bias, ages).unsqueeze(3)  # (B, H, T, 1, M+T)
+        weights = torch.softmax(torch.cat([scores_hist + bias, torch.matmul(q, k_own.transpose(-1, -2))], dim=-1), -1)
+        attn = torch.matmul(weights[..., :n_hist].reshape(batch, heads, steps * queries, n_hist), v_hist)
+        attn = attn.view(batch, heads, steps, queries, head_dim) + torch.matmul(weights[..., n_hist:], v_own)
+        y = self.out(attn.permute(2, 0, 3, 1, 4).reshape(steps, batch, queries, dim))
+        return self._gates(x, y)
 
 
 class GatedTransformerMemory(nn.Module):
@@ -265,17 +305,21 @@ class GatedTransformerMemory(nn.Module):
         """Per layer, the keys/values (B, M, 2D) of a live window ``memory`` (B, M, L, D) (rollout)."""
         return [block.memory_kv(memory[:, :, layer]) for layer, block in enumerate(self.blocks)]
 
-    def rollout_kv(self, start_memory: torch.Tensor, records: torch.Tensor) -> list[torch.Tensor]:
-        """Per layer, the keys/values (T·B, M, 2D) of every step's window (update): each entry of
-        ``start_memory`` (B, M, L, D) and ``records`` (T, B, L, D) is projected once, then the
-        windows are gathered by :func:`memory.rollout_windows`."""
-        steps, envs = records.shape[:2]
-        out = []
+    def history_kv(self, start_memory: torch.Tensor, records: torch.Tensor) -> list[torch.Tensor]:
+        """Per layer, the keys/values (B, M+T, 2D) of the rollout's memory history (update): the
+        window at step 0, ``start_memory`` (B, M, L, D), then the entries ``records`` (T, B, L, D)
+        the rollout wrote (:func:`memory.history`); each entry is projected once."""
+        history = mem.history(start_memory, records)  # (B, M+T, L, D)
+        return [block.memory_kv(history[:, :, layer]) for layer, block in enumerate(self.blocks)]
+
+    def forward_history(self, tokens: torch.Tensor, history_kv: list[torch.Tensor], ages: torch.Tensor) -> torch.Tensor:
+        """The update's :meth:`forward` over whole rollouts: ``tokens`` (T, B, S, D), per-layer
+        ``history_kv`` (B, M+T, 2D) from :meth:`history_kv`, ``ages`` (T, B) → (T, B, len(read_tokens), D)."""
+        x = tokens + self.token_position
+        last = self.num_layers - 1
         for layer, block in enumerate(self.blocks):
-            windows = mem.rollout_windows(block.memory_kv(start_memory[:, :, layer]),
-                                          block.memory_kv(records[:, :, layer]))  # (T, B, M, 2D)
-            out.append(windows.reshape(steps * envs, *windows.shape[2:]))
-        return out
+            x = block.forward_history(x, history_kv[layer], ages, self.read_tokens if layer == last else None)
+        return x
 
     def forward(self, tokens: torch.Tensor, memory_kv: list[torch.Tensor], age: torch.Tensor):
         """``tokens`` (B, S, D), per-layer ``memory_kv`` (B, M, 2D), ``age`` (B,) →
@@ -333,11 +377,12 @@ class TransformerAgentBase(nn.Module):
     def forward_sequence(self, obs: dict, episode_starts: torch.Tensor, start_state, records: torch.Tensor):
         """``records`` (T, B, L, D): the entries the rollout wrote; windows rebuilt by :mod:`.memory`."""
         steps, envs = episode_starts.shape
-        memory_kv = self.core.rollout_kv(start_state[0], records)
+        history_kv = self.core.history_kv(start_state[0], records)
         ages = mem.episode_ages(start_state[1], episode_starts, self.core.memory_length)
         flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
-        out, _ = self.core(self.tokens(flat), memory_kv, ages.reshape(-1))
-        result = self.read_out(out, flat["main_obs"])
+        tokens = self.tokens(flat)
+        out = self.core.forward_history(tokens.view(steps, envs, *tokens.shape[1:]), history_kv, ages)
+        result = self.read_out(out.reshape(steps * envs, *out.shape[2:]), flat["main_obs"])
         return AgentOutput(*(None if t is None else t.reshape(steps, envs, *t.shape[1:])
                              for t in (result.mean, result.value, result.flow_pred)))
 

@@ -17,6 +17,7 @@ Every hyperparameter is a field of the frozen :class:`PPOConfig` (built from the
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from collections.abc import Mapping
@@ -171,21 +172,51 @@ def obs_to_tensors(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for k, v in obs.items()}
 
 
+def resolve_device(name: str) -> torch.device:
+    """``agents.device`` → the torch device of the PPO update: ``cpu``, ``cuda``, or ``auto`` (cuda
+    when torch sees a GPU, else cpu). ``cuda`` without a usable GPU is a one-line error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        fail(f"agents.device: cuda, but torch {torch.__version__} sees no CUDA GPU; use cpu or auto")
+    if name not in ("cpu", "cuda"):
+        fail(f"agents.device: expected auto, cpu or cuda, got {name!r}")
+    return torch.device(name)
+
+
+def to_device(value, device: torch.device):
+    """Tensors (also inside dicts/tuples/lists, None kept) moved to ``device``."""
+    if isinstance(value, torch.Tensor):
+        return value.to(device, non_blocking=True)
+    if isinstance(value, Rollout):
+        return dataclasses.replace(value, **{f.name: to_device(getattr(value, f.name), device)
+                                             for f in dataclasses.fields(value)})
+    if isinstance(value, dict):
+        return {k: to_device(v, device) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return type(value)(to_device(v, device) for v in value)
+    return value
+
+
 class PPO:
     """Trainer state: agent, optimiser, normalisers, RNGs and the live env state between iterations."""
 
     def __init__(self, agent: nn.Module, venv, config: PPOConfig | Mapping, seed: int, action_scale: np.ndarray,
-                 total_iterations: int):
+                 total_iterations: int, device: str | torch.device = "cpu"):
         """``config``: a :class:`PPOConfig` (or an ``agents.ppo`` mapping, converted to one);
         ``venv.num_envs`` (which may differ from ``config.num_envs`` in tests) must be a multiple
-        of ``config.num_minibatches``."""
+        of ``config.num_minibatches``. ``device`` (``agents.device``, or a torch device): where the
+        update runs. ``agent`` stays on the CPU and acts in the rollouts; on another device the
+        update trains ``self.learner``, a copy there, whose weights are copied back after each update."""
         cfg = config if isinstance(config, PPOConfig) else PPOConfig.from_dict(config)
         self.agent, self.venv, self.cfg = agent, venv, cfg
+        self.device = device if isinstance(device, torch.device) else resolve_device(device)
+        self.learner = agent if self.device.type == "cpu" else copy.deepcopy(agent).to(self.device)
         self.num_envs, self.num_steps = venv.num_envs, cfg.num_steps
         if self.num_envs % cfg.num_minibatches:
             fail(f"agents.ppo.num_minibatches: {cfg.num_minibatches} does not divide the {self.num_envs} envs")
         self.total_iterations = total_iterations
-        self.optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5)
+        self.optimizer = torch.optim.Adam(self.learner.parameters(), lr=cfg.learning_rate, eps=1e-5)
         self.action_scale = np.asarray(action_scale, np.float32)
         obs, _ = venv.reset(seed=seed)
         obs = as_obs_dict(obs)
@@ -298,8 +329,9 @@ class PPO:
 
     # -- learning --------------------------------------------------------------------------------
     def minibatch_loss(self, rollout: Rollout, env_index: torch.Tensor, ent_coef: float) -> tuple[torch.Tensor, dict]:
-        """PPO loss on the whole sequences of envs ``env_index``; returns (loss, scalar stats)."""
-        cfg, agent = self.cfg, self.agent
+        """PPO loss on the whole sequences of envs ``env_index`` (``rollout`` and ``env_index`` on the
+        update's device); returns (loss, scalar stats)."""
+        cfg, agent = self.cfg, self.learner
         obs = {k: v[:, env_index] for k, v in rollout.obs.items()}
         records = None if rollout.records is None else rollout.records[:, env_index]
         out = agent.forward_sequence(obs, rollout.episode_starts[:, env_index],
@@ -320,7 +352,7 @@ class PPO:
             v_loss = 0.5 * ((out.value - returns) ** 2).mean()
         entropy_loss = entropy.mean()
         loss = pg_loss - ent_coef * entropy_loss + cfg.vf_coef * v_loss
-        aux_loss = torch.zeros(())
+        aux_loss = torch.zeros((), device=loss.device)
         if out.flow_pred is not None:
             aux_loss = agent.auxiliary_loss(out.flow_pred, rollout.flow_targets[:, env_index])
             loss = loss + agent.aux_coef * aux_loss
@@ -338,17 +370,20 @@ class PPO:
             group["lr"] = lr
         ent_coef = self.entropy_coef()
         minibatches = cfg.num_minibatches  # divides num_envs (checked in __init__): equal whole-env chunks
+        data = rollout if self.learner is self.agent else to_device(rollout, self.device)
         all_stats = []
         for _ in range(cfg.update_epochs):
-            order = torch.from_numpy(self.np_random.permutation(self.num_envs))
+            order = torch.from_numpy(self.np_random.permutation(self.num_envs)).to(self.device)
             all_stats = []
             for env_index in order.chunk(minibatches):
-                loss, stats = self.minibatch_loss(rollout, env_index, ent_coef)
+                loss, stats = self.minibatch_loss(data, env_index, ent_coef)
                 self.optimizer.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(self.agent.parameters(), cfg.max_grad_norm)
+                nn.utils.clip_grad_norm_(self.learner.parameters(), cfg.max_grad_norm)
                 self.optimizer.step()
                 all_stats.append(stats)
+        if self.learner is not self.agent:
+            self.agent.load_state_dict(self.learner.state_dict())  # the rollouts act with the CPU copy
         result = {k: float(np.mean([s[k] for s in all_stats])) for k in all_stats[0]}
         result["explained_variance"] = explained_variance(rollout.values.numpy().ravel(), rollout.returns.numpy().ravel())
         result["learning_rate"], result["ent_coef"] = lr, ent_coef
@@ -358,7 +393,7 @@ class PPO:
         """One rollout + update. Returns (loss stats, finished episodes)."""
         self.agent.eval()
         rollout, episodes = self.collect()
-        self.agent.train()
+        self.learner.train()
         stats = self.update(rollout)
         self.iteration += 1
         return stats, episodes
@@ -375,7 +410,9 @@ class PPO:
 
     def load_state_dict(self, state: dict) -> None:
         self.agent.load_state_dict(state["agent"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        if self.learner is not self.agent:
+            self.learner.load_state_dict(state["agent"])
+        self.optimizer.load_state_dict(state["optimizer"])  # moves its moments onto the learner's device
         self.normalizer.load_state_dict(state["normalizer"])
         self.reward_scaler.load_state_dict(state["reward_scaler"])
         self.generator.set_state(state["generator"])

@@ -23,7 +23,7 @@ from ..common.atomic import atomic_file
 from ..common.errors import fail
 from .networks import VARIANTS, make_agent
 from .policy import env_config_hash, model_config, read_checkpoint
-from .ppo import PPO, PPOConfig
+from .ppo import PPO, PPOConfig, resolve_device
 
 PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", "return", "normalized_return",
                     "success", "crash", "out_of_bounds", "timeout", "episode_length", "pg_loss", "v_loss",
@@ -147,6 +147,7 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     run_dir = Path(run_dir)
     index_dir = None if index_dir is None else Path(index_dir)
     ppo_cfg = PPOConfig.from_config(cfg)
+    device = resolve_device(cfg["agents"]["device"])  # before anything is built: cuda without a GPU stops here
     num_envs, num_steps = ppo_cfg.num_envs, ppo_cfg.num_steps
     total = int(total_timesteps if total_timesteps is not None else ppo_cfg.total_timesteps)
     if total <= 0:
@@ -170,7 +171,7 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     action_dim = int(venv.single_action_space.shape[0])
     action_scale = np.asarray(venv.single_action_space.high, np.float32)
     agent = make_agent(variant, obs_dim, action_dim, cfg)
-    ppo = PPO(agent, venv, ppo_cfg, seed, action_scale, iterations)
+    ppo = PPO(agent, venv, ppo_cfg, seed, action_scale, iterations, device=device)
     stats = EpisodeStats()
     wall_before = 0.0
     if saved is not None:

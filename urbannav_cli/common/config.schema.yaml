@@ -183,6 +183,7 @@ properties:
           temperature: {type: number, exclusiveMinimum: 0}
           projection_dim: {type: integer, minimum: 1}
       torch_threads: {type: integer, minimum: 1}
+      device: {enum: [auto, cpu, cuda]}
   zermelo:
     type: object
     additionalProperties: false

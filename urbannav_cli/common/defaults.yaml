@@ -97,6 +97,8 @@ reward:                       # the paper's "Reward function"; per-step terms un
 agents:
   seeds: [0]
   torch_threads: 1           # torch CPU threads per training run (the env's numba uses the rest)
+  device: cpu                # where the PPO update (and its copy of the policy) runs: cpu | cuda | auto (cuda if
+                             # available); rollouts always act with a CPU copy of the policy on the CPU env
   ppo:
     num_envs: 64               # 64 x 64 = 4096 steps per iteration
     num_steps: 64

@@ -1,0 +1,115 @@
+"""CPU cost of one PPO minibatch (forward + backward of the loss) of each variant, at the default
+config's sizes, against the reference implementation measured in the same run.
+
+The transformer agents' update attends from all steps of a rollout to the memory history at once
+(``GTrXLBlock.forward_history``); the reference is the previous path, which gathered every step's
+window (``memory.rollout_windows``, T·B windows of M keys/values) and ran the per-step attention on
+them (``GTrXLBlock.forward``, what the rollout runs). Both compute the same outputs (checked here
+to 1e-5, and in tests/test_agents_speed.py). Times are CPU seconds of this process
+(``time.process_time``, 1 torch thread), which a machine loaded by other jobs disturbs less than
+wall time; the ratio is reference / new. Asserts nothing about time.
+
+    .venv/bin/python benchmarks/bench_update.py [--repeats 10] [--minibatch-envs 16]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from urbannav_cli.agents import memory as mem
+from urbannav_cli.agents.networks import AgentOutput, make_agent
+from urbannav_cli.common.config import load_config
+
+
+def reference_forward_sequence(agent, obs, episode_starts, start_state, records) -> AgentOutput:
+    """The update's forward before ``forward_history``: every step's window gathered, then the
+    per-step core (``GatedTransformerMemory.forward``) on ``T·B`` windows."""
+    core = agent.core
+    steps, envs = episode_starts.shape
+    memory_kv = []
+    for layer, block in enumerate(core.blocks):
+        windows = mem.rollout_windows(block.memory_kv(start_state[0][:, :, layer]), block.memory_kv(records[:, :, layer]))
+        memory_kv.append(windows.reshape(steps * envs, *windows.shape[2:]))
+    ages = mem.episode_ages(start_state[1], episode_starts, core.memory_length)
+    flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
+    out, _ = core(agent.tokens(flat), memory_kv, ages.reshape(-1))
+    result = agent.read_out(out, flat["main_obs"])
+    return AgentOutput(*(None if t is None else t.reshape(steps, envs, *t.shape[1:])
+                         for t in (result.mean, result.value, result.flow_pred)))
+
+
+def rollout_like_inputs(agent, cfg: dict, steps: int, envs: int, seed: int = 0):
+    """Random observations, episode starts (~2 % of steps), a half-full start window and records."""
+    g = torch.Generator().manual_seed(seed)
+    obs_dim = agent.heads.critic_encoder[0].in_features if agent.heads.separate_critic else 53
+    obs = {"main_obs": torch.randn(steps, envs, obs_dim, generator=g)}
+    if agent.obs_mode == "dict":
+        env = cfg["env"]
+        size, channels = int(env["flow_patch_size"]), int(env["flow_patch_channels"])
+        obs["flow_obs"] = torch.randn(steps, envs, int(env["flow_history"]), 3, generator=g)
+        obs["flow_patch"] = torch.randn(steps, envs, channels, size, size, generator=g)
+    starts = torch.rand(steps, envs, generator=g) < 0.02
+    state = agent.initial_state(envs) if not hasattr(agent, "core") else None
+    records = None
+    if hasattr(agent, "core"):
+        core = agent.core
+        memory = torch.randn(envs, core.memory_length, core.num_layers, core.dim, generator=g)
+        age = torch.randint(0, core.memory_length + 1, (envs,), generator=g)
+        state = (memory, age)
+        records = torch.randn(steps, envs, core.num_layers, core.dim, generator=g)
+    return obs, starts, state, records
+
+
+def loss_of(out: AgentOutput, agent, obs) -> torch.Tensor:
+    loss = out.mean.square().mean() + out.value.square().mean()
+    if out.flow_pred is not None:
+        loss = loss + agent.auxiliary_loss(out.flow_pred, obs["main_obs"][..., :3])
+    return loss
+
+
+def cpu_seconds(fn, repeats: int) -> float:
+    fn()  # warm-up
+    start = time.process_time()
+    for _ in range(repeats):
+        fn()
+    return (time.process_time() - start) / repeats
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--minibatch-envs", type=int, default=0, help="envs per minibatch (0: the config's)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    cfg = load_config("config/config.yaml")
+    ppo = cfg["agents"]["ppo"]
+    steps = int(ppo["num_steps"])
+    envs = args.minibatch_envs or int(ppo["num_envs"]) // int(ppo["num_minibatches"])
+    print(f"minibatch: {envs} envs x {steps} steps; 1 torch thread; CPU ms per forward+backward "
+          f"(mean of {args.repeats})")
+    for variant in ("lstm", "gtrxl", "flow-gtrxl"):
+        torch.manual_seed(0)
+        agent = make_agent(variant, 53, 3, cfg)
+        obs, starts, state, records = rollout_like_inputs(agent, cfg, steps, envs)
+
+        def step(forward):
+            agent.zero_grad()
+            loss_of(forward(agent, obs, starts, state, records), agent, obs).backward()
+
+        new = cpu_seconds(lambda: step(lambda a, *x: a.forward_sequence(*x)), args.repeats)
+        if not hasattr(agent, "core"):
+            print(f"  {variant:<11} {1e3 * new:8.2f} ms   (no memory windows: no reference)")
+            continue
+        with torch.no_grad():
+            a, b = agent.forward_sequence(obs, starts, state, records), reference_forward_sequence(agent, obs, starts, state, records)
+            diff = max(float((x - y).abs().max()) for x, y in zip((a.mean, a.value), (b.mean, b.value)))
+        ref = cpu_seconds(lambda: step(reference_forward_sequence), args.repeats)
+        print(f"  {variant:<11} {1e3 * new:8.2f} ms   reference (gathered windows) {1e3 * ref:8.2f} ms   "
+              f"ratio {ref / new:5.2f}x   max |difference| {diff:.1e}")
+
+
+if __name__ == "__main__":
+    main()
