@@ -104,7 +104,8 @@ def main() -> None:
             print(f"  {variant:<11} {1e3 * new:8.2f} ms   (no memory windows: no reference)")
             continue
         with torch.no_grad():
-            a, b = agent.forward_sequence(obs, starts, state, records), reference_forward_sequence(agent, obs, starts, state, records)
+            a = agent.forward_sequence(obs, starts, state, records)
+            b = reference_forward_sequence(agent, obs, starts, state, records)
             diff = max(float((x - y).abs().max()) for x, y in zip((a.mean, a.value), (b.mean, b.value)))
         ref = cpu_seconds(lambda: step(reference_forward_sequence), args.repeats)
         print(f"  {variant:<11} {1e3 * new:8.2f} ms   reference (gathered windows) {1e3 * ref:8.2f} ms   "
