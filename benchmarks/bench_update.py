@@ -2,9 +2,10 @@
 config's sizes, against the reference implementation measured in the same run.
 
 The transformer agents' update attends from all steps of a rollout to the memory history at once
-(``GTrXLBlock.forward_history``); the reference is the previous path, which gathered every step's
-window (``memory.rollout_windows``, T·B windows of M keys/values) and ran the per-step attention on
-them (``GTrXLBlock.forward``, what the rollout runs). Both compute the same outputs (checked here
+(``GTrXLBlock.forward_history``); the reference is the previous path, kept as
+``forward_sequence_gathered``: every step's window gathered (``memory.rollout_windows``, T·B
+windows of M keys/values) and the per-step attention run on them (``GTrXLBlock.forward``, what
+the rollout runs). Both compute the same outputs (checked here
 to 1e-5, and in tests/test_agents_speed.py). Times are CPU seconds of this process
 (``time.process_time``, 1 torch thread), which a machine loaded by other jobs disturbs less than
 wall time; the ratio is reference / new. Asserts nothing about time.
@@ -19,26 +20,8 @@ import time
 
 import torch
 
-from urbannav_cli.agents import memory as mem
 from urbannav_cli.agents.networks import AgentOutput, make_agent
 from urbannav_cli.common.config import load_config
-
-
-def reference_forward_sequence(agent, obs, episode_starts, start_state, records) -> AgentOutput:
-    """The update's forward before ``forward_history``: every step's window gathered, then the
-    per-step core (``GatedTransformerMemory.forward``) on ``T·B`` windows."""
-    core = agent.core
-    steps, envs = episode_starts.shape
-    memory_kv = []
-    for layer, block in enumerate(core.blocks):
-        windows = mem.rollout_windows(block.memory_kv(start_state[0][:, :, layer]), block.memory_kv(records[:, :, layer]))
-        memory_kv.append(windows.reshape(steps * envs, *windows.shape[2:]))
-    ages = mem.episode_ages(start_state[1], episode_starts, core.memory_length)
-    flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
-    out, _ = core(agent.tokens(flat), memory_kv, ages.reshape(-1))
-    result = agent.read_out(out, flat["main_obs"])
-    return AgentOutput(*(None if t is None else t.reshape(steps, envs, *t.shape[1:])
-                         for t in (result.mean, result.value, result.flow_pred)))
 
 
 def rollout_like_inputs(agent, cfg: dict, steps: int, envs: int, seed: int = 0):
@@ -105,9 +88,9 @@ def main() -> None:
             continue
         with torch.no_grad():
             a = agent.forward_sequence(obs, starts, state, records)
-            b = reference_forward_sequence(agent, obs, starts, state, records)
+            b = agent.forward_sequence_gathered(obs, starts, state, records)
             diff = max(float((x - y).abs().max()) for x, y in zip((a.mean, a.value), (b.mean, b.value)))
-        ref = cpu_seconds(lambda: step(reference_forward_sequence), args.repeats)
+        ref = cpu_seconds(lambda: step(lambda a, *x: a.forward_sequence_gathered(*x)), args.repeats)
         print(f"  {variant:<11} {1e3 * new:8.2f} ms   reference (gathered windows) {1e3 * ref:8.2f} ms   "
               f"ratio {ref / new:5.2f}x   max |difference| {diff:.1e}")
 

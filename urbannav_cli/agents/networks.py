@@ -382,7 +382,29 @@ class TransformerAgentBase(nn.Module):
         flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
         tokens = self.tokens(flat)
         out = self.core.forward_history(tokens.view(steps, envs, *tokens.shape[1:]), history_kv, ages)
-        result = self.read_out(out.reshape(steps * envs, *out.shape[2:]), flat["main_obs"])
+        return self._unflatten(self.read_out(out.reshape(steps * envs, *out.shape[2:]), flat["main_obs"]), steps, envs)
+
+
+    def forward_sequence_gathered(self, obs: dict, episode_starts: torch.Tensor, start_state,
+                                  records: torch.Tensor) -> AgentOutput:
+        """:meth:`forward_sequence` the slow way, the reference its tests and ``benchmarks/bench_update.py``
+        compare with: every step's window gathered (:func:`memory.rollout_windows`, T·B windows of
+        M keys/values), then the rollout's per-step core (:meth:`GatedTransformerMemory.forward`)."""
+        core = self.core
+        steps, envs = episode_starts.shape
+        memory_kv = []
+        for layer, block in enumerate(core.blocks):
+            windows = mem.rollout_windows(block.memory_kv(start_state[0][:, :, layer]),
+                                          block.memory_kv(records[:, :, layer]))  # (T, B, M, 2D)
+            memory_kv.append(windows.reshape(steps * envs, *windows.shape[2:]))
+        ages = mem.episode_ages(start_state[1], episode_starts, core.memory_length)
+        flat = {k: v.reshape(steps * envs, *v.shape[2:]) for k, v in obs.items()}
+        out, _ = core(self.tokens(flat), memory_kv, ages.reshape(-1))
+        return self._unflatten(self.read_out(out, flat["main_obs"]), steps, envs)
+
+    @staticmethod
+    def _unflatten(result: AgentOutput, steps: int, envs: int) -> AgentOutput:
+        """(T·B, ...) outputs → (T, B, ...)."""
         return AgentOutput(*(None if t is None else t.reshape(steps, envs, *t.shape[1:])
                              for t in (result.mean, result.value, result.flow_pred)))
 
