@@ -75,3 +75,33 @@ def test_auto_on_this_machine_trains_the_same_bits_as_cpu(cfg, tmp_path, variant
     assert runs["cpu"] == runs["auto"]
     for name, value in runs["cpu_weights"].items():
         torch.testing.assert_close(value, runs["auto_weights"][name], atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("variant", ["lstm", "gtrxl"])
+def test_a_separate_learner_copy_trains_the_same_bits_and_acts_with_the_updated_weights(cfg, variant):
+    """The code path of a GPU update (a learner copy of the agent, the rollout moved to it, weights
+    copied back to the acting agent), run with the copy on the CPU: identical to training in place."""
+    import copy
+
+    from urbannav_cli.agents.networks import make_agent
+    from urbannav_cli.agents.ppo import PPO
+
+    weights = []
+    for separate in (False, True):
+        torch.manual_seed(0)
+        env = factory(cfg, variant, 4)
+        agent = make_agent(variant, env.single_observation_space.shape[0], 3, cfg)
+        ppo = PPO(agent, env, dict(cfg["agents"]["ppo"], num_steps=16, num_minibatches=2), 0,
+                  env.single_action_space.high, total_iterations=3)
+        if separate:
+            ppo.learner = copy.deepcopy(agent)
+            ppo.optimizer = torch.optim.Adam(ppo.learner.parameters(), lr=ppo.cfg.learning_rate, eps=1e-5)
+        for _ in range(3):
+            ppo.iterate()
+        if separate:  # the acting agent holds what the learner learnt
+            for a, b in zip(ppo.agent.state_dict().values(), ppo.learner.state_dict().values()):
+                assert torch.equal(a, b)
+        weights.append(ppo.agent.state_dict())
+    assert weights[0].keys() == weights[1].keys()
+    for name in weights[0]:
+        torch.testing.assert_close(weights[0][name], weights[1][name], atol=0, rtol=0, msg=name)
