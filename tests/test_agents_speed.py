@@ -34,13 +34,15 @@ def inputs(agent, cfg, steps=20, envs=5, seed=0):
     return obs, starts, (memory, age), records
 
 
-@pytest.mark.parametrize("layers", [1, 2])
+@pytest.mark.parametrize("layers,chunk", [(1, 64), (2, 64), (1, 7)])
 @pytest.mark.parametrize("variant", ["gtrxl", "flow-gtrxl"])
-def test_history_attention_matches_gathered_windows_with_gradients(cfg, variant, layers):
+def test_history_attention_matches_gathered_windows_with_gradients(cfg, variant, layers, chunk):
+    """One attention product over the 20 steps, and chunks of 7 steps (20 = 7 + 7 + 6)."""
     # gate bias 0: the blocks start away from the identity, so the attention shows in the outputs
     run_cfg = deep_merge(cfg, {"agents": {"gtrxl": {"num_transformer_units": layers, "init_gru_gate_bias": 0.0}}})
     torch.manual_seed(1)
     agent = make_agent(variant, 53, 3, run_cfg)
+    agent.core.history_chunk = chunk
     with torch.no_grad():  # a non-zero relative bias, so a wrong slot would show
         for block in agent.core.blocks:
             block.memory_bias.normal_()

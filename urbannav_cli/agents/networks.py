@@ -249,16 +249,17 @@ class GTrXLBlock(nn.Module):
         return self.gate_ff(x, F.relu(self.ff(self.norm_ff(x))))
 
     def forward_history(self, x: torch.Tensor, history_kv: torch.Tensor, ages: torch.Tensor,
-                        query_index: list[int] | None = None) -> torch.Tensor:
+                        query_index: list[int] | None = None, chunk: int = 64) -> torch.Tensor:
         """The update's :meth:`forward` for ``T`` consecutive steps at once, without gathering windows.
 
         ``x`` (T, B, S, D) the tokens of every step, ``history_kv`` (B, M+T, 2D) the keys/values of
         ``[window before step 0; entries of steps 0..T-1]``, ``ages`` (T, B). Step ``t`` attends to
         history entries ``t .. t+M-1`` (its window; the valid slots by age, each with its slot's
         relative bias, :func:`memory.history_bias`) and to its own ``S`` tokens: the attention
-        :meth:`forward` computes on that step's window, as one (T·S_q × (M+T)) product per env and
-        head instead of T·B tiny ones. Returns the updated tokens ``query_index`` (all when None),
-        (T, B, S_q, D).
+        :meth:`forward` computes on that step's window, as one (C·S_q × (M+C)) product per env, head
+        and chunk of ``C = chunk`` steps instead of T·B tiny ones (chunks bound the entries scored
+        outside the windows, (M+C)/M, for long rollouts). Returns the updated tokens
+        ``query_index`` (all when None), (T, B, S_q, D).
         """
         steps, batch, tokens, dim = x.shape
         heads = self.num_heads
@@ -273,15 +274,32 @@ class GTrXLBlock(nn.Module):
         q = q * head_dim ** -0.5  # (B, H, T, S_q, hd)
         k_own, v_own = self.key_value(context).view(steps, batch, tokens, 2, heads, head_dim).permute(3, 1, 4, 0, 2, 5)
         k_hist, v_hist = history_kv.view(batch, -1, 2, heads, head_dim).permute(2, 0, 3, 1, 4)  # (B, H, M+T, hd)
+        memory_length = self.memory_bias.shape[1]
+        parts = []
+        for first in range(0, steps, chunk):  # steps first..last-1 see history entries first..last-1+M
+            last = min(first + chunk, steps)
+            parts.append(self._history_attention(q[:, :, first:last], k_own[:, :, first:last], v_own[:, :, first:last],
+                                                 k_hist[:, :, first:last + memory_length],
+                                                 v_hist[:, :, first:last + memory_length], ages[first:last]))
+        attn = parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)  # (B, H, T, S_q, hd)
+        y = self.out(attn.permute(2, 0, 3, 1, 4).reshape(steps, batch, queries, dim))
+        return self._gates(x, y)
+
+    def _history_attention(self, q, k_own, v_own, k_hist, v_hist, ages) -> torch.Tensor:
+        """Attention of ``q`` (B, H, C, S_q, hd, scaled) for ``C`` consecutive steps on their own
+        tokens ``k_own``/``v_own`` (B, H, C, S, hd) and the history ``k_hist``/``v_hist``
+        (B, H, M+C, hd) that begins with the first step's window; ``ages`` (C, B) → (B, H, C, S_q, hd)."""
+        batch, heads, steps, queries, head_dim = q.shape
         n_hist = k_hist.shape[2]
         scores_hist = torch.matmul(q.reshape(batch, heads, steps * queries, head_dim), k_hist.transpose(-1, -2))
         scores_hist = scores_hist.view(batch, heads, steps, queries, n_hist)
-        bias = mem.history_bias(self.memory_bias, ages).unsqueeze(3)  # (B, H, T, 1, M+T)
+        bias = mem.history_bias(self.memory_bias, ages).unsqueeze(3)  # (B, H, C, 1, M+C)
         weights = torch.softmax(torch.cat([scores_hist + bias, torch.matmul(q, k_own.transpose(-1, -2))], dim=-1), -1)
         attn = torch.matmul(weights[..., :n_hist].reshape(batch, heads, steps * queries, n_hist), v_hist)
-        attn = attn.view(batch, heads, steps, queries, head_dim) + torch.matmul(weights[..., n_hist:], v_own)
-        y = self.out(attn.permute(2, 0, 3, 1, 4).reshape(steps, batch, queries, dim))
-        return self._gates(x, y)
+        return attn.view(batch, heads, steps, queries, head_dim) + torch.matmul(weights[..., n_hist:], v_own)
+
+
+HISTORY_CHUNK = 64  # steps per attention product in the update (the default rollout, 64 steps, is one chunk)
 
 
 class GatedTransformerMemory(nn.Module):
@@ -299,6 +317,7 @@ class GatedTransformerMemory(nn.Module):
         self.blocks = nn.ModuleList(GTrXLBlock(dim, num_heads, gate_bias, memory_length) for _ in range(num_layers))
         self.token_position = nn.Parameter(0.02 * torch.randn(tokens_per_step, dim))
         self.memory_length, self.num_layers, self.dim = memory_length, num_layers, dim
+        self.history_chunk = HISTORY_CHUNK
         self.read_tokens = [t % tokens_per_step for t in read_tokens]
 
     def window_kv(self, memory: torch.Tensor) -> list[torch.Tensor]:
@@ -318,7 +337,8 @@ class GatedTransformerMemory(nn.Module):
         x = tokens + self.token_position
         last = self.num_layers - 1
         for layer, block in enumerate(self.blocks):
-            x = block.forward_history(x, history_kv[layer], ages, self.read_tokens if layer == last else None)
+            x = block.forward_history(x, history_kv[layer], ages, self.read_tokens if layer == last else None,
+                                      self.history_chunk)
         return x
 
     def forward(self, tokens: torch.Tensor, memory_kv: list[torch.Tensor], age: torch.Tensor):
