@@ -10,7 +10,7 @@ to 1e-5, and in tests/test_agents_speed.py). Times are CPU seconds of this proce
 (``time.process_time``, 1 torch thread), which a machine loaded by other jobs disturbs less than
 wall time; the ratio is reference / new. Asserts nothing about time.
 
-    .venv/bin/python benchmarks/bench_update.py [--repeats 10] [--minibatch-envs 16]
+    .venv/bin/python benchmarks/bench_update.py [--repeats 10] [--minibatch-envs 16] [--config config/paper.yaml]
 """
 
 from __future__ import annotations
@@ -65,15 +65,19 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--minibatch-envs", type=int, default=0, help="envs per minibatch (0: the config's)")
+    parser.add_argument("--config", default="config/config.yaml", help="profile whose sizes are measured")
+    parser.add_argument("--variants", default="lstm,gtrxl,flow-gtrxl")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    cfg = load_config("config/config.yaml")
+    cfg = load_config(args.config)
     ppo = cfg["agents"]["ppo"]
     steps = int(ppo["num_steps"])
     envs = args.minibatch_envs or int(ppo["num_envs"]) // int(ppo["num_minibatches"])
-    print(f"minibatch: {envs} envs x {steps} steps; 1 torch thread; CPU ms per forward+backward "
+    memory = cfg["agents"]["gtrxl"]["attention_memory_inference"]
+    print(f"{args.config}: minibatch {envs} envs x {steps} steps, memory {memory}; "
+          f"1 torch thread; CPU ms per forward+backward "
           f"(mean of {args.repeats})")
-    for variant in ("lstm", "gtrxl", "flow-gtrxl"):
+    for variant in args.variants.split(","):
         torch.manual_seed(0)
         agent = make_agent(variant, 53, 3, cfg)
         obs, starts, state, records = rollout_like_inputs(agent, cfg, steps, envs)
