@@ -25,7 +25,7 @@ from ..common.errors import fail
 from .flow_input import apply_flow_input, env_flow_obs
 from .networks import make_agent
 from .policy import env_config_hash, model_config, read_checkpoint
-from .ppo import PPO, PPOConfig
+from .ppo import PPO, PPOConfig, resolve_device
 from .variants import flow_input, variant_config
 
 PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", "return", "normalized_return",
@@ -157,6 +157,7 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     run_dir = Path(run_dir)
     index_dir = None if index_dir is None else Path(index_dir)
     ppo_cfg = PPOConfig.from_config(cfg)
+    device = resolve_device(cfg["agents"]["device"])  # before anything is built: cuda without a GPU stops here
     num_envs, num_steps = ppo_cfg.num_envs, ppo_cfg.num_steps
     total = int(total_timesteps if total_timesteps is not None else ppo_cfg.total_timesteps)
     if total <= 0:
@@ -181,7 +182,7 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     action_dim = int(venv.single_action_space.shape[0])
     action_scale = np.asarray(venv.single_action_space.high, np.float32)
     agent = make_agent(arch, obs_dim, action_dim, cfg)
-    ppo = PPO(agent, venv, ppo_cfg, seed, action_scale, iterations)
+    ppo = PPO(agent, venv, ppo_cfg, seed, action_scale, iterations, device=device)
     stats = EpisodeStats()
     wall_before = 0.0
     if saved is not None:

@@ -105,7 +105,8 @@ agents:
     flow-gtrxl: {arch: flow-gtrxl, label: "Flow-aware PPO+GTrXL"}   # set: {..} (deep-merged into agents for this variant)
   train_variants: null        # null: the workflow trains every agents.variants entry; else a list of names
   torch_threads: 1           # torch CPU threads per training run (the env's numba uses the rest)
-  device: auto               # torch device of the PPO updates: auto (cuda when available) | cpu | cuda; the slurm profile asks for a GPU for cuda
+  device: cpu                # where the PPO update (and its copy of the policy) runs: cpu | cuda | auto (cuda if
+                             # available); rollouts always act with a CPU copy of the policy on the CPU env
   ppo:
     num_envs: 64               # 64 x 64 = 4096 steps per iteration
     num_steps: 64
