@@ -207,7 +207,6 @@ properties:
             seeds: {type: array, minItems: 1, items: {type: integer, minimum: 0}}
             set: {type: object, description: "deep-merged into the agents section for this variant (checked against it)"}
       torch_threads: {type: integer, minimum: 1}
-      device: {enum: [auto, cpu, cuda]}
   zermelo:
     type: object
     additionalProperties: false
