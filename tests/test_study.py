@@ -158,7 +158,7 @@ def test_registry_functions():
     assert arch == "gtrxl" and agents["ppo"]["feedforward_skip"] is False and cfg["agents"]["ppo"]["feedforward_skip"]
     assert resolve_variant(cfg, "flow-gtrxl-nce0")[1]["flow_gtrxl"]["aux_coef"] == 0.0
     assert variant_label(cfg, "flow-gtrxl") == "Flow-aware PPO+GTrXL" and train_variants(cfg) == names
-    with pytest.raises(UrbannavError, match="agents.variants: no variant 'nope'"):
+    with pytest.raises(UrbannavError, match="'nope' is not in agents.variants; expected one of lstm"):
         resolve_variant(cfg, "nope")
     cfg["agents"]["train_variants"] = ["lstm", "nope"]
     with pytest.raises(UrbannavError, match="agents.train_variants: 'nope' not in agents.variants"):
