@@ -124,7 +124,7 @@ def test_index_mismatch_missing_file_and_nan_block(tmp_path, smoke_cfg):
         ff.velocity(ff.index.block_float[5:6, 6:9], 0.175)
     ff = FlowField.open(index, "train", cfg=smoke_cfg, cache=False)
     ff.reader.expected.clear()  # past the hash check, the NaN itself is still found when the block loads
-    with pytest.raises(UrbannavError, match=r"blocks_00002.h5: block 5 has non-finite velocity at t=0.175"):
+    with pytest.raises(UrbannavError, match=r"blocks_00002.h5: block 5 of snapshot 2 has non-finite velocity at t=0.175"):
         ff.velocity(ff.index.block_float[5:6, 6:9], 0.175)
     (tmp_path / "blocks" / "blocks_00003.h5").unlink()
     with pytest.raises(UrbannavError, match="blocks_00003.h5: block file missing"):
