@@ -96,8 +96,9 @@ def _frame(ax, domain: dict, axes_idx: tuple[int, int], names: tuple[str, str]) 
 
 
 def plot_trajectories(npz_path: Path, domain: dict, path: Path, title: str) -> None:
-    """The saved episodes of one method: side view (x–y over the u slice near z = 0, colour bar with
-    rounded ticks) beside the top view (x–z, building footprints); lines coloured by outcome."""
+    """The saved episodes of one method: side view (x–y over the u slice near z = 0, colour map
+    centred at u = 0, colour bar with rounded ticks) beside the top view (x–z, building footprints);
+    lines coloured by outcome."""
     from matplotlib.ticker import MaxNLocator
 
     plt = _pyplot()
@@ -107,7 +108,12 @@ def plot_trajectories(npz_path: Path, domain: dict, path: Path, title: str) -> N
     x = origin[0] + spacing[0] * np.arange(u.shape[0])
     y = origin[1] + spacing[1] * np.arange(u.shape[1])
     fig, (side, top) = plt.subplots(1, 2, figsize=(14, 3.9), gridspec_kw={"width_ratios": [1.0, 1.0]})
-    mesh = side.pcolormesh(x, y, u.T, cmap="coolwarm", shading="auto", alpha=0.75)
+    from matplotlib.colors import TwoSlopeNorm
+
+    # centred at u = 0 (white), so reversed flow (blue) stands apart from the forward stream (red)
+    low, high = min(float(np.nanmin(u)), -1e-3), max(float(np.nanmax(u)), 1e-3)
+    mesh = side.pcolormesh(x, y, u.T, cmap="coolwarm", shading="auto", alpha=0.75,
+                           norm=TwoSlopeNorm(vcenter=0.0, vmin=low, vmax=high))
     bar = fig.colorbar(mesh, ax=side, fraction=0.03, pad=0.02)
     bar.locator = MaxNLocator(nbins=6, steps=[1, 2, 2.5, 5, 10])
     bar.formatter.set_useOffset(False)
