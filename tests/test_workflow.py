@@ -173,10 +173,13 @@ def test_slurm_plans_every_paper_job_with_sized_resources(tmp_path):
         assert 1000 <= int(convert["mem_mb_per_cpu"]) <= 8000
         lo, hi = merged["snapshots"]["train"]
         dense_mb = math.prod(merged["grid"]["shape"]) * 12 * (hi - lo) / 2**20
+        # the paper's train split (37.5 GB dense) exceeds flow.dense_max_mb: the job flies on the block
+        # pool, so it asks for the pool plus the process, not the dense split
+        assert dense_mb > merged["flow"]["dense_max_mb"]
         for rule, res in jobs:
             if rule == "train":
                 assert res["gpu"] == gpus, (device, res)
-                assert int(res["mem_mb"]) > dense_mb
+                assert merged["flow"]["pool_mb"] < int(res["mem_mb"]) < dense_mb
                 assert int(res["runtime"]) > 60  # 20 M steps: hours, not the default minutes
         # the same rules on the default profile ask for far less
         proc = _run(work, "-n", "--forceall", "--cores", "2")
@@ -202,7 +205,8 @@ def test_slurm_train_job_asks_for_its_gpu_cpus_and_time(tmp_path):
     assert capture.exists(), proc.stdout + proc.stderr
     argv = capture.read_text().splitlines()
     assert "--gpus=1" in argv and "--cpus-per-task=16" in argv, argv
-    assert int(argv[argv.index("-t") + 1]) > 60 and int(argv[argv.index("--mem") + 1]) > 40_000
+    # memory: the 2 GB block pool plus the process (the 37.5 GB dense split is not loaded, flow.dense_max_mb)
+    assert int(argv[argv.index("-t") + 1]) > 60 and 2048 < int(argv[argv.index("--mem") + 1]) < 37_500
     assert "OMP_NUM_THREADS=16 NUMBA_NUM_THREADS=16 urbannav train" in proc.stdout + proc.stderr
 
 
