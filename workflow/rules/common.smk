@@ -57,11 +57,11 @@ write_merged_config(CFG_PATH, CFG)
 # The config path the data rules (simulate, convert, decompose, index) are given: keyed by the data
 # directory, not the profile, so that a profile reusing another profile's dataset (config/study.yaml
 # reads data/default) sees the same `cfg` parameter for those jobs and does not rerun them. What the
-# data stages compute is covered by their `settings` hash, which the two profiles share. Snakemake's
-# directory lock keeps two runs in one checkout from writing this file at once.
-DATA_CFG_PATH = f"logs/{os.path.basename(os.path.normpath(DATA))}/config.yaml"
-if DATA_CFG_PATH != CFG_PATH:
-    write_merged_config(DATA_CFG_PATH, CFG)
+# data stages compute is covered by their `settings` hash, which such profiles share. It is its own
+# file (never a profile's logs/<profile>/config.yaml, which it would overwrite); Snakemake's
+# directory lock keeps two runs in one checkout from writing it at once.
+DATA_CFG_PATH = f"logs/data/{os.path.basename(os.path.normpath(DATA))}/config.yaml"
+write_merged_config(DATA_CFG_PATH, CFG)
 
 # Execution knobs: how a job runs, not what it computes (same outputs for any value), so they are
 # left out of the rerun triggers. agents.seeds lists the seeds of *other* train jobs (each job's own
