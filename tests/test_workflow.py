@@ -251,7 +251,9 @@ def test_execution_knobs_do_not_rerun_finished_work(tmp_path):
 @needs_snakemake
 def test_every_job_reads_the_merged_config(tmp_path):
     """`--configfile smoke.yaml override.yaml --config ...`: every stage's shell command reads one
-    file holding defaults <- smoke <- override <- --config, exactly what Snakemake planned with."""
+    file holding defaults <- smoke <- override <- --config, exactly what Snakemake planned with (the
+    data stages read their copy keyed by the data directory, logs/data/smoke/config.yaml, with the
+    same content)."""
     from urbannav_cli.common.config import deep_merge, defaults, load_config
 
     work = _workdir(tmp_path)
@@ -262,8 +264,11 @@ def test_every_job_reads_the_merged_config(tmp_path):
     merged = work / "logs" / "smoke" / "config.yaml"
     commands = [line for line in proc.stdout.splitlines() if "urbannav " in line and line.startswith("Shell")]
     assert len(commands) >= 10
+    data_stages = ("urbannav simulate", "urbannav convert", "urbannav decompose", "urbannav index")
     for line in commands:
-        assert "--config logs/smoke/config.yaml " in line, line
+        path = "logs/data/smoke" if any(stage in line for stage in data_stages) else "logs/smoke"
+        assert f"--config {path}/config.yaml " in line, line
+    assert (work / "logs" / "data" / "smoke" / "config.yaml").read_text() == merged.read_text()
     cfg = load_config(merged)
     smoke = yaml.safe_load((ROOT / "config" / "smoke.yaml").read_text())
     assert cfg == deep_merge(deep_merge(defaults(), smoke), yaml.safe_load(override.read_text()))
