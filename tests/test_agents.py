@@ -20,6 +20,7 @@ from urbannav_cli.agents.standin import StandInNavVec
 from urbannav_cli.agents.train import train
 from urbannav_cli.common.config import deep_merge, load_config
 from urbannav_cli.common.errors import UrbannavError
+from train_hooks import Interrupt, stop_after
 
 VARIANTS = ["lstm", "gtrxl", "flow-gtrxl"]
 
@@ -219,17 +220,6 @@ def test_short_run_learns_to_reach_a_close_target(cfg, tmp_path):
     rows = read_csv(tmp_path / "run" / "progress.csv")
     assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
     assert all(r["approx_kl"] and r["explained_variance"] for r in rows)
-
-
-class Interrupt(Exception):
-    pass
-
-
-def stop_after(iteration_to_stop):
-    def hook(iteration, row):
-        if iteration == iteration_to_stop:
-            raise Interrupt
-    return hook
 
 
 @pytest.mark.parametrize("variant", ["lstm", "flow-gtrxl"])

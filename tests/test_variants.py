@@ -20,6 +20,7 @@ from urbannav_cli.agents.variants import resolve_variant, variant_label, variant
 from urbannav_cli.common.config import deep_merge, load_config
 from urbannav_cli.common.errors import UrbannavError
 from urbannav_cli.flow.dense import from_function
+from train_hooks import Interrupt, stop_after
 
 ROOT = Path(__file__).resolve().parents[1]
 ABLATIONS = {  # the study's kind of entries, for the tests
@@ -136,17 +137,6 @@ def test_train_records_the_variant_and_its_policy_loads(cfg, tmp_path, variant):
     b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["agent"]
     for name in a:
         torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
-
-
-class Interrupt(Exception):
-    pass
-
-
-def stop_after(iteration_to_stop):
-    def hook(iteration, row):
-        if iteration == iteration_to_stop:
-            raise Interrupt
-    return hook
 
 
 @pytest.mark.parametrize("name", ["lstm", "gtrxl", "flow-gtrxl"])
