@@ -261,6 +261,27 @@ def test_pressure_is_interpolated_in_the_same_pass(tmp_path):
     assert np.abs(snap.pressure - x * y * z).max() < 1e-4
 
 
+def test_convert_case_leaves_numba_threads_as_it_found_them(tmp_path):
+    """A library call does not change the process's numba thread count (the CLI passes threads per rank)."""
+    import numba
+
+    before = numba.get_num_threads()
+    (tmp_path / "c1").mkdir()
+    (tmp_path / "c2").mkdir()
+    try:
+        numba.set_num_threads(1)
+        a = convert_case(deformed_case(tmp_path / "c1", n=4), tmp_path / "a", [(0, 1)] * 3, (5, 5, 5),
+                         comm=SerialComm())
+        assert numba.get_num_threads() == 1
+        numba.set_num_threads(before)
+        b = convert_case(deformed_case(tmp_path / "c2", n=4), tmp_path / "b", [(0, 1)] * 3, (5, 5, 5),
+                         comm=SerialComm(), threads=1)
+        assert numba.get_num_threads() == before
+    finally:
+        numba.set_num_threads(before)
+    assert np.array_equal(read_snapshot(a.files[0]).velocity, read_snapshot(b.files[0]).velocity)
+
+
 def test_pressure_missing_fails_cleanly(tmp_path):
     out = tmp_path / "g"
     with pytest.raises(UrbannavError, match="def0.f00001: rdcode 'XU' has no pressure"):

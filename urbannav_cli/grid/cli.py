@@ -13,7 +13,7 @@ from ..common.config import load_config
 from ..common.errors import fail
 from ..common.manifest import verify_inputs, write_record
 from ..common.progress import make_progress, summary
-from .convert import convert_case, idle_barrier, world
+from .convert import convert_case, idle_barrier, threads_per_rank, world
 
 
 # World size a launcher gives each process it starts: Open MPI's mpiexec, PMI-1/PMI-2 launchers
@@ -70,7 +70,7 @@ def command(
     progress = make_progress() if comm.rank == 0 else None
     with progress if progress is not None else contextlib.nullcontext():
         result = convert_case(case, out, box, shape, allow_outside, plan, progress=progress, comm=comm,
-                              pressure=pressure)
+                              pressure=pressure, threads=threads_per_rank(comm.size))
     if comm.rank != 0:
         idle_barrier(comm)  # asleep, not spinning in MPI_Finalize, while rank 0 writes the record
         return

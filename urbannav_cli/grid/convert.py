@@ -110,12 +110,28 @@ class ConvertResult:
     hashes: dict[str, str] = dc_field(default_factory=dict)  # sha256 per resolved path: grid files and case files
 
 
-def _threads_per_rank(comm) -> None:
+def threads_per_rank(ranks: int) -> int:
+    """numba threads for each of ``ranks`` ranks on this node: the cores this process may use, shared
+    evenly (at least 1, at most numba's thread pool)."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:
         cores = os.cpu_count() or 1
-    numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, cores // comm.size)))
+    return max(1, min(numba.config.NUMBA_NUM_THREADS, cores // max(1, ranks)))
+
+
+@contextlib.contextmanager
+def numba_threads(threads: int | None):
+    """numba's thread count set to ``threads`` inside the block and restored after it (None: unchanged)."""
+    if threads is None:
+        yield
+        return
+    before = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
 
 
 def _check_bounds(plan: InterpolationPlan, case: Path, allow_outside: bool) -> None:
@@ -162,13 +178,19 @@ def load_plan(path: Path) -> InterpolationPlan:
 
 
 def convert_case(case: Path, out: Path, bounds, shape, allow_outside: bool = False, plan_path: Path | None = None,
-                 progress=None, comm=None, pressure: bool = False) -> ConvertResult:
+                 progress=None, comm=None, pressure: bool = False, threads: int | None = None) -> ConvertResult:
     """Convert the series at ``case`` onto the grid ``bounds`` × ``shape``, written atomically to ``out``.
 
     ``pressure``: also interpolate P (in the same pass as U) into each file's ``pressure`` dataset.
+    ``threads``: numba threads of this rank's interpolation (restored afterwards); None leaves numba's
+    setting as it is (the CLI passes :func:`threads_per_rank` of the world size).
     """
     comm = comm or world()
-    _threads_per_rank(comm)
+    with numba_threads(threads):
+        return _convert_case(comm, case, out, bounds, shape, allow_outside, plan_path, progress, pressure)
+
+
+def _convert_case(comm, case, out, bounds, shape, allow_outside, plan_path, progress, pressure) -> ConvertResult:
     case, out = Path(case), Path(out)
     axes = grid_axes(bounds, shape)
     series = collective(comm, read_series, case)
