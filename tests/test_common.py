@@ -69,6 +69,7 @@ def test_record_fields_and_lineage(tmp_path):
         assert key in rec
     assert rec["input_records"][0]["stage"] == "convert"
     assert set(rec["versions"]) >= {"python", "numpy", "numba", "torch", "h5py"}
+    assert set(rec["cpu"]) == {"machine", "model", "math_paths"} and set(rec["cpu"]["math_paths"]) >= {"MKL_CBWR"}
     result = runner.invoke(app, ["data", "lineage", str(out), "--manifest", str(tmp_path / "manifest")])
     assert result.exit_code == 0, result.output
     assert result.output.index("decompose") < result.output.index("convert")

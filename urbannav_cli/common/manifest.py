@@ -175,6 +175,23 @@ def library_versions() -> dict:
     return versions
 
 
+def cpu_description() -> dict:
+    """The CPU a stage ran on and the math code paths torch was pinned to: bits computed by torch (or by
+    numba code compiled for this host) can depend on both (docs/architecture.md, "Determinism")."""
+    from .runtime import cpu_math_settings
+
+    model = None
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"machine": platform.machine(), "model": model or platform.processor() or None,
+            "math_paths": cpu_math_settings()}
+
+
 def load_records(profile_dir: Path) -> dict[str, dict]:
     """All records of one profile, keyed by stage name; a corrupt record is a one-line error."""
     records = {}
@@ -265,6 +282,7 @@ def write_record(cfg: dict, stage: str, params: dict, inputs: Iterable, outputs:
         "input_records": find_producers({k: v for k, v in load_records(profile_dir).items() if k != stage},
                                         input_files),
         "versions": library_versions(),
+        "cpu": cpu_description(),
     }
     path = profile_dir / f"{stage}.json"
     with atomic_file(path) as tmp:

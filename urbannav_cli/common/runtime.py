@@ -1,4 +1,5 @@
-"""Process-wide settings, in one place: offscreen VTK, numba's threading layer, torch's CPU threads.
+"""Process-wide settings, in one place: offscreen VTK, numba's threading layer, torch's CPU threads,
+and the CPU code paths of torch's math libraries (:func:`portable_cpu_math`).
 
 These settings belong to the process, not to a library call: the ``urbannav`` CLI applies them once at
 start (:func:`configure_process`); library functions take thread counts as arguments and never set
@@ -54,9 +55,45 @@ def set_torch_threads(threads: int) -> None:
     torch.set_num_threads(max(1, int(threads)))
 
 
+# torch's CPU math picks its code path from the CPU it runs on: MKL's GEMM (its "conditional numerical
+# reproducibility" branch), ATen's vectorised kernels (CPU capability) and oneDNN's convolutions (ISA).
+# Different paths sum in different orders, so the same training run gave different bits on two machines
+# (the first rollout's mean return differed in the 8th digit; PPO amplifies that to a different policy).
+# Pinning each to its AVX2 path gives the same bits on every x86-64 CPU with AVX2 (docs/architecture.md,
+# "Determinism"). Measured on this project's 2-core AMD EPYC: MKL's default path, its AVX2 path and its
+# COMPATIBLE path give three different first-rollout returns, so the choice is real.
+PORTABLE_CPU_MATH = {
+    "MKL_CBWR": "AVX2",              # MKL: the AVX2 branch of conditional numerical reproducibility
+    "ATEN_CPU_CAPABILITY": "avx2",   # ATen: AVX2 kernels even on an AVX-512 CPU
+    "ONEDNN_MAX_CPU_ISA": "AVX2",    # oneDNN (the flow encoder's Conv1d): at most AVX2
+}
+
+
+def portable_cpu_math() -> dict[str, str]:
+    """Pin torch's CPU math libraries to their AVX2 code paths (:data:`PORTABLE_CPU_MATH`), unless the
+    user set a variable already; returns the settings in effect. The libraries read these variables when
+    they initialise, so this must run before torch is imported: afterwards it changes nothing and says so
+    with a warning."""
+    if "torch" in sys.modules and any(os.environ.get(k) != v for k, v in PORTABLE_CPU_MATH.items()):
+        import warnings
+
+        warnings.warn("portable_cpu_math: torch is already imported; its CPU code paths are left as they are",
+                      stacklevel=2)
+    else:
+        for key, value in PORTABLE_CPU_MATH.items():
+            os.environ.setdefault(key, value)
+    return cpu_math_settings()
+
+
+def cpu_math_settings() -> dict[str, str]:
+    """The CPU code-path variables of :data:`PORTABLE_CPU_MATH` as this process has them ("" = unset)."""
+    return {key: os.environ.get(key, "") for key in PORTABLE_CPU_MATH}
+
+
 def configure_process() -> None:
     """The CLI's process-wide settings, applied once before any stage module is imported:
-    offscreen VTK and numba's ``workqueue`` layer (torch threads are set per run from the config with
-    :func:`set_torch_threads`, because they depend on the stage's config)."""
+    offscreen VTK, numba's ``workqueue`` layer and torch's AVX2 math paths (torch threads are set per
+    run from the config with :func:`set_torch_threads`, because they depend on the stage's config)."""
     offscreen_vtk()
     prefer_workqueue_threads()
+    portable_cpu_math()
