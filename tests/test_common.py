@@ -424,3 +424,23 @@ def test_report_does_not_record_its_own_benchmark_file(tmp_path):
     write_record(cfg, "report", {}, inputs=benchmark_files(bench), outputs=[out])
     (bench / "report.tsv").write_text("s\th:m:s\n4.0\t0:00:04\n")  # Snakemake writes it after the stage ran
     assert checks.status(tmp_path / "manifest" / "t") == {"report": "ok"}
+
+
+def test_numba_and_llvmlite_are_declared_bounded_and_installed_in_range(repo):
+    """simulate/lattice.py patches numba internals and flow/kernels.py imports llvmlite: both are
+    declared with an upper bound, and the installed versions lie inside the declared range."""
+    from importlib import metadata
+
+    from packaging.requirements import Requirement
+
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python < 3.11
+        pytest.skip("tomllib needs Python 3.11")
+    deps = {Requirement(d).name: Requirement(d) for d in tomllib.loads((repo / "pyproject.toml").read_text())
+            ["project"]["dependencies"]}
+    for name in ("numba", "llvmlite"):
+        assert name in deps, f"{name} is not declared in pyproject.toml"
+        spec = deps[name].specifier
+        assert any(s.operator in ("<", "<=", "==", "~=") for s in spec), f"{name}: no upper bound in {spec}"
+        assert spec.contains(metadata.version(name)), f"{name} {metadata.version(name)} is outside {spec}"
