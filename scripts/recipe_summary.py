@@ -5,7 +5,8 @@ Each probe run is ``urbannav train --variant mlp`` on the default dataset with o
 run name says otherwise, then ``urbannav evaluate`` on the 1000 fixed test pairs. This script reads the
 committed run folders (``results/recipe/runs/<overlay>_s<seed>[_<steps>]/progress.csv`` and
 ``eval.csv``), plus the study's own MLP runs (overlay ``study``: the unchanged recipe, trained on
-another machine; ``results/study/train/mlp_s*``), and writes ``results/recipe/summary.csv`` and ``results/recipe/probe_curves.png``.
+another machine; ``results/study/train/mlp_s*``), and writes ``results/recipe/summary.csv`` and
+``results/recipe/probe_curves.png``.
 
     python scripts/recipe_summary.py
 """
