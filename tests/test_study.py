@@ -98,6 +98,11 @@ def test_paper_ordering_verdicts(study):
     assert verdicts[("flow-gtrxl", "zermelo")] == "reproduced"
     assert "PPO+GTrXL beats PPO+LSTM: reproduced" in study["md"]
     assert verdict({"ci95": [1, 2]}, {"ci95": [2, 3]}) == "not resolved at this sample size"
+    one_seed = {"ci95": [50, 60], "n_seeds": 1, "worst": {"seed": 0, "value": 55}}
+    five_seeds = {"ci95": [10, 20], "n_seeds": 5, "worst": {"seed": 3, "value": 10}}
+    baseline = {"ci95": [10, 20], "n_seeds": 1, "worst": {"seed": None, "value": 15}}
+    assert verdict(one_seed, five_seeds) == verdict(five_seeds, one_seed) == "not resolved (one training seed)"
+    assert verdict(five_seeds | {"ci95": [50, 60]}, baseline) == "reproduced"  # a baseline is one run by nature
 
 
 def test_mcnemar_within_seeds(study):

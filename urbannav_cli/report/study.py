@@ -51,9 +51,22 @@ def overlap(a: list, b: list) -> bool:
     return a[0] <= b[1] and b[0] <= a[1]
 
 
+SINGLE_SEED = "not resolved (one training seed)"
+
+
+def single_training_seed(summary: dict) -> bool:
+    """True for an agent's summary (a seeded method) with one training seed: its interval covers the
+    sampling of pairs only, not the spread between training runs (tens of points on the default flow,
+    docs/agents.md). A deterministic baseline (no seed) is one run by nature."""
+    return summary.get("worst", {}).get("seed") is not None and summary.get("n_seeds", 2) == 1
+
+
 def verdict(better: dict, worse: dict) -> str:
     """'reproduced' when the claimed better method's success interval lies wholly above the other's,
-    'not reproduced' when wholly below, else 'not resolved at this sample size'."""
+    'not reproduced' when wholly below, else 'not resolved at this sample size'; 'not resolved (one
+    training seed)' whenever an agent of the pair has one training seed, whatever its interval."""
+    if single_training_seed(better) or single_training_seed(worse):
+        return SINGLE_SEED
     if better["ci95"][0] > worse["ci95"][1]:
         return "reproduced"
     if better["ci95"][1] < worse["ci95"][0]:
@@ -212,16 +225,15 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
         lines = []
         for c in stats["paper_claims"]:
             a, b = stats["rates"][c["better"]]["success"], stats["rates"][c["worse"]]["success"]
-            single = [display[m] for m in (c["better"], c["worse"])
-                      if stats["rates"][m]["success"]["worst"]["seed"] is not None  # an agent (seeded) ...
-                      and stats["rates"][m]["success"]["n_seeds"] == 1]  # ... with one training seed
-            note = (f"; one training seed of {', '.join(single)}: the seed-to-seed spread is not in the interval"
-                    if single else "")
+            single = [display[m] for m in (c["better"], c["worse"]) if single_training_seed(stats["rates"][m]["success"])]
+            note = (f"; one training seed of {', '.join(single)}: its interval covers the pairs, not the seed-to-seed "
+                    f"spread" if single else "")
             lines.append(f"{display[c['better']]} beats {display[c['worse']]}: {c['verdict']} "
                          f"({_ci(a)} vs {_ci(b)}{note}).")
         parts += [("heading", "The paper's ordering, judged from the intervals"),
                   ("para", "Reproduced: the claimed better method's success interval lies wholly above the other's; "
-                           "not reproduced: wholly below; otherwise not resolved at this sample size."),
+                           "not reproduced: wholly below; otherwise not resolved at this sample size. An agent with "
+                           "one training seed leaves the claim not resolved, whatever its interval."),
                   ("list", lines)]
     if stats["paired"]:
         rows = [[display[p["a"]], display[p["b"]], str(len(p["tests"])), str(p["a_better"]), str(p["b_better"]),
