@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -52,6 +53,7 @@ def results(tmp_path):
         for i in range(300):
             s = i % 3 == 0
             w.writerow([i // 10, i * 20, 50.0 if s else -50.0, 20, 1 if s else 2, int(s), int(not s), 0])
+    (run / "checkpoint.pt").write_bytes(b"")  # the final checkpoint marks a finished run (the report never reads it)
     bench = tmp_path / "bench"
     bench.mkdir()
     (bench / "zermelo.tsv").write_text("s\th:m:s\tmax_rss\n12.5\t0:00:12\t100\n")
@@ -93,6 +95,21 @@ def test_trajectory_picture_from_evaluate_output(tmp_path):
     png = tmp_path / "rep" / "trajectories_straight.png"
     assert png.stat().st_size > 20_000
     assert not (tmp_path / "rep" / "learning_curves.png").exists()  # no training logs → no curves
+
+
+def test_runs_still_training_are_left_out_of_the_learning_curves(results):
+    """A study is run over several sittings: a run without its final checkpoint.pt is still training, and
+    its short log must not enter the curves (it would cut its variant's seed band to its length)."""
+    from urbannav_cli.report.metrics import finished_training_logs, learning_logs
+
+    res, _ = results
+    running = res / "train" / "lstm_s1"
+    running.mkdir()
+    shutil.copy(res / "train" / "lstm_s0" / "episodes.csv", running / "episodes.csv")
+    assert list(learning_logs(res)["lstm"]) == [0]
+    assert finished_training_logs(res) == [res / "train" / "lstm_s0" / "episodes.csv"]
+    (running / "checkpoint.pt").write_bytes(b"")
+    assert list(learning_logs(res)["lstm"]) == [0, 1]
 
 
 def test_moving_average_is_exact():

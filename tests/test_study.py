@@ -45,6 +45,7 @@ def write_episodes(path: Path, rate: float, rng) -> None:
         for i in range(400):
             s = rng.random() < rate * i / 400
             w.writerow([i // 20, i * 50, 50.0 if s else -50.0, 20, 1 if s else 2, int(s), int(not s), 0])
+    (path.parent / "checkpoint.pt").write_bytes(b"")  # a finished run (the report never reads it)
 
 
 @pytest.fixture(scope="module")

@@ -19,8 +19,8 @@ from . import document, figures
 from . import influence as influence_section
 from . import study
 from . import zermelo as zermelo_report
-from .metrics import (benchmark_files, display_names, evaluation_metrics, learning_curves, learning_logs,
-                      read_eval_tables, stage_peak_rss, stage_times)
+from .metrics import (benchmark_files, display_names, evaluation_metrics, finished_training_logs, learning_curves,
+                      learning_logs, read_eval_tables, stage_peak_rss, stage_times)
 
 FAILURE_MAP_METHODS = ("flow-gtrxl", "gtrxl", "lstm", "mlp", "zermelo", "straight")
 
@@ -90,7 +90,7 @@ def command(
         fail(f"{results}: results directory not found")
     tic = time.perf_counter()
     zero_shot_dirs = sorted(p for p in (results / "zeroshot").glob("*") if p.is_dir())
-    verify_inputs(cfg, [results / "eval", *zero_shot_dirs, *sorted((results / "train").glob("*/episodes.csv"))])
+    verify_inputs(cfg, [results / "eval", *zero_shot_dirs, *finished_training_logs(results)])
     out.mkdir(parents=True, exist_ok=True)
     staging = out / ".report-staging"
     with atomic_dir(staging) as tmp:  # build everything aside, then move the files in
@@ -99,7 +99,7 @@ def command(
         for name in written:
             shutil.move(str(tmp / name), str(out / name))
     shutil.rmtree(staging, ignore_errors=True)
-    inputs = [config, results / "eval", *zero_shot_dirs, *sorted((results / "train").glob("*/episodes.csv")),
+    inputs = [config, results / "eval", *zero_shot_dirs, *finished_training_logs(results),
               results / influence_section.RELATIVE_PATH]
     write_record(cfg, "report", params={"window": int(cfg["report"]["moving_average"]),
                                         "methods": list(metrics["methods"])},
