@@ -11,6 +11,7 @@ spin beside torch's OpenMP runtime and on a loaded machine; ``benchmarks/bench_e
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 
@@ -53,6 +54,23 @@ def set_torch_threads(threads: int) -> None:
     import torch
 
     torch.set_num_threads(max(1, int(threads)))
+
+
+@contextlib.contextmanager
+def numba_threads(threads: int | None):
+    """numba's thread count set to ``threads`` inside the block (at most numba's pool) and restored
+    after it; None leaves it unchanged. For library calls that are given a thread count."""
+    if threads is None:
+        yield
+        return
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
 
 
 # torch's CPU math picks its code path from the CPU it runs on: MKL's GEMM (its "conditional numerical

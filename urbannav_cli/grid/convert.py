@@ -25,6 +25,7 @@ from ..common.atomic import clean_stale, replace_dir, tmp_sibling
 from ..common.errors import UrbannavError, fail
 from ..common.lock import output_lock
 from ..common.manifest import sha256_file
+from ..common.runtime import numba_threads
 from ..nek.reader import NekSeries, read_series
 from .io import GridSnapshot, snapshot_path, write_snapshot
 from .sem import InterpolationPlan, build_plan, evaluate, grid_axes, mesh_digest, plan_blocks
@@ -118,20 +119,6 @@ def threads_per_rank(ranks: int) -> int:
     except AttributeError:
         cores = os.cpu_count() or 1
     return max(1, min(numba.config.NUMBA_NUM_THREADS, cores // max(1, ranks)))
-
-
-@contextlib.contextmanager
-def numba_threads(threads: int | None):
-    """numba's thread count set to ``threads`` inside the block and restored after it (None: unchanged)."""
-    if threads is None:
-        yield
-        return
-    before = numba.get_num_threads()
-    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
-    try:
-        yield
-    finally:
-        numba.set_num_threads(before)
 
 
 def _check_bounds(plan: InterpolationPlan, case: Path, allow_outside: bool) -> None:

@@ -165,19 +165,24 @@ def evaluation_metrics(results: Path, cfg: dict | None = None, directory: str = 
     return {"methods": methods, "return_range": [r_min, r_max]}
 
 
+def finished(run: Path) -> bool:
+    """A training run folder whose run has finished: its final ``checkpoint.pt`` exists (a study is run
+    over several sittings, and a run still training has only its periodic checkpoints)."""
+    return (run / "checkpoint.pt").is_file()
+
+
 def finished_training_logs(results: Path) -> list[Path]:
-    """``results/train/*/episodes.csv`` of the runs that finished (their final ``checkpoint.pt`` exists)."""
-    return [p for p in sorted((results / "train").glob("*/episodes.csv")) if (p.parent / "checkpoint.pt").is_file()]
+    """``results/train/*/episodes.csv`` of the runs that finished (:func:`finished`)."""
+    return [p for p in sorted((results / "train").glob("*/episodes.csv")) if finished(p.parent)]
 
 
 def learning_logs(results: Path) -> dict[str, dict[int, dict]]:
     """``{variant: {seed: episodes.csv columns}}`` from ``results/train/<variant>_s<seed>/``, finished
-    runs only: a run without its final ``checkpoint.pt`` is still training (a study is run over several
-    sittings) and would cut every seed band of its variant to its length."""
+    runs only (:func:`finished`): a run still training would cut its variant's seed band to its length."""
     logs: dict[str, dict] = {}
     for run in sorted((results / "train").glob("*_s*")):
         match = TABLE_NAME.match(run.name)
-        if not run.is_dir() or not match or match.group("seed") is None or not (run / "checkpoint.pt").is_file():
+        if not run.is_dir() or not match or match.group("seed") is None or not finished(run):
             continue
         path = run / "episodes.csv"
         if not path.is_file():
