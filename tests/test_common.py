@@ -99,6 +99,50 @@ def test_status_marks_downstream_stale(tmp_path):
     assert "t/decompose: stale: upstream convert is stale" in res.output
 
 
+def _mtime(path: Path) -> float:
+    return path.stat().st_mtime
+
+
+def test_settle_stamps_up_to_date_stages_in_lineage_order_and_leaves_stale_ones(tmp_path):
+    cfg, raw, mid, out = _two_stage_records(tmp_path)
+    manifest = str(tmp_path / "manifest")
+    for age, path in ((0, raw), (100, mid / "a.h5"), (100, mid), (200, out)):  # as a fresh clone may leave them
+        os.utime(path, (1.7e9 - age, 1.7e9 - age))
+    res = runner.invoke(app, ["data", "settle", "--manifest", manifest])
+    assert res.exit_code == 0, res.output
+    assert _mtime(raw) < _mtime(mid / "a.h5") < _mtime(out)
+    assert _mtime(mid) == _mtime(mid / "a.h5")  # the folder convert filled, as Snakemake's directory() reads it
+    stamped = _mtime(out)
+    raw.write_bytes(b"another raw case")  # now both stages are stale: settle must leave them old
+    os.utime(raw, (1.8e9, 1.8e9))
+    res = runner.invoke(app, ["data", "settle", "--manifest", manifest])
+    assert res.exit_code == 0, res.output
+    assert "t/convert: stale" in res.output and "t/decompose: stale" in res.output
+    assert _mtime(out) == stamped < _mtime(raw)
+
+
+def test_settle_makes_snakemake_agree_with_the_recorded_hashes(tmp_path):
+    pytest.importorskip("snakemake")
+    cfg, raw, mid, out = _two_stage_records(tmp_path)
+    (tmp_path / "Snakefile").write_text(
+        'rule decompose:\n    input: "mid"\n    output: "out.bin"\n    shell: "echo rerun > {output}"\n'
+        'rule convert:\n    input: "raw.bin"\n    output: directory("mid")\n'
+        '    shell: "mkdir -p {output} && echo rerun > {output}/a.h5"\n')
+    (mid / ".snakemake_timestamp").touch()
+    os.utime(raw, (1.8e9, 1.8e9))  # dated in the future, it looks newer than everything made from it
+
+    def planned() -> str:
+        proc = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--cores", "1", "out.bin"], cwd=tmp_path,
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stdout + proc.stderr
+
+    assert "rule convert" in planned()
+    assert runner.invoke(app, ["data", "settle", "--manifest", str(tmp_path / "manifest")]).exit_code == 0
+    assert "Nothing to be done" in planned()
+    assert (mid / "a.h5").read_bytes() == b"grid data"
+
+
 def test_console_script_reports_user_errors_in_one_line(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "urbannav_cli.cli", "data", "verify", "--manifest",
                            str(tmp_path / "nope")], capture_output=True, text=True)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -123,3 +125,93 @@ def status(profile_dir: Path) -> dict[str, str]:
     for s in records:
         resolve(s)
     return state
+
+
+SNAKEMAKE_TIMESTAMP = ".snakemake_timestamp"  # the file whose mtime Snakemake takes for a directory() output
+
+
+def _record_directories(outputs: list[dict], root: Path) -> list[Path]:
+    """The directories a record's outputs fill, where a Snakemake ``directory()`` output would be:
+    each output file's parents up to the deepest folder holding all of them (that folder included;
+    for one file, its folder). The record keeps files only, so a folder the record merely wrote
+    into (``results/<profile>/eval``) is stamped too, which is harmless. Deepest first."""
+    files = [resolve_record_path(f["path"], root) for f in outputs]
+    if not files:
+        return []
+    common = Path(os.path.commonpath([str(f.parent) for f in files]))
+    folders = {parent for f in files for parent in f.parents if parent == common or common in parent.parents}
+    return sorted(folders, key=lambda p: len(p.parts), reverse=True)
+
+
+def lineage_order(records: dict[str, dict], roots: dict[str, Path]) -> list[str]:
+    """The keys of ``records`` (any profiles) with every record after the records that wrote its
+    inputs (matched by resolved path); ties keep the given order."""
+    producer: dict[Path, str] = {}
+    for key, rec in records.items():
+        for out in rec["outputs"]:
+            producer[resolve_record_path(out["path"], roots[key]).resolve()] = key
+    order: list[str] = []
+    placed: set[str] = set()
+
+    def place(key: str, visiting: frozenset[str]) -> None:
+        if key in placed or key in visiting:
+            return
+        for item in records[key]["inputs"]:
+            parent = producer.get(resolve_record_path(item["path"], roots[key]).resolve())
+            if parent is not None and parent != key:
+                place(parent, visiting | {key})
+        placed.add(key)
+        order.append(key)
+
+    for key in records:
+        place(key, frozenset())
+    return order
+
+
+def settle(profile_dirs: list[Path], apply: bool = True, step_s: float = 0.01) -> tuple[list[str], list[str], int]:
+    """Give the outputs of every up-to-date record (:func:`status` "ok": its inputs and outputs
+    still have their recorded hashes, and so have its upstream records') modification times in
+    lineage order, so that Snakemake's time-stamp test agrees with the content test.
+
+    After a fresh clone or a rebuild of a dataset, files get the times of the checkout or the
+    rebuild, in no useful order, and Snakemake would rerun every stage whose inputs look newer than
+    its outputs, even where the bytes are the ones recorded. Records are stamped in
+    :func:`lineage_order`, each ``step_s`` seconds after the newest of now, the previous record's
+    stamp and its own inputs (a file dated in the future included): each output file, the folders its
+    record filled (:func:`_record_directories`) and a Snakemake ``.snakemake_timestamp`` in them.
+    Stale records are left as they are, so Snakemake still reruns them and what depends on them.
+    Snakemake also counts a job's benchmark file (``logs/<profile>/bench/``, never committed, so
+    absent in a fresh clone) among its outputs; records do not name it, so where an older one is
+    left from an earlier run, touch or delete it.
+    ``apply`` False only reports. Returns (settled "profile/stage" names, stale ones, files stamped).
+    """
+    records: dict[str, dict] = {}
+    roots: dict[str, Path] = {}
+    fresh: dict[str, bool] = {}
+    for d in profile_dirs:
+        for stage, state in status(d).items():
+            key = f"{d.name}/{stage}"
+            fresh[key] = state == "ok"
+        for stage, rec in load_records(d).items():
+            records[f"{d.name}/{stage}"], roots[f"{d.name}/{stage}"] = rec, profile_root(d)
+    settled, stale, stamped = [], [], 0
+    now = last = time.time()
+    for key in lineage_order(records, roots):
+        if not fresh[key]:
+            stale.append(key)
+            continue
+        settled.append(key)
+        inputs = [resolve_record_path(f["path"], roots[key]) for f in records[key]["inputs"]]
+        newest_input = max((p.stat().st_mtime for p in inputs if p.exists()), default=now)
+        stamp = last = max(last, newest_input) + step_s
+        outputs = records[key]["outputs"]
+        paths = [resolve_record_path(f["path"], roots[key]) for f in outputs]
+        for folder in _record_directories(outputs, roots[key]):
+            marker = folder / SNAKEMAKE_TIMESTAMP
+            paths += [marker, folder] if marker.exists() else [folder]
+        for path in paths:
+            if path.exists():
+                stamped += 1
+                if apply:
+                    os.utime(path, (stamp, stamp), follow_symlinks=False)
+    return settled, stale, stamped

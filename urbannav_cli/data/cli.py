@@ -83,3 +83,19 @@ def status(profile: str = typer.Option(None, help="Profile to check (default: al
             stale += state != "ok"
             results.print(f"{d.name}/{stage}: {'[green]' if state == 'ok' else '[yellow]'}{state}[/]", soft_wrap=True)
     raise typer.Exit(1 if stale else 0)
+
+
+@app.command()
+def settle(profile: str = typer.Option(None, help="Profile to settle (default: all)."), manifest: Path = ManifestOpt,
+           dry_run: bool = typer.Option(False, "--dry-run", help="Only say what would be stamped.")):
+    """Stamp the outputs of every up-to-date stage (hashes as recorded) newer than their inputs,
+    in lineage order, so Snakemake does not rerun them after a fresh clone or a byte-identical rebuild.
+
+    Stale stages are left alone: Snakemake reruns them, and whatever depends on them.
+    """
+    settled, stale, stamped = checks.settle(_profile_dirs(manifest, profile), apply=not dry_run)
+    for key in stale:
+        results.print(f"{key}: [yellow]stale, left for Snakemake to rerun[/]", soft_wrap=True)
+    verb = "to stamp" if dry_run else "stamped"
+    diagnostics.print(f"settle: {len(settled)} up-to-date stages, {stamped} files and folders {verb} in lineage "
+                      f"order; {len(stale)} stale left as they are")
