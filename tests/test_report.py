@@ -76,11 +76,28 @@ def test_report_numbers_and_findings(tmp_path, results):
     assert "| zermelo | 12.5 | 100 |" in md
     assert "61.3" in md and "86.7" in md  # the paper's numbers beside ours
     assert "45.0 ± 7.1" in md
-    assert "PPO+LSTM (45.0% success) does NOT beat open-loop Zermelo (60.0%)" in md
-    assert "DIFFERS from the paper's order" in md
+    # 40 and 50 % over two seeds against 6/10 (Wilson [31.3, 83.2]): the intervals overlap, so no ordering is claimed
+    assert "PPO+LSTM (45.0% [40.0, 50.0]) against open-loop Zermelo (60.0% [31.3, 83.2]): not resolved" in md
+    assert ("By mean success the paper's methods order Zermelo > PPO+LSTM; the paper's order is "
+            "PPO+LSTM > Zermelo. Judged from the 95% intervals, the paper's claims read: PPO+LSTM above "
+            "Zermelo: not resolved at this sample size.") in md
+    assert "DIFFERS" not in md and "does NOT beat" not in md
     assert (res / "report.html").read_text().startswith("<!DOCTYPE html>")
     assert (res / "learning_curves.png").stat().st_size > 10_000
     assert (tmp_path / "manifest" / "smoke" / "report.json").is_file()
+
+
+def test_findings_order_methods_only_where_their_intervals_are_apart():
+    from urbannav_cli.report.document import relation
+
+    def summary(lo, hi, seeds=3):
+        return {"mean": (lo + hi) / 2, "ci95": [lo, hi], "n_seeds": seeds, "worst": {"seed": 0, "value": lo}}
+
+    baseline = {"mean": 50.0, "ci95": [45.0, 55.0], "n_seeds": 1, "worst": {"seed": None, "value": 50.0}}
+    assert relation(summary(60, 70), baseline) == "above"
+    assert relation(summary(30, 40), baseline) == "below"
+    assert relation(summary(52, 70), baseline) == "not resolved at this sample size"
+    assert relation(summary(90, 95, seeds=1), baseline) == "not resolved (one training seed)"
 
 
 def test_trajectory_picture_from_evaluate_output(tmp_path):

@@ -59,7 +59,8 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
                 made[f"trajectories_{method}"] = name
                 break
     zermelo = zermelo_report.zermelo_metrics(results, evaluation)
-    parts = zermelo_report.insert_after_findings(document.sections(cfg, evaluation, times, made, window, rss),
+    parts = zermelo_report.insert_after_findings(document.sections(cfg, evaluation, statistics["rates"], times, made,
+                                                                   window, rss),
                                                  study.study_parts(statistics, labels, cfg, made)
                                                  + zermelo_report.zermelo_parts(zermelo))
     parts, influence, influence_figure = influence_section.add_section(parts, results, out)
@@ -68,7 +69,8 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
     (out / "report.md").write_text(document.render_markdown(parts))
     (out / "report.html").write_text(document.render_html(parts))
     metrics = {"profile": cfg.get("profile"), "n_pairs": cfg["evaluate"]["n_pairs"],
-               "evaluate_seed": cfg["evaluate"]["seed"], **evaluation, "findings": document.findings(evaluation),
+               "evaluate_seed": cfg["evaluate"]["seed"], **evaluation,
+               "findings": document.findings(evaluation, statistics["rates"]),
                "zermelo": zermelo, "study": statistics,
                "stage_seconds": times, "stage_max_rss_mb": rss, "figures": sorted(made.values()),
                "constants": {s: cfg.get(s) for s in ("env", "reward", "zermelo")}}

@@ -6,6 +6,7 @@ import html
 import math
 
 from .metrics import PAPER
+from .study import verdict
 
 AGENTS = ("flow-gtrxl", "gtrxl", "lstm")
 PAPER_ORDER = ("flow-gtrxl", "gtrxl", "lstm", "zermelo")  # the paper's ranking by success rate
@@ -42,39 +43,63 @@ def table1(evaluation: dict, v_max: float = 2.0) -> tuple[list[str], list[list[s
     return header, rows
 
 
-def findings(evaluation: dict) -> list[str]:
-    """Plain statements comparing our ranking with the paper's (no spin)."""
+def _success_text(summary: dict) -> str:
+    """'45.0 % [40.0, 50.0]': mean success over seeds and its 95 % interval."""
+    lo, hi = summary["ci95"]
+    return f"{summary['mean']:.1f}% [{lo:.1f}, {hi:.1f}]"
+
+
+def relation(a: dict, b: dict) -> str:
+    """Where success summary ``a`` (:func:`urbannav_cli.report.study.rate_summary`) stands against
+    ``b``: 'above', 'below' (the 95 % intervals do not overlap), else the 'not resolved' wording of
+    :func:`urbannav_cli.report.study.verdict` (overlap, or an agent with one training seed)."""
+    judged = verdict(a, b)
+    return {"reproduced": "above", "not reproduced": "below"}.get(judged, judged)
+
+
+def findings(evaluation: dict, rates: dict) -> list[str]:
+    """Plain statements comparing our methods with each other and with the paper's ranking (no spin).
+    Every ordering is judged from the 95 % success intervals of ``rates`` (the study statistics'
+    ``rates``: method → {"success": rate summary}); overlapping intervals are 'not resolved'."""
     methods = evaluation["methods"]
-    success = {m: v["aggregate"]["success"]["mean"] for m, v in methods.items()}
+    success = {m: rates[m]["success"] for m in methods if m in rates}
     display = {m: v["display"] for m, v in methods.items()}
     lines = []
     if "zermelo" in success:
-        agents = {m: success[m] for m in AGENTS if m in success}
-        for m, s in agents.items():
-            verdict = "beats" if s > success["zermelo"] else "does NOT beat"
-            lines.append(f"{display[m]} ({s:.1f}% success) {verdict} open-loop Zermelo ({success['zermelo']:.1f}%).")
+        agents = [m for m in AGENTS if m in success]
+        for m in agents:
+            lines.append(f"{display[m]} ({_success_text(success[m])}) against open-loop Zermelo "
+                         f"({_success_text(success['zermelo'])}): {relation(success[m], success['zermelo'])}.")
         if not agents:
             lines.append("No trained agent was evaluated, so the paper's main comparison cannot be made here.")
-    if "zermelo" in success and "zermelo-mpc" in success:
-        diff = success["zermelo-mpc"] - success["zermelo"]
-        if success["zermelo"] >= 100.0:
+    mean = {m: v["mean"] for m, v in success.items()}
+    if "zermelo" in mean and "zermelo-mpc" in mean:
+        diff = mean["zermelo-mpc"] - mean["zermelo"]
+        if mean["zermelo"] >= 100.0:
             lines.append("Open-loop Zermelo already succeeds on every pair, so this run cannot test the paper's "
                          "open-loop explanation.")
         else:
             lines.append(f"Re-planning every few steps on the current snapshot changes Zermelo's success by {diff:+.1f} "
-                         "points; the Zermelo decomposition table below separates how much of that is the optimiser, "
-                         "the planning snapshot, unsteadiness and feedback.")
+                         f"points ({relation(success['zermelo-mpc'], success['zermelo'])} open loop); the Zermelo "
+                         "decomposition table below separates how much of that is the optimiser, the planning "
+                         "snapshot, unsteadiness and feedback.")
     if "straight" in success:
-        better = [display[m] for m in methods if m != "straight" and success[m] > success["straight"]]
-        lines.append(f"The straight-line baseline succeeds in {success['straight']:.1f}% of the pairs; methods above it: "
-                     + (", ".join(better) if better else "none") + ".")
+        others = [m for m in success if m != "straight"]
+        judged = {m: relation(success[m], success["straight"]) for m in others}
+        above = [display[m] for m in others if judged[m] == "above"]
+        unresolved = [display[m] for m in others if judged[m] not in ("above", "below")]
+        lines.append(f"The straight-line baseline succeeds in {_success_text(success['straight'])} of the pairs; "
+                     "methods above it (intervals apart): " + (", ".join(above) if above else "none")
+                     + (f"; not resolved against it: {', '.join(unresolved)}" if unresolved else "") + ".")
     ours = [m for m in PAPER_ORDER if m in success]
     if len(ours) >= 2:
-        ranked = sorted(ours, key=lambda m: -success[m])
-        same = ranked == ours
-        lines.append("Ranking of the paper's four methods by success: " + " > ".join(display[m] for m in ranked) + (
-            " (the same order as the paper)." if same else
-            f" — this DIFFERS from the paper's order ({' > '.join(display[m] for m in ours)})."))
+        ranked = sorted(ours, key=lambda m: -mean[m])
+        claims = [f"{display[a]} above {display[b]}: {verdict(success[a], success[b])}"
+                  for a, b in zip(ours, ours[1:])]
+        lines.append("By mean success the paper's methods order " + " > ".join(display[m] for m in ranked)
+                     + (" (the paper's order)" if ranked == ours else
+                        f"; the paper's order is {' > '.join(display[m] for m in ours)}")
+                     + ". Judged from the 95% intervals, the paper's claims read: " + "; ".join(claims) + ".")
     direct = {m: methods[m]["aggregate"]["path_length"]["mean"] for m in AGENTS if m in methods}
     if len(direct) >= 2:
         thrust = {m: methods[m]["aggregate"]["thrust"]["mean"] for m in direct}
@@ -107,9 +132,10 @@ def html_table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def sections(cfg: dict, evaluation: dict, times: dict, figures: dict, window: int,
+def sections(cfg: dict, evaluation: dict, rates: dict, times: dict, figures: dict, window: int,
              rss: dict | None = None) -> list[tuple]:
-    """[(kind, payload)]: kind in title/heading/para/list/table/image."""
+    """[(kind, payload)]: kind in title/heading/para/list/table/image; ``rates``: the study statistics'
+    per-method rate summaries (:func:`findings`)."""
     n_pairs = cfg["evaluate"]["n_pairs"]
     out = [("title", f"urbannav report — profile {cfg['profile']}"),
            ("para", f"All methods ran on the same {n_pairs} start–goal pairs (seed {cfg['evaluate']['seed']}, "
@@ -128,7 +154,7 @@ def sections(cfg: dict, evaluation: dict, times: dict, figures: dict, window: in
                     "100%), so it compares with our failure rate (100 − success); our crash rate counts only hits "
                     "of a building or the ground, out of bounds and timeouts are listed separately."),
            ("heading", "What the numbers say"),
-           ("list", findings(evaluation))]
+           ("list", findings(evaluation, rates))]
     if "learning_curves" in figures:
         out += [("heading", "Learning curves (paper Figure 1)"),
                 ("para", f"{window}-episode moving averages, from the first full window on, of the training return "
