@@ -403,3 +403,27 @@ def test_ppo_refuses_minibatches_that_do_not_divide_the_envs(cfg):
     ppo_cfg = dict(cfg["agents"]["ppo"], num_minibatches=4)
     with pytest.raises(UrbannavError, match=r"agents\.ppo\.num_minibatches: 4 does not divide the 6 envs"):
         PPO(agent, env, ppo_cfg, 0, env.single_action_space.high, total_iterations=1)
+
+
+@pytest.mark.parametrize("variant", ["mlp", "lstm", "gtrxl", "flow-gtrxl"])
+def test_thrust_init_sets_the_initial_mean_thrust_and_nothing_else(cfg, variant):
+    """``agents.ppo.thrust_init`` is the thrust bias of the mean head: the untrained policy's mean V/V_max
+    is that value (up to the 0.01-gain weights), and every other parameter keeps the bits of the default init."""
+    env = standin_factory()(cfg, variant, 4)
+    space = env.single_observation_space
+    obs_dim = (space["main_obs"] if variant == "flow-gtrxl" else space).shape[0]
+    agents = {}
+    for thrust in (0.0, 0.6):
+        torch.manual_seed(3)
+        agents[thrust] = make_agent(variant, obs_dim, 3, deep_merge(cfg, {"agents": {"ppo": {"thrust_init": thrust}}}))
+    default, pushed = (dict(a.named_parameters()) for a in agents.values())
+    differing = [name for name in default if not torch.equal(default[name], pushed[name])]
+    assert differing == ["heads.actor.bias"]
+    assert torch.equal(pushed["heads.actor.bias"][1:], default["heads.actor.bias"][1:])
+    obs, _ = env.reset(seed=0)
+    obs = {k: torch.as_tensor(v) for k, v in obs.items()} if isinstance(obs, dict) else {"main_obs": torch.as_tensor(obs)}
+    starts = torch.ones(4, dtype=torch.bool)
+    with torch.no_grad():
+        means = {t: a.step(obs, a.initial_state(4), starts)[0].mean[:, 0] for t, a in agents.items()}
+    assert float((means[0.6] - means[0.0]).abs().max() - 0.6) == pytest.approx(0.0, abs=1e-6)
+    assert float(means[0.0].abs().max()) < 0.1

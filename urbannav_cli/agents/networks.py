@@ -41,6 +41,9 @@ def layer_init(layer: nn.Linear, gain: float = math.sqrt(2.0), bias: float = 0.0
     return layer
 
 
+THRUST_AXIS = 0  # the action is (V, Δψ, Δϑ) (env.core.action_space)
+
+
 class ActorCriticHeads(nn.Module):
     """Linear policy-mean head, value head and a state-independent log std.
 
@@ -50,9 +53,11 @@ class ActorCriticHeads(nn.Module):
     """
 
     def __init__(self, dim: int, action_dim: int, obs_dim: int, log_std_init: float = -0.5,
-                 separate_critic: bool = False, critic_dim: int = 64):
+                 separate_critic: bool = False, critic_dim: int = 64, thrust_init: float = 0.0):
         super().__init__()
         self.actor = layer_init(nn.Linear(dim, action_dim), gain=0.01)
+        with torch.no_grad():
+            self.actor.bias[THRUST_AXIS] = float(thrust_init)  # the initial mean V/V_max (no RNG drawn)
         self.separate_critic = bool(separate_critic)
         if self.separate_critic:
             self.critic_encoder = mlp_encoder(obs_dim, critic_dim)
@@ -587,7 +592,9 @@ def make_agent(variant: str, obs_dim: int, action_dim: int, cfg: dict) -> nn.Mod
     ``arch``) from the full config (``agents.*`` and ``env.*`` sections)."""
     agents = cfg["agents"]
     ppo = agents["ppo"]
-    heads = {"log_std_init": float(ppo["log_std_init"]), "separate_critic": ppo["critic"] == "separate"}
+    heads = {"log_std_init": float(ppo["log_std_init"]), "separate_critic": ppo["critic"] == "separate",
+             # fallback 0.0: checkpoints from before the key (an init only; their saved weights replace it)
+             "thrust_init": float(ppo.get("thrust_init", 0.0))}
     skip = bool(ppo["feedforward_skip"])
     if variant == "lstm":
         # Fallback for old checkpoints only: model_cfg written before agents.lstm.encoder_dim was a

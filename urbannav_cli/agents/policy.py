@@ -44,7 +44,7 @@ def env_config_hash(cfg: dict, index_dir: str | Path | None = None) -> str:
     return sections if source is None else hashlib.sha256(f"{sections}:{source}".encode()).hexdigest()[:16]
 
 
-HEAD_KEYS = ("log_std_init", "critic", "feedforward_skip")  # agents.ppo keys that shape the network
+HEAD_KEYS = ("log_std_init", "thrust_init", "critic", "feedforward_skip")  # agents.ppo keys that shape the network
 
 
 def model_config(cfg: dict) -> dict:

@@ -87,6 +87,8 @@ class PPOConfig:
     # -- network heads (read by :func:`urbannav_cli.agents.networks.make_agent`) ----------------
     log_std_init: float
     """Initial log std of the Gaussian policy, in normalised action units ([-1, 1] per axis)."""
+    thrust_init: float
+    """Initial mean thrust, V/V_max: the bias of the mean head's thrust output (0: CleanRL's init)."""
     critic: str
     """``"separate"``: the value has its own MLP of the observation + detached memory features;
     ``"shared"``: the value head reads the actor's features."""

@@ -158,6 +158,7 @@ properties:
           norm_reward: {type: boolean}
           bootstrap_truncation: {type: boolean}
           log_std_init: {type: number}
+          thrust_init: {type: number, minimum: -1, maximum: 1}
           critic: {enum: [shared, separate]}
           feedforward_skip: {type: boolean}
           checkpoint_every: {type: integer, minimum: 1}
