@@ -181,6 +181,24 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
     return cfg
 
 
+# Keys added after results were made, each with the value that reproduces the behaviour from before
+# it existed. A rerun key (the workflow's `settings` parameters) leaves such a key out while it holds
+# that value, so adding it reruns nothing, and setting it to anything else reruns what reads it.
+NEUTRAL_NEW_KEYS = {("agents", "ppo", "thrust_init"): 0.0}
+
+
+def without_neutral_new_keys(tree: dict, prefix: tuple[str, ...] = ()) -> dict:
+    """A copy of the config subtree ``tree`` (found at key path ``prefix``) without the
+    :data:`NEUTRAL_NEW_KEYS` that hold their neutral value."""
+    out = {}
+    for key, value in tree.items():
+        path = prefix + (key,)
+        if path in NEUTRAL_NEW_KEYS and value == NEUTRAL_NEW_KEYS[path]:
+            continue
+        out[key] = without_neutral_new_keys(value, path) if isinstance(value, dict) else value
+    return out
+
+
 def section_hash(cfg: dict, *sections: str) -> str:
     """A short stable sha256 of the given config sections (used to tie checkpoints to env configs)."""
     payload = json.dumps({s: cfg.get(s) for s in sections}, sort_keys=True, default=str)

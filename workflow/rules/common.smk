@@ -5,7 +5,7 @@ import os
 import yaml
 
 from urbannav_cli.common.atomic import atomic_file
-from urbannav_cli.common.config import defaults, deep_merge, read_yaml, section_hash
+from urbannav_cli.common.config import defaults, deep_merge, read_yaml, section_hash, without_neutral_new_keys
 from urbannav_cli.common.config import validate as validate_config
 from urbannav_cli.common.variants import resolve_variant, train_variants, variant_seeds
 
@@ -76,8 +76,10 @@ EXECUTION_KNOBS = {
 
 def rerun_key(*sections):
     """The `settings` parameter that reruns a job when what it reads changes: a hash of the config
-    ``sections`` the stage reads, without the :data:`EXECUTION_KNOBS`."""
-    stripped = {s: {k: v for k, v in CFG[s].items() if k not in EXECUTION_KNOBS.get(s, ())}
+    ``sections`` the stage reads, without the :data:`EXECUTION_KNOBS` and the neutral new keys
+    (``urbannav_cli.common.config.NEUTRAL_NEW_KEYS``)."""
+    stripped = {s: without_neutral_new_keys({k: v for k, v in CFG[s].items() if k not in EXECUTION_KNOBS.get(s, ())},
+                                            (s,))
                 if isinstance(CFG.get(s), dict) else CFG.get(s) for s in sections}
     return section_hash(stripped, *sections)
 
@@ -89,7 +91,7 @@ def train_rerun_key(wildcards):
     arch, agents = resolve_variant(CFG, wildcards.variant)
     skip = ("variants", "train_variants", *EXECUTION_KNOBS["agents"])
     own = {"env": rerun_key("domain", "snapshots", "flow", "env", "reward"), "arch": arch,
-           "agents": {k: v for k, v in agents.items() if k not in skip}}
+           "agents": without_neutral_new_keys({k: v for k, v in agents.items() if k not in skip}, ("agents",))}
     return section_hash(own, "env", "arch", "agents")
 
 
