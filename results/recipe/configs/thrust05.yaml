@@ -1,0 +1,6 @@
+profile: exp-thrust05
+paths: {data: data/default, results: results/recipe}
+agents:
+  variants:
+    mlp: {arch: mlp, label: "PPO+MLP (no memory)", seeds: [0, 1, 2, 3, 4]}
+  ppo: {ent_coef: 0.0, ent_coef_final: 0.0, thrust_init: 0.5}
