@@ -326,23 +326,26 @@ def test_no_literal_code_defaults_for_config_keys():
 def test_a_neutral_new_key_leaves_the_rerun_hash_as_it_was_before_the_key_existed():
     from urbannav_cli.common.config import NEUTRAL_NEW_KEYS, defaults, section_hash, without_neutral_new_keys
 
-    cfg = defaults()
     for path, neutral in NEUTRAL_NEW_KEYS.items():
+        cfg = defaults()
         node = cfg
         for key in path[:-1]:
             node = node[key]
-        assert node[path[-1]] == neutral, f"{'.'.join(path)}: the default must be the neutral value"
+        node[path[-1]] = neutral  # a profile that pins the key at its neutral value
         before = json.loads(json.dumps(cfg))
         parent = before
         for key in path[:-1]:
             parent = parent[key]
         del parent[path[-1]]  # the config as it was before the key was added
         section = path[0]
-        assert (section_hash({section: without_neutral_new_keys(cfg[section], (section,))}, section)
-                == section_hash({section: before[section]}, section))
+
+        def rerun_hash(c, section=section):
+            return section_hash({section: without_neutral_new_keys(c[section], (section,))}, section)
+
+        assert rerun_hash(cfg) == section_hash({section: before[section]}, section)
         node[path[-1]] = 0.5 if neutral != 0.5 else 0.25
-        assert (section_hash({section: without_neutral_new_keys(cfg[section], (section,))}, section)
-                != section_hash({section: before[section]}, section))
+        assert rerun_hash(cfg) != section_hash({section: before[section]}, section)
+    assert defaults()["agents"]["ppo"]["thrust_init"] != NEUTRAL_NEW_KEYS[("agents", "ppo", "thrust_init")]
 
 
 def test_packaged_defaults_match_the_code_behaviour():

@@ -243,10 +243,10 @@ def test_execution_knobs_do_not_rerun_finished_work(tmp_path):
     proc = _run(work, *targets, "-n", "--cores", "1", "--configfile", "config/smoke.yaml", str(shape))
     assert sorted(_planned(proc.stdout)) == ["convert", "decompose", "index", "train"], proc.stdout
     assert "Params have changed" in proc.stdout
-    thrust = _write(tmp_path / "thrust.yaml", {"agents": {"ppo": {"thrust_init": 0.0}}})  # a neutral new key
+    thrust = _write(tmp_path / "thrust.yaml", {"agents": {"ppo": {"thrust_init": 0.5}}})  # the default, spelt out
     proc = _run(work, *targets, "-n", "--cores", "1", "--configfile", "config/smoke.yaml", str(thrust))
     assert _planned(proc.stdout) == [], proc.stdout
-    thrust.write_text(yaml.safe_dump({"agents": {"ppo": {"thrust_init": 0.5}}}))
+    thrust.write_text(yaml.safe_dump({"agents": {"ppo": {"thrust_init": 0.0}}}))  # the neutral value: another recipe
     proc = _run(work, *targets, "-n", "--cores", "1", "--configfile", "config/smoke.yaml", str(thrust))
     assert _planned(proc.stdout) == ["train"], proc.stdout
     steps = _write(tmp_path / "steps.yaml", {"env": {"max_steps": 50}})

@@ -183,7 +183,8 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
 
 # Keys added after results were made, each with the value that reproduces the behaviour from before
 # it existed. A rerun key (the workflow's `settings` parameters) leaves such a key out while it holds
-# that value, so adding it reruns nothing, and setting it to anything else reruns what reads it.
+# that value, so a profile that pins it there (config/study-thrust0.yaml) reruns none of the runs made
+# before the key existed, and any other value (the default thrust_init is 0.5) reruns what reads it.
 NEUTRAL_NEW_KEYS = {("agents", "ppo", "thrust_init"): 0.0}
 
 
