@@ -42,6 +42,20 @@ def setup(tmp_path_factory):
     return {"tmp": tmp, "cfg_path": cfg_path, "cfg": load_config(cfg_path), "plans": plans, "tables": tables}
 
 
+def test_the_record_names_files_a_clone_has_and_the_config_by_its_hash(setup):
+    """The merged config (a logs/ file, never committed) is no recorded input: a fresh clone would find
+    every evaluation stale. What the evaluation read of it is the params' "settings" hash."""
+    import json
+
+    from urbannav_cli.common.config import section_hash
+
+    record = json.loads((setup["tmp"] / "manifest" / "smoke" / "evaluate-zermelo.json").read_text())
+    assert [Path(f["path"]).name for f in record["inputs"]] == ["plans.json", "plans.npz"]
+    cfg = setup["cfg"]
+    assert record["params"]["settings"] == section_hash(cfg, "domain", "snapshots", "flow", "env", "reward",
+                                                        "zermelo", "evaluate")
+
+
 def test_table_has_every_column_and_terms_sum_to_the_return(setup):
     for rows in setup["tables"].values():
         assert len(rows) == N_PAIRS

@@ -185,7 +185,8 @@ def test_cli_plans_pairs_and_reuses_the_cache(tmp_path):
     cfg = load_config(path)
     lo, hi = cfg["snapshots"]["test"]
     assert np.all((arrays["plan_snapshot"] >= lo) & (arrays["plan_snapshot"] < hi))
-    assert (tmp_path / "manifest" / "smoke" / "zermelo.json").is_file()
+    record = json.loads((tmp_path / "manifest" / "smoke" / "zermelo.json").read_text())
+    assert record["inputs"] == [] and len(record["params"]["settings"]) == 16  # the config as a hash, not a file
     again = runner.invoke(app, ["zermelo", "--config", str(path), "--out", str(out), "--n-pairs", "4"])
     assert again.exit_code == 0, again.output
     arrays2, meta2 = read_plans(out)

@@ -200,6 +200,9 @@ def without_neutral_new_keys(tree: dict, prefix: tuple[str, ...] = ()) -> dict:
     return out
 
 
+FLOW_ENV_SECTIONS = ("domain", "snapshots", "flow", "env", "reward")  # what a stage flying UAVs in the flow reads
+
+
 def section_hash(cfg: dict, *sections: str) -> str:
     """A short stable sha256 of the given config sections (used to tie checkpoints to env configs)."""
     payload = json.dumps({s: cfg.get(s) for s in sections}, sort_keys=True, default=str)

@@ -11,7 +11,7 @@ import numpy as np
 import typer
 
 from ..common.atomic import atomic_file
-from ..common.config import load_config
+from ..common.config import FLOW_ENV_SECTIONS, load_config, section_hash
 from ..common.errors import fail
 from ..common.lock import output_lock
 from ..common.manifest import write_record
@@ -56,10 +56,10 @@ def command(
         fail(f"--split {split!r}: expected 'test'")
     check_method(cfg, method)
     with output_lock(out):  # a second evaluate writing the same table is refused (common/lock.py)
-        _run(cfg, config, method, out, checkpoint, plans, index, split, condition, trained_index)
+        _run(cfg, method, out, checkpoint, plans, index, split, condition, trained_index)
 
 
-def _run(cfg: dict, config: Path, method: str, out: Path, checkpoint: Optional[Path], plans: Optional[Path],
+def _run(cfg: dict, method: str, out: Path, checkpoint: Optional[Path], plans: Optional[Path],
          index: Optional[Path], split: str, condition: str, trained_index: Optional[Path]) -> None:
     """Evaluate, write the table + trajectories and the record, under ``out``'s write lock."""
     tic = time.perf_counter()
@@ -78,12 +78,15 @@ def _run(cfg: dict, config: Path, method: str, out: Path, checkpoint: Optional[P
         with atomic_file(npz) as tmp_npz:
             with open(tmp_npz, "wb") as f:
                 np.savez(f, method=method, **trajectories)
-    inputs = [p for p in (config, checkpoint, plans, index, trained_index) if p is not None]
+    # the config enters as the hash of what it read (params "settings"), not as a file: a merged
+    # config under logs/ is never committed, and a fresh clone would find every record stale
+    inputs = [p for p in (checkpoint, plans, index, trained_index) if p is not None]
     wall = time.perf_counter() - tic
     other_flow = trained_index is not None and index is not None and Path(trained_index).resolve() != Path(index).resolve()
     write_record(cfg, stage_name(method, out, condition, Path(index).parent.name if other_flow else None),
                  params={"method": method, "n_pairs": n_pairs, "seed": int(cfg["evaluate"]["seed"]), "split": split,
-                         "evaluate": cfg["evaluate"], "condition": condition, **extra},
+                         "evaluate": cfg["evaluate"], "condition": condition,
+                         "settings": section_hash(cfg, *FLOW_ENV_SECTIONS, "zermelo", "evaluate"), **extra},
                  inputs=inputs, outputs=[out, trajectories_path(out)])
     n = len(table["pair_id"])
     summary("evaluate", f"{method}: {n} episodes, success {100 * table['success'].mean():.1f}%, "

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from ..common.atomic import atomic_dir
-from ..common.config import load_config
+from ..common.config import FLOW_ENV_SECTIONS, load_config, section_hash
 from ..common.errors import fail
 from ..common.manifest import write_record
 from ..common.progress import make_progress, summary
@@ -50,8 +50,10 @@ def command(
         write_plans(tmp, arrays, meta)
     write_record(cfg, "zermelo" if model == "frozen-random" else f"zermelo-{model}",
                  params={"n_pairs": n, "model": model, "evaluate_seed": int(cfg["evaluate"]["seed"]),
-                                         "zermelo": cfg["zermelo"], **stats},
-                 inputs=[p for p in (config, index) if p is not None], outputs=[out])
+                                         "zermelo": cfg["zermelo"],
+                                         "settings": section_hash(cfg, *FLOW_ENV_SECTIONS, "zermelo", "evaluate"),
+                                         **stats},
+                 inputs=[index] if index is not None else [], outputs=[out])  # the config: "settings"
     summary("zermelo", f"{n} {model} plans ({stats['cached']} cached, {stats['solved']} solved, "
                        f"{stats['wall_s_per_plan']:.3f} s wall per solved plan, median "
                        f"{stats['median_s_per_plan']:.3f} s per solve, "
