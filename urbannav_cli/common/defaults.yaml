@@ -129,7 +129,7 @@ agents:
     bootstrap_truncation: true  # time-limit ends get gamma * V(final obs)
     log_std_init: 0.0         # initial log std of the Gaussian policy, in normalised action units
     thrust_init: 0.5          # initial mean thrust of the policy, V/V_max (the thrust bias of the mean head). 0 (CleanRL's
-                              # init) left most seeds in a drift basin at low thrust; 0.5 solved 9 of 9 probe runs (docs/agents.md)
+                              # init) left most seeds in a drift basin at low thrust; 0.5 solved 7 of 7 probe runs (docs/agents.md)
     critic: separate          # separate: the value has its own MLP of the observation + detached memory features
     feedforward_skip: true    # heads read [memory output, observation encoding]; false: the memory output only
     checkpoint_every: 10
