@@ -28,6 +28,7 @@ import pandas as pd  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1] / "results" / "recipe"
 NAME = re.compile(r"(?P<overlay>[a-z0-9]+)_s(?P<seed>\d+)(?:_(?P<steps>\d+))?$")
 WINDOW = 20  # iterations in the moving average of the curves (started at a full window)
+TITLES = {"mlp": "PPO+MLP", "lstm": "PPO+LSTM", "gtrxl": "PPO+GTrXL", "flow-gtrxl": "Flow-aware PPO+GTrXL"}
 VARIANT_SUFFIXES = {"flowgtrxl": "flow-gtrxl", "gtrxl": "gtrxl", "lstm": "lstm"}  # else the MLP
 
 
@@ -83,9 +84,9 @@ def main() -> None:
             ax.plot(steps / 1e6, success, color=colours[overlay], lw=1.2)
             ax.annotate(name.split("_", 1)[1], (steps[-1] / 1e6, success[-1]), fontsize=7, color=colours[overlay])
         for overlay in sorted({c[1] for c in curves.values() if c[0] == variant}):
-            ax.plot([], [], color=colours[overlay], label=overlay)
+            ax.plot([], [], color=colours[overlay], label="study (thrust_init 0)" if overlay == "study" else overlay)
         ax.set_xlabel("environment steps (millions)")
-        ax.set_title(f"PPO+{variant.upper() if variant != 'flow-gtrxl' else 'flow-aware GTrXL'}", fontsize=10)
+        ax.set_title(TITLES[variant], fontsize=10)
         ax.set_ylim(0, 1.02)
         ax.legend(title="overlay", loc="lower right", fontsize=8)
         ax.grid(alpha=0.3)
