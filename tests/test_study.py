@@ -174,8 +174,11 @@ def test_registry_functions():
 def test_study_profile_plans_every_run_and_zero_shot_table():
     """`snakemake -n` of the study profile: one train and one evaluate job per (variant, seed), the
     zero-shot tables of every method in every condition, and the second realisation's data rules."""
-    proc = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--forceall", "--configfile", "config/study.yaml",
-                           "--quiet", "rules"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    # --nolock and --rerun-incomplete: a study job running in this checkout holds its lock and marks its
+    # outputs incomplete, and a dry run of the plan must not depend on that
+    proc = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--forceall", "--nolock", "--rerun-incomplete",
+                           "--configfile", "config/study.yaml", "--quiet", "rules"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     counts = {}
     for line in (proc.stdout + proc.stderr).splitlines():
