@@ -5,7 +5,8 @@ import os
 import yaml
 
 from urbannav_cli.common.atomic import atomic_file
-from urbannav_cli.common.config import defaults, deep_merge, read_yaml, section_hash, without_neutral_new_keys
+from urbannav_cli.common.config import (FLOW_ENV_SECTIONS, defaults, deep_merge, read_yaml, section_hash,
+                                        without_neutral_new_keys)
 from urbannav_cli.common.config import validate as validate_config
 from urbannav_cli.common.variants import resolve_variant, train_variants, variant_seeds
 
@@ -90,7 +91,7 @@ def train_rerun_key(wildcards):
     agents.train_variants left out), so adding or relabelling another variant reruns nothing."""
     arch, agents = resolve_variant(CFG, wildcards.variant)
     skip = ("variants", "train_variants", *EXECUTION_KNOBS["agents"])
-    own = {"env": rerun_key("domain", "snapshots", "flow", "env", "reward"), "arch": arch,
+    own = {"env": rerun_key(*FLOW_ENV_SECTIONS), "arch": arch,
            "agents": without_neutral_new_keys({k: v for k, v in agents.items() if k not in skip}, ("agents",))}
     return section_hash(own, "env", "arch", "agents")
 

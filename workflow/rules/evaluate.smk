@@ -16,7 +16,7 @@ rule zermelo:
         plans=directory(f"{RESULTS}/zermelo_plans"),
     params:
         cfg=CFG_PATH,
-        settings=rerun_key("domain", "snapshots", "flow", "env", "reward", "zermelo", "evaluate"),
+        settings=rerun_key(*FLOW_ENV_SECTIONS, "zermelo", "evaluate"),
     log:
         f"{LOGS}/zermelo.log",
     benchmark:
@@ -42,7 +42,7 @@ rule zermelo_model:
         model="start|clairvoyant",
     params:
         cfg=CFG_PATH,
-        settings=rerun_key("domain", "snapshots", "flow", "env", "reward", "zermelo", "evaluate"),
+        settings=rerun_key(*FLOW_ENV_SECTIONS, "zermelo", "evaluate"),
         model=lambda w: {"start": "frozen-start", "clairvoyant": "clairvoyant"}[w.model],
     log:
         f"{LOGS}/zermelo_{{model}}.log",
@@ -70,7 +70,7 @@ rule evaluate_agent:
         seed=r"\d+",
     params:
         cfg=CFG_PATH,
-        settings=rerun_key("domain", "snapshots", "flow", "env", "reward", "evaluate"),
+        settings=rerun_key(*FLOW_ENV_SECTIONS, "evaluate"),
     log:
         f"{LOGS}/evaluate_{{variant}}_s{{seed}}.log",
     benchmark:
@@ -96,7 +96,7 @@ rule evaluate_zermelo:
         method="|".join(ZERMELO_METHODS),
     params:
         cfg=CFG_PATH,
-        settings=rerun_key("domain", "snapshots", "flow", "env", "reward", "zermelo", "evaluate"),
+        settings=rerun_key(*FLOW_ENV_SECTIONS, "zermelo", "evaluate"),
     log:
         f"{LOGS}/evaluate_{{method}}.log",
     benchmark:
@@ -119,7 +119,7 @@ rule evaluate_straight:
         table=f"{RESULTS}/eval/straight.csv",
     params:
         cfg=CFG_PATH,
-        settings=rerun_key("domain", "snapshots", "flow", "env", "reward", "evaluate"),
+        settings=rerun_key(*FLOW_ENV_SECTIONS, "evaluate"),
     log:
         f"{LOGS}/evaluate_straight.log",
     benchmark:
@@ -144,7 +144,7 @@ rule influence:
         outcomes=f"{RESULTS}/influence/outcomes.csv",
     params:
         cfg=CFG_PATH,
-        settings=rerun_key("domain", "snapshots", "flow", "env", "reward", "evaluate", "influence"),
+        settings=rerun_key(*FLOW_ENV_SECTIONS, "evaluate", "influence"),
         train=lambda w, input: os.path.dirname(input.runs[0]),
         out=lambda w, output: os.path.dirname(output.summary),
     log:

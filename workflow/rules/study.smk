@@ -28,7 +28,7 @@ rule evaluate_zero_shot:
         method="|".join(sorted(ZERO_SHOT_METHODS, key=len, reverse=True)),
     params:
         cfg=CFG_PATH,
-        settings=rerun_key("domain", "snapshots", "flow", "env", "reward", "zermelo", "evaluate"),
+        settings=rerun_key(*FLOW_ENV_SECTIONS, "zermelo", "evaluate"),
         args=zero_shot_args,
         condition=lambda w: "nominal" if w.condition == REALISATION else w.condition,
     log:
