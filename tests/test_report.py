@@ -84,7 +84,9 @@ def test_report_numbers_and_findings(tmp_path, results):
     assert "DIFFERS" not in md and "does NOT beat" not in md
     assert (res / "report.html").read_text().startswith("<!DOCTYPE html>")
     assert (res / "learning_curves.png").stat().st_size > 10_000
-    assert (tmp_path / "manifest" / "smoke" / "report.json").is_file()
+    record = json.loads((tmp_path / "manifest" / "smoke" / "report.json").read_text())
+    assert not any(f["path"].endswith(".yaml") for f in record["inputs"])  # the config enters as its hash
+    assert len(record["params"]["settings"]) == 16
 
 
 def test_findings_order_methods_only_where_their_intervals_are_apart():

@@ -11,7 +11,7 @@ from typing import Optional
 import typer
 
 from ..common.atomic import atomic_dir
-from ..common.config import load_config
+from ..common.config import FLOW_ENV_SECTIONS, load_config, section_hash
 from ..common.errors import fail
 from ..common.manifest import verify_inputs, write_record
 from ..common.progress import summary
@@ -101,10 +101,12 @@ def command(
         for name in written:
             shutil.move(str(tmp / name), str(out / name))
     shutil.rmtree(staging, ignore_errors=True)
-    inputs = [config, results / "eval", *zero_shot_dirs, *finished_training_logs(results),
-              results / influence_section.RELATIVE_PATH]
+    inputs = [results / "eval", *zero_shot_dirs, *finished_training_logs(results),
+              results / influence_section.RELATIVE_PATH]  # the config: params "settings"
     write_record(cfg, "report", params={"window": int(cfg["report"]["moving_average"]),
-                                        "methods": list(metrics["methods"])},
+                                        "methods": list(metrics["methods"]),
+                                        "settings": section_hash(cfg, *FLOW_ENV_SECTIONS, "zermelo", "evaluate",
+                                                                 "agents", "report")},
                  inputs=[p for p in inputs if p.exists()] + benchmark_files(bench_dir),
                  outputs=[out / name for name in written])
     summary("report", f"{len(metrics['methods'])} methods, {len(written)} files, "
