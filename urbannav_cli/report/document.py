@@ -89,8 +89,8 @@ def findings(evaluation: dict, rates: dict) -> list[str]:
         above = [display[m] for m in others if judged[m] == "above"]
         unresolved = [display[m] for m in others if judged[m] not in ("above", "below")]
         lines.append(f"The straight-line baseline succeeds in {_success_text(success['straight'])} of the pairs; "
-                     "methods above it (intervals apart): " + (", ".join(above) if above else "none")
-                     + (f"; not resolved against it: {', '.join(unresolved)}" if unresolved else "") + ".")
+                     "methods above it (intervals apart): " + ("; ".join(above) if above else "none")
+                     + (f". Not resolved against it: {'; '.join(unresolved)}" if unresolved else "") + ".")
     ours = [m for m in PAPER_ORDER if m in success]
     if len(ours) >= 2:
         ranked = sorted(ours, key=lambda m: -mean[m])
