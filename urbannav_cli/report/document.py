@@ -6,7 +6,7 @@ import html
 import math
 
 from .metrics import PAPER
-from .study import verdict
+from .study import ci_text, verdict
 
 AGENTS = ("flow-gtrxl", "gtrxl", "lstm")
 PAPER_ORDER = ("flow-gtrxl", "gtrxl", "lstm", "zermelo")  # the paper's ranking by success rate
@@ -44,9 +44,8 @@ def table1(evaluation: dict, v_max: float = 2.0) -> tuple[list[str], list[list[s
 
 
 def _success_text(summary: dict) -> str:
-    """'45.0 % [40.0, 50.0]': mean success over seeds and its 95 % interval."""
-    lo, hi = summary["ci95"]
-    return f"{summary['mean']:.1f}% [{lo:.1f}, {hi:.1f}]"
+    """'45.0% [40.0, 50.0]': mean success over seeds and its 95 % interval."""
+    return f"{summary['mean']:.1f}% {ci_text(summary)}"
 
 
 def relation(a: dict, b: dict) -> str:

@@ -169,7 +169,8 @@ def _pm(stat: dict, digits: int = 1) -> str:
     return f"{mean:.{digits}f}" + (f" ± {sd:.{digits}f}" if math.isfinite(sd) else "")
 
 
-def _ci(stat: dict) -> str:
+def ci_text(stat: dict) -> str:
+    """The 95 % interval of a rate summary, "[lo, hi]" to one decimal."""
     return f"[{stat['ci95'][0]:.1f}, {stat['ci95'][1]:.1f}]"
 
 
@@ -196,8 +197,8 @@ def study_table(stats: dict, display: dict, v_max: float) -> tuple[list[str], li
         s, c, a = r["success"], r["crash"], stats["aggregate"][m]
         worst = s["worst"]
         thrust = {"mean": a["thrust"]["mean"] / v_max, "sd": a["thrust"]["sd"] / v_max}
-        rows.append([display[m], str(s["n_seeds"]), _pm(s), _ci(s), f"{s['iqm']:.1f}",
-                     "–" if worst["seed"] is None else f"s{worst['seed']}: {worst['value']:.1f}", _pm(c), _ci(c),
+        rows.append([display[m], str(s["n_seeds"]), _pm(s), ci_text(s), f"{s['iqm']:.1f}",
+                     "–" if worst["seed"] is None else f"s{worst['seed']}: {worst['value']:.1f}", _pm(c), ci_text(c),
                      _pm(thrust, 2), _pm(a["action_change"], 3), _pm(a["energy"], 2), _pm(a["path_length"], 2)])
     return header, rows
 
@@ -217,7 +218,7 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
                       "(0 = constant control). Energy and path length are means over ALL episodes, failures "
                       "included: a method whose failures end early (crashes) looks cheaper for that reason alone."),
              ("table", study_table(stats, display, v_max))]
-    rank_rows = [[str(r["rank"]), display[r["method"]], _ci(stats["rates"][r["method"]]["success"])]
+    rank_rows = [[str(r["rank"]), display[r["method"]], ci_text(stats["rates"][r["method"]]["success"])]
                  for r in stats["ranking"]]
     parts += [("heading", "Ranking by success (ties where the 95% intervals overlap)"),
               ("table", (["Rank", "Method", "Success 95% CI"], rank_rows))]
@@ -229,7 +230,7 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
             note = (f"; one training seed of {', '.join(single)}: its interval covers the pairs, not the seed-to-seed "
                     f"spread" if single else "")
             lines.append(f"{display[c['better']]} beats {display[c['worse']]}: {c['verdict']} "
-                         f"({_ci(a)} vs {_ci(b)}{note}).")
+                         f"({ci_text(a)} vs {ci_text(b)}{note}).")
         parts += [("heading", "The paper's ordering, judged from the intervals"),
                   ("para", "Reproduced: the claimed better method's success interval lies wholly above the other's; "
                            "not reproduced: wholly below; otherwise not resolved at this sample size. An agent with "
@@ -255,10 +256,10 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
         header = ["Method", "nominal success % [95% CI]"] + [f"{c} [95% CI]" for c in conditions]
         rows = []
         for m, r in stats["rates"].items():
-            cells = [display[m], f"{_pm(r['success'])} {_ci(r['success'])}"]
+            cells = [display[m], f"{_pm(r['success'])} {ci_text(r['success'])}"]
             for c in conditions:
                 z = stats["zero_shot"][c].get(m)
-                cells.append("–" if z is None else f"{_pm(z)} {_ci(z)}")
+                cells.append("–" if z is None else f"{_pm(z)} {ci_text(z)}")
             rows.append(cells)
         parts += [("heading", "Zero-shot: beyond the held-out snapshots"),
                   ("para", "The same pairs, no retraining and no re-planning (Zermelo replays its plans; its receding-"
