@@ -125,11 +125,16 @@ def test_settle_makes_snakemake_agree_with_the_recorded_hashes(tmp_path):
     pytest.importorskip("snakemake")
     cfg, raw, mid, out = _two_stage_records(tmp_path)
     (tmp_path / "Snakefile").write_text(
-        'rule decompose:\n    input: "mid"\n    output: "out.bin"\n    shell: "echo rerun > {output}"\n'
+        'rule decompose:\n    input: "mid"\n    output: "out.bin"\n    benchmark: "logs/t/bench/decompose.tsv"\n'
+        '    shell: "echo rerun > {output}"\n'
         'rule convert:\n    input: "raw.bin"\n    output: directory("mid")\n'
         '    shell: "mkdir -p {output} && echo rerun > {output}/a.h5"\n')
     (mid / ".snakemake_timestamp").touch()
     os.utime(raw, (1.8e9, 1.8e9))  # dated in the future, it looks newer than everything made from it
+    bench = tmp_path / "logs" / "t" / "bench" / "decompose.tsv"  # left by an earlier run: Snakemake counts it an output
+    bench.parent.mkdir(parents=True)
+    bench.write_text("s\n1.0\n")
+    os.utime(bench, (1.6e9, 1.6e9))
 
     def planned() -> str:
         proc = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--cores", "1", "out.bin"], cwd=tmp_path,
@@ -141,6 +146,7 @@ def test_settle_makes_snakemake_agree_with_the_recorded_hashes(tmp_path):
     assert runner.invoke(app, ["data", "settle", "--manifest", str(tmp_path / "manifest")]).exit_code == 0
     assert "Nothing to be done" in planned()
     assert (mid / "a.h5").read_bytes() == b"grid data"
+    assert bench.read_text() == "s\n1.0\n" and _mtime(bench) > _mtime(out)
 
 
 def test_console_script_reports_user_errors_in_one_line(tmp_path):

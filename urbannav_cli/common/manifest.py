@@ -27,6 +27,9 @@ from .atomic import atomic_file
 from .errors import fail
 
 RECORD_VERSION = 2  # 2: paths relative to the project root (1: relative to the writer's working directory)
+# Where the workflow writes each job's Snakemake benchmark (workflow/rules/common.smk's BENCH), relative to
+# the project root. Snakemake counts a benchmark among its job's outputs in its time-stamp test.
+BENCHMARK_DIR = "logs/{profile}/bench"
 HASH_LIMIT = 64 << 20  # bytes: verify_inputs re-hashes inputs up to this size and checks the size of larger ones
 
 

@@ -7,7 +7,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..common.manifest import load_records, record_digest, resolve_record_path, sha256_file
+from ..common.manifest import BENCHMARK_DIR, load_records, record_digest, resolve_record_path, sha256_file
 
 
 @dataclass
@@ -180,9 +180,11 @@ def settle(profile_dirs: list[Path], apply: bool = True, step_s: float = 0.01) -
     stamp and its own inputs (a file dated in the future included): each output file, the folders its
     record filled (:func:`_record_directories`) and a Snakemake ``.snakemake_timestamp`` in them.
     Stale records are left as they are, so Snakemake still reruns them and what depends on them.
-    Snakemake also counts a job's benchmark file (``logs/<profile>/bench/``, never committed, so
-    absent in a fresh clone) among its outputs; records do not name it, so where an older one is
-    left from an earlier run, touch or delete it.
+    Snakemake also counts a job's benchmark file (:data:`BENCHMARK_DIR`, never committed, so
+    absent in a fresh clone) among its outputs, and records do not name it: every benchmark file
+    left from an earlier run in a settled profile is stamped after the last record. That is safe
+    for a stale stage too: Snakemake compares a job's inputs with its oldest output, which a
+    stale stage still has.
     ``apply`` False only reports. Returns (settled "profile/stage" names, stale ones, files stamped).
     """
     records: dict[str, dict] = {}
@@ -214,4 +216,11 @@ def settle(profile_dirs: list[Path], apply: bool = True, step_s: float = 0.01) -
                 stamped += 1
                 if apply:
                     os.utime(path, (stamp, stamp), follow_symlinks=False)
+    stamp = last + step_s
+    for d in profile_dirs:
+        bench = profile_root(d) / BENCHMARK_DIR.format(profile=d.name)
+        for path in sorted(bench.glob("*")) if bench.is_dir() else []:
+            stamped += 1
+            if apply:
+                os.utime(path, (stamp, stamp), follow_symlinks=False)
     return settled, stale, stamped

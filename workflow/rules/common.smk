@@ -8,6 +8,7 @@ from urbannav_cli.common.atomic import atomic_file
 from urbannav_cli.common.config import (FLOW_ENV_SECTIONS, defaults, deep_merge, read_yaml, section_hash,
                                         without_neutral_new_keys)
 from urbannav_cli.common.config import validate as validate_config
+from urbannav_cli.common.manifest import BENCHMARK_DIR
 from urbannav_cli.common.variants import resolve_variant, train_variants, variant_seeds
 
 # The profile files of this run (every --configfile, in order), else config/config.yaml.
@@ -24,7 +25,7 @@ PROFILE = CFG["profile"]
 DATA = CFG["paths"]["data"]
 RESULTS = CFG["paths"]["results"]
 LOGS = f"logs/{PROFILE}"
-BENCH = f"{LOGS}/bench"
+BENCH = BENCHMARK_DIR.format(profile=PROFILE)
 # The trained variants (agents.variants, or agents.train_variants) and the (variant, seed) runs.
 VARIANTS = train_variants(CFG)
 RUNS = [(v, s) for v in VARIANTS for s in variant_seeds(CFG, v)]
