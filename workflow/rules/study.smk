@@ -54,6 +54,7 @@ if REALISATION:
     REALISATION_CFG_PATH = f"{LOGS}/config_{REALISATION}.yaml"
     write_merged_config(REALISATION_CFG_PATH, REALISATION_CFG)
     REALISATION_LOGS = f"{LOGS}/{REALISATION}"
+    REALISATION_BENCH = BENCHMARK_DIR.format(profile=REALISATION_CFG["profile"])  # where `urbannav data settle` looks
 
     use rule simulate as simulate_realisation with:
         output:
@@ -64,7 +65,7 @@ if REALISATION:
         log:
             f"{REALISATION_LOGS}/simulate.log",
         benchmark:
-            f"{REALISATION_LOGS}/simulate.tsv"
+            f"{REALISATION_BENCH}/simulate.tsv"
 
     use rule convert as convert_realisation with:
         input:
@@ -78,7 +79,7 @@ if REALISATION:
         log:
             f"{REALISATION_LOGS}/convert.log",
         benchmark:
-            f"{REALISATION_LOGS}/convert.tsv"
+            f"{REALISATION_BENCH}/convert.tsv"
 
     use rule decompose as decompose_realisation with:
         input:
@@ -91,7 +92,7 @@ if REALISATION:
         log:
             f"{REALISATION_LOGS}/decompose.log",
         benchmark:
-            f"{REALISATION_LOGS}/decompose.tsv"
+            f"{REALISATION_BENCH}/decompose.tsv"
 
     use rule index as index_realisation with:
         input:
@@ -104,4 +105,4 @@ if REALISATION:
         log:
             f"{REALISATION_LOGS}/index.log",
         benchmark:
-            f"{REALISATION_LOGS}/index.tsv"
+            f"{REALISATION_BENCH}/index.tsv"
