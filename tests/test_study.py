@@ -140,8 +140,14 @@ def test_thrust_smoothness_scope_and_zero_shot_in_the_report(study):
     assert a["thrust"]["mean"] == pytest.approx(1.2) and a["action_change"]["mean"] == pytest.approx(0.05)
     wind = study["study"]["zero_shot"]["wind"]
     assert wind["flow-gtrxl"]["mean"] == pytest.approx(74.0) and wind["zermelo"]["mean"] == pytest.approx(70.0)
+    change = study["study"]["zero_shot_change"]["wind"]
+    assert change["flow-gtrxl"]["mean"] == pytest.approx(-20.0) and change["flow-gtrxl"]["ci95"] == pytest.approx([-20.0, -20.0])
+    assert change["flow-gtrxl"]["verdict"] == "lower" and change["flow-gtrxl"]["seeds_lower"] == 5
+    assert change["zermelo"]["ci95"] is None and change["zermelo"]["p_value"] == pytest.approx(2 * 0.5 ** 10)
+    assert change["zermelo"]["verdict"] == "lower"
     md = study["md"]
     assert "Zero-shot: beyond the held-out snapshots" in md and "wind [95% CI]" in md
+    assert "wind: Δ success, points" in md and "-20.0 ([-20.0, -20.0]; seeds 5/0): lower" in md
     assert "means over ALL episodes, failures included" in md
     assert "Flow-aware, λ = 0" in md  # the registry's label
     assert "Eval. return, norm." in md and "Thrust V/V_max" in md

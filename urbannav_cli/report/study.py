@@ -143,6 +143,29 @@ def crossing_split(cfg: dict, tables: dict) -> dict | None:
     return out
 
 
+def zero_shot_change(nominal: dict, shifted: dict) -> dict:
+    """How a condition moves one method's success, on the same pairs: per seed Δ = success in the
+    condition − nominal success (points), their mean, and per seed an exact McNemar test of the two
+    outcome columns. With several seeds the 95 % interval is the stratified bootstrap of the mean Δ
+    over seeds and the verdict reads it ("lower" / "higher" when the interval excludes 0); a single
+    run (a baseline, or one seed) has no spread between runs to bootstrap, so its verdict is its
+    McNemar test at level :data:`ALPHA`. Otherwise "no change resolved"."""
+    seeds = sorted((s for s in nominal if s in shifted), key=lambda s: -1 if s is None else s)
+    deltas = np.array([100.0 * (np.mean(shifted[s]["success"]) - np.mean(nominal[s]["success"])) for s in seeds])
+    tests = [mcnemar(shifted[s]["success"], nominal[s]["success"]) for s in seeds]
+    lower = sum(t["p_value"] < ALPHA and t["b_only"] > t["a_only"] for t in tests)
+    higher = sum(t["p_value"] < ALPHA and t["a_only"] > t["b_only"] for t in tests)
+    out = {"mean": float(deltas.mean()), "n_seeds": len(seeds), "per_seed": {str(s): float(d) for s, d in zip(seeds, deltas)},
+           "seeds_lower": lower, "seeds_higher": higher}
+    if len(seeds) > 1:
+        _, lo, hi = stratified_bootstrap_ci(deltas)
+        out.update(ci95=[lo, hi], verdict="lower" if hi < 0 else "higher" if lo > 0 else "no change resolved")
+    else:
+        out.update(ci95=None, p_value=tests[0]["p_value"],
+                   verdict="lower" if lower else "higher" if higher else "no change resolved")
+    return out
+
+
 def study_statistics(cfg: dict, tables: dict, evaluation: dict, zero_shot: dict | None = None) -> dict:
     """Everything the study section reports (JSON-ready). ``zero_shot``: {condition: tables}."""
     methods = list(tables)
@@ -157,6 +180,8 @@ def study_statistics(cfg: dict, tables: dict, evaluation: dict, zero_shot: dict 
            "aggregate": {m: evaluation["methods"][m]["aggregate"] for m in methods}}
     if zero_shot:
         out["zero_shot"] = {c: {m: rate_summary(t[m], "success") for m in t} for c, t in zero_shot.items()}
+        out["zero_shot_change"] = {c: {m: zero_shot_change(tables[m], t[m]) for m in t if m in tables}
+                                   for c, t in zero_shot.items()}
     return out
 
 
@@ -187,6 +212,15 @@ def _condition_text(cfg: dict, name: str) -> str:
     if scale != 1.0:
         words.append(f"the whole flow field (mean and fluctuations) × {scale}")
     return ", ".join(words) or "as nominal"
+
+
+def _change_text(z: dict) -> str:
+    """One cell of the zero-shot change table (:func:`zero_shot_change`)."""
+    if z["ci95"] is None:
+        spread = f"McNemar p = {z['p_value']:.2g}"
+    else:
+        spread = f"[{z['ci95'][0]:+.1f}, {z['ci95'][1]:+.1f}]; seeds {z['seeds_lower']}/{z['seeds_higher']}"
+    return f"{z['mean']:+.1f} ({spread}): {z['verdict']}"
 
 
 def study_table(stats: dict, display: dict, v_max: float) -> tuple[list[str], list[list[str]]]:
@@ -266,6 +300,21 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
                            "horizon version re-plans in the flow it flies). Conditions (evaluate.conditions): "
                            + "; ".join(f"{c}: {_condition_text(cfg, c)}" for c in conditions) + "."),
                   ("table", (header, rows))]
+        changes = stats.get("zero_shot_change", {})
+        rows = []
+        for m in stats["rates"]:
+            cells = [display[m]]
+            for c in conditions:
+                z = changes.get(c, {}).get(m)
+                cells.append("–" if z is None else _change_text(z))
+            rows.append(cells)
+        parts += [("para", "The change each condition makes, on the same pairs: Δ = success in the condition − "
+                           "nominal success (points), the mean over seeds with its 95% stratified-bootstrap interval "
+                           "over seeds; for a single run (a baseline) the exact McNemar test of its outcomes in the "
+                           "two conditions instead. The verdict says lower or higher only where the interval "
+                           f"excludes 0 (single run: McNemar p < {ALPHA}); the counts are the seeds whose own McNemar "
+                           "test is significant, lower / higher."),
+                  ("table", (["Method"] + [f"{c}: Δ success, points" for c in conditions], rows))]
     if "failure_maps" in figures:
         parts += [("heading", "Failure maps"),
                   ("para", "Top view (x–z, h) of each pair's start (circle) and target (cross), coloured by the "
