@@ -141,7 +141,8 @@ def test_thrust_smoothness_scope_and_zero_shot_in_the_report(study):
     wind = study["study"]["zero_shot"]["wind"]
     assert wind["flow-gtrxl"]["mean"] == pytest.approx(74.0) and wind["zermelo"]["mean"] == pytest.approx(70.0)
     change = study["study"]["zero_shot_change"]["wind"]
-    assert change["flow-gtrxl"]["mean"] == pytest.approx(-20.0) and change["flow-gtrxl"]["ci95"] == pytest.approx([-20.0, -20.0])
+    flow = change["flow-gtrxl"]
+    assert flow["mean"] == pytest.approx(-20.0) and flow["ci95"] == pytest.approx([-20.0, -20.0])
     assert change["flow-gtrxl"]["verdict"] == "lower" and change["flow-gtrxl"]["seeds_lower"] == 5
     assert change["zermelo"]["ci95"] is None and change["zermelo"]["p_value"] == pytest.approx(2 * 0.5 ** 10)
     assert change["zermelo"]["verdict"] == "lower"
