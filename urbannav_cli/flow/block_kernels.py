@@ -11,9 +11,15 @@ Packed parameters (so the scalar call pays for few arguments):
 
 Per-point status: 0 computed, 1 a needed block is not resident (nothing written), 2 cache hit.
 
-The stencil core is inlined from :mod:`urbannav_cli.flow.kernels`, but numba's cache of these kernels
-is keyed on this file only: after changing that core, delete ``flow/__pycache__/block_kernels.*.nb[ic]``
-(otherwise blocks would silently keep the old arithmetic and stop matching the global grid).
+The stencil core is inlined from :mod:`urbannav_cli.flow.kernels`; the cache folder is keyed on
+every kernel file (:mod:`urbannav_cli.common.numba_cache`), so changing that core recompiles these.
+
+Compile time: :func:`point_velocity` and :func:`_block_value` are ordinary jitted functions that
+:func:`evaluate_batch` and :func:`mark_needed` call, not numba-IR inlined into each caller
+(``inline="always"``): inlined, each caller re-typed its own copy of the 4-level stencil, and a
+cold-cache compile of the FlowField's batch path took 171 CPU s; called, 82 s (the KD-tree test,
+Dec 20 2026), with the same bits (no fastmath, so inlining cannot change the arithmetic) and the
+same throughput within the noise of a loaded machine.
 """
 
 from __future__ import annotations
@@ -98,7 +104,7 @@ def _axis_candidates(f, coord, a, B, nb, axis_bounds):
     return c0, c1, n
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(**NUMBA_OPTS)
 def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, wy, wz, s0, s1, s2, s3,
                  wt, single):
     """Evaluate block ``b`` at the 4 (or 1) time levels. Returns (u, v, w, ok)."""
@@ -129,7 +135,7 @@ def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, 
     return u, v, w, True
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(**NUMBA_OPTS)
 def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                    cand, nearest, use_tree, x, y, z, t, keys):
     """Velocity at one clamped query (Algorithm 2 without the cache) → (u, v, w, status).
