@@ -169,3 +169,25 @@ def test_checkpoint_from_another_env_config_is_refused(setup, tmp_path):
     assert env_config_hash(setup["cfg"]) != "0" * 16
     with pytest.raises(UrbannavError, match=f"{ckpt}: trained with .*config hash"):
         evaluate_method(setup["cfg"], "lstm", checkpoint=ckpt)
+
+
+def test_an_evaluation_in_another_realisation_gets_its_own_record_name(tmp_path, monkeypatch):
+    """A baseline flown in another flow realisation (no --trained-index: its plans come from the profile's
+    dataset) once wrote the nominal record's name and overwrote it; an agent's is named from the
+    index its checkpoint was trained on."""
+    from urbannav_cli.evaluate.cli import flown_realisation, stage_name
+
+    monkeypatch.chdir(tmp_path)
+    cfg = {"paths": {"data": "data/default"}}
+    home, other = Path("data/default/index"), Path("data/default-seed1/index")
+    assert flown_realisation(cfg, None, None) is None
+    assert flown_realisation(cfg, home, None) is None
+    assert flown_realisation(cfg, other, None) == "default-seed1"
+    assert flown_realisation(cfg, other, home) == "default-seed1"
+    assert flown_realisation(cfg, home, home) is None
+    out = Path("results/study/zeroshot/seed1/straight.csv")
+    assert stage_name("straight", out, "nominal", flown_realisation(cfg, other, None)) == \
+        "evaluate-realisation-default-seed1-straight"
+    assert stage_name("lstm", Path("lstm_s3.csv"), "nominal", flown_realisation(cfg, other, home)) == \
+        "evaluate-realisation-default-seed1-lstm-s3"
+    assert stage_name("straight", Path("results/study/eval/straight.csv")) == "evaluate-straight"

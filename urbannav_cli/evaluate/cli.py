@@ -31,6 +31,22 @@ def stage_name(method: str, out: Path, condition: str = "nominal", realisation: 
     return f"evaluate-{tag}{method}" + (f"-s{match.group(1)}" if match else "")
 
 
+def flown_realisation(cfg: dict, index: Optional[Path], trained_index: Optional[Path]) -> str | None:
+    """The name of the dataset directory flown when it is another flow than the method came from, else
+    None: ``--index`` differs from ``--trained-index`` (an agent), or, without ``--trained-index`` (a
+    baseline, whose plans are made on the profile's data), ``--index`` lies outside the profile's
+    dataset ``paths.data``. Its record then gets a stage name of its own (:func:`stage_name`) and
+    never overwrites the nominal evaluation's."""
+    if index is None:
+        return None
+    index = Path(index).resolve()
+    home = Path(trained_index).resolve() if trained_index is not None else None
+    if home is None:
+        data = Path(cfg["paths"]["data"]).resolve()
+        return None if data == index or data in index.parents else index.parent.name
+    return None if home == index else index.parent.name
+
+
 def command(
     config: Path = typer.Option(..., "--config", help="Profile YAML (config/*.yaml)."),
     method: str = typer.Option(..., "--method", help="A variant of agents.variants, or one of: "
@@ -82,8 +98,7 @@ def _run(cfg: dict, method: str, out: Path, checkpoint: Optional[Path], plans: O
     # config under logs/ is never committed, and a fresh clone would find every record stale
     inputs = [p for p in (checkpoint, plans, index, trained_index) if p is not None]
     wall = time.perf_counter() - tic
-    other_flow = trained_index is not None and index is not None and Path(trained_index).resolve() != Path(index).resolve()
-    write_record(cfg, stage_name(method, out, condition, Path(index).parent.name if other_flow else None),
+    write_record(cfg, stage_name(method, out, condition, flown_realisation(cfg, index, trained_index)),
                  params={"method": method, "n_pairs": n_pairs, "seed": int(cfg["evaluate"]["seed"]), "split": split,
                          "evaluate": cfg["evaluate"], "condition": condition,
                          "settings": section_hash(cfg, *FLOW_ENV_SECTIONS, "zermelo", "evaluate"), **extra},
