@@ -18,7 +18,8 @@ from urbannav_cli.cli import app
 from urbannav_cli.common.config import load_config
 from urbannav_cli.common.errors import UrbannavError
 from urbannav_cli.common.variants import resolve_variant, train_variants, variant_label, variant_names, variant_seeds
-from urbannav_cli.report.study import segment_crosses_boxes, verdict
+from urbannav_cli.common.stats import wilson_interval
+from urbannav_cli.report.study import SEEDS_AND_PAIRS, segment_crosses_boxes, verdict
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_report import write_eval  # noqa: E402
@@ -76,7 +77,10 @@ def test_mean_sd_iqm_interval_and_worst_seed(study):
     s = study["study"]["rates"]["flow-gtrxl"]["success"]
     assert s["mean"] == pytest.approx(94.0) and s["sd"] == pytest.approx(np.std(RATES["flow-gtrxl"], ddof=1))
     assert s["iqm"] == pytest.approx(94.0)  # middle three of five seeds
-    assert 90.0 <= s["ci95"][0] < 94.0 < s["ci95"][1] <= 98.0 and s["interval"] == "bootstrap over seeds"
+    assert 90.0 <= s["ci95_seeds"][0] < 94.0 < s["ci95_seeds"][1] <= 98.0
+    # widened to the Wilson interval of 94 % over the 100 pairs, which is wider than the seeds' spread
+    lo, hi = wilson_interval(94, 100)
+    assert s["ci95"] == pytest.approx([100 * lo, 100 * hi]) and s["interval"] == SEEDS_AND_PAIRS
     assert s["worst"] == {"seed": 0, "value": 90.0}
     crash = study["study"]["rates"]["lstm"]["crash"]
     assert crash["mean"] == pytest.approx(46.0) and crash["worst"] == {"seed": 0, "value": 50.0}
@@ -88,7 +92,8 @@ def test_mean_sd_iqm_interval_and_worst_seed(study):
 def test_ranking_declares_ties_where_intervals_overlap(study):
     ranks = {r["method"]: r["rank"] for r in study["study"]["ranking"]}
     assert ranks["flow-gtrxl"] == ranks["gtrxl"] == 1  # 94 vs 93, overlapping
-    assert ranks["zermelo"] == 3 and ranks["flow-gtrxl-nce0"] == 4 and ranks["lstm"] == 5 and ranks["straight"] == 6
+    # over 100 pairs: 93 % [86.3, 96.6] and Zermelo's 80 % [71.1, 86.7] overlap, and so do 62 % and 54 %
+    assert ranks["zermelo"] == 1 and ranks["flow-gtrxl-nce0"] == ranks["lstm"] == 4 and ranks["straight"] == 6
 
 
 def test_paper_ordering_verdicts(study):
@@ -142,13 +147,17 @@ def test_thrust_smoothness_scope_and_zero_shot_in_the_report(study):
     assert wind["flow-gtrxl"]["mean"] == pytest.approx(74.0) and wind["zermelo"]["mean"] == pytest.approx(70.0)
     change = study["study"]["zero_shot_change"]["wind"]
     flow = change["flow-gtrxl"]
-    assert flow["mean"] == pytest.approx(-20.0) and flow["ci95"] == pytest.approx([-20.0, -20.0])
+    # every seed loses exactly 20 points (a zero-width bootstrap over seeds), widened by the pairs' sampling:
+    # the normal interval of the mean per-pair change (pair i lost in the seeds with r - 20 <= i < r)
+    per_pair = -np.mean([(np.arange(N) >= r - 20) & (np.arange(N) < r) for r in RATES["flow-gtrxl"]], axis=0)
+    half = 100 * 1.959964 * per_pair.std(ddof=1) / np.sqrt(N)
+    assert flow["mean"] == pytest.approx(-20.0) and flow["ci95"] == pytest.approx([-20.0 - half, -20.0 + half])
     assert change["flow-gtrxl"]["verdict"] == "lower" and change["flow-gtrxl"]["seeds_lower"] == 5
     assert change["zermelo"]["ci95"] is None and change["zermelo"]["p_value"] == pytest.approx(2 * 0.5 ** 10)
     assert change["zermelo"]["verdict"] == "lower"
     md = study["md"]
     assert "Zero-shot: beyond the held-out snapshots" in md and "wind [95% CI]" in md
-    assert "wind: Δ success, points" in md and "-20.0 ([-20.0, -20.0]; seeds 5/0): lower" in md
+    assert "wind: Δ success, points" in md and f"-20.0 ([{-20 - half:+.1f}, {-20 + half:+.1f}]; seeds 5/0): lower" in md
     assert "means over ALL episodes, failures included" in md
     assert "Flow-aware, λ = 0" in md  # the registry's label
     assert "Eval. return, norm." in md and "Thrust V/V_max" in md

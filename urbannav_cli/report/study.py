@@ -26,6 +26,9 @@ MEMORY_VARIANTS = ("lstm", "gtrxl", "flow-gtrxl")
 ALPHA = 0.05  # McNemar significance level per seed
 
 
+SEEDS_AND_PAIRS = "bootstrap over seeds, widened to the Wilson interval over the pairs"
+
+
 def rate_summary(tables: dict, column: str) -> dict:
     """Rate (%) of ``column`` (a 0/1 column) of one method over its seeds: mean, s.d., 95 % interval,
     IQM (with its bootstrap interval), the worst seed (lowest success / highest crash)."""
@@ -35,8 +38,14 @@ def rate_summary(tables: dict, column: str) -> dict:
            "n_seeds": len(rates), "per_seed": {str(s): float(r) for s, r in zip(seeds, rates)}}
     if len(rates) > 1:
         _, lo, hi = stratified_bootstrap_ci(rates)
+        # the bootstrap over seeds sees the spread between training runs only: two seeds at 100 % give
+        # [100, 100]. The pairs are a sample too, so the interval is never narrower than the Wilson
+        # interval of the mean rate over the pairs (what a single run gets).
+        n_pairs = min(len(tables[s][column]) for s in seeds)
+        w_lo, w_hi = wilson_interval(float(rates.mean()) / 100.0 * n_pairs, n_pairs)
         iqm_point, iqm_lo, iqm_hi = stratified_bootstrap_ci(rates, statistic=iqm)
-        out.update(ci95=[lo, hi], interval="bootstrap over seeds", iqm=iqm_point, iqm_ci95=[iqm_lo, iqm_hi])
+        out.update(ci95=[min(lo, 100.0 * w_lo), max(hi, 100.0 * w_hi)], ci95_seeds=[lo, hi],
+                   interval=SEEDS_AND_PAIRS, iqm=iqm_point, iqm_ci95=[iqm_lo, iqm_hi])
     else:
         values = np.asarray(tables[seeds[0]][column])
         lo, hi = wilson_interval(int(values.sum()), int(values.size))
@@ -159,6 +168,13 @@ def zero_shot_change(nominal: dict, shifted: dict) -> dict:
            "seeds_lower": lower, "seeds_higher": higher}
     if len(seeds) > 1:
         _, lo, hi = stratified_bootstrap_ci(deltas)
+        # widened, as in rate_summary, by the pairs' sampling: a normal interval of the mean per-pair
+        # change (averaged over seeds) over the pairs
+        n = min(len(nominal[s]["success"]) for s in seeds)
+        per_pair = np.mean([np.asarray(shifted[s]["success"][:n], float) - np.asarray(nominal[s]["success"][:n], float)
+                            for s in seeds], axis=0)
+        half = 100.0 * 1.959964 * float(per_pair.std(ddof=1)) / math.sqrt(n) if n > 1 else 0.0
+        lo, hi = min(lo, float(deltas.mean()) - half), max(hi, float(deltas.mean()) + half)
         out.update(ci95=[lo, hi], verdict="lower" if hi < 0 else "higher" if lo > 0 else "no change resolved")
     else:
         out.update(ci95=None, p_value=tests[0]["p_value"],
@@ -242,7 +258,9 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
     v_max = float(cfg["env"]["speed_max"])
     parts = [("heading", "The study: every method over its seeds, with intervals"),
              ("para", "Rates are % of the evaluation episodes. Mean ± s.d. over training seeds. For a method with "
-                      "several seeds the 95% CI is the stratified-bootstrap interval of the mean over seeds and the "
+                      "several seeds the 95% CI is the stratified-bootstrap interval of the mean over seeds (the spread "
+                      "between training runs), widened where narrower to the Wilson interval of the mean rate over "
+                      "the pairs (their sampling: two seeds at 100% would otherwise give [100, 100]), and the "
                       "IQM the interquartile mean over seeds (rliable style); a deterministic baseline has one run, "
                       "its interval is the Wilson interval over its episodes; so is an agent's with one seed, and that "
                       "interval then covers the sampling of pairs only, not the spread between training runs. "
@@ -310,7 +328,8 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
             rows.append(cells)
         parts += [("para", "The change each condition makes, on the same pairs: Δ = success in the condition − "
                            "nominal success (points), the mean over seeds with its 95% stratified-bootstrap interval "
-                           "over seeds; for a single run (a baseline) the exact McNemar test of its outcomes in the "
+                           "over seeds, widened where narrower to the normal interval of the mean per-pair change over "
+                           "the pairs; for a single run (a baseline) the exact McNemar test of its outcomes in the "
                            "two conditions instead. The verdict says lower or higher only where the interval "
                            f"excludes 0 (single run: McNemar p < {ALPHA}); the counts are the seeds whose own McNemar "
                            "test is significant, lower / higher."),
