@@ -27,6 +27,7 @@ ALPHA = 0.05  # McNemar significance level per seed
 
 
 SEEDS_AND_PAIRS = "bootstrap over seeds, widened to the Wilson interval over the pairs"
+Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile (two-sided 95 % normal interval)
 
 
 def rate_summary(tables: dict, column: str) -> dict:
@@ -156,7 +157,9 @@ def zero_shot_change(nominal: dict, shifted: dict) -> dict:
     """How a condition moves one method's success, on the same pairs: per seed Δ = success in the
     condition − nominal success (points), their mean, and per seed an exact McNemar test of the two
     outcome columns. With several seeds the 95 % interval is the stratified bootstrap of the mean Δ
-    over seeds and the verdict reads it ("lower" / "higher" when the interval excludes 0); a single
+    over seeds, widened where narrower to the normal interval of the mean per-pair change over the
+    pairs (as :func:`rate_summary` widens to the pairs' Wilson interval), and the verdict reads it
+    ("lower" / "higher" when the interval excludes 0); a single
     run (a baseline, or one seed) has no spread between runs to bootstrap, so its verdict is its
     McNemar test at level :data:`ALPHA`. Otherwise "no change resolved"."""
     seeds = sorted((s for s in nominal if s in shifted), key=lambda s: -1 if s is None else s)
@@ -173,7 +176,7 @@ def zero_shot_change(nominal: dict, shifted: dict) -> dict:
         n = min(len(nominal[s]["success"]) for s in seeds)
         per_pair = np.mean([np.asarray(shifted[s]["success"][:n], float) - np.asarray(nominal[s]["success"][:n], float)
                             for s in seeds], axis=0)
-        half = 100.0 * 1.959964 * float(per_pair.std(ddof=1)) / math.sqrt(n) if n > 1 else 0.0
+        half = 100.0 * Z95 * float(per_pair.std(ddof=1)) / math.sqrt(n) if n > 1 else 0.0
         lo, hi = min(lo, float(deltas.mean()) - half), max(hi, float(deltas.mean()) + half)
         out.update(ci95=[lo, hi], verdict="lower" if hi < 0 else "higher" if lo > 0 else "no change resolved")
     else:
