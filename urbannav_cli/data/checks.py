@@ -211,16 +211,18 @@ def settle(profile_dirs: list[Path], apply: bool = True, step_s: float = 0.01) -
         for folder in _record_directories(outputs, roots[key]):
             marker = folder / SNAKEMAKE_TIMESTAMP
             paths += [marker, folder] if marker.exists() else [folder]
-        for path in paths:
-            if path.exists():
-                stamped += 1
-                if apply:
-                    os.utime(path, (stamp, stamp), follow_symlinks=False)
-    stamp = last + step_s
-    for d in profile_dirs:
-        bench = profile_root(d) / BENCHMARK_DIR.format(profile=d.name)
-        for path in sorted(bench.glob("*")) if bench.is_dir() else []:
-            stamped += 1
-            if apply:
-                os.utime(path, (stamp, stamp), follow_symlinks=False)
+        stamped += _stamp(paths, stamp, apply)
+    benchmarks = [path for d in profile_dirs
+                  for path in sorted((profile_root(d) / BENCHMARK_DIR.format(profile=d.name)).glob("*"))]
+    stamped += _stamp(benchmarks, last + step_s, apply)
     return settled, stale, stamped
+
+
+def _stamp(paths: list[Path], stamp: float, apply: bool) -> int:
+    """Set the mtime (and atime) of those of ``paths`` that exist to ``stamp`` (when ``apply``);
+    returns how many exist."""
+    existing = [path for path in paths if path.exists()]
+    if apply:
+        for path in existing:
+            os.utime(path, (stamp, stamp), follow_symlinks=False)
+    return len(existing)
