@@ -31,6 +31,11 @@ blocks:
   size: 10
 flow:
   pool_mb: 2048
+  # The test split is 16 x 178.8 MB = 2861 MB. The clairvoyant Zermelo model and the influence
+  # diagnostic's time-mean/still/uniform fields need a whole split in memory (they are refused on
+  # the block pool, with a one-line error naming this key), so the test split is loaded dense here;
+  # the train split (32 snapshots, 5722 MB) stays on the 2 GB block pool: training flies on blocks.
+  dense_max_mb: 3072
 agents:
   seeds: [0]
   ppo:

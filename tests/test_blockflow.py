@@ -115,6 +115,36 @@ def test_whole_split_is_refused_with_the_size_and_the_key(dataset):
         np.asarray(flow.data)
 
 
+@pytest.mark.parametrize("consumer, message", [
+    ("clairvoyant", r"zermelo --model clairvoyant \(it plans in the time-resolved split\) needs the whole test split"),
+    ("time_mean", r"influence's 'time_mean' flow variant needs the whole test split"),
+    ("still", r"influence's 'still' flow variant needs the whole test split"),
+    ("uniform", r"influence's 'uniform' flow variant needs the whole test split"),
+    ("wind", r"evaluate.wind_scale=1.2 needs the whole test split"),
+])
+def test_consumers_of_the_whole_split_name_themselves_on_the_block_pool(dataset, consumer, message):
+    """Found on the paper-local run: the clairvoyant planner stopped with "this consumer needs ...",
+    and the steady influence variants would have met ``BlockFlow._replace`` (a traceback). Each
+    consumer that needs the whole split as one array now says which it is, the size and the key."""
+    from urbannav_cli.env import sample_pairs
+    from urbannav_cli.evaluate.influence import flow_variant
+    from urbannav_cli.evaluate.protocol import scaled_flow
+    from urbannav_cli.zermelo.plans import make_plans
+
+    index, cfg = dataset
+    cfg = on_blocks(cfg)
+    flow = make_flow(cfg, index, "test")
+    assert isinstance(flow, BlockFlow)
+    with pytest.raises(UrbannavError, match=message + r" in memory \(\d+ MB > flow.dense_max_mb=0\); raise flow.dense_max_mb"):
+        if consumer == "clairvoyant":
+            make_plans(cfg, flow, sample_pairs(cfg, 2, 0, split="test"), model="clairvoyant")
+        elif consumer == "wind":
+            scaled_flow(flow, 1.2)
+        else:
+            flow_variant(flow, consumer, cfg)
+    assert scaled_flow(flow, 1.0) is flow and flow_variant(flow, "real", cfg) is flow  # these need nothing more
+
+
 def copy_dataset(dataset, tmp_path):
     index, cfg = dataset
     root = tmp_path / "copy"

@@ -34,6 +34,7 @@ import numpy as np
 from ..common.errors import fail
 from ..common.stats import wilson_interval
 from ..env.params import env_spec
+from ..flow.blockflow import require_dense
 from ..flow.dense import DenseFlow
 from .controllers import PolicyController, StraightController
 from .runner import run_episodes
@@ -66,6 +67,7 @@ def flow_variant(flow: DenseFlow, name: str, cfg: dict, mean: DenseFlow | None =
     :func:`time_mean`, when already computed."""
     if name == "real":
         return flow
+    require_dense(flow, f"influence's {name!r} flow variant")
     if name == "still":
         return still_air(flow)
     if name == "uniform":

@@ -23,6 +23,7 @@ from ..common.errors import fail
 from ..common.variants import variant_names
 from ..env.episodes import make_flow, sample_pairs
 from ..env.noise import sensor_noise
+from ..flow.blockflow import require_dense
 from ..zermelo.planner import ZermeloProblem
 from ..zermelo.plans import plan_config_hash, read_plans
 from .controllers import OpenLoopController, PolicyController, RecedingHorizonController, StraightController
@@ -52,6 +53,7 @@ def scaled_flow(flow, scale: float):
     """``flow`` with its velocity field multiplied by ``scale`` (float32; ``flow`` itself when 1)."""
     if float(scale) == 1.0:
         return flow
+    require_dense(flow, f"evaluate.wind_scale={float(scale):g}")
     return flow._replace(data=(np.asarray(flow.data, np.float32) * np.float32(scale)).astype(np.float32))
 
 

@@ -59,9 +59,7 @@ class SnapshotArray:
         return grid[rest] if rest else grid
 
     def _refuse(self, what: str):
-        f = self._flow
-        fail(f"{f.field.index.blocks_dir}: {what} needs the whole {f.field.split} split in memory "
-             f"({f.dense_mb:.0f} MB > flow.dense_max_mb={f.dense_max_mb:g}); raise flow.dense_max_mb")
+        self._flow.refuse_whole_split(what)
 
     def __array__(self, dtype=None, copy=None):
         self._refuse("this consumer")
@@ -95,6 +93,11 @@ class BlockFlow:
         self.u_peak = 0.0  # max |velocity component| (U_inf) over the blocks read so far
         self.counts = {"needed": 0, "hits": 0, "stall_loads": 0, "prefetch_loads": 0, "prepares": 0}
         self.data = SnapshotArray(self)
+
+    def refuse_whole_split(self, what: str):
+        """The one-line error for a consumer ``what`` that needs the whole split as one array."""
+        fail(f"{self.field.index.blocks_dir}: {what} needs the whole {self.field.split} split in memory "
+             f"({self.dense_mb:.0f} MB > flow.dense_max_mb={self.dense_max_mb:g}); raise flow.dense_max_mb")
 
     # ---- DenseFlow's geometry ------------------------------------------------------------------
     @property
@@ -248,3 +251,12 @@ def open_flow(index_dir, split: str, cfg: dict):
         finally:
             field.close()
     return BlockFlow(field, limit)
+
+
+def require_dense(flow, what: str):
+    """``flow`` itself when its split is in memory (a DenseFlow); for a :class:`BlockFlow`, the one-line
+    error naming ``what``, the consumer that needs the whole split as one array (the clairvoyant
+    Zermelo model, the influence diagnostic's steady fields, a scaled wind), and the key to raise."""
+    if isinstance(flow, BlockFlow):
+        flow.refuse_whole_split(what)
+    return flow

@@ -29,6 +29,7 @@ import numpy as np
 from ..common.config import section_hash
 from ..common.errors import fail
 from ..common.manifest import sha256_file
+from ..flow.blockflow import require_dense
 from ..flow.dense import DenseFlow
 from .planner import Model, ZermeloProblem, frozen_model, plan_many, unsteady_model
 
@@ -153,6 +154,8 @@ def make_plans(cfg: dict, flow: DenseFlow, pairs: dict, model: str = "frozen-ran
     """Plan every pair in ``model`` (reusing ``cache`` rows with the same key); returns (arrays, stats)."""
     if model not in MODELS:
         fail(f"--model {model!r}: expected one of {', '.join(MODELS)}")
+    if model == "clairvoyant":
+        require_dense(flow, "zermelo --model clairvoyant (it plans in the time-resolved split)")
     problem = ZermeloProblem.from_config(cfg)
     n = len(pairs["start"])
     if model == "frozen-random":
