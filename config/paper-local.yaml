@@ -12,8 +12,8 @@
 # runs), then 25.1 GB once Snakemake deletes the grid (grid.temporary: a temp() output, recorded in
 # the convert manifest record). 60 snapshots would peak at 43.6 GB, over the 40 GB budget.
 # Memory: convert peaks at ~1.5 GB per rank (measured, benchmarks/bench_convert.py --paper-local);
-# until the agents fly on the block pool, training holds its dense train split, 32 x 187.5 MB = 6 GB,
-# and evaluation/zermelo the test split, 3 GB.
+# training flies on the block pool (flow.pool_mb below) instead of its 5.7 GB dense train split;
+# evaluation, Zermelo and influence hold the 2.9 GB test split dense (flow.dense_max_mb below).
 # Wall time per stage and peak RSS: the report's "Wall time per stage" table (Snakemake benchmarks).
 profile: paper-local
 paths:
@@ -30,7 +30,9 @@ grid:
 blocks:
   size: 10
 flow:
-  pool_mb: 2048
+  # 3 GB: the flow-aware agent's 64 UAVs need 2.07 GB of 10^3-cell blocks in one step here (their flow
+  # patches widen each neighbourhood), more than a 2 GB pool; the flat-observation agents fit 2 GB.
+  pool_mb: 3072
   # The test split is 16 x 178.8 MB = 2861 MB. The clairvoyant Zermelo model and the influence
   # diagnostic's time-mean/still/uniform fields need a whole split in memory (they are refused on
   # the block pool, with a one-line error naming this key), so the test split is loaded dense here;
@@ -41,4 +43,6 @@ agents:
   ppo:
     num_envs: 64
     num_steps: 64
-    total_timesteps: 262144  # 64 iterations of 4096 steps per variant: a short training
+    total_timesteps: 65536   # 16 iterations of 4096 steps per variant: exercises the shape and measures
+                             # SPS, RSS and the pool's hit rate (the block pool runs ~160 env steps/s at
+                             # 250^3); far too short to learn

@@ -111,8 +111,10 @@ class BatchCore:
             self.data.setflags(write=False)  # constant: never part of the episode state (STATE_FIELDS)
         else:
             self.data = flow.kernel_source
-            self._patch_reach = (0.5 * (spec.patch_size - 1) * float(spec.params[K.P_PATCH_SPACING]) * np.sqrt(2.0)
-                                 if obs_mode == "dict" else 0.0)
+            # the flow patch is a horizontal (x-z) slice turned with the heading: its half-diagonal along x
+            # and z, nothing along y (per-axis reach, h; a cube of the diagonal overfilled the pool at 250³)
+            half = 0.5 * (spec.patch_size - 1) * float(spec.params[K.P_PATCH_SPACING]) * np.sqrt(2.0)
+            self._patch_reach = np.array([half, 0.0, half]) if obs_mode == "dict" else np.zeros(3)
             self.blocks.check_capacity(int(n), self._step_reach(0.0), float(spec.params[K.P_DT]),
                                        f"{int(n)} UAVs")
         self.flow_geom = np.array([*flow.origin, *flow.spacing, flow.t0, flow.dt], np.float64)
@@ -250,9 +252,9 @@ class BatchCore:
             self._unresolved()
 
     # ---- the block pool (BlockFlow) --------------------------------------------------------------
-    def _step_reach(self, u_bound: float) -> float:
-        """How far (h) from a UAV one step's flow queries can lie: its travel at V_max + u_bound over
-        Δt plus one RK4 substep, and the flow patch's half-diagonal."""
+    def _step_reach(self, u_bound: float) -> np.ndarray:
+        """How far (h, per axis x, y, z) from a UAV one step's flow queries can lie: its travel at
+        V_max + u_bound over Δt plus one RK4 substep, and the flow patch's half-diagonal along x and z."""
         p = self.spec.params
         dt = float(p[K.P_DT])
         return (self.spec.speed_max + u_bound) * dt * (1.0 + 1.0 / float(p[K.P_SUBSTEPS])) + self._patch_reach

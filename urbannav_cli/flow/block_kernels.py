@@ -474,8 +474,9 @@ def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_tab
                        missing):
     """The (snapshot * nb + block) keys the queries of ``rows`` (int64 (k,)) may read in the coming step.
 
-    Row r needs the blocks owning every cell within ``reach`` (h) of ``pos[r, :3]`` (clamped to the
-    grid), at every snapshot of the time stencil over [time[r] + t_ahead, time[r] + t_ahead + t_span].
+    Row r needs the blocks owning every cell within ``reach`` (h, float64 (3,): per axis x, y, z) of
+    ``pos[r, :3]`` (clamped to the grid), at every snapshot of the time stencil over
+    [time[r] + t_ahead, time[r] + t_ahead + t_span].
     Resident keys get ``stamps[slot] = tick`` (``tick`` > 0: pinned against eviction this step); the
     keys not resident are listed once each in ``missing`` (``seen`` int64 (n_keys,) holds the tick of
     the last call that met a key, so it is never cleared). Returns (unique keys needed, keys missing).
@@ -485,9 +486,9 @@ def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_tab
     n_missing = 0
     for q in range(rows.shape[0]):
         r = rows[q]
-        bx0, bx1 = _axis_blocks(pos[r, 0], reach, fg[0], fg[3], gp[0], gp[6], gp[3])
-        by0, by1 = _axis_blocks(pos[r, 1], reach, fg[1], fg[4], gp[1], gp[6], gp[4])
-        bz0, bz1 = _axis_blocks(pos[r, 2], reach, fg[2], fg[5], gp[2], gp[6], gp[5])
+        bx0, bx1 = _axis_blocks(pos[r, 0], reach[0], fg[0], fg[3], gp[0], gp[6], gp[3])
+        by0, by1 = _axis_blocks(pos[r, 1], reach[1], fg[1], fg[4], gp[1], gp[6], gp[4])
+        bz0, bz1 = _axis_blocks(pos[r, 2], reach[2], fg[2], fg[5], gp[2], gp[6], gp[5])
         ta = time[r] + t_ahead
         s_lo, s_hi = _time_levels(ta, ta + t_span, fg[6], fg[7], gp[7])
         for s in range(s_lo, s_hi + 1):
@@ -522,17 +523,21 @@ def block_velocity_batch(pool, slot_table, block_int, gp, flag, fg, points, time
 
 @njit(nogil=True, **NUMBA_OPTS)
 def scan_rows(rows, slots):
-    """(first q whose row ``rows[slots[q]]`` holds a non-finite value or -1, max |value| over the rows).
+    """(first q whose row ``rows[slots[q]]`` holds a non-finite value or -1, the largest speed
+    √(u² + v² + w²) over the rows), a row being a block's points as consecutive (u, v, w) triples.
 
     Serial and GIL-free: the prefetch thread runs it beside the env's parallel kernels (numba's
     workqueue layer refuses two parallel regions at once)."""
-    vmax = 0.0
+    peak2 = 0.0
     for q in range(slots.shape[0]):
         row = rows[slots[q]]
-        for e in range(row.shape[0]):
-            a = abs(row[e])
-            if not np.isfinite(a):
-                return q, vmax
-            if a > vmax:
-                vmax = a
-    return -1, vmax
+        for e in range(0, row.shape[0], 3):
+            u = np.float64(row[e])
+            v = np.float64(row[e + 1])
+            w = np.float64(row[e + 2])
+            a2 = u * u + v * v + w * w  # float32 values: finite exactly when u, v and w are
+            if not np.isfinite(a2):
+                return q, np.sqrt(peak2)
+            if a2 > peak2:
+                peak2 = a2
+    return -1, np.sqrt(peak2)

@@ -29,6 +29,11 @@ from .field import FlowField
 AHEAD_FACTOR = 2.0  # the look-ahead covers this many reaches around the current position
 
 
+def axis_reach(reach) -> np.ndarray:
+    """A reach (h) as float64 (3,) per axis x, y, z: one number is the same along every axis."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(reach, np.float64), (3,)))
+
+
 def dense_megabytes(field: FlowField) -> float:
     """MB (2**20 bytes) of the split as one float32 (T, nx, ny, nz, 3) array."""
     first, stop = field.snapshot_range
@@ -90,7 +95,7 @@ class BlockFlow:
         self._missing = np.empty(n_keys, np.int64)
         self._executor: ThreadPoolExecutor | None = None
         self._inflight = None
-        self.u_peak = 0.0  # max |velocity component| (U_inf) over the blocks read so far
+        self.u_peak = 0.0  # largest flow speed |u| (U_inf) at the points of the blocks read so far
         self.counts = {"needed": 0, "hits": 0, "stall_loads": 0, "prefetch_loads": 0, "prepares": 0}
         self.data = SnapshotArray(self)
 
@@ -122,16 +127,19 @@ class BlockFlow:
         return self.pool.pool[0].nbytes
 
     def u_bound(self) -> float:
-        """Bound (U_inf) on the flow speed met so far: √3 × the largest velocity component read."""
-        return math.sqrt(3.0) * self.u_peak
+        """The flow speed (U_inf) the step reach allows for: the largest |u| at the grid points read so
+        far. Not a strict bound (the cubic interpolants can overshoot their points a little): a faster
+        query misses and the env reruns the step with a doubled reach, so results never depend on it."""
+        return self.u_peak
 
     # ---- residency -----------------------------------------------------------------------------
-    def blocks_within(self, reach: float) -> int:
-        """Most blocks the cells within ``reach`` (h) of one position can span."""
+    def blocks_within(self, reach) -> int:
+        """Most blocks the cells within ``reach`` (h; one number, or (3,) per axis) of one position can span."""
         lay = self.field.index.layout
+        reach = axis_reach(reach)
         n = 1
         for a in range(3):
-            cells = 2.0 * reach / lay.spacing[a] + 2
+            cells = 2.0 * reach[a] / lay.spacing[a] + 2
             n *= min(int(math.ceil(cells / lay.size)) + 1, lay.blocks_per_axis[a])
         return n
 
@@ -139,7 +147,7 @@ class BlockFlow:
         """Most snapshots the cubic time stencil reads over an interval of ``t_span``."""
         return min(self.n_times, int(math.ceil(t_span / self.dt)) + 4)
 
-    def check_capacity(self, n_queries: int, reach: float, t_span: float, what: str) -> None:
+    def check_capacity(self, n_queries: int, reach, t_span: float, what: str) -> None:
         """Refuse, before the first read, a pool smaller than one time level of the blocks ``n_queries``
         positions can touch within ``reach`` (the most blocks one snapshot of a step can need). A pool
         between that and a whole step's need (× the stencil's snapshots) fails later, at the step
@@ -157,16 +165,18 @@ class BlockFlow:
             job, self._inflight = self._inflight, None
             job.result()  # re-raises the reader's one-line error on this thread
 
-    def prepare(self, rows: np.ndarray, pos: np.ndarray, time: np.ndarray, reach: float, t_span: float,
+    def prepare(self, rows: np.ndarray, pos: np.ndarray, time: np.ndarray, reach, t_span: float,
                 ahead: float | None = None) -> None:
         """Make resident the blocks rows ``rows`` of ``pos`` (k, ≥3) at ``time`` (k,) can read within
-        ``reach`` (h) over [time, time + t_span]; then start reading, on the prefetch thread, those of
-        the next interval [time + ahead, time + ahead + t_span] within AHEAD_FACTOR × reach."""
+        ``reach`` (h; one number, or (3,) per axis x, y, z) over [time, time + t_span]; then start
+        reading, on the prefetch thread, those of the next interval [time + ahead, time + ahead + t_span]
+        within AHEAD_FACTOR × reach."""
         self._join()
         pool = self.pool
         rows = np.ascontiguousarray(rows, np.int64)
+        reach = axis_reach(reach)
         tick = pool.tick()
-        needed, n_missing = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, float(reach), 0.0,
+        needed, n_missing = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, reach, 0.0,
                                                   float(t_span), pool.slot_table, pool.stamps, tick, self._seen,
                                                   self._missing)
         c = self.counts
@@ -181,7 +191,7 @@ class BlockFlow:
             c["stall_loads"] += n_missing
         if ahead is None:
             return
-        _, n_ahead = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, AHEAD_FACTOR * float(reach),
+        _, n_ahead = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, AHEAD_FACTOR * reach,
                                            float(ahead), float(t_span), pool.slot_table, pool.stamps, tick,
                                            self._seen, self._missing)
         if not n_ahead:

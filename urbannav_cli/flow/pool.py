@@ -89,7 +89,7 @@ class BlockPool:
         return slots
 
     def fill(self, keys: np.ndarray, slots: np.ndarray) -> float:
-        """Read the sorted ``keys`` into their reserved ``slots``; returns max |velocity component| read.
+        """Read the sorted ``keys`` into their reserved ``slots``; returns the largest speed |u| (U_inf) read.
 
         Safe on a second thread (no numba thread pool). A missing, unreadable or changed block file or
         a non-finite value is a one-line error naming the file, block and snapshot; the slots are then
