@@ -63,13 +63,18 @@ def stratified_bootstrap_ci(scores: np.ndarray, statistic: Callable[[np.ndarray]
     return point, float(low), float(high)
 
 
+def normal_quantile(confidence: float = 0.95) -> float:
+    """z of the two-sided normal interval at ``confidence`` (1.959963984540054 at 0.95)."""
+    return float(_st.norm.ppf(0.5 + 0.5 * confidence))
+
+
 def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """Wilson score interval (low, high) for a binomial proportion k / n; (0, 1) when n = 0."""
     if n <= 0:
         return 0.0, 1.0
     if not 0 <= k <= n:
         raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
-    z = float(_st.norm.ppf(0.5 + 0.5 * confidence))
+    z = normal_quantile(confidence)
     p = k / n
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom

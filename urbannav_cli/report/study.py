@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from ..common.config import deep_merge
-from ..common.stats import iqm, mcnemar, rank_with_ties, stratified_bootstrap_ci, wilson_interval
+from ..common.stats import iqm, mcnemar, normal_quantile, rank_with_ties, stratified_bootstrap_ci, wilson_interval
 from ..common.variants import resolve_variant, variant_names
 
 # the paper's ordering by success rate, as claims "a beats b" (Tonti & Vinuesa 2025, Table 1)
@@ -27,7 +27,7 @@ ALPHA = 0.05  # McNemar significance level per seed
 
 
 SEEDS_AND_PAIRS = "bootstrap over seeds, widened to the Wilson interval over the pairs"
-Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile (two-sided 95 % normal interval)
+Z95 = normal_quantile(0.95)  # z of the two-sided 95 % normal interval (the one Wilson intervals use)
 
 
 def rate_summary(tables: dict, column: str) -> dict:
