@@ -75,6 +75,26 @@ def test_record_fields_and_lineage(tmp_path):
     assert result.output.index("decompose") < result.output.index("convert")
 
 
+def test_a_run_writing_elsewhere_gets_a_record_of_its_own_and_overwrites_nothing(tmp_path):
+    cfg, raw, mid, out = _two_stage_records(tmp_path)
+    profile_dir = tmp_path / "manifest" / "t"
+    pipeline_record = (profile_dir / "decompose.json").read_text()
+    by_hand = tmp_path / "elsewhere" / "out.bin"
+    by_hand.parent.mkdir()
+    by_hand.write_bytes(b"other blocks")
+    path = write_record(cfg, "decompose", {"size": 20}, inputs=[mid], outputs=[by_hand])
+    assert path.parent == profile_dir and path.name.startswith("decompose@") and path.suffix == ".json"
+    assert (profile_dir / "decompose.json").read_text() == pipeline_record  # the pipeline's lineage stands
+    assert json.loads(path.read_text())["input_records"][0]["stage"] == "convert"
+    assert write_record(cfg, "decompose", {"size": 21}, inputs=[mid], outputs=[by_hand]) == path  # its own again
+    assert write_record(cfg, "decompose", {"size": 10}, inputs=[mid], outputs=[out]) == profile_dir / "decompose.json"
+    assert sorted(p.name for p in profile_dir.glob("decompose*.json")) == ["decompose.json", path.name]
+    for target, where in ((out, "1 files in .\n"), (by_hand, "1 files in elsewhere\n")):  # each to its own record
+        result = runner.invoke(app, ["data", "lineage", str(target), "--manifest", str(tmp_path / "manifest")])
+        assert result.exit_code == 0 and result.output.startswith("decompose") and where in result.output, result.output
+        assert "<- convert" in result.output
+
+
 def test_verify_names_changed_and_removed_files(tmp_path):
     cfg, raw, mid, out = _two_stage_records(tmp_path)
     manifest = str(tmp_path / "manifest")

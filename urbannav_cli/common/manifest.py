@@ -25,6 +25,7 @@ from typing import Iterable
 from .. import __version__
 from .atomic import atomic_file
 from .errors import fail
+from .progress import console
 
 RECORD_VERSION = 2  # 2: paths relative to the project root (1: relative to the writer's working directory)
 # Where the workflow writes each job's Snakemake benchmark (workflow/rules/common.smk's BENCH), relative to
@@ -264,14 +265,38 @@ def find_producers(records: dict[str, dict], input_files: list[dict]) -> list[di
     return found
 
 
+def record_file(profile_dir: Path, stage: str, outputs: list, root: Path) -> Path:
+    """Where the record of ``stage`` writing ``outputs`` goes: ``<stage>.json``, unless that file
+    already records the same stage writing somewhere else (a hand-run ``--out`` beside the pipeline's
+    run, say). The record then gets a name of its own, ``<stage>@<8 hex of the output paths>.json``,
+    so that neither run overwrites the other's lineage; a rerun to the same place replaces its own."""
+    canonical = profile_dir / f"{stage}.json"
+    try:
+        existing = json.loads(canonical.read_text())["outputs"]
+    except (OSError, ValueError, KeyError, TypeError):  # absent or unreadable: the name is free to take
+        return canonical
+    targets = [Path(o).resolve() for o in outputs]
+    for entry in existing:
+        recorded = resolve_record_path(entry["path"], root).resolve()
+        if any(recorded == t or t in recorded.parents for t in targets):
+            return canonical
+    if not existing:
+        return canonical
+    tag = hashlib.sha256("\n".join(sorted(map(str, targets))).encode()).hexdigest()[:8]
+    return profile_dir / f"{stage}@{tag}.json"
+
+
 def write_record(cfg: dict, stage: str, params: dict, inputs: Iterable, outputs: Iterable,
                  known: dict[str, str] | None = None) -> Path:
-    """Hash ``inputs``/``outputs`` (files or dirs) and write ``data_manifest/<profile>/<stage>.json``;
-    ``known``: sha256 already computed per resolved path (see :func:`describe_files`)."""
+    """Hash ``inputs``/``outputs`` (files or dirs) and write ``data_manifest/<profile>/<stage>.json``
+    (or a name of its own when that one records another run's outputs: :func:`record_file`) and return
+    its path; ``known``: sha256 already computed per resolved path (see :func:`describe_files`)."""
     profile = cfg["profile"]
     profile_dir = manifest_root(cfg) / profile
     profile_dir.mkdir(parents=True, exist_ok=True)
     root = project_root(manifest_root(cfg))
+    outputs = list(outputs)
+    path = record_file(profile_dir, stage, outputs, root)
     input_files = describe_files(inputs, root, known)
     record = {
         "record_version": RECORD_VERSION,
@@ -282,13 +307,15 @@ def write_record(cfg: dict, stage: str, params: dict, inputs: Iterable, outputs:
         "git_commit": git_commit(),
         "inputs": input_files,
         "outputs": (output_files := describe_files(outputs, root, known)),
-        "input_records": find_producers({k: v for k, v in load_records(profile_dir).items() if k != stage},
+        "input_records": find_producers({k: v for k, v in load_records(profile_dir).items() if k != path.stem},
                                         input_files),
         "versions": library_versions(),
         "cpu": cpu_description(),
     }
-    path = profile_dir / f"{stage}.json"
     with atomic_file(path) as tmp:
         tmp.write_text(json.dumps(record, indent=2, sort_keys=True, default=str) + "\n")
     remember_hashes(output_files, root)  # the next stage then only stats what it reads
+    if path.stem != stage:
+        console.print(f"manifest: {profile_dir / (stage + '.json')} records {stage} writing elsewhere; "
+                      f"this run's record is {path}")
     return path
