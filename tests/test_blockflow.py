@@ -11,6 +11,7 @@ import pytest
 from flow_fixtures import build_dataset, smooth_field
 from urbannav_cli.common.errors import UrbannavError
 from urbannav_cli.env import UrbanFlowNav, UrbanFlowNavVec, make_flow
+from urbannav_cli.env.core import BatchCore
 from urbannav_cli.flow.blockflow import BlockFlow
 from urbannav_cli.flow.dense import DenseFlow
 
@@ -68,19 +69,44 @@ def test_block_velocity_equals_dense_bit_for_bit(dataset):
     assert np.array_equal(blocks.data[2, :, :, 4, 0], dense.data[2, :, :, 4, 0])
 
 
-@pytest.mark.parametrize("obs_mode, parallel", [("flat", True), ("dict", False)])
-def test_env_on_the_block_pool_equals_dense_env_bit_for_bit(dataset, obs_mode, parallel):
-    """A pool smaller than the split (3.5 MB: 106 of 160 blocks), so blocks are evicted and re-read."""
+@pytest.mark.parametrize("obs_mode, parallel, flow_obs", [("flat", True, "simulated"), ("dict", False, "simulated"),
+                                                          ("dict", True, "simulated"), ("dict", True, "onboard")])
+def test_env_on_the_block_pool_equals_dense_env_bit_for_bit(dataset, obs_mode, parallel, flow_obs):
+    """A pool smaller than the split (3.5 MB: 106 of 160 blocks), so blocks are evicted and re-read; with
+    a simulated flow patch the block pool's step runs in two phases (flight, then the patch)."""
     index, cfg = dataset
     runs = []
     for c in (cfg, on_blocks(cfg, pool_mb=3.5)):
-        env = UrbanFlowNavVec(8, cfg=c, index_dir=index, obs_mode=obs_mode, parallel=parallel)
+        env = UrbanFlowNavVec(8, cfg=c, index_dir=index, obs_mode=obs_mode, parallel=parallel, flow_obs=flow_obs)
         runs.append(rollout(env, 120, seed=4))
         stats = env.flow_stats()
     assert all(np.array_equal(a, b) for a, b in zip(*runs))
     assert stats["flow_pool_mb"] < 3.5 and stats["flow_resident_mb"] <= stats["flow_pool_mb"]
     assert 0.0 < stats["flow_hit_rate"] < 1.0 and stats["flow_stall_loads"] > 0
     assert stats["flow_prefetch_loads"] > 0  # the next step's blocks were read ahead
+
+
+@pytest.mark.parametrize("obs_mode", ["flat", "dict"])
+def test_steady_flight_on_the_block_pool_never_waits_on_disk(dataset, obs_mode, monkeypatch):
+    """After the first step, every block a step needs was read ahead while the caller held the
+    observation (the next flight from where each UAV is, and the flow patch around where it is headed):
+    no stall loads, on a pool too small for the split. Without the prefetch the same flight stalls."""
+    index, cfg = dataset
+
+    def stalls() -> list[int]:
+        env = UrbanFlowNavVec(8, cfg=on_blocks(cfg, pool_mb=3.5), index_dir=index, obs_mode=obs_mode,
+                              autoreset=False)
+        env.reset(seed=2)
+        counts = []
+        for _ in range(12):
+            env.step(np.tile([1.0, 0.05, 0.0], (8, 1)))
+            counts.append(env.flow_stats()["flow_stall_loads"])
+        return counts
+
+    counts = stalls()
+    assert counts[-1] == counts[0] > 0  # the first step reads its flight's blocks; none after it
+    monkeypatch.setattr(BatchCore, "prefetch_next", lambda self: None)
+    assert stalls()[-1] > counts[-1]
 
 
 def test_single_env_on_blocks_equals_dense(dataset):

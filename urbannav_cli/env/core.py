@@ -13,6 +13,7 @@ from gymnasium import spaces
 
 from ..common.errors import fail
 from ..common.runtime import prefer_workqueue_threads
+from ..flow.blockflow import AHEAD_FACTOR
 from ..flow.dense import DenseFlow
 from . import kernels as K
 from .episodes import sample_episode
@@ -106,17 +107,24 @@ class BatchCore:
         self.obs_mode = obs_mode
         self.with_flow = obs_mode == "dict"
         self.blocks = flow if hasattr(flow, "kernel_source") else None  # a BlockFlow: the block pool
+        self._patch_kernel = K.patch_batch if parallel else K.patch_batch_serial
+        # The block pool samples the flow patch in a second phase of each step, around where the UAVs
+        # ended it (`step`), so no one residency set spans both the flight and the patch around its end.
+        self._patch_later = self.blocks is not None and self.with_flow and flow_obs == "simulated"
         if self.blocks is None:
             self.data = np.ascontiguousarray(flow.data, dtype=np.float32)
             self.data.setflags(write=False)  # constant: never part of the episode state (STATE_FIELDS)
         else:
             self.data = flow.kernel_source
             # the flow patch is a horizontal (x-z) slice turned with the heading: its half-diagonal along x
-            # and z, nothing along y (per-axis reach, h; a cube of the diagonal overfilled the pool at 250³)
+            # and z, nothing along y (per-axis reach, h; a cube of the diagonal overfilled the pool at 250³);
+            # none when no patch is sampled (flat observations, onboard flow history)
             half = 0.5 * (spec.patch_size - 1) * float(spec.params[K.P_PATCH_SPACING]) * np.sqrt(2.0)
-            self._patch_reach = np.array([half, 0.0, half]) if obs_mode == "dict" else np.zeros(3)
-            self.blocks.check_capacity(int(n), self._step_reach(0.0), float(spec.params[K.P_DT]),
-                                       f"{int(n)} UAVs")
+            self._patch_reach = np.array([half, 0.0, half]) if self._patch_later else np.zeros(3)
+            dt = float(spec.params[K.P_DT])
+            self.blocks.check_capacity(int(n), self._travel_reach(0.0), dt, f"{int(n)} UAVs")
+            if self._patch_later:
+                self.blocks.check_capacity(int(n), self._patch_reach, 0.0, f"the flow patches of {int(n)} UAVs")
         self.flow_geom = np.array([*flow.origin, *flow.spacing, flow.t0, flow.dt], np.float64)
         self.snapshot_range = (int(flow.first_snapshot), int(flow.first_snapshot) + int(flow.n_times))
         n, s = self.n, spec
@@ -132,6 +140,8 @@ class BatchCore:
         patch = (n, s.patch_channels, s.patch_size, s.patch_size) if self.with_flow else (n, 1, 1, 1)
         self.flow_hist = np.zeros(hist, np.float32)
         self.patch = np.zeros(patch, np.float32)
+        # what the step kernel writes the patch into: nothing (size 0) when `_write_patches` fills it after
+        self._step_patch = np.zeros((n, s.patch_channels, 0, 0), np.float32) if self._patch_later else self.patch
         self.active = np.zeros(n, np.bool_)
         self.reward = np.zeros(n)
         self.terms = np.zeros((n, K.N_TERMS))
@@ -235,7 +245,11 @@ class BatchCore:
         return self._actions
 
     def step(self, actions) -> None:
-        """Advance all active UAVs one Δt; results land in reward/terms/outcome/energy/path/flow_now."""
+        """Advance all active UAVs one Δt; results land in reward/terms/outcome/energy/path/flow_now.
+
+        On the block pool with a simulated flow patch the step has two phases with the same numbers as
+        one: the kernel flies the UAVs and writes everything but the patch, on the blocks within their
+        travel; then the patches are sampled on the blocks around where the UAVs are now."""
         a = self.checked_actions(actions)
         saved = None
         for attempt in range(MISS_RETRIES):
@@ -244,33 +258,60 @@ class BatchCore:
             self._step_kernel(self.active, a, self.state, self.ground_velocity, self.target, self.time, self.steps,
                               self.d_target, self.data, self.flow_geom, self.spec.buildings, self.spec.params,
                               self.spec.elevations, self.spec.azimuths, self.rays, self.obs, self.flow_hist,
-                              self.patch, self.with_flow, self.reward, self.terms, self.outcome, self.energy,
+                              self._step_patch, self.with_flow, self.reward, self.terms, self.outcome, self.energy,
                               self.path, self.flow_now, self.ep_totals)
             if not self._missed():
                 break
         else:
             self._unresolved()
+        if self._patch_later:
+            self._write_patches()
 
     # ---- the block pool (BlockFlow) --------------------------------------------------------------
-    def _step_reach(self, u_bound: float) -> np.ndarray:
-        """How far (h, per axis x, y, z) from a UAV one step's flow queries can lie: its travel at
-        V_max + u_bound over Δt plus one RK4 substep, and the flow patch's half-diagonal along x and z."""
+    def _travel_reach(self, u_bound: float) -> np.ndarray:
+        """How far (h, per axis x, y, z) from a UAV the flow queries of its flight over one step can lie:
+        its travel at V_max + u_bound over Δt plus one RK4 substep."""
         p = self.spec.params
         dt = float(p[K.P_DT])
-        return (self.spec.speed_max + u_bound) * dt * (1.0 + 1.0 / float(p[K.P_SUBSTEPS])) + self._patch_reach
+        return np.full(3, (self.spec.speed_max + u_bound) * dt * (1.0 + 1.0 / float(p[K.P_SUBSTEPS])))
 
     def _prepare_step(self, attempt: int, saved: dict | None) -> dict:
-        """Make the active UAVs' step neighbourhoods resident (the reach doubled per retry, after the
-        state was restored) and start prefetching the next step's; returns the pre-step state."""
+        """Make the blocks of the active UAVs' flight over this step resident (the reach doubled per
+        retry, after the state was restored); returns the pre-step state."""
         if saved is None:
             saved = {name: getattr(self, name).copy() for name in STATE_FIELDS}
         else:
             for name in STATE_FIELDS:
                 getattr(self, name)[...] = saved[name]
         dt = float(self.spec.params[K.P_DT])
-        reach = self._step_reach(self.blocks.u_bound()) * 2 ** attempt
-        self.blocks.prepare(np.flatnonzero(self.active), self.state, self.time, reach, dt, ahead=dt)
+        reach = self._travel_reach(self.blocks.u_bound()) * 2 ** attempt
+        self.blocks.prepare(np.flatnonzero(self.active), self.state, self.time, reach, dt)
         return saved
+
+    def prefetch_next(self) -> None:
+        """On the block pool, start reading the blocks of the next step of the active UAVs: the flight
+        from where each now is (AHEAD_FACTOR × the travel reach over Δt) and, with a flow patch, the
+        patch around where it would end at its present ground velocity. The envs call this when a step
+        or reset is done (after the resets of that step), so the reads overlap the policy's forward pass.
+        Residency only: the next step reads what it needs in any case, with the same numbers."""
+        if self.blocks is None:
+            return
+        dt = float(self.spec.params[K.P_DT])
+        requests = [(self.state, 0.0, AHEAD_FACTOR * self._travel_reach(self.blocks.u_bound()), dt)]
+        if self._patch_later:
+            requests.append((self.state[:, :3] + dt * self.ground_velocity, dt, AHEAD_FACTOR * self._patch_reach, 0.0))
+        self.blocks.prefetch(np.flatnonzero(self.active), self.time, requests)
+
+    def _write_patches(self) -> None:
+        """The step's second phase: the flow patches of the active UAVs at their new state and time, on
+        the blocks within the patch's reach (doubled per retry)."""
+        rows = np.flatnonzero(self.active)
+        for attempt in range(MISS_RETRIES):
+            self.blocks.prepare(rows, self.state, self.time, self._patch_reach * 2 ** attempt, 0.0)
+            self._patch_kernel(rows, self.state, self.time, self.data, self.flow_geom, self.spec.params, self.patch)
+            if not self._missed():
+                return  # the kernel rewrites every patch of ``rows``: a rerun needs no restore
+        self._unresolved()
 
     def _missed(self) -> bool:
         """True (and the flag cleared) if the last kernel met a block that was not resident."""

@@ -454,6 +454,24 @@ def step_batch_serial(active, action, state, ground_velocity, target, time, step
                   reward, terms, outcome, energy, path, flow_now, ep_totals)
 
 
+@njit(parallel=True, nogil=True, **NUMBA_OPTS)
+def patch_batch(rows, state, time, data, fg, p, patch):
+    """Write the flow patch (:func:`write_flow_patch`) of the envs ``rows`` (int64 (k,)) at their current
+    state and time: the numbers :func:`observe_one` writes, for the block pool's second step phase
+    (the step kernel ran with a zero-size patch; see ``BatchCore.step``). Threads over rows."""
+    for r in prange(rows.shape[0]):
+        i = rows[r]
+        write_flow_patch(patch[i], state[i, 0], state[i, 1], state[i, 2], state[i, 3], time[i], data, fg, p)
+
+
+@njit(nogil=True, **NUMBA_OPTS)
+def patch_batch_serial(rows, state, time, data, fg, p, patch):
+    """:func:`patch_batch` on the calling thread (the single env)."""
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        write_flow_patch(patch[i], state[i, 0], state[i, 1], state[i, 2], state[i, 3], time[i], data, fg, p)
+
+
 @njit(**NUMBA_OPTS)
 def clip_actions(actions, low, high, out):
     """Clip ``actions`` (N, 3) into [low, high] (3,) into ``out``; returns the flat index of the first

@@ -137,6 +137,7 @@ class UrbanFlowNav(gym.Env):
         info = {"d_target": float(core.d_target[0]), "flow_next": core.flow_now[0].copy(),
                 "snapshot": int(core.snapshot[0]), "start": episode["start"], "target": episode["target"],
                 "heading": episode["heading"]}
+        core.prefetch_next()
         return self._obs(), info
 
     def step(self, action):
@@ -154,6 +155,7 @@ class UrbanFlowNav(gym.Env):
         if terminated or truncated:
             core.active[0] = False
             info[EPISODE_KEY] = {k: v[0].item() for k, v in core.episode_totals().items()}
+        core.prefetch_next()
         return self._obs(), float(core.reward[0]), terminated, truncated, info
 
     def get_state(self) -> dict:

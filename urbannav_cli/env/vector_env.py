@@ -179,6 +179,7 @@ class UrbanFlowNavVec(VectorEnv):
         mask = options.pop("reset_mask", None)
         mask = self._all if mask is None else np.asarray(mask, np.bool_).reshape(self.num_envs)
         info = self._start(np.flatnonzero(mask), options)
+        self._core.prefetch_next()
         return self._observation(), info
 
     def step(self, actions):
@@ -217,6 +218,7 @@ class UrbanFlowNavVec(VectorEnv):
             info.update(reset_info)
         if mode == AutoresetMode.DISABLED:
             info["active"] = stepped
+        core.prefetch_next()  # the next step's blocks, read while the caller's policy runs
         return self._observation(), rewards, terminated, truncated, info
 
     # ---- checkpoint state -------------------------------------------------------------------------

@@ -8,9 +8,10 @@ query from the block owning its cell (docs/architecture.md, "Flow sources").
 
 Before a kernel runs, :meth:`prepare` makes the blocks of the coming queries resident: every block
 within ``reach`` of each position at every snapshot of the time stencil over the coming interval
-(one small numba call; nothing to do in a warm pool). It then reserves slots for the blocks of the
-*next* interval (``ahead``) and reads them on a background thread while the kernel runs, so the
-steady state does not wait on disk. A query that still finds a block missing (a UAV faster than the
+(one small numba call; nothing to do in a warm pool). When a step is done, :meth:`prefetch` reserves
+slots for the blocks the caller expects next (the env's next step, from where each UAV now is, and
+its flow patch around where it is predicted to end) and reads them on a background thread while the
+policy runs, so the steady state seldom waits on disk. A query that still finds a block missing (a UAV faster than the
 reach assumed) sets :attr:`flag`; the caller then discards the kernel's results, calls
 :meth:`prepare` with a larger reach and reruns, so results never depend on what was resident.
 """
@@ -26,10 +27,10 @@ from ..common.errors import fail
 from . import block_kernels as bk
 from .field import FlowField
 
-# The look-ahead covers this many reaches around the current position. 2.0 (the next step's whole reach
-# at the worst-case speed) read 8x the volume of blocks: on the paper-local 250^3 pool, 100 steps of 64
-# UAVs took 76.4 s at 2.0 and 32.4 s at 1.25 with the same hit rate (0.961), 1.0 fell to 0.914. The
-# look-ahead is residency only: the missed blocks are read at the next step, results are the same bits.
+# The env prefetches the next step's neighbourhoods with this margin on their reach, around where it
+# predicts each UAV to be. Session-8 figures (then centred on the present position, before the flow patch
+# had its own phase): on the paper-local 250^3 pool, 100 steps of 64 UAVs took 76.4 s at 2.0 and 32.4 s at
+# 1.25 with the same hit rate (0.961); 1.0 fell to 0.914. Residency only: results are the same bits.
 AHEAD_FACTOR = 1.25
 
 
@@ -169,18 +170,15 @@ class BlockFlow:
             job, self._inflight = self._inflight, None
             job.result()  # re-raises the reader's one-line error on this thread
 
-    def prepare(self, rows: np.ndarray, pos: np.ndarray, time: np.ndarray, reach, t_span: float,
-                ahead: float | None = None) -> None:
+    def prepare(self, rows: np.ndarray, pos: np.ndarray, time: np.ndarray, reach, t_span: float) -> None:
         """Make resident the blocks rows ``rows`` of ``pos`` (k, ≥3) at ``time`` (k,) can read within
-        ``reach`` (h; one number, or (3,) per axis x, y, z) over [time, time + t_span]; then start
-        reading, on the prefetch thread, those of the next interval [time + ahead, time + ahead + t_span]
-        within AHEAD_FACTOR × reach."""
+        ``reach`` (h; one number, or (3,) per axis x, y, z) over [time, time + t_span], reading the
+        missing ones now (stall loads)."""
         self._join()
         pool = self.pool
         rows = np.ascontiguousarray(rows, np.int64)
-        reach = axis_reach(reach)
         tick = pool.tick()
-        needed, n_missing = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, reach, 0.0,
+        needed, n_missing = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, axis_reach(reach), 0.0,
                                                   float(t_span), pool.slot_table, pool.stamps, tick, self._seen,
                                                   self._missing)
         c = self.counts
@@ -193,11 +191,21 @@ class BlockFlow:
             self.u_peak = max(self.u_peak, pool.fill(keys, slots))
             pool.publish(keys, slots)
             c["stall_loads"] += n_missing
-        if ahead is None:
-            return
-        _, n_ahead = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, AHEAD_FACTOR * reach,
-                                           float(ahead), float(t_span), pool.slot_table, pool.stamps, tick,
-                                           self._seen, self._missing)
+
+    def prefetch(self, rows: np.ndarray, time: np.ndarray, requests) -> None:
+        """Start reading on the prefetch thread, as far as the pool has room without evicting what the
+        last :meth:`prepare` pinned, the blocks of each neighbourhood ``(pos, t_ahead, reach, t_span)`` of
+        ``requests``: those within ``reach`` of ``pos[rows]`` (k, ≥3) over [time + t_ahead, time + t_ahead
+        + t_span]. Returns at once; the next :meth:`prepare` waits for the reads to land."""
+        self._join()
+        pool = self.pool
+        rows = np.ascontiguousarray(rows, np.int64)
+        tick = pool.stamp  # the last prepare's: its blocks stay pinned, resident ones met here join them
+        n_ahead = 0
+        for pos, t_ahead, reach, t_span in requests:  # a key met by an earlier request is not listed again
+            n_ahead += bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, axis_reach(reach), float(t_ahead),
+                                             float(t_span), pool.slot_table, pool.stamps, tick, self._seen,
+                                             self._missing[n_ahead:])[1]
         if not n_ahead:
             return
         keys = np.sort(self._missing[:n_ahead])
