@@ -101,6 +101,15 @@ def test_findings_order_methods_only_where_their_intervals_are_apart():
     assert relation(summary(30, 40), baseline) == "below"
     assert relation(summary(52, 70), baseline) == "not resolved at this sample size"
     assert relation(summary(90, 95, seeds=1), baseline) == "not resolved (one training seed)"
+    from urbannav_cli.report.document import findings
+
+    means = {"path_length": {"mean": 4.0}, "thrust": {"mean": 1.0}}
+    evaluation = {"methods": {m: {"display": m.upper(), "aggregate": means} for m in ("straight", "lstm", "mlp", "gtrxl")}}
+    rates = {"straight": {"success": baseline}, "lstm": {"success": summary(90, 95, seeds=1)},
+             "mlp": {"success": summary(60, 70)}, "gtrxl": {"success": summary(52, 70)}}
+    line = next(t for t in findings(evaluation, rates) if t.startswith("The straight-line baseline"))
+    assert "above it (intervals apart): MLP." in line  # why each of the others is not ordered is said
+    assert line.endswith("Not resolved against it: LSTM (one training seed); GTRXL.")
 
 
 def test_trajectory_picture_from_evaluate_output(tmp_path):

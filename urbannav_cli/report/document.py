@@ -6,7 +6,7 @@ import html
 import math
 
 from .metrics import PAPER
-from .study import ci_text, verdict
+from .study import SINGLE_SEED, ci_text, verdict
 
 AGENTS = ("flow-gtrxl", "gtrxl", "lstm")
 PAPER_ORDER = ("flow-gtrxl", "gtrxl", "lstm", "zermelo")  # the paper's ranking by success rate
@@ -86,7 +86,8 @@ def findings(evaluation: dict, rates: dict) -> list[str]:
         others = [m for m in success if m != "straight"]
         judged = {m: relation(success[m], success["straight"]) for m in others}
         above = [display[m] for m in others if judged[m] == "above"]
-        unresolved = [display[m] for m in others if judged[m] not in ("above", "below")]
+        unresolved = [display[m] + (" (one training seed)" if judged[m] == SINGLE_SEED else "")
+                      for m in others if judged[m] not in ("above", "below")]
         lines.append(f"The straight-line baseline succeeds in {_success_text(success['straight'])} of the pairs; "
                      "methods above it (intervals apart): " + ("; ".join(above) if above else "none")
                      + (f". Not resolved against it: {'; '.join(unresolved)}" if unresolved else "") + ".")
