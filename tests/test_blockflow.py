@@ -11,6 +11,7 @@ import pytest
 from flow_fixtures import build_dataset, smooth_field
 from urbannav_cli.common.errors import UrbannavError
 from urbannav_cli.env import UrbanFlowNav, UrbanFlowNavVec, make_flow
+from urbannav_cli.env import kernels as K
 from urbannav_cli.env.core import BatchCore
 from urbannav_cli.flow.blockflow import BlockFlow
 from urbannav_cli.flow.dense import DenseFlow
@@ -107,6 +108,41 @@ def test_steady_flight_on_the_block_pool_never_waits_on_disk(dataset, obs_mode, 
     assert counts[-1] == counts[0] > 0  # the first step reads its flight's blocks; none after it
     monkeypatch.setattr(BatchCore, "prefetch_next", lambda self: None)
     assert stalls()[-1] > counts[-1]
+
+
+def test_flight_box_holds_every_flight_and_the_any_action_box_holds_each_action_box():
+    """flight_box against flights integrated finely: the propulsion part from the action's yaw and pitch
+    ramps, and the flow part at its worst, ±the bound per axis, from the start on."""
+    from conftest import REPO
+    from urbannav_cli.common.config import load_config
+    from urbannav_cli.env.core import flight_box
+    from urbannav_cli.env.params import env_spec
+
+    spec = env_spec(load_config(REPO / "config" / "smoke.yaml"))
+    rng = np.random.default_rng(3)
+    n = 4000
+    state = np.column_stack([rng.uniform(-1, 3, (n, 3)), rng.uniform(-np.pi, np.pi, n),
+                             rng.uniform(-spec.pitch_max, spec.pitch_max, n)])
+    limit = np.array([spec.speed_max, spec.turn_max, spec.turn_max])
+    actions = rng.uniform(-limit, limit, (n, 3))
+    bound = np.array([1.7, 0.5, 0.6])
+    centre, half = flight_box(state, actions, spec, bound)
+    any_centre, any_half = flight_box(state, None, spec, bound)
+    dt = float(spec.params[K.P_DT])
+    tau = np.linspace(0.0, 1.0 + 1.0 / float(spec.params[K.P_SUBSTEPS]), 401)  # fractions of Δt
+    psi = state[:, 3:4] + actions[:, 1:2] * tau
+    theta = state[:, 4:5] + actions[:, 2:3] * tau
+    e = np.stack([np.cos(theta) * np.cos(psi), np.sin(theta), np.cos(theta) * np.sin(psi)], axis=-1)
+    steps = 0.5 * (e[:, 1:] + e[:, :-1]) * np.diff(tau)[None, :, None] * dt * actions[:, 0, None, None]
+    flown = np.concatenate([np.zeros((n, 1, 3)), np.cumsum(steps, axis=1)], axis=1)  # (n, 401, 3), h
+    offset = (centre - state[:, :3])[:, None, :]
+    for sign in (-1.0, 1.0):
+        worst = flown + sign * bound * dt * tau[None, :, None]
+        assert np.all(np.abs(worst - offset) <= half[:, None, :] + 1e-12)
+    assert np.all(centre - half >= any_centre - any_half - 1e-12)
+    assert np.all(centre + half <= any_centre + any_half + 1e-12)
+    cube = (spec.speed_max + np.linalg.norm(bound)) * dt * (1.0 + 1.0 / float(spec.params[K.P_SUBSTEPS]))
+    assert np.all(any_half <= cube + 1e-9)  # never wider than the cube of the previous reach
 
 
 def test_single_env_on_blocks_equals_dense(dataset):

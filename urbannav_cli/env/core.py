@@ -35,6 +35,54 @@ STATE_FIELDS = ("state", "ground_velocity", "target", "time", "steps", "d_target
                 "ep_totals")
 
 
+def _cos_range(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least and greatest cos over each angle interval [a, b] (rad, arrays, a ≤ b)."""
+    lo, hi = np.minimum(np.cos(a), np.cos(b)), np.maximum(np.cos(a), np.cos(b))
+    two_pi = 2.0 * np.pi
+    hi = np.where(two_pi * np.floor(b / two_pi) >= a, 1.0, hi)  # a multiple of 2π inside: cos = 1
+    lo = np.where(two_pi * np.floor((b - np.pi) / two_pi) + np.pi >= a, -1.0, lo)  # an odd multiple of π: -1
+    return lo, hi
+
+
+def _product_range(a_lo, a_hi, b_lo, b_hi) -> tuple[np.ndarray, np.ndarray]:
+    """Least and greatest x·y for x in [a_lo, a_hi] and y in [b_lo, b_hi] (elementwise)."""
+    corners = np.stack([a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi])
+    return corners.min(axis=0), corners.max(axis=0)
+
+
+def flight_box(state: np.ndarray, actions: np.ndarray | None, spec: EnvSpec, flow_bound: np.ndarray):
+    """Where (h) the flow queries of one step can lie: centre (N, 3) and half-extent (N, 3) per axis.
+
+    The UAV moves by ∫ (V e(ψ, ϑ) + u) dt over Δt, e = (cos ϑ cos ψ, sin ϑ, cos ϑ sin ψ), with the yaw
+    and pitch moving from (ψ, ϑ) by the action's (Δψ, Δϑ). Per axis, the propulsion part lies in Δt ×
+    [V × the range of that component of e over the angles passed], together with 0, and the flow part
+    within ±Δt × ``flow_bound`` (the largest |u|, |v|, |w| read so far, U_inf). ``actions`` (N, 3)
+    (V, Δψ, Δϑ) gives the step's own range; None, any action of the action box (the next step, for
+    prefetching). Everything is widened by one RK4 substep, where the last stage of a substep queries."""
+    p = spec.params
+    dt = float(p[K.P_DT])
+    widen = 1.0 + 1.0 / float(p[K.P_SUBSTEPS])
+    psi, theta = state[:, 3], state[:, 4]
+    if actions is None:
+        turn = spec.turn_max * widen
+        v_lo, v_hi = np.full(len(state), -spec.speed_max), np.full(len(state), spec.speed_max)
+        psi_lo, psi_hi, th_lo, th_hi = psi - turn, psi + turn, theta - turn, theta + turn
+    else:
+        v_lo = v_hi = actions[:, 0]
+        psi_lo, psi_hi = psi + widen * np.minimum(actions[:, 1], 0.0), psi + widen * np.maximum(actions[:, 1], 0.0)
+        th_lo, th_hi = theta + widen * np.minimum(actions[:, 2], 0.0), theta + widen * np.maximum(actions[:, 2], 0.0)
+    cos_th, cos_psi = _cos_range(th_lo, th_hi), _cos_range(psi_lo, psi_hi)
+    sin_th, sin_psi = _cos_range(th_lo - 0.5 * np.pi, th_hi - 0.5 * np.pi), _cos_range(psi_lo - 0.5 * np.pi,
+                                                                                       psi_hi - 0.5 * np.pi)
+    heading = (_product_range(*cos_th, *cos_psi), sin_th, _product_range(*cos_th, *sin_psi))
+    lo, hi = np.empty((len(state), 3)), np.empty((len(state), 3))
+    for a, (e_lo, e_hi) in enumerate(heading):
+        d_lo, d_hi = _product_range(v_lo, v_hi, e_lo, e_hi)
+        lo[:, a] = widen * dt * (np.minimum(d_lo, 0.0) - flow_bound[a])
+        hi[:, a] = widen * dt * (np.maximum(d_hi, 0.0) + flow_bound[a])
+    return state[:, :3] + 0.5 * (lo + hi), 0.5 * (hi - lo) + 1e-9
+
+
 def episode_info(totals: dict, done: np.ndarray) -> dict:
     """Batched ``info[EPISODE_KEY]`` in gymnasium's nested-info layout: each total (N,) with 0 where
     ``done`` is False, and its ``_key`` mask (as SyncVectorEnv batches the single env's dict)."""
@@ -254,7 +302,7 @@ class BatchCore:
         saved = None
         for attempt in range(MISS_RETRIES):
             if self.blocks is not None:
-                saved = self._prepare_step(attempt, saved)
+                saved = self._prepare_step(attempt, saved, a)
             self._step_kernel(self.active, a, self.state, self.ground_velocity, self.target, self.time, self.steps,
                               self.d_target, self.data, self.flow_geom, self.spec.buildings, self.spec.params,
                               self.spec.elevations, self.spec.azimuths, self.rays, self.obs, self.flow_hist,
@@ -275,29 +323,31 @@ class BatchCore:
         dt = float(p[K.P_DT])
         return np.full(3, (self.spec.speed_max + u_bound) * dt * (1.0 + 1.0 / float(p[K.P_SUBSTEPS])))
 
-    def _prepare_step(self, attempt: int, saved: dict | None) -> dict:
-        """Make the blocks of the active UAVs' flight over this step resident (the reach doubled per
-        retry, after the state was restored); returns the pre-step state."""
+    def _prepare_step(self, attempt: int, saved: dict | None, actions: np.ndarray) -> dict:
+        """Make the blocks of the active UAVs' flight over this step under ``actions`` resident
+        (:func:`flight_box`; its extent doubled per retry, after the state was restored); returns the
+        pre-step state."""
         if saved is None:
             saved = {name: getattr(self, name).copy() for name in STATE_FIELDS}
         else:
             for name in STATE_FIELDS:
                 getattr(self, name)[...] = saved[name]
         dt = float(self.spec.params[K.P_DT])
-        reach = self._travel_reach(self.blocks.u_bound()) * 2 ** attempt
-        self.blocks.prepare(np.flatnonzero(self.active), self.state, self.time, reach, dt)
+        centre, half = flight_box(self.state, actions, self.spec, self.blocks.component_bound())
+        self.blocks.prepare(np.flatnonzero(self.active), centre, self.time, half * 2 ** attempt, dt)
         return saved
 
     def prefetch_next(self) -> None:
         """On the block pool, start reading the blocks of the next step of the active UAVs: the flight
-        from where each now is (AHEAD_FACTOR × the travel reach over Δt) and, with a flow patch, the
+        from where each now is under any action (:func:`flight_box`) and, with a flow patch, the
         patch around where it would end at its present ground velocity. The envs call this when a step
         or reset is done (after the resets of that step), so the reads overlap the policy's forward pass.
         Residency only: the next step reads what it needs in any case, with the same numbers."""
         if self.blocks is None:
             return
         dt = float(self.spec.params[K.P_DT])
-        requests = [(self.state, 0.0, AHEAD_FACTOR * self._travel_reach(self.blocks.u_bound()), dt)]
+        centre, half = flight_box(self.state, None, self.spec, self.blocks.component_bound())
+        requests = [(centre, 0.0, half, dt)]
         if self._patch_later:
             requests.append((self.state[:, :3] + dt * self.ground_velocity, dt, AHEAD_FACTOR * self._patch_reach, 0.0))
         self.blocks.prefetch(np.flatnonzero(self.active), self.time, requests)

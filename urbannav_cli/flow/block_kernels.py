@@ -474,8 +474,8 @@ def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_tab
                        missing):
     """The (snapshot * nb + block) keys the queries of ``rows`` (int64 (k,)) may read in the coming step.
 
-    Row r needs the blocks owning every cell within ``reach`` (h, float64 (3,): per axis x, y, z) of
-    ``pos[r, :3]`` (clamped to the grid), at every snapshot of the time stencil over
+    Row r needs the blocks owning every cell within ``reach[r]`` (h, float64 (n, 3): per row and axis
+    x, y, z) of ``pos[r, :3]`` (clamped to the grid), at every snapshot of the time stencil over
     [time[r] + t_ahead, time[r] + t_ahead + t_span].
     Resident keys get ``stamps[slot] = tick`` (``tick`` > 0: pinned against eviction this step); the
     keys not resident are listed once each in ``missing`` (``seen`` int64 (n_keys,) holds the tick of
@@ -486,9 +486,9 @@ def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_tab
     n_missing = 0
     for q in range(rows.shape[0]):
         r = rows[q]
-        bx0, bx1 = _axis_blocks(pos[r, 0], reach[0], fg[0], fg[3], gp[0], gp[6], gp[3])
-        by0, by1 = _axis_blocks(pos[r, 1], reach[1], fg[1], fg[4], gp[1], gp[6], gp[4])
-        bz0, bz1 = _axis_blocks(pos[r, 2], reach[2], fg[2], fg[5], gp[2], gp[6], gp[5])
+        bx0, bx1 = _axis_blocks(pos[r, 0], reach[r, 0], fg[0], fg[3], gp[0], gp[6], gp[3])
+        by0, by1 = _axis_blocks(pos[r, 1], reach[r, 1], fg[1], fg[4], gp[1], gp[6], gp[4])
+        bz0, bz1 = _axis_blocks(pos[r, 2], reach[r, 2], fg[2], fg[5], gp[2], gp[6], gp[5])
         ta = time[r] + t_ahead
         s_lo, s_hi = _time_levels(ta, ta + t_span, fg[6], fg[7], gp[7])
         for s in range(s_lo, s_hi + 1):
@@ -522,13 +522,14 @@ def block_velocity_batch(pool, slot_table, block_int, gp, flag, fg, points, time
 
 
 @njit(nogil=True, **NUMBA_OPTS)
-def scan_rows(rows, slots):
-    """(first q whose row ``rows[slots[q]]`` holds a non-finite value or -1, the largest speed
-    √(u² + v² + w²) over the rows), a row being a block's points as consecutive (u, v, w) triples.
+def scan_rows(rows, slots, peak):
+    """The first q whose row ``rows[slots[q]]`` holds a non-finite value, or -1; a row is a block's
+    points as consecutive (u, v, w) triples. Raises ``peak`` (float64 (4,)) in place to the largest
+    speed √(u² + v² + w²) and the largest |u|, |v|, |w| over the rows scanned (U_inf).
 
     Serial and GIL-free: the prefetch thread runs it beside the env's parallel kernels (numba's
     workqueue layer refuses two parallel regions at once)."""
-    peak2 = 0.0
+    peak2 = peak[0] * peak[0]
     for q in range(slots.shape[0]):
         row = rows[slots[q]]
         for e in range(0, row.shape[0], 3):
@@ -537,7 +538,11 @@ def scan_rows(rows, slots):
             w = np.float64(row[e + 2])
             a2 = u * u + v * v + w * w  # float32 values: finite exactly when u, v and w are
             if not np.isfinite(a2):
-                return q, np.sqrt(peak2)
+                return q
             if a2 > peak2:
                 peak2 = a2
-    return -1, np.sqrt(peak2)
+                peak[0] = np.sqrt(a2)
+            peak[1] = max(peak[1], abs(u))
+            peak[2] = max(peak[2], abs(v))
+            peak[3] = max(peak[3], abs(w))
+    return -1

@@ -39,6 +39,12 @@ def axis_reach(reach) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.asarray(reach, np.float64), (3,)))
 
 
+def row_reach(reach, n: int) -> np.ndarray:
+    """A reach (h) as float64 (n, 3), per position and axis x, y, z: one number, a (3,) per axis or an
+    (n, 3) per position."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(reach, np.float64), (n, 3)))
+
+
 def dense_megabytes(field: FlowField) -> float:
     """MB (2**20 bytes) of the split as one float32 (T, nx, ny, nz, 3) array."""
     first, stop = field.snapshot_range
@@ -100,7 +106,8 @@ class BlockFlow:
         self._missing = np.empty(n_keys, np.int64)
         self._executor: ThreadPoolExecutor | None = None
         self._inflight = None
-        self.u_peak = 0.0  # largest flow speed |u| (U_inf) at the points of the blocks read so far
+        # largest flow speed |u| and largest |u|, |v|, |w| (U_inf) at the points of the blocks read so far
+        self.flow_peak = np.zeros(4)
         self.counts = {"needed": 0, "hits": 0, "stall_loads": 0, "prefetch_loads": 0, "prepares": 0}
         self.data = SnapshotArray(self)
 
@@ -132,10 +139,15 @@ class BlockFlow:
         return self.pool.pool[0].nbytes
 
     def u_bound(self) -> float:
-        """The flow speed (U_inf) the step reach allows for: the largest |u| at the grid points read so
+        """The flow speed (U_inf) a step's reach allows for: the largest |u| at the grid points read so
         far. Not a strict bound (the cubic interpolants can overshoot their points a little): a faster
         query misses and the env reruns the step with a doubled reach, so results never depend on it."""
-        return self.u_peak
+        return float(self.flow_peak[0])
+
+    def component_bound(self) -> np.ndarray:
+        """The largest |u|, |v|, |w| (U_inf, float64 (3,)) at the grid points read so far: how far the
+        flow can carry a UAV along each axis per unit time (as loose as :meth:`u_bound`)."""
+        return self.flow_peak[1:].copy()
 
     # ---- residency -----------------------------------------------------------------------------
     def blocks_within(self, reach) -> int:
@@ -171,14 +183,14 @@ class BlockFlow:
             job.result()  # re-raises the reader's one-line error on this thread
 
     def prepare(self, rows: np.ndarray, pos: np.ndarray, time: np.ndarray, reach, t_span: float) -> None:
-        """Make resident the blocks rows ``rows`` of ``pos`` (k, ≥3) at ``time`` (k,) can read within
-        ``reach`` (h; one number, or (3,) per axis x, y, z) over [time, time + t_span], reading the
-        missing ones now (stall loads)."""
+        """Make resident the blocks rows ``rows`` of ``pos`` (n, ≥3) at ``time`` (n,) can read within
+        ``reach`` (h; one number, (3,) per axis x, y, z, or (n, 3) per row and axis) over
+        [time, time + t_span], reading the missing ones now (stall loads)."""
         self._join()
         pool = self.pool
         rows = np.ascontiguousarray(rows, np.int64)
         tick = pool.tick()
-        needed, n_missing = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, axis_reach(reach), 0.0,
+        needed, n_missing = bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, row_reach(reach, len(pos)), 0.0,
                                                   float(t_span), pool.slot_table, pool.stamps, tick, self._seen,
                                                   self._missing)
         c = self.counts
@@ -188,7 +200,7 @@ class BlockFlow:
         if n_missing:
             keys = np.sort(self._missing[:n_missing])
             slots = pool.reserve(keys, tick)
-            self.u_peak = max(self.u_peak, pool.fill(keys, slots))
+            self.flow_peak = np.maximum(self.flow_peak, pool.fill(keys, slots))
             pool.publish(keys, slots)
             c["stall_loads"] += n_missing
 
@@ -203,7 +215,7 @@ class BlockFlow:
         tick = pool.stamp  # the last prepare's: its blocks stay pinned, resident ones met here join them
         n_ahead = 0
         for pos, t_ahead, reach, t_span in requests:  # a key met by an earlier request is not listed again
-            n_ahead += bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, axis_reach(reach), float(t_ahead),
+            n_ahead += bk.neighbourhood_keys(rows, pos, time, self.fg, self.gp, row_reach(reach, len(pos)), float(t_ahead),
                                              float(t_span), pool.slot_table, pool.stamps, tick, self._seen,
                                              self._missing[n_ahead:])[1]
         if not n_ahead:
@@ -221,7 +233,7 @@ class BlockFlow:
     def _prefetch(self, keys: np.ndarray, slots: np.ndarray) -> None:
         peak = self.pool.fill(keys, slots)
         self.pool.publish(keys, slots)
-        self.u_peak = max(self.u_peak, peak)
+        self.flow_peak = np.maximum(self.flow_peak, peak)
         self.counts["prefetch_loads"] += len(slots)
 
     def stats(self) -> dict:

@@ -88,8 +88,9 @@ class BlockPool:
         self.slot_key[slots] = keys[:len(slots)]
         return slots
 
-    def fill(self, keys: np.ndarray, slots: np.ndarray) -> float:
-        """Read the sorted ``keys`` into their reserved ``slots``; returns the largest speed |u| (U_inf) read.
+    def fill(self, keys: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """Read the sorted ``keys`` into their reserved ``slots``; returns the largest speed and the
+        largest |u|, |v|, |w| read (float64 (4,), U_inf).
 
         Safe on a second thread (no numba thread pool). A missing, unreadable or changed block file or
         a non-finite value is a one-line error naming the file, block and snapshot; the slots are then
@@ -97,7 +98,7 @@ class BlockPool:
         nb = self.n_blocks
         snaps, blocks = np.divmod(keys, nb)
         cuts = np.flatnonzero(np.diff(snaps)) + 1  # keys are sorted: one run per snapshot file
-        vmax = 0.0
+        peak = np.zeros(4)
         for lo, hi in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(keys)].tolist()):
             s = int(snaps[lo])
             snapshot = self.first_snapshot + s
@@ -107,14 +108,13 @@ class BlockPool:
             except UrbannavError as exc:
                 self.slot_key[slots] = -1
                 fail(f"{exc}; needed for {where}")
-            bad, peak = scan_rows(rows, np.ascontiguousarray(slots[lo:hi], np.int64))
+            bad = scan_rows(rows, np.ascontiguousarray(slots[lo:hi], np.int64), peak)
             if bad >= 0:
                 self.slot_key[slots] = -1
                 path = block_file(self.reader.blocks_dir, snapshot)
                 fail(f"{path}: block {int(blocks[lo + bad])} of snapshot {snapshot} has non-finite velocity "
                      f"at t={self.times[s]:g}")
-            vmax = max(vmax, float(peak))
-        return vmax
+        return peak
 
     def publish(self, keys: np.ndarray, slots: np.ndarray) -> None:
         """Enter filled ``slots`` into the slot table (after :meth:`fill`)."""
