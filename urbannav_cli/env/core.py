@@ -170,7 +170,7 @@ class BatchCore:
             half = 0.5 * (spec.patch_size - 1) * float(spec.params[K.P_PATCH_SPACING]) * np.sqrt(2.0)
             self._patch_reach = np.array([half, 0.0, half]) if self._patch_later else np.zeros(3)
             dt = float(spec.params[K.P_DT])
-            self.blocks.check_capacity(int(n), self._travel_reach(0.0), dt, f"{int(n)} UAVs")
+            self.blocks.check_capacity(int(n), self._still_air_reach(), dt, f"{int(n)} UAVs")
             if self._patch_later:
                 self.blocks.check_capacity(int(n), self._patch_reach, 0.0, f"the flow patches of {int(n)} UAVs")
         self.flow_geom = np.array([*flow.origin, *flow.spacing, flow.t0, flow.dt], np.float64)
@@ -316,12 +316,12 @@ class BatchCore:
             self._write_patches()
 
     # ---- the block pool (BlockFlow) --------------------------------------------------------------
-    def _travel_reach(self, u_bound: float) -> np.ndarray:
-        """How far (h, per axis x, y, z) from a UAV the flow queries of its flight over one step can lie:
-        its travel at V_max + u_bound over Δt plus one RK4 substep."""
+    def _still_air_reach(self) -> np.ndarray:
+        """How far (h, per axis x, y, z) from a UAV its flight over one step can reach before any flow
+        was read: V_max Δt plus one RK4 substep, the widest :func:`flight_box` with a zero flow bound
+        (what the pool-capacity check at start sizes one time level by)."""
         p = self.spec.params
-        dt = float(p[K.P_DT])
-        return np.full(3, (self.spec.speed_max + u_bound) * dt * (1.0 + 1.0 / float(p[K.P_SUBSTEPS])))
+        return np.full(3, self.spec.speed_max * float(p[K.P_DT]) * (1.0 + 1.0 / float(p[K.P_SUBSTEPS])))
 
     def _prepare_step(self, attempt: int, saved: dict | None, actions: np.ndarray) -> dict:
         """Make the blocks of the active UAVs' flight over this step under ``actions`` resident

@@ -11,8 +11,8 @@ within ``reach`` of each position at every snapshot of the time stencil over the
 (one small numba call; nothing to do in a warm pool). When a step is done, :meth:`prefetch` reserves
 slots for the blocks the caller expects next (the env's next step, from where each UAV now is, and
 its flow patch around where it is predicted to end) and reads them on a background thread while the
-policy runs, so the steady state seldom waits on disk. A query that still finds a block missing (a UAV faster than the
-reach assumed) sets :attr:`flag`; the caller then discards the kernel's results, calls
+policy runs, so the steady state seldom waits on disk. A query that still finds a block missing (a
+flow faster than the reach assumed) sets :attr:`flag`; the caller then discards the kernel's results, calls
 :meth:`prepare` with a larger reach and reruns, so results never depend on what was resident.
 """
 
@@ -27,10 +27,11 @@ from ..common.errors import fail
 from . import block_kernels as bk
 from .field import FlowField
 
-# The env prefetches the next step's neighbourhoods with this margin on their reach, around where it
-# predicts each UAV to be. Session-8 figures (then centred on the present position, before the flow patch
-# had its own phase): on the paper-local 250^3 pool, 100 steps of 64 UAVs took 76.4 s at 2.0 and 32.4 s at
-# 1.25 with the same hit rate (0.961); 1.0 fell to 0.914. Residency only: results are the same bits.
+# The margin on the reach of a prefetch that is a guess: the env's flow patch around where it predicts
+# each UAV to end its next step (the flight's own box needs none: env.core.flight_box bounds every action).
+# When it scaled a cube around the present position (session 8, paper-local 250^3 pool, 100 steps of 64
+# UAVs): 2.0 took 76.4 s, 1.25 took 32.4 s at the same hit rate (0.961), 1.0 fell to 0.914.
+# Residency only: results are the same bits.
 AHEAD_FACTOR = 1.25
 
 
