@@ -145,6 +145,28 @@ def test_flight_box_holds_every_flight_and_the_any_action_box_holds_each_action_
     assert np.all(any_half <= cube + 1e-9)  # never wider than the cube of the previous reach
 
 
+@pytest.mark.parametrize("t0", [0.0, 10.0])
+def test_step_time_window_holds_every_stage_time_of_steps_that_end_on_snapshots(t0):
+    """The snapshots a step's residency reads (``_time_levels`` over [t, t + Δt]) hold every time level
+    the kernel's RK4 stages read, with t reached as the env reaches it (a sum of substeps) and Δt equal
+    to the snapshot spacing, so each step ends on a snapshot, give or take rounding (the default
+    dataset's case: without the margin 80 of 198 start snapshots read one level past the window)."""
+    from urbannav_cli.flow.block_kernels import _time_levels
+    from urbannav_cli.flow.kernels import time_bracket
+
+    dt, n_snap, n_sub = 0.0875, 200, 40
+    h = dt / n_sub
+    t = t0
+    for _ in range(n_snap - 2):
+        lo, hi = _time_levels(t, t + dt, t0, dt, n_snap)
+        for _sub in range(n_sub):
+            for stage_time in (t, t + 0.5 * h, t + h):
+                i0, i1, i2, i3, alpha = time_bracket(stage_time, t0, dt, n_snap)
+                levels = (i1,) if alpha == 0.0 else (i0, i1, i2, i3)
+                assert lo <= min(levels) and max(levels) <= hi, (t, stage_time, levels, lo, hi)
+            t += h
+
+
 def test_single_env_on_blocks_equals_dense(dataset):
     index, cfg = dataset
     trajectories = []

@@ -34,6 +34,7 @@ from .kernels import NUMBA_OPTS, PARALLEL_MIN, UIDX, _cell, catmull_rom_weights,
 COMPUTED, MISSING, CACHE_HIT = 0, 1, 2
 MAX_KEYS = 32  # 8 containing blocks × 4 time levels
 EMPTY_KEY = np.iinfo(np.int64).min
+TIME_MARGIN = 1e-6  # snapshots: the residency time window's slack for rounding in the step's time sum
 
 
 @njit(inline="always", **NUMBA_OPTS)
@@ -459,11 +460,14 @@ def _axis_blocks(c, reach, o, h, n, B, nb):
 
 @njit(inline="always", **NUMBA_OPTS)
 def _time_levels(ta, tb, t0, dt, n_snap):
-    """Split-local snapshots [lo, hi] the cubic time stencil reads for any time in [ta, tb]."""
+    """Split-local snapshots [lo, hi] the cubic time stencil reads for any time in [ta, tb], widened by
+    ``TIME_MARGIN`` snapshots each way: the step kernel reaches its end time by adding substeps, so it
+    can land a few ulp past ``tb`` — onto the next snapshot's stencil when ``tb`` is on a snapshot (the
+    env's Δt equal to the snapshot spacing puts every step's end there)."""
     if n_snap == 1:
         return 0, 0
-    fa = (ta - t0) / dt
-    fb = (tb - t0) / dt
+    fa = (ta - t0) / dt - TIME_MARGIN
+    fb = (tb - t0) / dt + TIME_MARGIN
     lo = 0 if not fa > 1.0 else min(int(np.floor(fa)) - 1, n_snap - 1)
     hi = 0 if not fb > 0.0 else min(int(np.floor(fb)) + 2, n_snap - 1)
     return lo, hi
