@@ -164,6 +164,58 @@ def test_cli_writes_the_diagnostic_and_the_report_shows_it(setup, trained, tmp_p
     assert R.add_section([], tmp_path / "nothing", tmp_path) == ([], None, None)
 
 
+@pytest.mark.slow  # the trained fixture
+def test_per_agent_records_merge_into_the_same_diagnostic_as_one_run(setup, trained, tmp_path):
+    """``--run`` (one agent, one record file) then ``--record`` (merge) writes the same influence.json and
+    outcomes.csv, byte for byte, as ``--train`` flying every agent in one process; a record made for other
+    pairs, a damaged record, a run given twice and mixed options are one-line errors with no output."""
+    runner = CliRunner()
+    cfg_path = str(setup["cfg_path"])
+
+    def invoke(*args):
+        return runner.invoke(app, ["influence", "--config", cfg_path, *args])
+
+    whole, merged = tmp_path / "whole", tmp_path / "merged"
+    assert invoke("--train", str(trained), "--out", str(whole)).exit_code == 0
+    record = tmp_path / "records" / "lstm_s0.json"
+    result = invoke("--run", str(trained / "lstm_s0"), "--out", str(record))
+    assert result.exit_code == 0, result.output
+    data = json.loads(record.read_text())
+    assert data["run"] == "lstm_s0" and set(data["outcomes"]) == {"real", "time_mean", "still"}
+    assert len(data["outcomes"]["real"]) == N_PAIRS and len(data["flow_sha256"]) == 16
+    result = invoke("--record", str(record), "--out", str(merged))
+    assert result.exit_code == 0, result.output
+    for name in ("influence.json", "outcomes.csv"):
+        assert (merged / name).read_bytes() == (whole / name).read_bytes(), name
+
+    out = tmp_path / "bad"
+
+    def refused(message, *args):
+        result = invoke(*args, "--out", str(out))
+        assert isinstance(result.exception, UrbannavError), result.output
+        assert message in str(result.exception) and "\n" not in str(result.exception), str(result.exception)
+        assert not out.exists()
+
+    for key, value in (("n_pairs", N_PAIRS + 1), ("flow_sha256", "0" * 16), ("agent_flows", ["real", "still"])):
+        other = tmp_path / f"other_{key}.json"
+        other.write_text(json.dumps({**data, key: value}))
+        refused(f"other_{key}.json: {key} is {value!r}, this diagnostic's is", "--record", str(other))
+    lacking = tmp_path / "lacking.json"
+    lacking.write_text(json.dumps({k: v for k, v in data.items() if k != "lagrangian"}))
+    refused("lacking.json: missing key 'lagrangian'", "--record", str(lacking))
+    short = tmp_path / "short.json"
+    short.write_text(json.dumps({**data, "outcomes": {**data["outcomes"], "still": ["success"]}}))
+    refused(f"short.json: outcomes.still is not a list of {N_PAIRS} outcomes", "--record", str(short))
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    refused("broken.json: not a readable JSON file", "--record", str(broken))
+    refused("nowhere.json: per-agent influence record not found", "--record", str(tmp_path / "nowhere.json"))
+    refused("run 'lstm_s0' given twice", "--train", str(trained), "--record", str(record))
+    refused("--run flies one agent", "--run", str(trained / "lstm_s0"), "--record", str(record))
+    result = invoke("--run", str(trained / "lstm_s0"), "--out", str(tmp_path / "record_dir"))
+    assert "with --run the output is the record's JSON file" in str(result.exception)
+
+
 def test_bad_inputs_give_one_line_errors(setup, tmp_path):
     cfg_path = str(setup["cfg_path"])
     runner = CliRunner()

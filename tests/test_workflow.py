@@ -66,7 +66,7 @@ def test_dry_run_plans_all_stages(repo, configfile):
     proc = _run(repo, *args)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for rule in ("simulate", "convert", "decompose", "index", "train", "zermelo", "zermelo_model", "evaluate_agent",
-                 "evaluate_zermelo", "evaluate_straight", "influence", "report"):
+                 "evaluate_zermelo", "evaluate_straight", "influence_agent", "influence", "report"):
         assert f"rule {rule}:" in proc.stdout or f"\n{rule} " in proc.stdout, f"{rule} not planned"
     if configfile == "config/paper-local.yaml":  # grid.temporary: a temp() grid is no target of rule all
         targets = proc.stdout.split("rule all:")[1].split("\n")[1]
@@ -159,7 +159,8 @@ def test_slurm_plans_every_paper_job_with_sized_resources(tmp_path):
         jobs = _job_resources(proc.stdout)
         rules = sorted({rule for rule, _ in jobs})
         assert rules == sorted(["all", "convert", "decompose", "index", "train", "zermelo", "zermelo_model",
-                                "evaluate_agent", "evaluate_zermelo", "evaluate_straight", "influence", "report"])
+                                "evaluate_agent", "evaluate_zermelo", "evaluate_straight", "influence_agent", "influence",
+                                "report"])
         runs = len(paper["agents"]["seeds"]) * 3
         assert sum(rule == "train" for rule, _ in jobs) == runs
         for rule, res in jobs:

@@ -26,6 +26,7 @@ See docs/architecture.md for where this sits in the pipeline (after training, be
 
 from __future__ import annotations
 
+import hashlib
 import math
 from pathlib import Path
 
@@ -204,20 +205,94 @@ def find_runs(train_dir: Path) -> list[tuple[str, Path]]:
     return out
 
 
-def diagnose(cfg: dict, flow: DenseFlow, pairs: dict, checkpoints: list[tuple[str, Path]] = (),
-             log=print, index_dir: str | Path | None = None) -> tuple[dict, dict]:
-    """Run the diagnostic on the real test-split ``flow``.
-
-    Returns (summary dict for influence.json, per-pair outcome columns {column: (N,) array}).
-    ``checkpoints``: (run name, checkpoint.pt) of the trained agents to compare; each flies the real
-    flow and the variants ``cfg["influence"]["agent_flows"]``. ``index_dir``: the flow index ``flow``
-    came from (None: the analytic flow), checked against the flow source each checkpoint was trained on.
-    """
+def agent_flow_names(cfg: dict) -> list[str]:
+    """The flow variants every agent flies: ``"real"`` and then ``cfg["influence"]["agent_flows"]``
+    (checked, duplicates dropped)."""
     agent_flows = [str(v) for v in cfg["influence"]["agent_flows"]]
     for name in agent_flows:
         if name not in VARIANTS[1:]:
             fail(f"influence.agent_flows: {name!r} is not one of {', '.join(VARIANTS[1:])}")
-    agent_variants = ["real", *dict.fromkeys(agent_flows)]
+    return ["real", *dict.fromkeys(agent_flows)]
+
+
+def pairs_key(cfg: dict, flow: DenseFlow, pairs: dict) -> dict:
+    """What makes two diagnostics comparable pair by pair: the pairs (count and seed), the split and
+    its snapshots, and the flows the agents fly. Every per-agent record carries it (:func:`agent_record`)."""
+    return {"n_pairs": len(pairs["start"]), "seed": int(cfg["evaluate"]["seed"]), "split": "test",
+            "snapshots": [int(flow.first_snapshot), int(flow.first_snapshot + flow.n_times)],
+            "agent_flows": agent_flow_names(cfg), "flow_sha256": flow_fingerprint(flow)}
+
+
+def flow_fingerprint(flow: DenseFlow) -> str:
+    """sha256 (hex, 16 digits) of the split's first, middle and last snapshot (float32 bytes): tells one
+    dataset from another (another realisation, a rebuilt flow) without hashing the whole split."""
+    digest = hashlib.sha256()
+    for k in sorted({0, flow.n_times // 2, flow.n_times - 1}):
+        digest.update(np.ascontiguousarray(flow.data[k], np.float32).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def agent_record(cfg: dict, flow: DenseFlow, pairs: dict, run: str, checkpoint: Path, policy,
+                 mean_flow: DenseFlow | None = None, log=print) -> dict:
+    """One trained agent (``policy``, loaded from ``checkpoint`` of run ``run``) in the real test-split
+    ``flow`` and each of its :func:`agent_flow_names` variants: the record ``urbannav influence --run``
+    writes and :func:`diagnose` merges. Keys: ``run``, the :func:`pairs_key` fields, ``result`` (variant,
+    checkpoint, success per flow, changed-outcome fraction against the real flow), ``lagrangian`` (the
+    velocity change met along its real-flow trajectories) and ``outcomes`` (per flow, (N,) outcome names)."""
+    names = agent_flow_names(cfg)
+    mean_flow = time_mean(flow) if mean_flow is None and "time_mean" in names else mean_flow
+    dt = float(cfg["env"]["dt"])
+    result = {"variant": policy.variant, "checkpoint": str(checkpoint)}
+    outcomes, lagrangian = {}, None
+    for name, variant in flow_variants(flow, cfg, names, mean_flow):
+        table, traj = fly(cfg, variant, pairs, PolicyController(policy), policy.obs_mode,
+                          getattr(policy, "flow_input", None))
+        outcomes[name] = np.asarray(table["outcome"]).tolist()
+        result[name] = {"success": fraction(int(table["success"].sum()), len(pairs["start"]))}
+        if name == "real":
+            lagrangian = lagrangian_rms_change(flow, traj["positions"], traj["steps"], start_times(flow, pairs), dt,
+                                               mean_flow)
+        else:
+            result[name]["changed"] = changed_outcomes(outcomes["real"], outcomes[name])
+        log(f"{run}, {name}: success {table['success'].mean():.3f}")
+    return {"run": run, **pairs_key(cfg, flow, pairs), "result": result, "lagrangian": lagrangian,
+            "outcomes": outcomes}
+
+
+def check_agent_record(record: dict, expected: dict, where: str) -> None:
+    """One-line error naming ``where`` (the record's file) when ``record`` lacks a key, or was made for
+    other pairs, another split or other flows than ``expected`` (:func:`pairs_key` of this run)."""
+    for key in ("run", "result", "lagrangian", "outcomes", *expected):
+        if key not in record:
+            fail(f"{where}: missing key {key!r}: not a per-agent influence record (urbannav influence --run)")
+    for key, value in expected.items():
+        if record[key] != value:
+            fail(f"{where}: {key} is {record[key]!r}, this diagnostic's is {value!r}: the record was made for "
+                 f"other pairs or flows; rerun urbannav influence --run")
+    for name in expected["agent_flows"]:
+        got = record["outcomes"].get(name) if isinstance(record["outcomes"], dict) else None
+        if not isinstance(got, list) or len(got) != expected["n_pairs"] or name not in record["result"]:
+            fail(f"{where}: outcomes.{name} is not a list of {expected['n_pairs']} outcomes")
+
+
+def diagnose(cfg: dict, flow: DenseFlow, pairs: dict, checkpoints: list[tuple[str, Path]] = (),
+             log=print, index_dir: str | Path | None = None, records: list[tuple[str, dict]] = ()) -> tuple[dict, dict]:
+    """Run the diagnostic on the real test-split ``flow``.
+
+    Returns (summary dict for influence.json, per-pair outcome columns {column: (N,) array}).
+    ``checkpoints``: (run name, checkpoint.pt) of the trained agents to compare; each flies the real
+    flow and the variants ``cfg["influence"]["agent_flows"]`` (:func:`agent_record`). ``index_dir``: the
+    flow index ``flow`` came from (None: the analytic flow), checked against the flow source each
+    checkpoint was trained on. ``records``: (file, record) of agents already flown, one per file
+    (``urbannav influence --run``), checked against this diagnostic's pairs and flows and merged as if
+    flown here; a run may come from one of the two, not both.
+    """
+    expected = pairs_key(cfg, flow, pairs)
+    for where, record in records:
+        check_agent_record(record, expected, where)
+    runs = [run for run, _ in checkpoints] + [record["run"] for _, record in records]
+    if len(set(runs)) != len(runs):
+        fail(f"influence: run {sorted(r for r in runs if runs.count(r) > 1)[0]!r} given twice")
     policies = []
     if checkpoints:
         from ..agents.policy import load_policy  # torch only when agents are compared
@@ -242,21 +317,15 @@ def diagnose(cfg: dict, flow: DenseFlow, pairs: dict, checkpoints: list[tuple[st
             straight[name]["changed"] = changed_outcomes(columns["straight_real"], table["outcome"])
         log(f"straight, {name}: success {table['success'].mean():.3f}"
             + (f", changed {straight[name]['changed']['fraction']:.3f}" if name != "real" else ""))
+    flown = [agent_record(cfg, flow, pairs, run, checkpoint, policy, mean_flow, log)
+             for run, checkpoint, policy in policies]
     agents = {}
-    for run, checkpoint, policy in policies:
-        result = {"variant": policy.variant, "checkpoint": str(checkpoint)}
-        for name, variant in flow_variants(flow, cfg, agent_variants, mean_flow):
-            table, traj = fly(cfg, variant, pairs, PolicyController(policy), policy.obs_mode,
-                              getattr(policy, "flow_input", None))
-            columns[f"{run}_{name}"] = table["outcome"]
-            result[name] = {"success": fraction(int(table["success"].sum()), n)}
-            if name == "real":
-                lagrangian[run] = lagrangian_rms_change(flow, traj["positions"], traj["steps"], t_start, dt,
-                                                        mean_flow)
-            else:
-                result[name]["changed"] = changed_outcomes(columns[f"{run}_real"], table["outcome"])
-            log(f"{run}, {name}: success {table['success'].mean():.3f}")
-        agents[run] = result
+    for record in sorted(flown + [record for _, record in records], key=lambda r: r["run"]):
+        run = record["run"]
+        agents[run] = record["result"]
+        lagrangian[run] = record["lagrangian"]
+        for name in expected["agent_flows"]:
+            columns[f"{run}_{name}"] = np.asarray(record["outcomes"][name])
     eulerian = eulerian_rms_change(flow, navigation_points(flow, cfg), dt)
     velocity_change = {
         "definition": "rms of |u(x_{k+1}, t_k + dt) - u(x_k, t_k)| over one env step dt, relative to V_max; "
@@ -268,8 +337,7 @@ def diagnose(cfg: dict, flow: DenseFlow, pairs: dict, checkpoints: list[tuple[st
                        for k, v in lagrangian.items()},
         "eulerian": {**eulerian, "relative": eulerian["rms"] / v_max},
     }
-    summary = {"n_pairs": n, "seed": int(cfg["evaluate"]["seed"]), "split": "test",
-               "snapshots": [int(flow.first_snapshot), int(flow.first_snapshot + flow.n_times)],
+    summary = {"n_pairs": n, "seed": expected["seed"], "split": "test", "snapshots": expected["snapshots"],
                "uniform_wind": [float(v) for v in cfg["influence"]["uniform_wind"]],
                "straight": straight, "agents": agents, "velocity_change": velocity_change}
     return summary, columns

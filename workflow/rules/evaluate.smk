@@ -135,17 +135,47 @@ rule evaluate_straight:
         " --out {output.table} > {log} 2>&1"
 
 
-rule influence:
+rule influence_agent:
+    # one trained agent in the real test flow and each influence.agent_flows variant: a job per run,
+    # so the study's diagnostic resumes run by run
     input:
         index=f"{DATA}/index",
-        runs=RUN_DIRS,
+        run=f"{RESULTS}/train/{{variant}}_s{{seed}}",
+    output:
+        record=f"{RESULTS}/influence_agents/{{variant}}_s{{seed}}.json",
+    wildcard_constraints:
+        variant=VARIANT_PATTERN,
+        seed=r"\d+",
+    params:
+        cfg=CFG_PATH,
+        settings=rerun_key(*FLOW_ENV_SECTIONS, "evaluate", "influence"),
+    log:
+        f"{LOGS}/influence_{{variant}}_s{{seed}}.log",
+    benchmark:
+        f"{BENCH}/influence_{{variant}}_s{{seed}}.tsv"
+    threads: THREADS
+    resources:
+        mem_mb=EVAL_MB,
+        runtime=EVAL_MINUTES * (1 + len(CFG["influence"]["agent_flows"])),
+    conda:
+        ENV_YAML
+    shell:
+        "urbannav influence --config {params.cfg} --index {input.index} --run {input.run}"
+        " --out {output.record} > {log} 2>&1"
+
+
+rule influence:
+    # the straight line in every flow variant, the velocity change, and the agents' records merged
+    input:
+        index=f"{DATA}/index",
+        records=[f"{RESULTS}/influence_agents/{name}.json" for name in RUN_NAMES],
     output:
         summary=f"{RESULTS}/influence/influence.json",
         outcomes=f"{RESULTS}/influence/outcomes.csv",
     params:
         cfg=CFG_PATH,
         settings=rerun_key(*FLOW_ENV_SECTIONS, "evaluate", "influence"),
-        train=lambda w, input: os.path.dirname(input.runs[0]),
+        records=lambda w, input: " ".join(f"--record {path}" for path in input.records),
         out=lambda w, output: os.path.dirname(output.summary),
     log:
         f"{LOGS}/influence.log",
@@ -154,12 +184,11 @@ rule influence:
     threads: THREADS
     resources:
         mem_mb=EVAL_MB,
-        # every trained run in the real flow and in each agent_flows variant
-        runtime=EVAL_MINUTES * len(RUNS) * (1 + len(CFG["influence"]["agent_flows"])),
+        runtime=EVAL_MINUTES * 4,  # the straight line in the real flow and three variants
     conda:
         ENV_YAML
     shell:
-        "urbannav influence --config {params.cfg} --index {input.index} --train {params.train}"
+        "urbannav influence --config {params.cfg} --index {input.index} {params.records}"
         " --out {params.out} > {log} 2>&1"
 
 
