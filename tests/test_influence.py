@@ -277,3 +277,39 @@ def test_a_checkpoint_from_another_config_fails_before_any_flight(setup, tmp_pat
     with pytest.raises(UrbannavError, match="checkpoint.pt: trained with .*config hash"):
         I.diagnose(setup["cfg"], setup["flow"], setup["pairs"], I.find_runs(tmp_path), log=flown.append)
     assert flown == []  # nothing was flown before the refusal
+
+
+def test_report_summarises_the_agents_per_variant_over_their_seeds(tmp_path):
+    """Two seeds of one variant and one of another: the per-variant table gives the mean and the worst
+    and best seed, the success lost in the time-mean field per seed, and the figure draws one bar per
+    variant and flow."""
+
+    def stat(k, n=200):
+        return {"k": k, "n": n, "fraction": k / n, "ci95": [max(0.0, k / n - 0.05), min(1.0, k / n + 0.05)]}
+
+    def agent(variant, real, mean, changed):
+        return {"variant": variant, "real": {"success": stat(real)},
+                "time_mean": {"success": stat(mean), "changed": stat(changed)}}
+
+    data = {"n_pairs": 200, "agents": {"lstm_s0": agent("lstm", 190, 180, 20), "lstm_s1": agent("lstm", 170, 172, 10),
+                                       "mlp_s0": agent("mlp", 100, 100, 0)},
+            "straight": {"real": {"success": stat(50)}, "time_mean": {"success": stat(60), "changed": stat(30)}}}
+    assert R.variant_groups(data) == {"lstm": ["lstm_s0", "lstm_s1"], "mlp": ["mlp_s0"]}
+    header, rows = R.agents_summary_table(data)
+    assert header[:3] == ["variant", "seeds", "success %, real flow"]
+    lstm = rows[0]
+    assert lstm[1] == "2" and lstm[2] == "90.0 [85.0, 95.0]"  # 190/200 and 170/200
+    assert lstm[3] == "88.0 [86.0, 90.0]" and lstm[4] == "7.5 [5.0, 10.0]"
+    assert lstm[5] == "+5.0, -1.0"
+    assert rows[1][1:3] == ["1", "50.0 [50.0, 50.0]"]
+    import matplotlib.pyplot as plt
+
+    bars = []
+    real_barh = plt.Axes.barh
+    plt.Axes.barh = lambda self, y, width, *a, **k: bars.append(round(width, 6)) or real_barh(self, y, width, *a, **k)
+    try:
+        R.plot_influence(data, tmp_path / "influence.png")
+    finally:
+        plt.Axes.barh = real_barh
+    assert bars == [15.0, 7.5, 0.0]  # the straight line, then one bar per variant: the mean over its seeds
+    assert (tmp_path / "influence.png").stat().st_size > 5000

@@ -86,6 +86,45 @@ def agents_table(data: dict) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+def variant_groups(data: dict) -> dict[str, list[str]]:
+    """The agents' runs grouped by variant: {variant: [run, ...]}, both sorted."""
+    groups: dict[str, list[str]] = {}
+    for run, a in sorted(data["agents"].items()):
+        groups.setdefault(a.get("variant", run), []).append(run)
+    return dict(sorted(groups.items()))
+
+
+def _spread(values: list[float]) -> str:
+    """'99.1 [98.0, 100.0]': mean and the range over seeds, in %."""
+    return f"{100 * sum(values) / len(values):.1f} [{100 * min(values):.1f}, {100 * max(values):.1f}]"
+
+
+def agents_summary_table(data: dict) -> tuple[list[str], list[list[str]]]:
+    """One row per variant over its seeds: mean and [worst, best] seed of the success in each flow and of
+    the changed-outcome fraction, and the success lost in the time-mean field (real − time-mean) per seed."""
+    flown = [n for n in ("time_mean", "uniform", "still") if any(n in a for a in data["agents"].values())]
+    header = ["variant", "seeds", "success %, real flow"]
+    for name in flown:
+        header += [f"success %, {VARIANT_NAMES[name]}", f"changed vs real %, {VARIANT_NAMES[name]}"]
+    if "time_mean" in flown:
+        header.append("success lost in the time-mean field, points (real − time-mean), per seed")
+    rows = []
+    for variant, runs in variant_groups(data).items():
+        agents = [data["agents"][run] for run in runs]
+        row = [DISPLAY.get(variant, variant), str(len(runs)),
+               _spread([a["real"]["success"]["fraction"] for a in agents])]
+        for name in flown:
+            got = [a[name] for a in agents if name in a]
+            row += ([_spread([v["success"]["fraction"] for v in got]), _spread([v["changed"]["fraction"] for v in got])]
+                    if len(got) == len(agents) else ["–", "–"])
+        if "time_mean" in flown:
+            lost = [100 * (a["real"]["success"]["fraction"] - a["time_mean"]["success"]["fraction"])
+                    for a in agents if "time_mean" in a]
+            row.append(", ".join(f"{v:+.1f}" for v in lost) if len(lost) == len(agents) else "–")
+        rows.append(row)
+    return header, rows
+
+
 def velocity_lines(data: dict) -> list[str]:
     vc = data["velocity_change"]
     dt, vmax = vc["dt"], vc["speed_max"]
@@ -111,26 +150,40 @@ def plot_influence(data: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [("Straight line", data["straight"])]
-    rows += [(_run_name(run, a.get("variant", run)), a) for run, a in sorted(data["agents"].items())]
+    rows = [("Straight line", data["straight"], None)]
+    groups = variant_groups(data)
+    if any(len(runs) > 1 for runs in groups.values()):  # a bar per variant: the mean over its seeds
+        rows += [(f"{DISPLAY.get(v, v)} ({len(runs)} seeds)", None, [data["agents"][r] for r in runs])
+                 for v, runs in groups.items()]
+    else:
+        rows += [(_run_name(run, a.get("variant", run)), a, None) for run, a in sorted(data["agents"].items())]
     colors = {"time_mean": "tab:purple", "uniform": "tab:orange", "still": "tab:gray"}
     fig, ax = plt.subplots(figsize=(7.5, 1.6 + 0.7 * len(rows)))
     height = 0.25
-    for r, (_label, res) in enumerate(rows):
+    labelled = set()
+    for r, (_label, res, seeds) in enumerate(rows):
         for j, name in enumerate(("time_mean", "uniform", "still")):
-            if name not in res or "changed" not in res[name]:
+            if seeds is not None:  # mean over the seeds, error bar: worst to best seed
+                got = [a[name]["changed"]["fraction"] for a in seeds if name in a]
+                if len(got) != len(seeds):
+                    continue
+                value, lo, hi = sum(got) / len(got), min(got), max(got)
+            elif name in res and "changed" in res[name]:
+                value, (lo, hi) = res[name]["changed"]["fraction"], res[name]["changed"]["ci95"]
+            else:
                 continue
-            c = res[name]["changed"]
             y = r + (j - 1) * height
-            lo, hi = c["ci95"]
-            ax.barh(y, 100 * c["fraction"], height, color=colors[name], label=VARIANT_NAMES[name] if r == 0 else None)
-            ax.errorbar(100 * c["fraction"], y, xerr=[[100 * (c["fraction"] - lo)], [100 * (hi - c["fraction"])]],
-                        color="k", capsize=3, lw=1)
+            ax.barh(y, 100 * value, height, color=colors[name],
+                    label=None if name in labelled else VARIANT_NAMES[name])
+            labelled.add(name)
+            ax.errorbar(100 * value, y, xerr=[[100 * (value - lo)], [100 * (hi - value)]], color="k", capsize=3, lw=1)
     ax.set_yticks(range(len(rows)))
-    ax.set_yticklabels([label for label, _ in rows])
+    ax.set_yticklabels([label for label, _, _ in rows])
     ax.invert_yaxis()
+    bars = ("error bars: 95 % Wilson intervals" if len(rows) == 1 or rows[1][2] is None else
+            "error bars: straight line, 95 % Wilson interval; agents, mean over seeds from the worst to the best seed")
     ax.set_xlabel(f"pairs whose outcome changes vs the real flow (% of {data['n_pairs']})\n"
-                  "error bars: 95 % Wilson intervals; missing bars: variant not flown")
+                  f"{bars}; missing bars: variant not flown")
     ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3, fontsize=8, frameon=False)
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
@@ -151,7 +204,10 @@ def influence_parts(data: dict, figure: str | None) -> list[tuple]:
            ("para", "Straight line (full thrust towards the target, ignoring flow and buildings):"),
            ("table", straight_table(data))]
     if data["agents"]:
-        out += [("para", "Trained agents (deterministic), on the same pairs:"), ("table", agents_table(data))]
+        if any(len(runs) > 1 for runs in variant_groups(data).values()):
+            out += [("para", "Trained agents (deterministic), on the same pairs, per variant over its training seeds "
+                             "(mean [worst seed, best seed]):"), ("table", agents_summary_table(data))]
+        out += [("para", "Trained agents (deterministic), on the same pairs, per run:"), ("table", agents_table(data))]
     else:
         out.append(("para", "No trained agent was compared."))
     out += [("para", ("Change in flow velocity met over one env step Δt, |Δu| = |u(x_{k+1}, t_k + Δt) − u(x_k, t_k)|, "
