@@ -143,6 +143,20 @@ def test_flight_box_holds_every_flight_and_the_any_action_box_holds_each_action_
     assert np.all(centre + half <= any_centre + any_half + 1e-12)
     cube = (spec.speed_max + np.linalg.norm(bound)) * dt * (1.0 + 1.0 / float(spec.params[K.P_SUBSTEPS]))
     assert np.all(any_half <= cube + 1e-9)  # never wider than the cube of the previous reach
+    # the predicted box: the flow anywhere in flow_now ± FLOW_MARGIN over the step, at its extremes
+    from urbannav_cli.env.core import FLOW_MARGIN
+
+    flow_now = rng.uniform(-1.5, 1.5, (n, 3))
+    centre, half = flight_box(state, actions, spec, bound, flow_now)
+    any_centre, any_half = flight_box(state, None, spec, bound, flow_now)
+    offset = (centre - state[:, :3])[:, None, :]
+    for sign in (-1.0, 1.0):
+        worst = flown + (flow_now[:, None, :] + sign * FLOW_MARGIN) * dt * tau[None, :, None]
+        assert np.all(np.abs(worst - offset) <= half[:, None, :] + 1e-12)
+    assert np.all(centre - half >= any_centre - any_half - 1e-12)
+    assert np.all(centre + half <= any_centre + any_half + 1e-12)
+    calm = np.abs(flow_now) + FLOW_MARGIN <= bound  # (n, 3): on these axes the prediction is the narrower box
+    assert calm.sum() > 1000 and np.all(half[calm] <= flight_box(state, actions, spec, bound)[1][calm] + 1e-12)
 
 
 @pytest.mark.parametrize("t0", [0.0, 10.0])

@@ -50,15 +50,24 @@ def _product_range(a_lo, a_hi, b_lo, b_hi) -> tuple[np.ndarray, np.ndarray]:
     return corners.min(axis=0), corners.max(axis=0)
 
 
-def flight_box(state: np.ndarray, actions: np.ndarray | None, spec: EnvSpec, flow_bound: np.ndarray):
+FLOW_MARGIN = 0.5  # U_inf: how far the flow met over a step may stray from the flow at its start (predicted box)
+
+
+def flight_box(state: np.ndarray, actions: np.ndarray | None, spec: EnvSpec, flow_bound: np.ndarray,
+               flow_now: np.ndarray | None = None):
     """Where (h) the flow queries of one step can lie: centre (N, 3) and half-extent (N, 3) per axis.
 
     The UAV moves by ∫ (V e(ψ, ϑ) + u) dt over Δt, e = (cos ϑ cos ψ, sin ϑ, cos ϑ sin ψ), with the yaw
-    and pitch moving from (ψ, ϑ) by the action's (Δψ, Δϑ). Per axis, the propulsion part lies in Δt ×
-    [V × the range of that component of e over the angles passed], together with 0, and the flow part
-    within ±Δt × ``flow_bound`` (the largest |u|, |v|, |w| read so far, U_inf). ``actions`` (N, 3)
-    (V, Δψ, Δϑ) gives the step's own range; None, any action of the action box (the next step, for
-    prefetching). Everything is widened by one RK4 substep, where the last stage of a substep queries."""
+    and pitch moving from (ψ, ϑ) by the action's (Δψ, Δϑ). Per axis, V e lies in V × the range of that
+    component of e over the angles passed, and u within ±``flow_bound`` (the largest |u|, |v|, |w| read
+    so far, U_inf), or, given ``flow_now`` (N, 3) (the flow at each UAV now, U_inf), within ``flow_now``
+    ± :data:`FLOW_MARGIN` (a prediction: the rms change of the flow a UAV meets over one Δt is about
+    0.16 U_inf on the default flow, so a step that leaves it is rare, and the env then reruns the step
+    on the bounded box). So after τ the displacement lies in τ × [lo, hi] of the two summed, and over
+    τ ∈ [0, Δt] in [min(0, Δt lo), max(0, Δt hi)]. ``actions`` (N, 3) (V, Δψ, Δϑ) gives the step's own
+    range; None, any action of the action box (the next step, for prefetching). Everything is widened
+    by one RK4 substep, where the last stage of a substep queries. Neither box decides a number the env
+    returns: a query outside it misses and the step reruns on a wider one."""
     p = spec.params
     dt = float(p[K.P_DT])
     widen = 1.0 + 1.0 / float(p[K.P_SUBSTEPS])
@@ -78,8 +87,12 @@ def flight_box(state: np.ndarray, actions: np.ndarray | None, spec: EnvSpec, flo
     lo, hi = np.empty((len(state), 3)), np.empty((len(state), 3))
     for a, (e_lo, e_hi) in enumerate(heading):
         d_lo, d_hi = _product_range(v_lo, v_hi, e_lo, e_hi)
-        lo[:, a] = widen * dt * (np.minimum(d_lo, 0.0) - flow_bound[a])
-        hi[:, a] = widen * dt * (np.maximum(d_hi, 0.0) + flow_bound[a])
+        if flow_now is None:
+            f_lo, f_hi = -flow_bound[a], flow_bound[a]
+        else:
+            f_lo, f_hi = flow_now[:, a] - FLOW_MARGIN, flow_now[:, a] + FLOW_MARGIN
+        lo[:, a] = widen * dt * np.minimum(d_lo + f_lo, 0.0)
+        hi[:, a] = widen * dt * np.maximum(d_hi + f_hi, 0.0)
     return state[:, :3] + 0.5 * (lo + hi), 0.5 * (hi - lo) + 1e-9
 
 
@@ -325,28 +338,30 @@ class BatchCore:
 
     def _prepare_step(self, attempt: int, saved: dict | None, actions: np.ndarray) -> dict:
         """Make the blocks of the active UAVs' flight over this step under ``actions`` resident
-        (:func:`flight_box`; its extent doubled per retry, after the state was restored); returns the
-        pre-step state."""
+        (:func:`flight_box`: first the box the flow now at each UAV predicts, then, after the state was
+        restored, the box of the flow bound, doubled per further retry); returns the pre-step state."""
         if saved is None:
             saved = {name: getattr(self, name).copy() for name in STATE_FIELDS}
         else:
             for name in STATE_FIELDS:
                 getattr(self, name)[...] = saved[name]
+            self.blocks.counts["step_retries"] += 1
         dt = float(self.spec.params[K.P_DT])
-        centre, half = flight_box(self.state, actions, self.spec, self.blocks.component_bound())
-        self.blocks.prepare(np.flatnonzero(self.active), centre, self.time, half * 2 ** attempt, dt)
+        centre, half = flight_box(self.state, actions, self.spec, self.blocks.component_bound(),
+                                  self.flow_now if attempt == 0 else None)
+        self.blocks.prepare(np.flatnonzero(self.active), centre, self.time, half * 2 ** max(attempt - 1, 0), dt)
         return saved
 
     def prefetch_next(self) -> None:
         """On the block pool, start reading the blocks of the next step of the active UAVs: the flight
-        from where each now is under any action (:func:`flight_box`) and, with a flow patch, the
+        from where each now is under any action in the flow it meets now (:func:`flight_box`) and, with a flow patch, the
         patch around where it would end at its present ground velocity. The envs call this when a step
         or reset is done (after the resets of that step), so the reads overlap the policy's forward pass.
         Residency only: the next step reads what it needs in any case, with the same numbers."""
         if self.blocks is None:
             return
         dt = float(self.spec.params[K.P_DT])
-        centre, half = flight_box(self.state, None, self.spec, self.blocks.component_bound())
+        centre, half = flight_box(self.state, None, self.spec, self.blocks.component_bound(), self.flow_now)
         requests = [(centre, 0.0, half, dt)]
         if self._patch_later:
             requests.append((self.state[:, :3] + dt * self.ground_velocity, dt, AHEAD_FACTOR * self._patch_reach, 0.0))
@@ -361,6 +376,7 @@ class BatchCore:
             self._patch_kernel(rows, self.state, self.time, self.data, self.flow_geom, self.spec.params, self.patch)
             if not self._missed():
                 return  # the kernel rewrites every patch of ``rows``: a rerun needs no restore
+            self.blocks.counts["step_retries"] += 1
         self._unresolved()
 
     def _missed(self) -> bool:

@@ -109,7 +109,7 @@ class BlockFlow:
         self._inflight = None
         # largest flow speed |u| and largest |u|, |v|, |w| (U_inf) at the points of the blocks read so far
         self.flow_peak = np.zeros(4)
-        self.counts = {"needed": 0, "hits": 0, "stall_loads": 0, "prefetch_loads": 0, "prepares": 0}
+        self.counts = {"needed": 0, "hits": 0, "stall_loads": 0, "prefetch_loads": 0, "prepares": 0, "step_retries": 0}
         self.data = SnapshotArray(self)
 
     def refuse_whole_split(self, what: str):
@@ -239,10 +239,11 @@ class BlockFlow:
 
     def stats(self) -> dict:
         """Counters since opening: ``flow_hit_rate`` (blocks needed by a step that were resident when it
-        was prepared, prefetched ones included), stall and prefetch loads, pool size and fill (MB)."""
+        was prepared, prefetched ones included), stall and prefetch loads, steps rerun on a wider box
+        after a miss, pool size and fill (MB)."""
         c = self.counts
         return {"flow_hit_rate": c["hits"] / max(c["needed"], 1), "flow_stall_loads": c["stall_loads"],
-                "flow_prefetch_loads": c["prefetch_loads"],
+                "flow_prefetch_loads": c["prefetch_loads"], "flow_step_retries": c["step_retries"],
                 "flow_pool_mb": self.pool.n_slots * self.block_bytes / 2 ** 20,
                 "flow_resident_mb": int(np.count_nonzero(self.pool.slot_key >= 0)) * self.block_bytes / 2 ** 20}
 
