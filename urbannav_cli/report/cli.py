@@ -63,7 +63,7 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
                                                                    window, rss),
                                                  study.study_parts(statistics, labels, cfg, made)
                                                  + zermelo_report.zermelo_parts(zermelo))
-    parts, influence, influence_figure = influence_section.add_section(parts, results, out)
+    parts, influence, influence_figure = influence_section.add_section(parts, results, out, labels)
     if influence_figure:
         made["influence"] = influence_figure
     (out / "report.md").write_text(document.render_markdown(parts))

@@ -56,9 +56,9 @@ def pct(stat: dict) -> str:
     return f"{100 * stat['fraction']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}] ({stat['k']}/{stat['n']})"
 
 
-def _run_name(run: str, variant: str) -> str:
+def _run_name(run: str, variant: str, names: dict | None = None) -> str:
     seed = run.rsplit("_s", 1)[-1] if "_s" in run else "?"
-    return f"{DISPLAY.get(variant, variant)} (seed {seed})"
+    return f"{(names or DISPLAY).get(variant, variant)} (seed {seed})"
 
 
 def straight_table(data: dict) -> tuple[list[str], list[list[str]]]:
@@ -70,7 +70,7 @@ def straight_table(data: dict) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
-def agents_table(data: dict) -> tuple[list[str], list[list[str]]]:
+def agents_table(data: dict, names: dict | None = None) -> tuple[list[str], list[list[str]]]:
     """One row per agent: success in the real flow, then success and changed outcomes per variant flown."""
     flown = [n for n in ("time_mean", "uniform", "still") if any(n in a for a in data["agents"].values())]
     header = ["agent", "success %, real flow"]
@@ -78,7 +78,7 @@ def agents_table(data: dict) -> tuple[list[str], list[list[str]]]:
         header += [f"success %, {VARIANT_NAMES[name]}", f"changed vs real, {VARIANT_NAMES[name]}"]
     rows = []
     for run, a in sorted(data["agents"].items()):
-        row = [_run_name(run, a.get("variant", run)), pct(a["real"]["success"])]
+        row = [_run_name(run, a.get("variant", run), names), pct(a["real"]["success"])]
         for name in flown:
             v = a.get(name)
             row += [pct(v["success"]), pct(v["changed"])] if v else ["–", "–"]
@@ -99,7 +99,7 @@ def _spread(values: list[float]) -> str:
     return f"{100 * sum(values) / len(values):.1f} [{100 * min(values):.1f}, {100 * max(values):.1f}]"
 
 
-def agents_summary_table(data: dict) -> tuple[list[str], list[list[str]]]:
+def agents_summary_table(data: dict, names: dict | None = None) -> tuple[list[str], list[list[str]]]:
     """One row per variant over its seeds: mean and [worst, best] seed of the success in each flow and of
     the changed-outcome fraction, and the success lost in the time-mean field (real − time-mean) per seed."""
     flown = [n for n in ("time_mean", "uniform", "still") if any(n in a for a in data["agents"].values())]
@@ -111,7 +111,7 @@ def agents_summary_table(data: dict) -> tuple[list[str], list[list[str]]]:
     rows = []
     for variant, runs in variant_groups(data).items():
         agents = [data["agents"][run] for run in runs]
-        row = [DISPLAY.get(variant, variant), str(len(runs)),
+        row = [(names or DISPLAY).get(variant, variant), str(len(runs)),
                _spread([a["real"]["success"]["fraction"] for a in agents])]
         for name in flown:
             got = [a[name] for a in agents if name in a]
@@ -125,7 +125,7 @@ def agents_summary_table(data: dict) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
-def velocity_lines(data: dict) -> list[str]:
+def velocity_lines(data: dict, names: dict | None = None) -> list[str]:
     vc = data["velocity_change"]
     dt, vmax = vc["dt"], vc["speed_max"]
     e = vc["eulerian"]
@@ -133,7 +133,8 @@ def velocity_lines(data: dict) -> list[str]:
               f"{e['n_times']} steps of Δt = {dt:g}: rms |Δu| = {e['rms']:.4f} U∞ = {e['relative']:.4f} V_max "
               f"(V_max = {vmax:g} U∞).")]
     for run, v in sorted(vc["lagrangian"].items()):
-        who = "straight line" if run == "straight" else _run_name(run, data["agents"].get(run, {}).get("variant", run))
+        who = "straight line" if run == "straight" else _run_name(run, data["agents"].get(run, {}).get("variant", run),
+                                                                   names)
         line = (f"Along the {who} trajectories in the real flow ({v['n_steps']} steps): rms |Δu| = {v['rms']:.4f} U∞ "
                 f"= {v['relative']:.4f} V_max")
         if "rms_fluctuation" in v:
@@ -143,7 +144,7 @@ def velocity_lines(data: dict) -> list[str]:
     return lines
 
 
-def plot_influence(data: dict, path: Path) -> None:
+def plot_influence(data: dict, path: Path, names: dict | None = None) -> None:
     """Horizontal bars: changed-outcome fraction (%) per method and flow variant, Wilson 95 % error bars."""
     import matplotlib
 
@@ -153,10 +154,11 @@ def plot_influence(data: dict, path: Path) -> None:
     rows = [("Straight line", data["straight"], None)]
     groups = variant_groups(data)
     if any(len(runs) > 1 for runs in groups.values()):  # a bar per variant: the mean over its seeds
-        rows += [(f"{DISPLAY.get(v, v)} ({len(runs)} seeds)", None, [data["agents"][r] for r in runs])
+        rows += [(f"{(names or DISPLAY).get(v, v)} ({len(runs)} seed{'s' if len(runs) > 1 else ''})", None,
+                  [data["agents"][r] for r in runs])
                  for v, runs in groups.items()]
     else:
-        rows += [(_run_name(run, a.get("variant", run)), a, None) for run, a in sorted(data["agents"].items())]
+        rows += [(_run_name(run, a.get("variant", run), names), a, None) for run, a in sorted(data["agents"].items())]
     colors = {"time_mean": "tab:purple", "uniform": "tab:orange", "still": "tab:gray"}
     fig, ax = plt.subplots(figsize=(7.5, 1.6 + 0.7 * len(rows)))
     height = 0.25
@@ -176,14 +178,16 @@ def plot_influence(data: dict, path: Path) -> None:
             ax.barh(y, 100 * value, height, color=colors[name],
                     label=None if name in labelled else VARIANT_NAMES[name])
             labelled.add(name)
+            if value == 0.0:  # no outcome changed: a tick, so it does not read as "not flown"
+                ax.plot(0.0, y, marker="|", ms=9, mew=2, color=colors[name])
             ax.errorbar(100 * value, y, xerr=[[100 * (value - lo)], [100 * (hi - value)]], color="k", capsize=3, lw=1)
     ax.set_yticks(range(len(rows)))
     ax.set_yticklabels([label for label, _, _ in rows])
     ax.invert_yaxis()
     bars = ("error bars: 95 % Wilson intervals" if len(rows) == 1 or rows[1][2] is None else
-            "error bars: straight line, 95 % Wilson interval; agents, mean over seeds from the worst to the best seed")
+            "error bars: straight line, 95 % Wilson interval;\nagents, mean over seeds, from the worst to the best seed")
     ax.set_xlabel(f"pairs whose outcome changes vs the real flow (% of {data['n_pairs']})\n"
-                  f"{bars}; missing bars: variant not flown")
+                  f"{bars}\na bar at 0 is drawn as a tick; no bar: variant not flown")
     ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3, fontsize=8, frameon=False)
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
@@ -191,8 +195,9 @@ def plot_influence(data: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def influence_parts(data: dict, figure: str | None) -> list[tuple]:
-    """The report section as ``(kind, payload)`` parts."""
+def influence_parts(data: dict, figure: str | None, names: dict | None = None) -> list[tuple]:
+    """The report section as ``(kind, payload)`` parts; ``names``: method → display name (the profile's
+    :func:`~urbannav_cli.report.metrics.display_names`; default, the packaged defaults')."""
     u = data["uniform_wind"]
     wind = f"u = ({u[0]:g}, {u[1]:g}, {u[2]:g}) U∞" + (" (the inlet free stream, a tailwind)" if u == [1, 0, 0] else "")
     out = [("heading", "Does the wind matter? (flow-influence diagnostic)"),
@@ -206,26 +211,27 @@ def influence_parts(data: dict, figure: str | None) -> list[tuple]:
     if data["agents"]:
         if any(len(runs) > 1 for runs in variant_groups(data).values()):
             out += [("para", "Trained agents (deterministic), on the same pairs, per variant over its training seeds "
-                             "(mean [worst seed, best seed]):"), ("table", agents_summary_table(data))]
-        out += [("para", "Trained agents (deterministic), on the same pairs, per run:"), ("table", agents_table(data))]
+                             "(mean [worst seed, best seed]):"), ("table", agents_summary_table(data, names))]
+        out += [("para", "Trained agents (deterministic), on the same pairs, per run:"), ("table", agents_table(data, names))]
     else:
         out.append(("para", "No trained agent was compared."))
     out += [("para", ("Change in flow velocity met over one env step Δt, |Δu| = |u(x_{k+1}, t_k + Δt) − u(x_k, t_k)|, "
                       "relative to V_max:")),
-            ("list", velocity_lines(data))]
+            ("list", velocity_lines(data, names))]
     if figure:
         out.append(("image", figure))
     return out
 
 
-def add_section(parts: list[tuple], results: Path, out: Path) -> tuple[list[tuple], dict | None, str | None]:
+def add_section(parts: list[tuple], results: Path, out: Path,
+                names: dict | None = None) -> tuple[list[tuple], dict | None, str | None]:
     """``parts`` with the influence section inserted before the constants table (appended when there is
     none), the diagnostic's data and its figure's file name; unchanged when ``results`` has no diagnostic."""
     data = read_influence(results)
     if data is None:
         return parts, None, None
-    plot_influence(data, Path(out) / FIGURE)
-    section = influence_parts(data, FIGURE)
+    plot_influence(data, Path(out) / FIGURE, names)
+    section = influence_parts(data, FIGURE, names)
     at = next((i for i, (kind, payload) in enumerate(parts)
                if kind == "heading" and str(payload).startswith("Env, reward")), len(parts))
     return parts[:at] + section + parts[at:], data, FIGURE
