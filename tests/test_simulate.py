@@ -281,12 +281,24 @@ def test_wall_shortcut_step_equals_full_link_table_step():
 
 # --- In-place AA streaming (LBMRun) against the two-array pull scheme (PullLBMRun) ---
 
-@pytest.mark.parametrize("sgs", ["smagorinsky", "wale"])
-def test_aa_run_equals_two_array_pull_run_bit_for_bit(sgs):
+# Walls through the inlet and outlet planes: a slab under the top spanning the box, as the cube
+# validation's channel wall (scripts/validate_cube.py), and a block on the ground at the outlet.
+WALLED = [[[-0.25, 0.25], [0.0, 1.0], [-0.25, 0.25]], [[-2.0, 5.0], [2.5, 3.0], [-1.0, 1.0]],
+          [[4.5, 5.0], [0.0, 0.5], [-0.25, 0.25]]]
+
+
+@pytest.mark.parametrize("sgs, buildings", [("smagorinsky", None), ("wale", None), ("smagorinsky", WALLED)])
+def test_aa_run_equals_two_array_pull_run_bit_for_bit(sgs, buildings):
     """The in-place AA scheme and the two-array pull scheme do the same per-node arithmetic, so on
     the smoke lattice (inlet, outlet, ground, top, periodic span, two buildings) every population and
-    ρ, u agree bit for bit after even and odd step counts (the AA array's two layouts)."""
-    cfg = load_config(SMOKE, overrides={"simulate": {"sgs_model": sgs}})
+    ρ, u agree bit for bit after even and odd step counts (the AA array's two layouts). With solid
+    cells on the inlet and outlet planes too (``WALLED``): the outlet's copy of a solid cell is a
+    bounce-back, which before made the AA set-up refuse the lattice (a fix-up writing a slot another
+    one reads)."""
+    overrides = {"simulate": {"sgs_model": sgs}}
+    if buildings is not None:
+        overrides["domain"] = {"buildings": buildings}
+    cfg = load_config(SMOKE, overrides=overrides)
     spec = lattice_spec(cfg)
     aa, pull = LBMRun(spec, make_inflow(cfg, spec)), PullLBMRun(spec, make_inflow(cfg, spec))
     for steps in (1, 2, 37):        # after steps 1, 3 (odd layout) and 40 (even)

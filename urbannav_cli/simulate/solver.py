@@ -156,7 +156,10 @@ def boundary_links(spec: LatticeSpec, cells: np.ndarray) -> np.ndarray:
     cell n along c_q; for the inlet ghost node (j, k) that is ``19·ncell + q·ny·nz + j·nz + k``
     (see :func:`lattice.write_inlet_ghosts`). Rules, in priority order: ground
     (half-way bounce-back), top (specular reflection, free slip), inlet ghost, outlet ghost
-    (copy of the last plane: zero gradient), building (half-way bounce-back), plain pull.
+    (copy of the last plane: zero gradient), building (half-way bounce-back), plain pull. A building
+    that reaches the outlet plane (a channel's upper wall) bounces back there too: the outlet copy of a
+    solid cell would stream a solid's slot into the fluid (and, in the AA layout, a slot that another
+    link's fix-up writes).
     """
     nx, ny, nz = spec.shape
     plane, ncell = nx * ny, spec.ncell
@@ -165,7 +168,7 @@ def boundary_links(spec: LatticeSpec, cells: np.ndarray) -> np.ndarray:
     links = np.empty((cells.size, lbm.Q), np.int64)
     for q, (cx, cy, cz) in enumerate(lbm.C):
         sx, sy, sz = x - cx, y - cy, (z - cz) % nz
-        inside = (sx >= 0) & (sx < nx) & (sy >= 0) & (sy < ny)
+        inside = (sx >= 0) & (sy >= 0) & (sy < ny)                             # or past the outlet: its copy
         src_cell = sz * plane + np.clip(sx, 0, nx - 1) * ny + np.clip(sy, 0, ny - 1)
         link = q * ncell + src_cell                                            # plain pull / outlet copy
         link = np.where(inside & (spec.solid[src_cell] == 1), lbm.OPPOSITE[q] * ncell + cells, link)
