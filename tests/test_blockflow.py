@@ -218,7 +218,6 @@ def test_whole_split_is_refused_with_the_size_and_the_key(dataset):
     ("time_mean", r"influence's 'time_mean' flow variant needs the whole test split"),
     ("still", r"influence's 'still' flow variant needs the whole test split"),
     ("uniform", r"influence's 'uniform' flow variant needs the whole test split"),
-    ("wind", r"evaluate.wind_scale=1.2 needs the whole test split"),
 ])
 def test_consumers_of_the_whole_split_name_themselves_on_the_block_pool(dataset, consumer, message):
     """Found on the paper-local run: the clairvoyant planner stopped with "this consumer needs ...",
@@ -236,11 +235,36 @@ def test_consumers_of_the_whole_split_name_themselves_on_the_block_pool(dataset,
     with pytest.raises(UrbannavError, match=message + r" in memory \(\d+ MB > flow.dense_max_mb=0\); raise flow.dense_max_mb"):
         if consumer == "clairvoyant":
             make_plans(cfg, flow, sample_pairs(cfg, 2, 0, split="test"), model="clairvoyant")
-        elif consumer == "wind":
-            scaled_flow(flow, 1.2)
         else:
             flow_variant(flow, consumer, cfg)
     assert scaled_flow(flow, 1.0) is flow and flow_variant(flow, "real", cfg) is flow  # these need nothing more
+
+
+def test_wind_scale_on_the_block_pool_equals_the_scaled_dense_split_bit_for_bit(dataset):
+    """The zero-shot "wind" condition (evaluate.wind_scale) on a split too large for memory: the pool
+    scales each block as it reads it, so velocities, whole snapshots and a whole evaluation equal the
+    dense split scaled elementwise, bit for bit; and the scaled evaluation differs from the nominal one."""
+    from urbannav_cli.evaluate.protocol import evaluate_method, scaled_flow, with_condition
+
+    index, cfg = dataset
+    cfg = {**cfg, "evaluate": {**cfg["evaluate"], "n_pairs": 16}}
+    dense = scaled_flow(make_flow(cfg, index, "test"), 1.2)
+    blocks = scaled_flow(make_flow(on_blocks(cfg, pool_mb=3.5), index, "test"), 1.2)
+    assert isinstance(blocks, BlockFlow) and isinstance(dense, DenseFlow)
+    rng = np.random.default_rng(1)
+    points = rng.uniform([-2.3, -0.2, -1.2], [5.3, 3.2, 1.2], (2000, 3))
+    times = rng.uniform(dense.t0, dense.t_end, 2000)
+    assert np.array_equal(dense.velocity(points, times), blocks.velocity(points, times))
+    assert np.array_equal(blocks.data[1], dense.data[1])
+    # the random points read every block of the split: the reach's speed bound is the scaled field's peak
+    assert blocks.u_bound() == pytest.approx(np.linalg.norm(dense.data, axis=-1).max(), rel=1e-6)
+    with pytest.raises(UrbannavError, match=r"set_scale\(1.5\): \d+ blocks already read unscaled"):
+        blocks.scaled(1.5)
+    tables = [evaluate_method(with_condition(c, "wind"), "straight", index_dir=index)[0] for c in (cfg, on_blocks(cfg))]
+    nominal = evaluate_method(cfg, "straight", index_dir=index)[0]
+    for key in ("return", "energy", "outcome", "steps"):
+        assert np.array_equal(tables[0][key], tables[1][key]), key
+    assert not np.array_equal(tables[0]["energy"], nominal["energy"])
 
 
 def copy_dataset(dataset, tmp_path):

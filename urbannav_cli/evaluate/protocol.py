@@ -23,7 +23,7 @@ from ..common.errors import fail
 from ..common.variants import variant_names
 from ..env.episodes import make_flow, sample_pairs
 from ..env.noise import sensor_noise
-from ..flow.blockflow import require_dense
+from ..flow.blockflow import BlockFlow
 from ..zermelo.planner import ZermeloProblem
 from ..zermelo.plans import plan_config_hash, read_plans
 from .controllers import OpenLoopController, PolicyController, RecedingHorizonController, StraightController
@@ -50,10 +50,12 @@ def with_condition(cfg: dict, condition: str | None) -> dict:
 
 
 def scaled_flow(flow, scale: float):
-    """``flow`` with its velocity field multiplied by ``scale`` (float32; ``flow`` itself when 1)."""
+    """``flow`` with its velocity field multiplied by ``scale`` (float32; ``flow`` itself when 1). A
+    dense split is copied scaled; a :class:`BlockFlow` scales its blocks as it reads them (the same bits)."""
     if float(scale) == 1.0:
         return flow
-    require_dense(flow, f"evaluate.wind_scale={float(scale):g}")
+    if isinstance(flow, BlockFlow):
+        return flow.scaled(scale)
     return flow._replace(data=(np.asarray(flow.data, np.float32) * np.float32(scale)).astype(np.float32))
 
 

@@ -264,9 +264,21 @@ class BlockFlow:
         return out
 
     def snapshot(self, n: int) -> np.ndarray:
-        """Split-local snapshot ``n`` assembled from its blocks, float32 (nx, ny, nz, 3)."""
+        """Split-local snapshot ``n`` assembled from its blocks, float32 (nx, ny, nz, 3), times the
+        pool's velocity scale (:meth:`scaled`)."""
         self._join()
-        return self.field.snapshot(self.first_snapshot + int(n))
+        grid = self.field.snapshot(self.first_snapshot + int(n))
+        if self.pool.scale != 1:
+            grid *= self.pool.scale
+        return grid
+
+    def scaled(self, scale: float) -> BlockFlow:
+        """This flow with its velocity multiplied by ``scale`` (a stronger or weaker wind, mean and
+        gusts alike): every block is scaled as the pool reads it, in float32, so the numbers are the
+        bits of the dense split scaled elementwise. Called on a fresh flow, before its first read."""
+        self._join()
+        self.pool.set_scale(scale)
+        return self
 
     def close(self) -> None:
         self._join()

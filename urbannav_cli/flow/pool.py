@@ -39,6 +39,14 @@ class BlockPool:
         self.stamps = np.zeros(n_slots, np.int64)
         self.stamp = 1
         self.loads = 0
+        self.scale = np.float32(1.0)  # velocity factor applied to every block as it is read (set_scale)
+
+    def set_scale(self, scale: float) -> None:
+        """Multiply every block read from now on by ``scale`` (float32, elementwise: the same bits as
+        scaling the dense split). Only before the first read, so that no resident block is unscaled."""
+        if self.loads or np.any(self.slot_key >= 0):
+            fail(f"BlockPool.set_scale({scale:g}): {self.loads} blocks already read unscaled (a bug: scale first)")
+        self.scale = np.float32(scale)
 
     @property
     def n_slots(self) -> int:
@@ -108,6 +116,8 @@ class BlockPool:
             except UrbannavError as exc:
                 self.slot_key[slots] = -1
                 fail(f"{exc}; needed for {where}")
+            if self.scale != 1:
+                self.pool[slots[lo:hi]] *= self.scale
             bad = scan_rows(rows, np.ascontiguousarray(slots[lo:hi], np.int64), peak)
             if bad >= 0:
                 self.slot_key[slots] = -1
