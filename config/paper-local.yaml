@@ -13,7 +13,8 @@
 # the convert manifest record). 60 snapshots would peak at 43.6 GB, over the 40 GB budget.
 # Memory: convert peaks at ~1.5 GB per rank (measured, benchmarks/bench_convert.py --paper-local);
 # training flies on the block pool (flow.pool_mb below) instead of its 5.7 GB dense train split;
-# evaluation, Zermelo and influence hold the 2.9 GB test split dense (flow.dense_max_mb below).
+# evaluation, Zermelo and influence hold the 2.9 GB test split dense (flow.dense_max_mb below:
+# the clairvoyant Zermelo model needs it).
 # Wall time per stage and peak RSS: the report's "Wall time per stage" table (Snakemake benchmarks).
 profile: paper-local
 paths:
@@ -33,10 +34,10 @@ flow:
   # 3 GB: the flow-aware agent's 64 UAVs need 2.07 GB of 10^3-cell blocks in one step here (their flow
   # patches widen each neighbourhood), more than a 2 GB pool; the flat-observation agents fit 2 GB.
   pool_mb: 3072
-  # The test split is 16 x 178.8 MB = 2861 MB. The clairvoyant Zermelo model and the influence
-  # diagnostic's time-mean/still/uniform fields need a whole split in memory (they are refused on
-  # the block pool, with a one-line error naming this key), so the test split is loaded dense here;
-  # the train split (32 snapshots, 5722 MB) stays on the 2 GB block pool: training flies on blocks.
+  # The test split is 16 x 178.8 MB = 2861 MB. The clairvoyant Zermelo model needs a whole split in
+  # memory (it is refused on the block pool, with a one-line error naming this key), so the test split
+  # is loaded dense here; the train split (32 snapshots, 5722 MB) stays on the block pool: training
+  # flies on blocks. (The zero-shot wind scale and the influence variants also run on the pool.)
   dense_max_mb: 3072
 agents:
   seeds: [0]

@@ -215,9 +215,6 @@ def test_whole_split_is_refused_with_the_size_and_the_key(dataset):
 
 @pytest.mark.parametrize("consumer, message", [
     ("clairvoyant", r"zermelo --model clairvoyant \(it plans in the time-resolved split\) needs the whole test split"),
-    ("time_mean", r"influence's 'time_mean' flow variant needs the whole test split"),
-    ("still", r"influence's 'still' flow variant needs the whole test split"),
-    ("uniform", r"influence's 'uniform' flow variant needs the whole test split"),
 ])
 def test_consumers_of_the_whole_split_name_themselves_on_the_block_pool(dataset, consumer, message):
     """Found on the paper-local run: the clairvoyant planner stopped with "this consumer needs ...",
@@ -265,6 +262,37 @@ def test_wind_scale_on_the_block_pool_equals_the_scaled_dense_split_bit_for_bit(
     for key in ("return", "energy", "outcome", "steps"):
         assert np.array_equal(tables[0][key], tables[1][key]), key
     assert not np.array_equal(tables[0]["energy"], nominal["energy"])
+
+
+def test_influence_diagnostic_on_the_block_pool_equals_dense_bit_for_bit(dataset):
+    """The steady flow variants (time-mean, still, uniform) on a split too large for memory: each is one
+    snapshot's blocks, resident in a pool of its own, and gives the dense copies' numbers bit for bit;
+    so does the whole diagnostic (straight line in every variant, velocity change along the flights)."""
+    import json
+
+    from urbannav_cli.evaluate.influence import diagnose, flow_variant
+    from urbannav_cli.evaluate.protocol import evaluation_pairs
+
+    index, cfg = dataset
+    cfg = {**cfg, "evaluate": {**cfg["evaluate"], "n_pairs": 16}}
+    dense = make_flow(cfg, index, "test")
+    blocks = make_flow(on_blocks(cfg, pool_mb=3.5), index, "test")
+    rng = np.random.default_rng(2)
+    points = rng.uniform([-2.3, -0.2, -1.2], [5.3, 3.2, 1.2], (2000, 3))
+    times = rng.uniform(dense.t0, dense.t_end, 2000)
+    mean = np.asarray(dense.data).mean(axis=0)
+    assert not np.allclose(dense.data[0], mean, atol=1e-3)  # the time-mean is not one of the snapshots
+    for name in ("time_mean", "still", "uniform"):
+        d, b = flow_variant(dense, name, cfg), flow_variant(blocks, name, cfg)
+        assert isinstance(b, BlockFlow) and b.pool is not blocks.pool
+        assert np.array_equal(b.data[0], d.data[0]) and np.array_equal(b.data[b.n_times - 1], d.data[0])
+        assert np.array_equal(b.velocity(points, times), d.velocity(points, times)), name
+        assert b.pool.loads == 0  # all resident from the start: nothing read from disk
+    pairs = evaluation_pairs(cfg)
+    (summary_d, cols_d), (summary_b, cols_b) = (diagnose(cfg, f, pairs, index_dir=index, log=lambda _: None)
+                                                for f in (dense, blocks))
+    assert json.dumps(summary_d, sort_keys=True) == json.dumps(summary_b, sort_keys=True)
+    assert cols_d.keys() == cols_b.keys() and all(np.array_equal(cols_d[k], cols_b[k]) for k in cols_d)
 
 
 def copy_dataset(dataset, tmp_path):

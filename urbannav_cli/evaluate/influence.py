@@ -2,8 +2,9 @@
 
 The same fixed evaluation pairs (:func:`urbannav_cli.evaluate.protocol.evaluation_pairs`) are flown
 in the real test-split flow and in three *flow variants* built from it
-(:func:`flow_variants`, each a :class:`~urbannav_cli.flow.dense.DenseFlow` with the real flow's grid,
-time axis and split, only its ``data`` replaced):
+(:func:`flow_variants`, each with the real flow's grid, time axis and split, only its velocity
+replaced: a :class:`~urbannav_cli.flow.dense.DenseFlow` copy of the split in memory, or on the block
+pool a steady :class:`~urbannav_cli.flow.blockflow.BlockFlow` holding one snapshot's blocks; the same bits):
 
 - ``still``: still air, u = 0 everywhere;
 - ``uniform``: a uniform wind ``cfg["influence"]["uniform_wind"]`` (U∞; default (1, 0, 0), the
@@ -35,40 +36,47 @@ import numpy as np
 from ..common.errors import fail
 from ..common.stats import wilson_interval
 from ..env.params import env_spec
-from ..flow.blockflow import require_dense
+from ..flow.blockflow import BlockFlow
 from ..flow.dense import DenseFlow
 from .controllers import PolicyController, StraightController
 from .runner import run_episodes
 
 VARIANTS = ("real", "time_mean", "uniform", "still")
+Flow = DenseFlow | BlockFlow  # the test split in memory, or on the block pool (flow.dense_max_mb)
 
 
 # ---- flow variants ------------------------------------------------------------------------------
 
-def still_air(flow: DenseFlow) -> DenseFlow:
+def still_air(flow: Flow) -> Flow:
     """``flow`` with u = 0 everywhere (same grid, times and split)."""
+    if isinstance(flow, BlockFlow):
+        return flow.steady(np.zeros(flow.blocks_shape, np.float32))
     return flow._replace(data=np.zeros_like(flow.data, dtype=np.float32))
 
 
-def uniform_wind(flow: DenseFlow, velocity) -> DenseFlow:
+def uniform_wind(flow: Flow, velocity) -> Flow:
     """``flow`` with the same velocity (3,) in U∞ at every point and time."""
     velocity = np.asarray(velocity, np.float32).reshape(3)
+    if isinstance(flow, BlockFlow):
+        return flow.steady(np.broadcast_to(velocity, flow.blocks_shape))
     return flow._replace(data=np.broadcast_to(velocity, flow.data.shape).copy())
 
 
-def time_mean(flow: DenseFlow) -> DenseFlow:
+def time_mean(flow: Flow) -> Flow:
     """``flow`` with every snapshot replaced by the mean over its snapshots (accumulated in float64,
     stored float32): a steady field on the same time axis, so episodes start on the same snapshots."""
+    if isinstance(flow, BlockFlow):
+        return flow.steady(flow.time_mean_blocks())
     mean = np.asarray(flow.data).mean(axis=0, dtype=np.float64).astype(np.float32)
     return flow._replace(data=np.broadcast_to(mean, flow.data.shape).copy())
 
 
-def flow_variant(flow: DenseFlow, name: str, cfg: dict, mean: DenseFlow | None = None) -> DenseFlow:
+def flow_variant(flow: Flow, name: str, cfg: dict, mean: Flow | None = None) -> Flow:
     """The variant ``name`` (one of :data:`VARIANTS`) of the real ``flow``; ``mean``: its
-    :func:`time_mean`, when already computed."""
+    :func:`time_mean`, when already computed. On the block pool (:class:`BlockFlow`) a steady variant
+    holds one snapshot's blocks, resident (:meth:`BlockFlow.steady`); a dense split is copied whole."""
     if name == "real":
         return flow
-    require_dense(flow, f"influence's {name!r} flow variant")
     if name == "still":
         return still_air(flow)
     if name == "uniform":

@@ -26,6 +26,7 @@ import numpy as np
 from ..common.errors import fail
 from . import block_kernels as bk
 from .field import FlowField
+from .pool import BlockPool
 
 # The margin on the reach of a prefetch that is a guess: the env's flow patch around where it predicts
 # each UAV to end its next step (the flight's own box needs none: env.core.flight_box bounds every action).
@@ -85,10 +86,10 @@ class SnapshotArray:
 class BlockFlow:
     """The flow of one split served from the FlowField's block pool (see the module docstring)."""
 
-    def __init__(self, field: FlowField, dense_max_mb: float):
+    def __init__(self, field: FlowField, dense_max_mb: float, pool: BlockPool | None = None):
         lay = field.index.layout
         self.field = field
-        self.pool = field.pool
+        self.pool = field.pool if pool is None else pool  # another pool: a steady variant (steady())
         self.origin = np.asarray(lay.origin, np.float64)
         self.spacing = np.asarray(lay.spacing, np.float64)
         first, stop = field.snapshot_range
@@ -267,6 +268,12 @@ class BlockFlow:
         """Split-local snapshot ``n`` assembled from its blocks, float32 (nx, ny, nz, 3), times the
         pool's velocity scale (:meth:`scaled`)."""
         self._join()
+        if self.pool is not self.field.pool:  # a steady variant: its own blocks, the same at every time
+            if not 0 <= int(n) < self.n_times:
+                fail(f"BlockFlow: snapshot {int(n)} outside the split's {self.n_times} snapshots")
+            grid = np.empty((*self.field.index.layout.shape, 3), np.float32)
+            self.field.assemble_blocks(self.pool.pool, grid)
+            return grid
         grid = self.field.snapshot(self.first_snapshot + int(n))
         if self.pool.scale != 1:
             grid *= self.pool.scale
@@ -280,12 +287,46 @@ class BlockFlow:
         self.pool.set_scale(scale)
         return self
 
+    # ---- steady variants (the flow-influence diagnostic) ---------------------------------------
+    @property
+    def blocks_shape(self) -> tuple:
+        """Shape of one snapshot's blocks: (n_blocks, P, P, P, 3)."""
+        return (self.field.index.layout.n_blocks, *self.pool.pool.shape[1:])
+
+    def steady(self, blocks: np.ndarray) -> BlockFlow:
+        """A steady flow on this flow's grid, time axis and split whose every snapshot holds ``blocks``
+        float32 (:attr:`blocks_shape`), all resident in a pool of its own (nothing is read from disk,
+        this flow's pool is untouched). Its numbers are those of the dense split with every snapshot
+        replaced by the grid the blocks hold, bit for bit: the kernels read the same values at every
+        time level either way. Memory: one snapshot's blocks."""
+        self._join()
+        blocks = np.ascontiguousarray(blocks, np.float32)
+        if blocks.shape != self.blocks_shape:
+            fail(f"BlockFlow.steady: blocks of shape {blocks.shape}, this layout's are {self.blocks_shape}")
+        pool = BlockPool.resident(blocks, self.n_times, self.first_snapshot, self.field.index.times)
+        flow = BlockFlow(self.field, self.dense_max_mb, pool)
+        rows = blocks.reshape(blocks.shape[0], -1)
+        if bk.scan_rows(rows, np.arange(blocks.shape[0], dtype=np.int64), flow.flow_peak) >= 0:
+            fail("BlockFlow.steady: non-finite velocity in the steady blocks")
+        return flow
+
+    def time_mean_blocks(self) -> np.ndarray:
+        """The blocks of the split's time-mean field, float32 :attr:`blocks_shape`: summed in float64
+        over the snapshots in order and divided by their count (the bits of numpy's
+        ``data.mean(axis=0, dtype=float64)`` on the dense split), one snapshot's blocks in memory at a time."""
+        self._join()
+        total = np.zeros(self.blocks_shape, np.float64)
+        for n in range(self.n_times):
+            total += self.field.snapshot_blocks(self.first_snapshot + n)
+        return (total / self.n_times).astype(np.float32)
+
     def close(self) -> None:
         self._join()
         if self._executor is not None:
             self._executor.shutdown()
             self._executor = None
-        self.field.close()
+        if self.pool is self.field.pool:  # a steady variant shares the real flow's field: left open
+            self.field.close()
 
 
 def open_flow(index_dir, split: str, cfg: dict):

@@ -215,16 +215,24 @@ class FlowField:
             fail(f"FlowField({self.split}): snapshots [{first}, {stop}) outside the split "
                  f"[{self._first}, {self._stop})")
 
-    def _assemble(self, index: int, out: np.ndarray) -> None:
-        layout = self.index.layout
-        ds = self.reader._dataset(index)
-        blocks = ds[...]
+    def snapshot_blocks(self, index: int) -> np.ndarray:
+        """Every block of global snapshot ``index`` as stored, float32 (n_blocks, P, P, P, 3); a
+        non-finite value is a one-line error naming the file, block and time."""
+        self._check_range(int(index), int(index) + 1)
+        blocks = self.reader._dataset(index)[...]
         if not np.isfinite(blocks).all():
             b = int(np.argwhere(~np.isfinite(blocks))[0][0])
             fail(f"{block_file(self.index.blocks_dir, index)}: block {b} has non-finite velocity at "
                  f"t={self.index.times[index]:g}")
-        ids = np.arange(layout.n_blocks, dtype=np.int64)
+        return blocks
+
+    def assemble_blocks(self, blocks: np.ndarray, out: np.ndarray) -> None:
+        """Write ``blocks`` (n_blocks, P, P, P, 3), one snapshot's blocks in this layout, into the grid ``out``."""
+        ids = np.arange(self.index.layout.n_blocks, dtype=np.int64)
         scatter_blocks(blocks, ids, self.block_int[:, :3].copy(), self.block_int, out)
+
+    def _assemble(self, index: int, out: np.ndarray) -> None:
+        self.assemble_blocks(self.snapshot_blocks(index), out)
 
     def snapshot(self, i: int) -> np.ndarray:
         """Global snapshot ``i`` assembled from its blocks, float32 (nx, ny, nz, 3). Must lie in the split."""

@@ -48,6 +48,25 @@ class BlockPool:
             fail(f"BlockPool.set_scale({scale:g}): {self.loads} blocks already read unscaled (a bug: scale first)")
         self.scale = np.float32(scale)
 
+    @classmethod
+    def resident(cls, blocks: np.ndarray, n_snap: int, first_snapshot: int, times: np.ndarray) -> BlockPool:
+        """A pool that holds every (snapshot, block) pair from the start and never reads: each of the
+        ``n_snap`` snapshots maps to the same ``blocks`` float32 (n_blocks, P, P, P, 3), a steady flow."""
+        pool = cls.__new__(cls)
+        nb = blocks.shape[0]
+        pool.reader = None
+        pool.first_snapshot = first_snapshot
+        pool.times = times
+        pool.n_blocks = nb
+        pool.pool = np.ascontiguousarray(blocks, np.float32)
+        pool.slot_table = np.ascontiguousarray(np.broadcast_to(np.arange(nb, dtype=np.int32), (n_snap, nb)))
+        pool.slot_key = np.arange(nb, dtype=np.int64)
+        pool.stamps = np.zeros(nb, np.int64)
+        pool.stamp = 1
+        pool.loads = 0
+        pool.scale = np.float32(1.0)
+        return pool
+
     @property
     def n_slots(self) -> int:
         return self.pool.shape[0]
