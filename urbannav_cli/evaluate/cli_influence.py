@@ -25,7 +25,7 @@ from ..common.errors import fail
 from ..common.manifest import write_record
 from ..common.progress import summary
 from ..env.episodes import make_flow
-from .influence import agent_record, diagnose, find_runs
+from .influence import agent_record, diagnose, find_runs, run_checkpoint
 from .protocol import evaluation_pairs
 
 OUTPUTS = ("influence.json", "outcomes.csv")
@@ -107,9 +107,7 @@ def one_agent(cfg: dict, config: Path, index: Optional[Path], run_dir: Path, out
     """``--run``: the record of one trained agent (:func:`~urbannav_cli.evaluate.influence.agent_record`)."""
     from ..agents.policy import load_policy  # torch only when an agent is flown
 
-    checkpoint = run_dir / "checkpoint.pt"
-    if not checkpoint.is_file():
-        fail(f"{checkpoint}: checkpoint not found")
+    checkpoint = run_checkpoint(run_dir)
     if out.suffix != ".json":
         fail(f"{out}: with --run the output is the record's JSON file (*.json)")
     tic = time.perf_counter()

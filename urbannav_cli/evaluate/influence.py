@@ -204,13 +204,15 @@ def find_runs(train_dir: Path) -> list[tuple[str, Path]]:
     runs = sorted(p for p in train_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
     if not runs:
         fail(f"{train_dir}: no training runs (expected <variant>_s<seed>/checkpoint.pt)")
-    out = []
-    for run in runs:
-        checkpoint = run / "checkpoint.pt"
-        if not checkpoint.is_file():
-            fail(f"{checkpoint}: checkpoint not found")
-        out.append((run.name, checkpoint))
-    return out
+    return [(run.name, run_checkpoint(run)) for run in runs]
+
+
+def run_checkpoint(run_dir: Path) -> Path:
+    """The final ``checkpoint.pt`` of the training run in ``run_dir``; one-line error when it is missing."""
+    checkpoint = Path(run_dir) / "checkpoint.pt"
+    if not checkpoint.is_file():
+        fail(f"{checkpoint}: checkpoint not found")
+    return checkpoint
 
 
 def agent_flow_names(cfg: dict) -> list[str]:
