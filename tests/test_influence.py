@@ -224,6 +224,7 @@ def test_bad_inputs_give_one_line_errors(setup, tmp_path):
     (empty / "lstm_s0").mkdir(parents=True)
     cases = [(["--train", str(tmp_path / "nope")], "nope: training directory not found"),
              (["--train", str(empty)], "lstm_s0/checkpoint.pt: checkpoint not found"),
+             (["--run", str(empty / "lstm_s0")], "lstm_s0/checkpoint.pt: checkpoint not found"),
              (["--index", str(tmp_path / "noindex")], "noindex: flow index not found")]
     for args, message in cases:
         result = runner.invoke(app, ["influence", "--config", cfg_path, "--out", str(out), *args])
