@@ -77,6 +77,12 @@ def test_ranking_declares_ties_where_intervals_overlap():
     assert stats.rank_with_ties(names, intervals, points) == [(1, "A"), (1, "B"), (3, "C"), (4, "D")]
     # lower is better (e.g. crash rate)
     assert stats.rank_with_ties(names, intervals, points, higher_is_better=False)[0] == (1, "D")
+    # a wide interval overlapping a good and a poor method ties with both, but does not chain them: the
+    # poor one is ranked below the good one it is separated from (found in the study's partial report,
+    # where open-loop Zermelo [83.9, 88.2] shared rank 1 with methods at [99.6, 100] through one [87.6, 99.6])
+    names, points = ["good", "wide", "poor", "worst"], [99.9, 94.7, 86.2, 67.4]
+    intervals = [(99.6, 100.0), (87.6, 99.6), (83.9, 88.2), (64.4, 70.2)]
+    assert stats.rank_with_ties(names, intervals, points) == [(1, "good"), (1, "wide"), (2, "poor"), (4, "worst")]
 
 
 def test_iqm_bootstrap_matches_the_per_replicate_loop():

@@ -92,8 +92,9 @@ def test_mean_sd_iqm_interval_and_worst_seed(study):
 def test_ranking_declares_ties_where_intervals_overlap(study):
     ranks = {r["method"]: r["rank"] for r in study["study"]["ranking"]}
     assert ranks["flow-gtrxl"] == ranks["gtrxl"] == 1  # 94 vs 93, overlapping
-    # over 100 pairs: 93 % [86.3, 96.6] and Zermelo's 80 % [71.1, 86.7] overlap, and so do 62 % and 54 %
-    assert ranks["zermelo"] == 1 and ranks["flow-gtrxl-nce0"] == ranks["lstm"] == 4 and ranks["straight"] == 6
+    # over 100 pairs: 93 % [86.3, 96.6] and Zermelo's 80 % [71.1, 86.7] overlap, but 94 % [87.5, 97.2] lies
+    # wholly above Zermelo: rank 2 (ties do not chain); 62 % and 54 % overlap, below the three above them
+    assert ranks["zermelo"] == 2 and ranks["flow-gtrxl-nce0"] == ranks["lstm"] == 4 and ranks["straight"] == 6
 
 
 def test_paper_ordering_verdicts(study):

@@ -105,23 +105,18 @@ def rank_with_ties(names: Sequence[str], intervals: Sequence[tuple[float, float]
                    points: Sequence[float], higher_is_better: bool = True) -> list[tuple[int, str]]:
     """Ranks (1 = best) that declare ties where confidence intervals overlap.
 
-    Methods are sorted by their point estimate; a method gets a new rank only when its interval is
-    disjoint from the interval of every method in the current tied group, else it joins that group
-    (shares its rank). Returns ``[(rank, name), ...]`` in sorted order.
+    A method's rank is 1 + the number of methods whose interval lies wholly on the better side of its
+    own (disjoint from it): methods whose intervals overlap share a rank unless a third method separates
+    them. Ties do not chain: one wide interval overlapping a good and a poor method does not give the poor
+    one the good one's rank. Returns ``[(rank, name), ...]`` sorted by rank, then point estimate.
     """
     if not (len(names) == len(intervals) == len(points)):
         raise ValueError("names, intervals and points must have one length")
-    order = sorted(range(len(names)), key=lambda i: points[i], reverse=higher_is_better)
-    ranked: list[tuple[int, str]] = []
-    group: list[int] = []
-    rank = 0
-    for position, i in enumerate(order):
-        lo, hi = intervals[i]
-        overlaps = any(lo <= intervals[j][1] and intervals[j][0] <= hi for j in group)
-        if not group or not overlaps:
-            rank = position + 1
-            group = [i]
-        else:
-            group.append(i)
-        ranked.append((rank, names[i]))
-    return ranked
+
+    def better(j: int, i: int) -> bool:  # j's interval wholly on the better side of i's
+        return intervals[j][0] > intervals[i][1] if higher_is_better else intervals[j][1] < intervals[i][0]
+
+    ranks = [1 + sum(better(j, i) for j in range(len(names)) if j != i) for i in range(len(names))]
+    sign = -1.0 if higher_is_better else 1.0
+    order = sorted(range(len(names)), key=lambda i: (ranks[i], sign * points[i]))
+    return [(ranks[i], names[i]) for i in order]

@@ -276,6 +276,8 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
     rank_rows = [[str(r["rank"]), display[r["method"]], ci_text(stats["rates"][r["method"]]["success"])]
                  for r in stats["ranking"]]
     parts += [("heading", "Ranking by success (ties where the 95% intervals overlap)"),
+              ("para", "A method's rank is 1 + the number of methods whose success interval lies wholly above its "
+                       "own; methods whose intervals overlap share a rank unless a third separates them."),
               ("table", (["Rank", "Method", "Success 95% CI"], rank_rows))]
     if stats["paper_claims"]:
         lines = []
