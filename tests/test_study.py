@@ -19,6 +19,7 @@ from urbannav_cli.common.config import load_config
 from urbannav_cli.common.errors import UrbannavError
 from urbannav_cli.common.variants import resolve_variant, train_variants, variant_label, variant_names, variant_seeds
 from urbannav_cli.common.stats import wilson_interval
+from urbannav_cli.report import study as study_stats
 from urbannav_cli.report.study import SEEDS_AND_PAIRS, segment_crosses_boxes, verdict
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -207,3 +208,36 @@ def test_study_profile_plans_every_run_and_zero_shot_table():
     assert counts["evaluate_zero_shot"] == 3 * (runs + 5)  # noise, wind, seed1 × (runs + 4 Zermelo + straight)
     for rule in ("simulate_realisation", "convert_realisation", "decompose_realisation", "index_realisation"):
         assert counts[rule] == 1, rule
+
+
+def test_seed_robustness_names_the_seeds_far_from_the_median_and_what_their_episodes_ended_in():
+    """The target (every seed within 5 points of its method's median success) and, where missed, the
+    symptom: here seed 2 times out at low thrust (a stalled policy), seed 3 of the other method crashes."""
+    n = 100
+
+    def table(success: int, timeout: int = 0, crash: int = 0, thrust: float = 1.8) -> dict:
+        ends = np.zeros(n, int)
+        ends[success:success + timeout], ends[success + timeout:success + timeout + crash] = 1, 2
+        return {"success": (np.arange(n) < success).astype(int), "timeout": (ends == 1).astype(int),
+                "crash": (ends == 2).astype(int), "out_of_bounds": np.zeros(n, int),
+                "steps": np.full(n, 40), "thrust": np.full(n, thrust)}
+
+    tables = {"a": {0: table(99, 1), 1: table(98, 2), 2: table(80, 20, thrust=0.8)},
+              "b": {0: table(95, 5), 1: table(97, 3), 2: table(96, 4), 3: table(88, 2, 10)},
+              "one": {0: table(50)}, "zermelo": {None: table(86)}}
+    robust = study_stats.seed_robustness(tables, v_max=2.0)
+    assert set(robust) == {"a", "b"}  # one seed, or a baseline: no spread to judge
+    a, b = robust["a"], robust["b"]
+    assert a["median"] == 98.0 and a["largest_distance"] == 18.0 and a["thrust_within"] == pytest.approx(0.9)
+    assert [o["seed"] for o in a["off"]] == [2] and a["off"][0]["timeout"] == 20.0
+    assert a["off"][0]["thrust"] == pytest.approx(0.4)
+    assert b["median"] == 95.5 and [o["seed"] for o in b["off"]] == [3] and b["off"][0]["crash"] == 10.0
+    text = json.dumps(study_stats._robustness_parts(robust, {"a": "A", "b": "B"}))
+    assert "Met by 0 of the 2 methods" in text and "2 of their 7 seeds" in text
+    assert "A, seed 2: mostly timeouts" in text and "B, seed 3: mostly crashes" in text
+
+
+def test_the_report_states_the_seed_target(study):
+    # the fixture's multi-seed rows spread 4 points at most around their medians: all within
+    assert "## Robustness to the training seed" in study["md"]
+    assert "Met by 4 of the 4 methods with several seeds; 0 of their 18 seeds (0 %) lie farther off" in study["md"]

@@ -57,6 +57,67 @@ def rate_summary(tables: dict, column: str) -> dict:
     return out
 
 
+SEED_TOLERANCE = 5.0  # points: the target, every training seed within this of its method's median success
+
+
+def seed_robustness(tables: dict, v_max: float) -> dict:
+    """Per method with two or more training seeds: the median success over its seeds (%), the largest
+    distance of a seed from it (points), and for every seed farther than :data:`SEED_TOLERANCE` what its
+    episodes ended in (crash, out of bounds, timeout, % of episodes) and its thrust (V/V_max, the mean
+    over all its steps): a stalled policy times out at low thrust, a reckless one crashes."""
+    out = {}
+    for method, by_seed in tables.items():
+        seeds = sorted(s for s in by_seed if s is not None)
+        if len(seeds) < 2:
+            continue
+        success = {s: 100.0 * float(np.mean(by_seed[s]["success"])) for s in seeds}
+        median = float(np.median(list(success.values())))
+        off, thrust_within = [], []
+        for seed in seeds:
+            t = by_seed[seed]
+            steps = np.maximum(np.asarray(t["steps"], float), 1.0)
+            thrust = (float(np.sum(np.asarray(t["thrust"], float) * steps) / np.sum(steps)) / v_max
+                      if "thrust" in t else math.nan)
+            if abs(success[seed] - median) > SEED_TOLERANCE:
+                off.append({"seed": seed, "success": success[seed], "thrust": thrust,
+                            **{c: 100.0 * float(np.mean(t[c])) for c in ("crash", "out_of_bounds", "timeout")}})
+            else:
+                thrust_within.append(thrust)
+        out[method] = {"n_seeds": len(seeds), "median": median, "off": off,
+                       "largest_distance": max(abs(v - median) for v in success.values()),
+                       "thrust_within": float(np.mean(thrust_within))}  # never empty: the median seed is within
+    return out
+
+
+def _robustness_parts(robust: dict, display: dict) -> list[tuple]:
+    """The "Robustness to the training seed" section (:func:`seed_robustness`)."""
+    n_seeds = sum(r["n_seeds"] for r in robust.values())
+    n_off = sum(len(r["off"]) for r in robust.values())
+    met = [m for m, r in robust.items() if not r["off"]]
+    rows = []
+    for m, r in robust.items():
+        seeds = "; ".join(f"s{o['seed']}: {o['success']:.1f} ({o['success'] - r['median']:+.1f}), crash "
+                          f"{o['crash']:.1f}, out of bounds {o['out_of_bounds']:.1f}, timeout {o['timeout']:.1f}, "
+                          f"thrust {o['thrust']:.2f}" for o in r["off"]) or "none"
+        rows.append([display[m], str(r["n_seeds"]), f"{r['median']:.1f}", f"{r['largest_distance']:.1f}", seeds])
+    causes = []
+    for m, r in robust.items():
+        for o in r["off"]:
+            failures = o["crash"] + o["out_of_bounds"] + o["timeout"]
+            kind = ("mostly timeouts: the policy stalls short of the target" if o["timeout"] > failures / 2
+                    else "mostly crashes and exits: the policy flies but misses")
+            causes.append(f"{display[m]}, seed {o['seed']}: {kind} (mean thrust {o['thrust']:.2f} V_max, against "
+                          f"{r['thrust_within']:.2f} for its seeds within {SEED_TOLERANCE:g} points).")
+    summary = (f"Target: every training seed within {SEED_TOLERANCE:g} points of its method's median success. Met by "
+               f"{len(met)} of the {len(robust)} methods with several seeds; {n_off} of their {n_seeds} seeds "
+               f"({100.0 * n_off / max(n_seeds, 1):.0f} %) lie farther off.")
+    return [("heading", "Robustness to the training seed"),
+            ("para", summary + " Per seed farther off: success % (points from the median), the % of episodes that "
+                     "crashed, left the domain or timed out, and the mean thrust over all its steps (V/V_max)."),
+            ("table", (["Method", "Seeds", "Median success %", "Largest distance (points)", "Seeds farther off"], rows))] + (
+        [("list", causes)] if causes else [])
+
+
 def overlap(a: list, b: list) -> bool:
     return a[0] <= b[1] and b[0] <= a[1]
 
@@ -196,6 +257,7 @@ def study_statistics(cfg: dict, tables: dict, evaluation: dict, zero_shot: dict 
     out = {"rates": rates, "ranking": [{"rank": r, "method": m} for r, m in ranking], "paper_claims": claims,
            "paired": [paired_tests(tables, a, b) for a, b in comparisons(cfg, methods)],
            "crossing": crossing_split(cfg, tables),
+           "seed_robustness": seed_robustness(tables, float(cfg["env"]["speed_max"])),
            "aggregate": {m: evaluation["methods"][m]["aggregate"] for m in methods}}
     if zero_shot:
         out["zero_shot"] = {c: {m: rate_summary(t[m], "success") for m in t} for c, t in zero_shot.items()}
@@ -273,6 +335,8 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
                       "(0 = constant control). Energy and path length are means over ALL episodes, failures "
                       "included: a method whose failures end early (crashes) looks cheaper for that reason alone."),
              ("table", study_table(stats, display, v_max))]
+    if stats.get("seed_robustness"):
+        parts += _robustness_parts(stats["seed_robustness"], display)
     rank_rows = [[str(r["rank"]), display[r["method"]], ci_text(stats["rates"][r["method"]]["success"])]
                  for r in stats["ranking"]]
     parts += [("heading", "Ranking by success (ties where the 95% intervals overlap)"),
