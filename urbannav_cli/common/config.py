@@ -28,8 +28,10 @@ from .errors import UrbannavError, fail
 SCHEMA_PATH = Path(__file__).resolve().parent / "config.schema.yaml"
 
 
-class UniqueKeyLoader(yaml.SafeLoader):
-    """A ``yaml.SafeLoader`` that refuses a mapping with the same key twice (PyYAML keeps the last)."""
+class UniqueKeyLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
+    """A ``yaml.SafeLoader`` that refuses a mapping with the same key twice (PyYAML keeps the last).
+    On libyaml's C parser where PyYAML has it (``CSafeLoader``: the same documents, ~3× less CPU to
+    parse the defaults, the schema and a profile at every command's start), else the Python one."""
 
     def construct_mapping(self, node, deep=False):
         seen = set()
