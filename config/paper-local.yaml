@@ -13,8 +13,8 @@
 # the convert manifest record). 60 snapshots would peak at 43.6 GB, over the 40 GB budget.
 # Memory: convert peaks at ~1.5 GB per rank (measured, benchmarks/bench_convert.py --paper-local);
 # training flies on the block pool (flow.pool_mb below) instead of its 5.7 GB dense train split;
-# evaluation, Zermelo and influence hold the 2.9 GB test split dense (flow.dense_max_mb below:
-# the clairvoyant Zermelo model needs it).
+# evaluation and Zermelo hold the 2.9 GB test split dense (flow.dense_max_mb below: the clairvoyant
+# Zermelo model needs it); the influence diagnostic, which would hold 3 copies of it, flies on the pool.
 # Wall time per stage and peak RSS: the report's "Wall time per stage" table (Snakemake benchmarks).
 profile: paper-local
 paths:
@@ -37,7 +37,7 @@ flow:
   # The test split is 16 x 178.8 MB = 2861 MB. The clairvoyant Zermelo model needs a whole split in
   # memory (it is refused on the block pool, with a one-line error naming this key), so the test split
   # is loaded dense here; the train split (32 snapshots, 5722 MB) stays on the block pool: training
-  # flies on blocks. (The zero-shot wind scale and the influence variants also run on the pool.)
+  # flies on blocks, and so does the influence diagnostic (3 x 2861 MB > this; same bits either way).
   dense_max_mb: 3072
 agents:
   seeds: [0]

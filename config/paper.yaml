@@ -12,6 +12,12 @@ blocks:
   size: 10
 flow:
   pool_mb: 2048
+  # The test split (100 snapshots of 250^3: 17.9 GB) is held dense by evaluation and Zermelo (~26 GB
+  # jobs): the clairvoyant Zermelo model plans in the whole time-resolved split and is refused on the
+  # block pool. The train split (200 snapshots: 35.8 GB) stays on the pool, and so does the influence
+  # diagnostic (its dense path would hold 3 copies of the test split; on the pool its steady variants
+  # are one snapshot's blocks).
+  dense_max_mb: 20480
 agents:
   seeds: [0, 1, 2]
   ppo:

@@ -177,11 +177,21 @@ def test_slurm_plans_every_paper_job_with_sized_resources(tmp_path):
         # the paper's train split (37.5 GB dense) exceeds flow.dense_max_mb: the job flies on the block
         # pool, so it asks for the pool plus the process, not the dense split
         assert dense_mb > merged["flow"]["dense_max_mb"]
+        lo, hi = merged["snapshots"]["test"]
+        test_mb = math.prod(merged["grid"]["shape"]) * 12 * (hi - lo) / 2**20
+        # the test split (17.9 GB) fits it: evaluation and Zermelo (the clairvoyant model needs the whole
+        # split) ask for it dense; the influence diagnostic's three dense copies would not, so it flies on
+        # the pool with steady variants of one snapshot's blocks, and asks for far less
+        assert test_mb <= merged["flow"]["dense_max_mb"] < 3 * test_mb
         for rule, res in jobs:
             if rule == "train":
                 assert res["gpu"] == gpus, (device, res)
                 assert merged["flow"]["pool_mb"] < int(res["mem_mb"]) < dense_mb
                 assert int(res["runtime"]) > 60  # 20 M steps: hours, not the default minutes
+            if rule in ("evaluate_agent", "evaluate_zermelo", "evaluate_straight", "zermelo", "zermelo_model"):
+                assert test_mb < int(res["mem_mb"]) < 2 * test_mb, (rule, res)
+            if rule in ("influence_agent", "influence"):
+                assert merged["flow"]["pool_mb"] < int(res["mem_mb"]) < test_mb, (rule, res)
         # the same rules on the default profile ask for far less
         proc = _run(work, "-n", "--forceall", "--cores", "2")
         small = dict(_job_resources(proc.stdout))

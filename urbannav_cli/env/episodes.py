@@ -62,12 +62,14 @@ def analytic_flow(cfg: dict, split: str = "train") -> DenseFlow:
     return _analytic_flow_cached(key)
 
 
-def make_flow(cfg: dict | None = None, index_dir: str | Path | None = None, split: str = "train"):
+def make_flow(cfg: dict | None = None, index_dir: str | Path | None = None, split: str = "train",
+              copies: int = 1):
     """The flow of ``split`` every consumer (env, training, evaluation, Zermelo, ``urbannav env``) uses:
     the analytic DenseFlow when ``index_dir`` is None; else the pipeline's index, only that split's
-    snapshots, as a DenseFlow in memory when the split fits ``flow.dense_max_mb``, otherwise a
-    :class:`~urbannav_cli.flow.blockflow.BlockFlow` on the block pool (``flow.pool_mb``). Both give
-    the same numbers, bit for bit."""
+    snapshots, as a DenseFlow in memory when ``copies`` of the split fit ``flow.dense_max_mb``,
+    otherwise a :class:`~urbannav_cli.flow.blockflow.BlockFlow` on the block pool (``flow.pool_mb``).
+    Both give the same numbers, bit for bit. ``copies``: how many split-sized arrays the consumer
+    holds on the dense path (the influence diagnostic: the split, its time mean and one variant)."""
     cfg = load_config() if cfg is None else cfg
     split_range(cfg, split)
     if index_dir is None:
@@ -77,7 +79,7 @@ def make_flow(cfg: dict | None = None, index_dir: str | Path | None = None, spli
         fail(f"{index_dir}: flow index not found")
     from ..flow.blockflow import open_flow
 
-    return open_flow(index_dir, split, cfg)
+    return open_flow(index_dir, split, cfg, copies)
 
 
 def _inside_any_building(point: np.ndarray, buildings: np.ndarray, clearance: float) -> bool:

@@ -25,6 +25,7 @@ from ..common.errors import fail
 from ..common.manifest import write_record
 from ..common.progress import summary
 from ..env.episodes import make_flow
+from . import INFLUENCE_DENSE_COPIES
 from .influence import agent_record, diagnose, find_runs, run_checkpoint
 from .protocol import evaluation_pairs
 
@@ -84,7 +85,7 @@ def command(
     records = read_records(record or [])
     tic = time.perf_counter()
     pairs = evaluation_pairs(cfg)
-    flow = make_flow(cfg, index, split="test")
+    flow = make_flow(cfg, index, split="test", copies=INFLUENCE_DENSE_COPIES)
     result, columns = diagnose(cfg, flow, pairs, runs, log=lambda line: typer.echo(f"influence: {line}"),
                                index_dir=index, records=records)
     with atomic_dir(out) as tmp:
@@ -113,7 +114,7 @@ def one_agent(cfg: dict, config: Path, index: Optional[Path], run_dir: Path, out
     tic = time.perf_counter()
     policy = load_policy(checkpoint, cfg, index)
     pairs = evaluation_pairs(cfg)
-    flow = make_flow(cfg, index, split="test")
+    flow = make_flow(cfg, index, split="test", copies=INFLUENCE_DENSE_COPIES)
     record = agent_record(cfg, flow, pairs, run_dir.name, checkpoint, policy,
                           log=lambda line: typer.echo(f"influence: {line}"))
     with atomic_file(out) as tmp:

@@ -265,6 +265,7 @@ def agent_record(cfg: dict, flow: DenseFlow, pairs: dict, run: str, checkpoint: 
         else:
             result[name]["changed"] = changed_outcomes(outcomes["real"], outcomes[name])
         log(f"{run}, {name}: success {table['success'].mean():.3f}")
+        del variant, table, traj  # before the next variant is built (INFLUENCE_DENSE_COPIES)
     return {"run": run, **pairs_key(cfg, flow, pairs), "result": result, "lagrangian": lagrangian,
             "outcomes": outcomes}
 
@@ -327,6 +328,7 @@ def diagnose(cfg: dict, flow: DenseFlow, pairs: dict, checkpoints: list[tuple[st
             straight[name]["changed"] = changed_outcomes(columns["straight_real"], table["outcome"])
         log(f"straight, {name}: success {table['success'].mean():.3f}"
             + (f", changed {straight[name]['changed']['fraction']:.3f}" if name != "real" else ""))
+        del variant, table, traj  # before the next variant is built (INFLUENCE_DENSE_COPIES)
     flown = [agent_record(cfg, flow, pairs, run, checkpoint, policy, mean_flow, log)
              for run, checkpoint, policy in policies]
     agents = {}

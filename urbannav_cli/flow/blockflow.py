@@ -329,12 +329,12 @@ class BlockFlow:
             self.field.close()
 
 
-def open_flow(index_dir, split: str, cfg: dict):
-    """The split's flow: a :class:`DenseFlow` when it fits ``flow.dense_max_mb``, else a :class:`BlockFlow`
-    on a pool of ``flow.pool_mb``."""
+def open_flow(index_dir, split: str, cfg: dict, copies: int = 1):
+    """The split's flow: a :class:`DenseFlow` when ``copies`` of it fit ``flow.dense_max_mb``, else a
+    :class:`BlockFlow` on a pool of ``flow.pool_mb``."""
     limit = float(cfg["flow"]["dense_max_mb"])
     field = FlowField.open(index_dir, split=split, cfg=cfg, cache=False)
-    if dense_megabytes(field) <= limit:
+    if copies * dense_megabytes(field) <= limit:
         try:
             return field.dense()
         finally:

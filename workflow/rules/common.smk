@@ -10,6 +10,7 @@ from urbannav_cli.common.config import (FLOW_ENV_SECTIONS, defaults, deep_merge,
 from urbannav_cli.common.config import validate as validate_config
 from urbannav_cli.common.manifest import BENCHMARK_DIR
 from urbannav_cli.common.variants import resolve_variant, train_variants, variant_seeds
+from urbannav_cli.evaluate import INFLUENCE_DENSE_COPIES
 
 # The profile files of this run (every --configfile, in order), else config/config.yaml.
 PROFILE_FILES = list(workflow.overwrite_configfiles) or ["config/config.yaml"]
@@ -151,17 +152,23 @@ CONVERT_MB_PER_RANK = int(1.5 * (512 + GRID_POINTS * 100 / MIB))
 CONVERT_MINUTES = 15 + math.ceil(CFG["snapshots"]["count"] * GRID_POINTS * 0.55e-6 / CONVERT_RANKS / 60)
 
 
-def _flow_mb(split):
+def _flow_mb(split, copies=1):
     """Memory of the flow a train/evaluate/zermelo job holds for ``split``: the dense split (every
-    snapshot of it on the grid, float32 (u, v, w)), or the block pool (flow.pool_mb) once the split
-    exceeds flow.dense_max_mb where the config has that key (the block-pool flow source of issue 14)."""
+    snapshot of it on the grid, float32 (u, v, w)) ``copies`` times, or the block pool (flow.pool_mb)
+    once those exceed flow.dense_max_mb where the config has that key (the block-pool flow source of
+    issue 14; make_flow's rule). On the pool, a consumer of several copies (the influence diagnostic)
+    holds steady variants of one snapshot's blocks instead: at most 4 of them at once (the time mean
+    being summed in float64 from one snapshot read, then the mean and one variant)."""
     dense = _split_count(split) * GRID_POINTS * 12 / MIB
     limit = CFG["flow"].get("dense_max_mb")  # absent: every consumer loads the dense split
-    return int(CFG["flow"]["pool_mb"]) if limit is not None and dense > limit else int(dense)
+    if limit is not None and copies * dense > limit:
+        return int(CFG["flow"]["pool_mb"] + (4 * BLOCK_SNAPSHOT_MB if copies > 1 else 0))
+    return int(copies * dense)
 
 
 TRAIN_MB = int(1.3 * (3000 + _flow_mb("train")))  # + torch, the rollout buffers and the env batch
 EVAL_MB = int(1.3 * (2000 + _flow_mb("test")))
+INFLUENCE_MB = int(1.3 * (2000 + _flow_mb("test", copies=INFLUENCE_DENSE_COPIES)))
 # Training time: at >= 500 steps/s (the default profile's slowest variant, flow-gtrxl, made 1 M steps
 # in 888 s = 1.1 k steps/s on 2 shared cores: results/default/report.md), plus start-up.
 TRAIN_MINUTES = 30 + math.ceil(CFG["agents"]["ppo"]["total_timesteps"] / 500 / 60)

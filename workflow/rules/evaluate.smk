@@ -155,7 +155,7 @@ rule influence_agent:
         f"{BENCH}/influence_{{variant}}_s{{seed}}.tsv"
     threads: THREADS
     resources:
-        mem_mb=EVAL_MB,
+        mem_mb=INFLUENCE_MB,
         runtime=EVAL_MINUTES * (1 + len(CFG["influence"]["agent_flows"])),
     conda:
         ENV_YAML
@@ -183,7 +183,7 @@ rule influence:
         f"{BENCH}/influence.tsv"
     threads: THREADS
     resources:
-        mem_mb=EVAL_MB,
+        mem_mb=INFLUENCE_MB,
         runtime=EVAL_MINUTES * 4,  # the straight line in the real flow and three variants
     conda:
         ENV_YAML
