@@ -57,6 +57,18 @@ def test_make_flow_picks_dense_when_it_fits_and_blocks_otherwise(dataset):
     assert flow.data.shape == (4, 43, 19, 13, 3)
 
 
+def test_a_consumer_of_several_copies_goes_to_the_pool_when_they_do_not_fit(dataset):
+    """``make_flow(copies=k)``: dense only while k copies of the split fit flow.dense_max_mb (the
+    influence diagnostic holds three); the limit between one and three copies splits the two."""
+    from urbannav_cli.evaluate import INFLUENCE_DENSE_COPIES
+
+    index, cfg = dataset
+    split_mb = 4 * 43 * 19 * 13 * 3 * 4 / 2 ** 20  # the test split: 4 snapshots of 43 x 19 x 13 x (u, v, w)
+    between = {**cfg, "flow": {**cfg["flow"], "dense_max_mb": 2 * split_mb}}
+    assert isinstance(make_flow(between, index, "test"), DenseFlow)
+    assert isinstance(make_flow(between, index, "test", copies=INFLUENCE_DENSE_COPIES), BlockFlow)
+
+
 def test_block_velocity_equals_dense_bit_for_bit(dataset):
     index, cfg = dataset
     dense = make_flow(cfg, index, "train")
