@@ -141,6 +141,28 @@ def test_settle_stamps_up_to_date_stages_in_lineage_order_and_leaves_stale_ones(
     assert _mtime(out) == stamped < _mtime(raw)
 
 
+def test_settle_keeps_the_hashes_of_files_it_only_re_dates(tmp_path, monkeypatch):
+    """A file whose sha256 was known before a settle is still known after it (only its times changed),
+    so the next reader does not hash it again (100 s of block files on the paper-local profile); one
+    that was not known stays unknown, and a file written afterwards is unknown again."""
+    from urbannav_cli.common.manifest import VerifiedFiles, sha256_file
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    cfg, raw, mid, out = _two_stage_records(tmp_path)
+    block = mid / "a.h5"
+    assert VerifiedFiles(mid).known(block) == sha256_file(block)  # its stage remembered what it recorded
+    os.utime(out, (1.6e9, 1.6e9))  # re-dated outside settle: no longer known
+    assert VerifiedFiles(out.parent).known(out) is None
+    before = _mtime(block)
+    res = runner.invoke(app, ["data", "settle", "--manifest", str(tmp_path / "manifest")])
+    assert res.exit_code == 0, res.output
+    assert _mtime(block) != before  # re-dated by settle, and still known
+    assert VerifiedFiles(mid).known(block) == sha256_file(block)
+    assert VerifiedFiles(out.parent).known(out) is None
+    block.write_bytes(b"rewritten")
+    assert VerifiedFiles(mid).known(block) is None
+
+
 def test_settle_makes_snakemake_agree_with_the_recorded_hashes(tmp_path):
     pytest.importorskip("snakemake")
     cfg, raw, mid, out = _two_stage_records(tmp_path)

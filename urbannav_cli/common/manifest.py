@@ -90,11 +90,19 @@ class VerifiedFiles:
         st = path.stat()
         return [st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns]
 
+    def known(self, path: str | os.PathLike) -> str | None:
+        """The sha256 of ``path`` when it is unchanged since it was last known, else None."""
+        path = Path(path)
+        entry = self.entries.get(path.name)
+        if path.is_file() and isinstance(entry, list) and len(entry) == 5 and entry[:4] == self._stamp(path):
+            return entry[4]
+        return None
+
     def check(self, path: str | os.PathLike, expected: dict, against: str, hash_limit: int | None = None,
               save: bool = True) -> None:
         """:func:`check_file`, skipped when ``path`` is unchanged since its sha256 was last known."""
         path = Path(path)
-        if path.is_file() and self.entries.get(path.name) == [*self._stamp(path), expected["sha256"]]:
+        if self.known(path) == expected["sha256"]:
             return
         check_file(path, expected, against, hash_limit)
         if hash_limit is None or path.stat().st_size <= hash_limit:

@@ -7,7 +7,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..common.manifest import BENCHMARK_DIR, load_records, record_digest, resolve_record_path, sha256_file
+from ..common.manifest import (BENCHMARK_DIR, VerifiedFiles, load_records, record_digest, resolve_record_path,
+                               sha256_file)
 
 
 @dataclass
@@ -220,9 +221,21 @@ def settle(profile_dirs: list[Path], apply: bool = True, step_s: float = 0.01) -
 
 def _stamp(paths: list[Path], stamp: float, apply: bool) -> int:
     """Set the mtime (and atime) of those of ``paths`` that exist to ``stamp`` (when ``apply``);
-    returns how many exist."""
+    returns how many exist. A file whose sha256 was known (:class:`VerifiedFiles`) stays known
+    under its new times: only its times changed, so the next stage that reads it does not hash it
+    again (a settle used to cost the first training of the paper-local profile 100 s of hashing
+    its 16 GB of block files)."""
     existing = [path for path in paths if path.exists()]
     if apply:
+        caches: dict[Path, VerifiedFiles] = {}
+        kept: set[Path] = set()
         for path in existing:
+            cache = caches.setdefault(path.parent, VerifiedFiles(path.parent)) if path.is_file() else None
+            known = cache.known(path) if cache is not None else None
             os.utime(path, (stamp, stamp), follow_symlinks=False)
+            if known is not None:
+                cache.remember(path, known, save=False)
+                kept.add(path.parent)
+        for folder in kept:
+            caches[folder].save()
     return len(existing)
