@@ -24,6 +24,13 @@ from .layout import BlockLayout
 
 BLOCK_FILE_PATTERN = "blocks_{:05d}.h5"
 LAYOUT_FILE = "layout.json"
+# Before the synchronous reads of a batch, tell the kernel every run of blocks it is about to read
+# (POSIX_FADV_WILLNEED), so that a cold page cache is filled by many reads in flight at once instead
+# of one 33 KB read after another. Paper-local, 64 UAVs from a cold page cache, 3.7 GB of blocks
+# (benchmarks/bench_cold_pool.py, passes alternating): the first 64 steps 30.5 / 29.7 s with the hints
+# against 45.3 / 44.8 s without (1.50x); the reset before them 11.0 / 12.4 s against 9.5 / 10.0 s.
+# Residency only: the same bytes land in the same slots.
+READ_AHEAD_HINTS = hasattr(os, "posix_fadvise")
 IOV_RUN = 512  # most pool slots filled by one os.preadv call (below the usual IOV_MAX of 1024)
 
 
@@ -174,6 +181,9 @@ class BlockFileReader:
             starts = np.unique(np.r_[0, breaks, np.arange(0, len(blocks), IOV_RUN)])
             stops = np.r_[starts[1:], len(blocks)]
             slot_list = slots.tolist()
+            if READ_AHEAD_HINTS and len(starts) > 1:
+                for lo, hi in zip(starts.tolist(), stops.tolist()):
+                    os.posix_fadvise(fd, int(offs[lo]), (hi - lo) * nbytes, os.POSIX_FADV_WILLNEED)
             for lo, hi in zip(starts.tolist(), stops.tolist()):
                 bufs = [rows[k] for k in slot_list[lo:hi]]
                 got = os.preadv(fd, bufs, int(offs[lo]))
