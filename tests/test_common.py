@@ -95,6 +95,33 @@ def test_a_run_writing_elsewhere_gets_a_record_of_its_own_and_overwrites_nothing
         assert "<- convert" in result.output
 
 
+def test_dataset_profile_is_the_profile_that_recorded_the_dataset(tmp_path):
+    """The data stages of a dataset keep their records under one profile: the run's own when it has
+    such records or nobody has, else the one other profile that has; ambiguity keeps the run's."""
+    from urbannav_cli.common.manifest import dataset_profile
+
+    mroot = tmp_path / "data_manifest"
+
+    def record(profile, stage, path):
+        (mroot / profile).mkdir(parents=True, exist_ok=True)
+        (mroot / profile / f"{stage}.json").write_text(json.dumps({"outputs": [{"path": path}]}))
+
+    data = tmp_path / "data" / "default"
+    assert dataset_profile(mroot, data, "study") == "study"
+    record("default", "simulate", "data/default/case/urban.nek5000")
+    record("study", "train-lstm-s0", "data/default/index/index.json")  # not a data stage
+    record("other", "index", "data/default-seed1/index/index.json")  # another dataset (a name prefix)
+    assert dataset_profile(mroot, data, "study") == "default"
+    assert dataset_profile(mroot, data, "default") == "default"
+    assert dataset_profile(mroot, tmp_path / "data" / "default-seed1", "study") == "other"
+    record("study", "convert", "data/default/grid/grid.h5")
+    assert dataset_profile(mroot, data, "study") == "study"  # its own record wins
+    record("third", "decompose", "data/default/blocks/b.h5")
+    assert dataset_profile(mroot, data, "fourth") == "fourth"  # several owners: ambiguous
+    (mroot / "default" / "index.json").write_text("{not json")
+    assert dataset_profile(mroot, data, "study") == "study"
+
+
 def test_verify_names_changed_and_removed_files(tmp_path):
     cfg, raw, mid, out = _two_stage_records(tmp_path)
     manifest = str(tmp_path / "manifest")

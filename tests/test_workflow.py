@@ -4,6 +4,7 @@ ignore execution knobs; the merged config every job reads; streaming logs; MPI t
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -295,6 +296,30 @@ def test_every_job_reads_the_merged_config(tmp_path):
     time.sleep(0.05)
     proc = _run(work, "-n", "--cores", "2", "--configfile", "config/smoke.yaml", str(override))
     assert proc.returncode == 0 and merged.stat().st_mtime_ns == stamp
+
+
+@needs_snakemake
+def test_a_profile_reusing_a_dataset_gives_its_data_stages_the_datasets_profile(tmp_path):
+    """config/study.yaml reads data/default: a data stage it reruns records under the dataset's
+    profile (data_manifest/default), not in a second copy under its own, so two runs at once (one
+    per profile), which share logs/data/<dataset>/config.yaml, give the data stages one profile.
+    Every other stage keeps its own profile; without records of the dataset, the run's profile."""
+    work = _workdir(tmp_path)
+    reuser = _write(tmp_path / "reuser.yaml", {"profile": "reuser", "paths": {"results": "results/reuser"}})
+    data_cfg, own_cfg = work / "logs" / "data" / "smoke" / "config.yaml", work / "logs" / "reuser" / "config.yaml"
+    proc = _run(work, "-n", "--cores", "1", "--configfile", "config/smoke.yaml", str(reuser))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert yaml.safe_load(data_cfg.read_text())["profile"] == "reuser"  # nobody has recorded data/smoke yet
+    owner = work / "data_manifest" / "smoke"
+    owner.mkdir(parents=True)
+    (owner / "simulate.json").write_text(json.dumps({"stage": "simulate", "outputs": [
+        {"path": "data/smoke/case/urban.nek5000", "sha256": "0" * 64, "size": 1}]}))
+    proc = _run(work, "-n", "--cores", "1", "--configfile", "config/smoke.yaml", str(reuser))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    data = yaml.safe_load(data_cfg.read_text())
+    assert data["profile"] == "smoke" and yaml.safe_load(own_cfg.read_text())["profile"] == "reuser"
+    assert {k: v for k, v in data.items() if k != "profile"} == \
+        {k: v for k, v in yaml.safe_load(own_cfg.read_text()).items() if k != "profile"}
 
 
 STREAM_SCRIPT = """

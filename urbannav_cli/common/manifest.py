@@ -218,6 +218,35 @@ def load_records(profile_dir: Path) -> dict[str, dict]:
     return records
 
 
+DATA_STAGES = ("simulate", "convert", "decompose", "index")  # the stages whose outputs make up a dataset
+
+
+def dataset_profile(mroot: str | os.PathLike, data_dir: str | os.PathLike, profile: str) -> str:
+    """The profile under which the data stages of ``data_dir`` keep their records.
+
+    ``profile`` when its own records name a data-stage output under ``data_dir``, or when no
+    profile's do; else the one other profile whose data-stage records do (several: ``profile``).
+    A profile that reads another profile's dataset (``config/study.yaml`` reads ``data/default``)
+    then writes the records of a data stage it reruns beside the dataset's other records, not in a
+    second copy under its own name, and two runs at once, one per profile, give their data stages
+    the same profile (the workflow's data config, ``logs/data/<dataset>/config.yaml``, is shared).
+    Only the first output of each record is looked at: a stage writes into one dataset."""
+    mroot, target = Path(mroot), Path(data_dir).resolve()
+    root = project_root(mroot)
+    owners = set()
+    for record in sorted(path for stage in DATA_STAGES for path in mroot.glob(f"*/{stage}.json")):
+        try:
+            outputs = json.loads(record.read_text()).get("outputs") or []
+            first = resolve_record_path(outputs[0]["path"], root).resolve()
+        except (OSError, ValueError, AttributeError, KeyError, IndexError, TypeError):
+            continue  # unreadable records are reported by the stage that loads them (load_records)
+        if first == target or target in first.parents:
+            owners.add(record.parent.name)
+    if profile in owners or len(owners) != 1:
+        return profile
+    return owners.pop()
+
+
 def verify_inputs(cfg: dict, paths: Iterable[str | os.PathLike], hash_limit: int = HASH_LIMIT) -> int:
     """Check every file under ``paths`` that an upstream stage recorded as its output: same size,
     and the same sha256 when it is at most ``hash_limit`` bytes. Files no record lists are not

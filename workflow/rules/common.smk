@@ -8,7 +8,7 @@ from urbannav_cli.common.atomic import atomic_file
 from urbannav_cli.common.config import (FLOW_ENV_SECTIONS, defaults, deep_merge, read_yaml, section_hash,
                                         without_neutral_new_keys)
 from urbannav_cli.common.config import validate as validate_config
-from urbannav_cli.common.manifest import BENCHMARK_DIR
+from urbannav_cli.common.manifest import BENCHMARK_DIR, dataset_profile, manifest_root
 from urbannav_cli.common.variants import resolve_variant, train_variants, variant_seeds
 from urbannav_cli.evaluate import INFLUENCE_DENSE_COPIES
 
@@ -62,9 +62,12 @@ write_merged_config(CFG_PATH, CFG)
 # reads data/default) sees the same `cfg` parameter for those jobs and does not rerun them. What the
 # data stages compute is covered by their `settings` hash, which such profiles share. It is its own
 # file (never a profile's logs/<profile>/config.yaml, which it would overwrite); Snakemake's
-# directory lock keeps two runs in one checkout from writing it at once.
+# directory lock does not cover it (it is no job's output): its profile is the one that keeps the
+# dataset's records (dataset_profile: data_manifest/default for data/default, whichever profile runs),
+# so the data records of two runs at once, or of a profile reusing a dataset, land in one place.
 DATA_CFG_PATH = f"logs/data/{os.path.basename(os.path.normpath(DATA))}/config.yaml"
-write_merged_config(DATA_CFG_PATH, CFG)
+DATA_PROFILE = dataset_profile(manifest_root(CFG), DATA, PROFILE)
+write_merged_config(DATA_CFG_PATH, CFG if DATA_PROFILE == PROFILE else deep_merge(CFG, {"profile": DATA_PROFILE}))
 
 # Execution knobs: how a job runs, not what it computes (same outputs for any value), so they are
 # left out of the rerun triggers. agents.seeds lists the seeds of *other* train jobs (each job's own
