@@ -17,7 +17,7 @@ from urbannav_cli.agents.networks import ContrastiveFlowLoss, info_nce, lstm_seg
 from urbannav_cli.agents.policy import env_config_hash
 from urbannav_cli.agents.ppo import PPO, gaussian_logprob_entropy
 from urbannav_cli.agents.standin import StandInNavVec
-from urbannav_cli.agents.train import train
+from urbannav_cli.agents.train import staging_dir, train
 from urbannav_cli.common.config import deep_merge, load_config
 from urbannav_cli.common.errors import UrbannavError
 from train_hooks import Interrupt, stop_after
@@ -243,6 +243,68 @@ def test_resume_after_kill_matches_uninterrupted_run(cfg, tmp_path, variant):
     b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["agent"]
     for name in a:
         torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
+
+
+def test_a_staged_run_killed_and_run_again_resumes_by_itself_and_matches_the_uninterrupted_run(cfg, tmp_path):
+    """The CLI's layout (``staging=staging_dir(out)``): while training, only the hidden partial run
+    exists; killed, it stays and ``out`` does not; the same call again (no ``resume``) continues it
+    and renames it to ``out``, with the uninterrupted run's curve, episodes and weights."""
+    run_cfg = deep_merge(easy_cfg(cfg, 4), {"agents": {"ppo": {"num_envs": 4, "num_steps": 16,
+                                                               "total_timesteps": 4 * 16 * 4, "checkpoint_every": 2}}})
+    factory = standin_factory(max_steps=12)
+    train(run_cfg, "gtrxl", 3, tmp_path / "full", env_factory=factory, show_progress=False)
+    out = tmp_path / "cut"
+    staging = staging_dir(out)
+    assert staging == tmp_path / ".cut.partial"
+    with pytest.raises(Interrupt):
+        train(run_cfg, "gtrxl", 3, out, env_factory=factory, on_iteration=stop_after(3), show_progress=False,
+              staging=staging)
+    assert not out.exists() and sorted(p.name for p in (staging / "checkpoints").iterdir()) == ["iter_000002.pt"]
+    out.mkdir()  # an empty output folder (Snakemake's, or the user's) is taken over
+    train(run_cfg, "gtrxl", 3, out, env_factory=factory, show_progress=False, staging=staging)
+    assert not staging.exists() and (out / "checkpoint.pt").is_file()
+    volatile = {"wall_time", "sps"}
+    full, cut = read_csv(tmp_path / "full" / "progress.csv"), read_csv(out / "progress.csv")
+    assert [{k: v for k, v in r.items() if k not in volatile} for r in full] == \
+        [{k: v for k, v in r.items() if k not in volatile} for r in cut]
+    assert read_csv(tmp_path / "full" / "episodes.csv") == read_csv(out / "episodes.csv")
+    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)["agent"]
+    b = torch.load(out / "checkpoint.pt", weights_only=False)["agent"]
+    for name in a:
+        torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
+
+
+def test_a_staged_run_refuses_ambiguous_or_changed_runs(cfg, tmp_path):
+    """A finished run is never overwritten or mixed with a partial one; a partial run trained with
+    other settings is not continued with these (each a one-line error naming the folder)."""
+    run_cfg = deep_merge(easy_cfg(cfg, 3), {"agents": {"ppo": {"num_envs": 4, "num_steps": 16,
+                                                               "total_timesteps": 4 * 16 * 3, "checkpoint_every": 1}}})
+    factory = standin_factory(max_steps=12)
+    out = tmp_path / "run"
+    with pytest.raises(Interrupt):
+        train(run_cfg, "lstm", 0, out, env_factory=factory, on_iteration=stop_after(2), show_progress=False,
+              staging=staging_dir(out))
+    other = deep_merge(run_cfg, {"agents": {"ppo": {"learning_rate": 5e-4}}})
+    with pytest.raises(UrbannavError, match=r"iter_000002\.pt: checkpoint was trained with other settings "
+                                            r"\(agents\.ppo\.learning_rate\)"):
+        train(other, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out))
+    with pytest.raises(UrbannavError, match=r"total timesteps 192 → 256"):
+        train(run_cfg, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out),
+              total_timesteps=256)
+    threads = deep_merge(run_cfg, {"agents": {"torch_threads": 2}})  # how it runs, not what: resumes
+    train(threads, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out))
+    assert (out / "checkpoint.pt").is_file() and not staging_dir(out).exists()
+    with pytest.raises(UrbannavError, match=r"run: already holds a run; pass --resume"):
+        train(run_cfg, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out))
+    (staging_dir(out) / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "iter_000003.pt").rename(staging_dir(out) / "checkpoints" / "iter_000003.pt")
+    with pytest.raises(UrbannavError, match=r"run: already holds a run, and .*\.run\.partial an interrupted one"):
+        train(run_cfg, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out),
+              resume=True)
+    (staging_dir(out) / "checkpoints" / "iter_000003.pt").unlink()
+    with pytest.raises(UrbannavError, match=r"\.run\.partial: holds files but no checkpoint"):
+        train(run_cfg, "lstm", 0, tmp_path / "new", env_factory=factory, show_progress=False,
+              staging=staging_dir(out))
 
 
 def test_train_leaves_global_rng_and_torch_threads_as_the_caller_set_them(cfg, tmp_path):

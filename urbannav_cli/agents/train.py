@@ -7,6 +7,13 @@ Run directory layout:
 - ``progress.csv``: one row per iteration (:data:`PROGRESS_COLUMNS`);
 - ``episodes.csv``: one row per finished episode (:data:`EPISODE_COLUMNS`);
 - ``tb/``: TensorBoard events when tensorboard is importable.
+
+The CLI trains in the hidden sibling ``.<name>.partial`` of ``<out>`` (:func:`staging_dir`) and
+renames it to ``<out>`` when the run has finished, so ``<out>`` is a finished run or absent, as every
+stage's output is. A run that was killed (a scheduler's time limit, Ctrl-C) leaves the partial run;
+the same command run again continues it from its last periodic checkpoint, bit for bit (Snakemake
+deletes a failed job's declared output, ``<out>``, but knows nothing of the partial run, so a rerun
+job resumes too). Readers that list a train folder skip hidden names.
 """
 
 from __future__ import annotations
@@ -34,6 +41,14 @@ PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", 
                     "ent_coef", "flow_hit_rate"]
 EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", "success", "crash", "out_of_bounds"]
 KEEP_CHECKPOINTS = 2
+# Keys of the agents section that say how a run executes, not what it computes: a resume may change them.
+RESUME_NEUTRAL_AGENT_KEYS = ("seeds", "torch_threads", "device")
+
+
+def staging_dir(run_dir: str | Path) -> Path:
+    """Where the CLI trains the run that ends in ``run_dir``: its hidden sibling ``.<name>.partial``."""
+    run_dir = Path(run_dir)
+    return run_dir.with_name(f".{run_dir.name}.partial")
 
 
 def variant_obs_mode(arch: str) -> str:
@@ -130,7 +145,8 @@ def _tensorboard(run_dir: Path):
 
 def train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: str | Path | None = None,
           resume: bool = False, total_timesteps: int | None = None, env_factory: Callable | None = None,
-          on_iteration: Callable[[int, dict], None] | None = None, show_progress: bool = True) -> dict:
+          on_iteration: Callable[[int, dict], None] | None = None, show_progress: bool = True,
+          staging: str | Path | None = None) -> dict:
     """Train ``variant`` (a name of the ``agents.variants`` registry) with ``seed`` into ``run_dir``;
     returns the final summary row. The variant's ``arch`` picks the network, its merged ``agents``
     section (:func:`urbannav_cli.agents.variants.resolve_variant`) is what the PPO core, the network
@@ -142,16 +158,52 @@ def train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: st
     The seed initialises the networks through torch's global RNG inside :func:`torch.random.fork_rng`,
     so the caller's global RNG state is the same after the call; torch's thread count is the
     caller's (the CLI sets ``agents.torch_threads``, :func:`urbannav_cli.common.runtime.set_torch_threads`).
+
+    ``staging`` (the CLI: :func:`staging_dir`): train there and rename it to ``run_dir`` at the end.
+    When it holds a periodic checkpoint (a killed run), the run continues from it without
+    ``resume``; ``resume`` with nothing staged continues the run in ``run_dir`` in place.
     """
     with torch.random.fork_rng(devices=[]):
-        return _train(cfg, variant, seed, run_dir, index_dir, resume, total_timesteps, env_factory, on_iteration,
+        if staging is None:
+            return _train(cfg, variant, seed, run_dir, index_dir, resume, total_timesteps, env_factory,
+                          on_iteration, show_progress)
+        return _train_staged(cfg, variant, seed, Path(run_dir), Path(staging), index_dir, resume, total_timesteps,
+                             env_factory, on_iteration, show_progress)
+
+
+def _train_staged(cfg: dict, variant: str, seed: int, run_dir: Path, staging: Path, index_dir, resume: bool,
+                  total_timesteps, env_factory, on_iteration, show_progress) -> dict:
+    """:func:`train` with ``staging``: resume or start the run in ``staging``, then rename it to ``run_dir``."""
+    from ..common.progress import console
+
+    staged = latest_checkpoint(staging)
+    finished = run_dir.exists() and any(run_dir.iterdir())
+    if staged is None and resume:  # nothing interrupted: continue the run in run_dir where it is
+        return _train(cfg, variant, seed, run_dir, index_dir, True, total_timesteps, env_factory, on_iteration,
                       show_progress)
+    if finished:
+        fail(f"{run_dir}: already holds a run"
+             + (f", and {staging} an interrupted one; remove one of them" if staged is not None else
+                "; pass --resume to continue it or choose a new --out"))
+    if staged is None and staging.exists() and any(staging.iterdir()):
+        fail(f"{staging}: holds files but no checkpoint to resume from; remove it")
+    if staged is not None:
+        console.print(f"train: resuming the interrupted run in {staging} from {staged.name}")
+    result = _train(cfg, variant, seed, staging, index_dir, staged is not None, total_timesteps, env_factory,
+                    on_iteration, show_progress, final_dir=run_dir)
+    if run_dir.exists():
+        run_dir.rmdir()  # empty (checked above): a directory Snakemake or the user made for the output
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging.rename(run_dir)
+    return result
 
 
 def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: str | Path | None, resume: bool,
            total_timesteps: int | None, env_factory: Callable | None,
-           on_iteration: Callable[[int, dict], None] | None, show_progress: bool) -> dict:
-    """:func:`train`'s body, run inside its forked torch RNG."""
+           on_iteration: Callable[[int, dict], None] | None, show_progress: bool,
+           final_dir: Path | None = None) -> dict:
+    """:func:`train`'s body, run inside its forked torch RNG (``final_dir``: where the run will end,
+    for the summary line, when ``run_dir`` is its staging directory)."""
     arch, cfg = variant_config(cfg, variant)  # from here on, cfg["agents"] is the variant's section
     feed = flow_input(cfg["agents"])
     run_dir = Path(run_dir)
@@ -173,6 +225,10 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
         for key, value in (("variant", variant), ("env_hash", env_hash), ("seed", seed)):
             if saved.get(key) != value:
                 fail(f"{checkpoint_path}: checkpoint has {key}={saved.get(key)!r}, this run has {value!r}")
+        changed = _changed_agent_settings(saved, cfg["agents"], total)
+        if changed:
+            fail(f"{checkpoint_path}: checkpoint was trained with other settings ({', '.join(changed)}); "
+                 f"restore them, or remove the checkpoints to start over")
 
     torch.manual_seed(seed)  # network initialisation (the forked global RNG); the PPO core has its own generator
     venv = env_factory(cfg, arch, num_envs) if env_factory else make_env(cfg, arch, index_dir, num_envs)
@@ -200,6 +256,7 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     episode_log = CsvLog(run_dir / "episodes.csv", EPISODE_COLUMNS, keep)
     writer = _tensorboard(run_dir)
     meta = {"variant": variant, "arch": arch, "agents_cfg": cfg["agents"], "flow_input": feed, "seed": seed,
+            "total_timesteps": total,
             "env_hash": env_hash, "model_cfg": model_config(cfg), "obs_dim": obs_dim, "action_dim": action_dim,
             "action_scale": action_scale, "obs_mode": variant_obs_mode(arch)}
     checkpoint_every = ppo_cfg.checkpoint_every  # >= 1 (schema)
@@ -251,8 +308,29 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     wall = wall_before + time.perf_counter() - start
     summary("train", f"{variant} seed {seed}: {ppo.global_step} steps in {wall:.1f} s "
             f"({ppo.global_step / max(wall, 1e-9):.0f} SPS overall), success over last {len(recent)} episodes "
-            f"{window['success']:.3f}, crash {window['crash']:.3f} → {run_dir / 'checkpoint.pt'}")
+            f"{window['success']:.3f}, crash {window['crash']:.3f} → {(final_dir or run_dir) / 'checkpoint.pt'}")
     return {**row, "final_success": window["success"], "final_crash": window["crash"], "wall": wall}
+
+
+def _changed_agent_settings(saved: dict, agents: dict, total: int) -> list[str]:
+    """The settings a checkpoint was trained with that this run changes: keys of the agents section
+    (dotted; :data:`RESUME_NEUTRAL_AGENT_KEYS` aside) and ``total_timesteps`` (checkpoints that
+    predate these fields are not compared on them)."""
+    changed = []
+    if "total_timesteps" in saved and int(saved["total_timesteps"]) != total:
+        changed.append(f"total timesteps {saved['total_timesteps']} → {total}")
+    old = saved.get("agents_cfg")
+    if isinstance(old, dict):
+        def leaves(tree: dict, prefix: str = "agents") -> dict:
+            out = {}
+            for key, value in tree.items():
+                if prefix == "agents" and key in RESUME_NEUTRAL_AGENT_KEYS:
+                    continue
+                out.update(leaves(value, f"{prefix}.{key}") if isinstance(value, dict) else {f"{prefix}.{key}": value})
+            return out
+        before, after = leaves(old), leaves(agents)
+        changed += sorted(key for key in before.keys() | after.keys() if before.get(key) != after.get(key))
+    return changed
 
 
 def save_checkpoint(run_dir: Path, ppo: PPO, venv, stats: EpisodeStats, meta: dict, wall_time: float) -> Path:
