@@ -276,7 +276,8 @@ def test_a_staged_run_killed_and_run_again_resumes_by_itself_and_matches_the_uni
 
 def test_a_staged_run_refuses_ambiguous_or_changed_runs(cfg, tmp_path):
     """A finished run is never overwritten or mixed with a partial one; a partial run trained with
-    other settings is not continued with these (each a one-line error naming the folder)."""
+    other settings is not continued with these (each a one-line error naming the folder); one killed
+    before its first checkpoint holds nothing to resume and is started over."""
     run_cfg = deep_merge(easy_cfg(cfg, 3), {"agents": {"ppo": {"num_envs": 4, "num_steps": 16,
                                                                "total_timesteps": 4 * 16 * 3, "checkpoint_every": 1}}})
     factory = standin_factory(max_steps=12)
@@ -301,10 +302,11 @@ def test_a_staged_run_refuses_ambiguous_or_changed_runs(cfg, tmp_path):
     with pytest.raises(UrbannavError, match=r"run: already holds a run, and .*\.run\.partial an interrupted one"):
         train(run_cfg, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out),
               resume=True)
-    (staging_dir(out) / "checkpoints" / "iter_000003.pt").unlink()
-    with pytest.raises(UrbannavError, match=r"\.run\.partial: holds files but no checkpoint"):
-        train(run_cfg, "lstm", 0, tmp_path / "new", env_factory=factory, show_progress=False,
-              staging=staging_dir(out))
+    (staging_dir(out) / "checkpoints" / "iter_000003.pt").unlink()  # killed before its first checkpoint:
+    (staging_dir(out) / "progress.csv").write_text("iteration\n1\n")  # nothing to resume, started over
+    train(run_cfg, "lstm", 0, tmp_path / "new", env_factory=factory, show_progress=False, staging=staging_dir(out))
+    assert not staging_dir(out).exists()
+    assert read_csv(tmp_path / "new" / "episodes.csv") == read_csv(out / "episodes.csv")  # the same run again
 
 
 def test_train_leaves_global_rng_and_torch_threads_as_the_caller_set_them(cfg, tmp_path):

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
+import shutil
 import time
 from pathlib import Path
 from typing import Callable
@@ -185,8 +186,9 @@ def _train_staged(cfg: dict, variant: str, seed: int, run_dir: Path, staging: Pa
         fail(f"{run_dir}: already holds a run"
              + (f", and {staging} an interrupted one; remove one of them" if staged is not None else
                 "; pass --resume to continue it or choose a new --out"))
-    if staged is None and staging.exists() and any(staging.iterdir()):
-        fail(f"{staging}: holds files but no checkpoint to resume from; remove it")
+    if staged is None and staging.exists():  # killed before its first checkpoint: nothing to resume
+        console.print(f"train: {staging} holds no checkpoint to resume from; starting the run over")
+        shutil.rmtree(staging)
     if staged is not None:
         console.print(f"train: resuming the interrupted run in {staging} from {staged.name}")
     result = _train(cfg, variant, seed, staging, index_dir, staged is not None, total_timesteps, env_factory,
