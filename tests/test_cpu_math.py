@@ -1,8 +1,11 @@
-"""torch's CPU math pinned to its AVX2 code paths, so training gives the same bits on every AVX2 CPU.
+"""torch's CPU math pinned to its AVX2 code paths, and numba's target to haswell, so training and
+convert give the same bits on every AVX2 CPU.
 
 MKL, ATen and oneDNN pick their kernels from the CPU they run on, and kernels sum in different orders:
 the same training run gave different bits on two machines. ``configure_process`` (the CLI) pins all three
-through :data:`urbannav_cli.common.runtime.PORTABLE_CPU_MATH` before torch is imported.
+through :data:`urbannav_cli.common.runtime.PORTABLE_CPU_MATH` before torch is imported, and numba's
+target through :data:`~urbannav_cli.common.runtime.PORTABLE_NUMBA_TARGET` before numba is imported (the
+SEM kernels are fastmath: an AVX-512 host build gave other grid bits; ``test_convert.py`` checks the files).
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import sys
 
 import pytest
 
-from urbannav_cli.common.runtime import PORTABLE_CPU_MATH
+from urbannav_cli.common.runtime import PORTABLE_CPU_MATH, PORTABLE_NUMBA_TARGET, host_runs_haswell_code
 
 # a policy-sized GEMM + tanh (MKL, ATen) and the flow encoder's Conv1d (oneDNN); prints a digest of each
 MATH = """
@@ -30,7 +33,7 @@ CONFIGURE = "from urbannav_cli.common.runtime import configure_process; configur
 
 
 def _run(code: str, **env_vars: str) -> str:
-    env = {k: v for k, v in os.environ.items() if k not in PORTABLE_CPU_MATH}
+    env = {k: v for k, v in os.environ.items() if k not in PORTABLE_CPU_MATH and k not in PORTABLE_NUMBA_TARGET}
     env.update(env_vars)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -42,6 +45,34 @@ def test_configure_process_sets_the_paths_and_keeps_the_users_choice():
     assert json.loads(_run(show)) == PORTABLE_CPU_MATH
     kept = json.loads(_run(show, MKL_CBWR="COMPATIBLE"))
     assert kept["MKL_CBWR"] == "COMPATIBLE" and kept["ATEN_CPU_CAPABILITY"] == PORTABLE_CPU_MATH["ATEN_CPU_CAPABILITY"]
+
+
+def test_configure_process_pins_numba_to_haswell_where_the_host_runs_it_and_keeps_the_users_target():
+    show = CONFIGURE + "import json, os; print(json.dumps({k: os.environ.get(k) for k in %r}))" % list(PORTABLE_NUMBA_TARGET)
+    expected = PORTABLE_NUMBA_TARGET if host_runs_haswell_code() else dict.fromkeys(PORTABLE_NUMBA_TARGET)
+    assert json.loads(_run(show)) == expected
+    assert json.loads(_run(show, NUMBA_CPU_NAME="x86-64")) == {"NUMBA_CPU_NAME": "x86-64", "NUMBA_CPU_FEATURES": None}
+    assert json.loads(_run(show, NUMBA_CPU_FEATURES="+avx2")) == {"NUMBA_CPU_NAME": None, "NUMBA_CPU_FEATURES": "+avx2"}
+    # and numba compiles for the pinned target: its codegen reports it
+    target = _run(CONFIGURE + "from numba.core.registry import cpu_target\n"
+                  "print(cpu_target.target_context.codegen()._get_host_cpu_name())")
+    assert target == ("haswell" if host_runs_haswell_code() else target)
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="haswell is an x86-64 target")
+def test_host_runs_haswell_code_reads_the_hosts_features():
+    from llvmlite import binding
+
+    features = binding.get_host_cpu_features()
+    assert host_runs_haswell_code() == all(features.get(f, False) for f in ("avx2", "fma", "bmi2", "movbe", "f16c"))
+
+
+def test_configure_process_after_numba_warns_and_changes_nothing():
+    code = ("import warnings, os, numba\nwarnings.simplefilter('error')\n"
+            "from urbannav_cli.common.runtime import portable_numba_target\n"
+            "try:\n    portable_numba_target()\n"
+            "except UserWarning as w:\n    print('warned', os.environ.get('NUMBA_CPU_NAME'))")
+    assert _run(code) == "warned None"
 
 
 def test_configure_process_after_torch_warns_and_changes_nothing():

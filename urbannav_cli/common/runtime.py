@@ -103,15 +103,69 @@ def portable_cpu_math() -> dict[str, str]:
     return cpu_math_settings()
 
 
+# numba compiles for the host CPU unless told otherwise. The kernels without fastmath give the same bits
+# for any target (every operation IEEE-rounded in program order), but the two SEM interpolation kernels
+# of grid/sem.py are fastmath: LLVM may reorder their sums, and how it vectorises them depends on the
+# target's vector width. Measured (Dec 21 2026): the default dataset's 300 grid files, converted on an
+# AVX-512 AMD EPYC (znver4), differed from the committed ones (built on AVX2 EPYCs) in every file, with
+# the same sizes; the same convert with numba pinned to haswell gave all 303 outputs byte-identical to
+# the committed record. The pin is applied only where the host has every haswell feature.
+PORTABLE_NUMBA_TARGET = {
+    "NUMBA_CPU_NAME": "haswell",     # AVX2 + FMA code for every numba kernel
+    "NUMBA_CPU_FEATURES": "",        # "" = the named CPU's own feature set, not the host's
+}
+# LLVM's haswell feature set (llvmlite names): the host must have each one for the pinned code to run
+HASWELL_FEATURES = ("avx", "avx2", "bmi", "bmi2", "cx16", "f16c", "fma", "fsgsbase", "lzcnt", "movbe",
+                    "pclmul", "popcnt", "rdrnd", "sahf", "sse4.2", "xsave", "xsaveopt")
+
+
+def host_runs_haswell_code() -> bool:
+    """Whether this CPU can run code compiled for haswell (an x86-64 CPU with all of
+    :data:`HASWELL_FEATURES`); False on other architectures."""
+    import platform
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    from llvmlite import binding
+
+    features = binding.get_host_cpu_features()
+    return all(features.get(name, False) for name in HASWELL_FEATURES)
+
+
+def portable_numba_target() -> dict[str, str]:
+    """Compile numba's kernels for haswell (:data:`PORTABLE_NUMBA_TARGET`) where the host can run it,
+    unless the user named a target (``NUMBA_CPU_NAME`` or ``NUMBA_CPU_FEATURES`` set); returns the
+    settings in effect. numba reads them when it is imported: afterwards this changes nothing and says so.
+    numba's cache keys each kernel on its target, so a pinned and a host build never mix."""
+    if any(key in os.environ for key in PORTABLE_NUMBA_TARGET):
+        return numba_target_settings()
+    if "numba" in sys.modules:
+        import warnings
+
+        warnings.warn("portable_numba_target: numba is already imported; its target CPU is left as it is",
+                      stacklevel=2)
+    elif host_runs_haswell_code():
+        os.environ.update(PORTABLE_NUMBA_TARGET)
+    return numba_target_settings()
+
+
+def numba_target_settings() -> dict[str, str]:
+    """The variables of :data:`PORTABLE_NUMBA_TARGET` as this process has them (absent = numba's host build)."""
+    return {key: os.environ[key] for key in PORTABLE_NUMBA_TARGET if key in os.environ}
+
+
 def cpu_math_settings() -> dict[str, str]:
-    """The CPU code-path variables of :data:`PORTABLE_CPU_MATH` as this process has them ("" = unset)."""
-    return {key: os.environ.get(key, "") for key in PORTABLE_CPU_MATH}
+    """The CPU code-path variables of :data:`PORTABLE_CPU_MATH` as this process has them ("" = unset),
+    and numba's target (:func:`numba_target_settings`) where one is set."""
+    return {**{key: os.environ.get(key, "") for key in PORTABLE_CPU_MATH}, **numba_target_settings()}
 
 
 def configure_process() -> None:
     """The CLI's process-wide settings, applied once before any stage module is imported:
-    offscreen VTK, numba's ``workqueue`` layer and torch's AVX2 math paths (torch threads are set per
-    run from the config with :func:`set_torch_threads`, because they depend on the stage's config)."""
+    offscreen VTK, numba's ``workqueue`` layer and haswell target, and torch's AVX2 math paths (torch
+    threads are set per run from the config with :func:`set_torch_threads`, because they depend on the
+    stage's config)."""
     offscreen_vtk()
     prefer_workqueue_threads()
+    portable_numba_target()
     portable_cpu_math()
