@@ -139,15 +139,20 @@ def test_train_records_the_variant_and_its_policy_loads(cfg, tmp_path, variant):
         torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
 
 
+@pytest.mark.parametrize("legacy", [False, True], ids=["as-committed", "pre-registry"])
 @pytest.mark.parametrize("name", ["lstm", "gtrxl", "flow-gtrxl"])
-def test_committed_default_checkpoints_still_build_and_act(name):
-    """results/default/train/*: written before the registry (no arch, no flow_input): the variant
-    name is the arch, the flow input is the simulated flow, and the weights load into the network."""
+def test_committed_default_checkpoints_still_build_and_act(name, legacy):
+    """results/default/train/*, as committed and in the format written before the variant registry
+    (no ``arch``, no ``flow_input``: the variant name is the arch, the flow input is the simulated
+    flow): the weights load into the network (strict) and it acts."""
     path = ROOT / "results" / "default" / "train" / f"{name}_s0" / "checkpoint.pt"
     if not path.exists():
         pytest.skip(f"{path} not committed")
     saved = torch.load(path, map_location="cpu", weights_only=False)
-    assert "arch" not in saved and checkpoint_arch(saved) == name and checkpoint_flow_input(saved) == "simulated"
+    assert saved["arch"] == name and saved["flow_input"] == "simulated"
+    if legacy:
+        saved = {k: v for k, v in saved.items() if k not in ("arch", "flow_input")}
+    assert checkpoint_arch(saved) == name and checkpoint_flow_input(saved) == "simulated"
     agent = build_agent(saved)
     agent.load_state_dict(saved["agent"])  # strict: every tensor matches
     obs = {"main_obs": torch.zeros(2, saved["obs_dim"])}
