@@ -56,7 +56,7 @@ def test_configure_process_pins_numba_to_haswell_where_the_host_runs_it_and_keep
     # and numba compiles for the pinned target: its codegen reports it
     target = _run(CONFIGURE + "from numba.core.registry import cpu_target\n"
                   "print(cpu_target.target_context.codegen()._get_host_cpu_name())")
-    assert target == ("haswell" if host_runs_haswell_code() else target)
+    assert (target == "haswell") == host_runs_haswell_code()
 
 
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="haswell is an x86-64 target")
