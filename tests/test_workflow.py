@@ -222,6 +222,40 @@ def test_slurm_train_job_asks_for_its_gpu_cpus_and_time(tmp_path):
     assert "OMP_NUM_THREADS=16 NUMBA_NUM_THREADS=16 urbannav train" in proc.stdout + proc.stderr
 
 
+def _train_jobs(stdout: str) -> dict[str, dict]:
+    """{output: {"priority": int, "threads": int}} of every train job a ``-n -p`` dry run prints."""
+    jobs, current = {}, None
+    for line in stdout.splitlines():
+        if line.startswith("rule "):
+            current = {} if line.startswith("rule train:") else None
+        elif current is not None and line.strip().startswith("output:"):
+            jobs[line.split(":", 1)[1].strip()] = current
+        elif current is not None and line.strip().startswith("priority:"):
+            current["priority"] = int(line.split(":", 1)[1])
+        elif current is not None and "urbannav train" in line:
+            current["threads"] = int(line.split("NUMBA_NUM_THREADS=")[1].split()[0])
+    return jobs
+
+
+@needs_snakemake
+@pytest.mark.parametrize("torch_threads", [None, 2])
+def test_local_trainings_take_their_torch_threads_and_the_longest_starts_first(tmp_path, torch_threads):
+    """On 2 local cores a training job asks for agents.torch_threads cores (1 by default, so two run
+    at once) and the flow-aware run, the longest, has the highest priority."""
+    work = _workdir(tmp_path)
+    args = ["-n", "-p", "--forceall", "--cores", "2", "--allowed-rules", "train"]
+    if torch_threads:
+        args += ["--configfile", str(_write(tmp_path / "t.yaml", {"agents": {"torch_threads": torch_threads}}))]
+    (work / "data" / "default" / "index").mkdir(parents=True)
+    proc = _run(work, *[f"results/default/train/{v}_s0" for v in ("lstm", "gtrxl", "flow-gtrxl")], *args)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    jobs = _train_jobs(proc.stdout)
+    assert sorted(jobs) == [f"results/default/train/{v}_s0" for v in ("flow-gtrxl", "gtrxl", "lstm")], jobs
+    assert {job["threads"] for job in jobs.values()} == {torch_threads or 1}, jobs
+    flow = jobs.pop("results/default/train/flow-gtrxl_s0")["priority"]
+    assert all(flow > job["priority"] for job in jobs.values()), jobs
+
+
 def _touch_pipeline(work, configfile, targets):
     """Mark the smoke pipeline's outputs up to ``targets`` as made by this workflow (empty outputs,
     metadata recorded by ``snakemake --touch``), without running a stage."""

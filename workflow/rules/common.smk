@@ -110,6 +110,25 @@ def _available_cores(default=2):
 
 
 THREADS = _available_cores()
+# A training job's cores: its torch threads (agents.torch_threads, 1 by default). Rollout and update
+# alternate in one process, so the env's numba steps run on the same cores between updates and a job
+# never keeps more than these busy; on 2 cores two trainings then run at once (the update, ~90 % of a
+# run, is single-threaded either way: on the same 2-core machine a flow-GTrXL 1 M-step run took 1075 s
+# with 2 threads alone, and the study's flow-GTrXL ablations 1170-1211 s with 1 thread, two at once). `--set-threads train=N` (the slurm profile's 16)
+# overrides it; the outputs do not depend on the thread count (docs/architecture.md "Determinism").
+TRAIN_THREADS = min(THREADS, int(CFG["agents"]["torch_threads"]))
+
+# Training seconds per 1 M steps by arch, measured with 2 threads alone on the 2-core znver4 machine
+# (results/default, Dec 21: flow-gtrxl 1075 s, gtrxl 360 s, lstm 315 s; mlp has no such run: it is
+# put below lstm, as the study's mlp runs trained faster than its lstm runs). Only their order matters: the longest trainings start first (longest-processing-time
+# scheduling), so on 2 cores the flow-aware run does not wait behind the short ones.
+TRAIN_SECONDS_PER_MSTEP = {"flow-gtrxl": 1075, "gtrxl": 360, "lstm": 315, "mlp": 300}
+
+
+def train_priority(wildcards):
+    """Snakemake priority of one training job: longer trainings first (see TRAIN_SECONDS_PER_MSTEP)."""
+    arch, _ = resolve_variant(CFG, wildcards.variant)
+    return TRAIN_SECONDS_PER_MSTEP[arch] // 100
 
 
 # The grid as a Snakemake temp() output (grid.temporary, e.g. the paper-local profile): deleted once

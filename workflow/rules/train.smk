@@ -16,7 +16,8 @@ rule train:
         f"{LOGS}/train_{{variant}}_s{{seed}}.log",
     benchmark:
         f"{BENCH}/train_{{variant}}_s{{seed}}.tsv"
-    threads: THREADS
+    threads: TRAIN_THREADS
+    priority: train_priority
     resources:
         mem_mb=TRAIN_MB,
         runtime=TRAIN_MINUTES,
