@@ -37,6 +37,16 @@ def write_eval(path: Path, success: np.ndarray, rng, thrust: float = 1.0) -> Non
                         terms.sum(), *terms, 0.1, 8, thrust, 0.05, -1.0, 0.5, z[i], 3.0, 0.5, z[i]])
 
 
+def write_progress(path: Path, wall_times: list[float], hit_rates: list[float] | None = None) -> None:
+    """A training progress log of 4096 env steps per iteration at ``wall_times`` (s since the start);
+    ``hit_rates``: the block pool's, else the empty column of a run on the dense split."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["iteration", "global_step", "wall_time", "sps", "flow_hit_rate"])
+        for i, wall in enumerate(wall_times):
+            w.writerow([i + 1, 4096 * (i + 1), wall, 0.0, "" if hit_rates is None else hit_rates[i]])
+
+
 @pytest.fixture
 def results(tmp_path):
     rng = np.random.default_rng(0)
@@ -54,6 +64,7 @@ def results(tmp_path):
             s = i % 3 == 0
             w.writerow([i // 10, i * 20, 50.0 if s else -50.0, 20, 1 if s else 2, int(s), int(not s), 0])
     (run / "checkpoint.pt").write_bytes(b"")  # the final checkpoint marks a finished run (the report never reads it)
+    write_progress(run / "progress.csv", [10.0, 12.0, 14.0], hit_rates=[0.9, 0.95, 1.0])
     bench = tmp_path / "bench"
     bench.mkdir()
     (bench / "zermelo.tsv").write_text("s\th:m:s\tmax_rss\n12.5\t0:00:12\t100\n")
@@ -74,6 +85,8 @@ def test_report_numbers_and_findings(tmp_path, results):
     assert metrics["stage_max_rss_mb"] == {"zermelo": 100.0}  # Snakemake's max_rss beside the wall time
     md = (res / "report.md").read_text()
     assert "| zermelo | 12.5 | 100 |" in md
+    # 3 x 4096 steps in 14 s overall, 2 x 4096 in the 4 s after the first iteration, mean hit rate 0.95
+    assert "| lstm_s0 | 12,288 | 14.0 | 10.0 | 878 | 2048 | 0.9500 |" in md
     assert "61.3" in md and "86.7" in md  # the paper's numbers beside ours
     assert "45.0 ± 7.1" in md
     # 40 and 50 % over two seeds (widened to the Wilson interval of 45 % over the 10 pairs) against 6/10
@@ -139,6 +152,25 @@ def test_runs_still_training_are_left_out_of_the_learning_curves(results):
     assert finished_training_logs(res) == [res / "train" / "lstm_s0" / "episodes.csv"]
     (running / "checkpoint.pt").write_bytes(b"")
     assert list(learning_logs(res)["lstm"]) == [0, 1]
+
+
+def test_training_speed_counts_the_cold_start_and_tells_pool_runs_from_dense_ones(results):
+    from urbannav_cli.report.metrics import training_speed
+
+    res, _ = results
+    dense = res / "train" / "gtrxl_s0"
+    dense.mkdir()
+    write_progress(dense / "progress.csv", [4.0, 6.0])
+    (dense / "checkpoint.pt").write_bytes(b"")
+    running = res / "train" / "gtrxl_s1"  # no final checkpoint: still training, left out
+    running.mkdir()
+    write_progress(running / "progress.csv", [1.0])
+    speed = training_speed(res)
+    assert sorted(speed) == ["gtrxl_s0", "lstm_s0"]
+    assert speed["lstm_s0"]["sps_overall"] == pytest.approx(3 * 4096 / 14.0)
+    assert speed["lstm_s0"]["sps_after_first_iteration"] == pytest.approx(2 * 4096 / 4.0)
+    assert speed["lstm_s0"]["first_iteration_s"] == 10.0 and speed["lstm_s0"]["pool_hit_rate"] == pytest.approx(0.95)
+    assert speed["gtrxl_s0"]["pool_hit_rate"] is None and speed["gtrxl_s0"]["steps"] == 8192
 
 
 def test_moving_average_is_exact():

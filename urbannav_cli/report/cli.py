@@ -20,7 +20,8 @@ from . import influence as influence_section
 from . import study
 from . import zermelo as zermelo_report
 from .metrics import (benchmark_files, display_names, evaluation_metrics, finished_training_logs, learning_curves,
-                      learning_logs, read_eval_tables, stage_peak_rss, stage_times)
+                      learning_logs, progress_logs, read_eval_tables, stage_peak_rss, stage_times,
+                      training_speed)
 
 FAILURE_MAP_METHODS = ("flow-gtrxl", "gtrxl", "lstm", "mlp", "zermelo", "straight")
 
@@ -41,6 +42,7 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
     curves = learning_curves(learning_logs(results), window)
     times = stage_times(bench_dir)
     rss = stage_peak_rss(bench_dir)
+    speed = training_speed(results)
     made = {}
     if curves:
         figures.plot_learning_curves(curves, out / "learning_curves.png", window, labels)
@@ -60,7 +62,7 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
                 break
     zermelo = zermelo_report.zermelo_metrics(results, evaluation)
     parts = zermelo_report.insert_after_findings(document.sections(cfg, evaluation, statistics["rates"], times, made,
-                                                                   window, rss),
+                                                                   window, rss, speed),
                                                  study.study_parts(statistics, labels, cfg, made)
                                                  + zermelo_report.zermelo_parts(zermelo))
     parts, influence, influence_figure = influence_section.add_section(parts, results, out, labels)
@@ -72,7 +74,7 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
                "evaluate_seed": cfg["evaluate"]["seed"], **evaluation,
                "findings": document.findings(evaluation, statistics["rates"]),
                "zermelo": zermelo, "study": statistics,
-               "stage_seconds": times, "stage_max_rss_mb": rss, "figures": sorted(made.values()),
+               "stage_seconds": times, "stage_max_rss_mb": rss, "training_speed": speed, "figures": sorted(made.values()),
                "constants": {s: cfg.get(s) for s in ("env", "reward", "zermelo")}}
     if influence is not None:
         metrics["influence"] = influence
@@ -92,7 +94,7 @@ def command(
         fail(f"{results}: results directory not found")
     tic = time.perf_counter()
     zero_shot_dirs = sorted(p for p in (results / "zeroshot").glob("*") if p.is_dir())
-    verify_inputs(cfg, [results / "eval", *zero_shot_dirs, *finished_training_logs(results)])
+    verify_inputs(cfg, [results / "eval", *zero_shot_dirs, *finished_training_logs(results), *progress_logs(results)])
     out.mkdir(parents=True, exist_ok=True)
     staging = out / ".report-staging"
     with atomic_dir(staging) as tmp:  # build everything aside, then move the files in
@@ -101,7 +103,7 @@ def command(
         for name in written:
             shutil.move(str(tmp / name), str(out / name))
     shutil.rmtree(staging, ignore_errors=True)
-    inputs = [results / "eval", *zero_shot_dirs, *finished_training_logs(results),
+    inputs = [results / "eval", *zero_shot_dirs, *finished_training_logs(results), *progress_logs(results),
               results / influence_section.RELATIVE_PATH]  # the config: params "settings"
     write_record(cfg, "report", params={"window": int(cfg["report"]["moving_average"]),
                                         "methods": list(metrics["methods"]),

@@ -133,7 +133,7 @@ def html_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def sections(cfg: dict, evaluation: dict, rates: dict, times: dict, figures: dict, window: int,
-             rss: dict | None = None) -> list[tuple]:
+             rss: dict | None = None, speed: dict | None = None) -> list[tuple]:
     """[(kind, payload)]: kind in title/heading/para/list/table/image; ``rates``: the study statistics'
     per-method rate summaries (:func:`findings`)."""
     n_pairs = cfg["evaluate"]["n_pairs"]
@@ -177,6 +177,18 @@ def sections(cfg: dict, evaluation: dict, rates: dict, times: dict, figures: dic
                          "at the time changes them. Peak RSS is Snakemake's max_rss of the job, summed over its "
                          "processes (every rank of an MPI convert)."),
                 ("table", (["stage", "seconds", "peak RSS (MB)"], rows))]
+    if speed:
+        rows = [[run, f"{v['steps']:,}", f"{v['wall_s']:.1f}", f"{v['first_iteration_s']:.1f}", f"{v['sps_overall']:.0f}",
+                 "–" if v["sps_after_first_iteration"] is None else f"{v['sps_after_first_iteration']:.0f}",
+                 "dense split" if v["pool_hit_rate"] is None else f"{v['pool_hit_rate']:.4f}"] for run, v in speed.items()]
+        out += [("heading", "Training speed (from each run's progress.csv)"),
+                ("para", "Env steps per second with the env included; overall counts the whole run, the first "
+                         "iteration's cold start (an empty block pool, a cold page cache) included. The hit rate is "
+                         "the block pool's mean over the iterations (the fraction of block lookups already "
+                         "resident); runs on the dense in-memory split have none. One run each, on whatever else "
+                         "the machine was doing at the time."),
+                ("table", (["run", "env steps", "wall s", "first iteration s", "SPS overall",
+                            "SPS after the first iteration", "pool hit rate"], rows))]
     out += [("heading", "Env, reward and Zermelo constants used"), ("table", (["key", "value"], constants_rows(cfg)))]
     return out
 

@@ -192,6 +192,33 @@ def learning_logs(results: Path) -> dict[str, dict[int, dict]]:
     return logs
 
 
+def training_speed(results: Path) -> dict[str, dict]:
+    """Per finished training run (``results/train/<run>/progress.csv``): env steps, wall seconds,
+    steps per second overall (env and update, the first iteration's cold start included) and from the
+    second iteration on, and the block pool's mean hit rate (``flow_hit_rate``; ``None`` for a run on
+    the dense split, which logs no such column)."""
+    speed = {}
+    for run in sorted((results / "train").glob("*_s*")):
+        path = run / "progress.csv"
+        if not run.is_dir() or not finished(run) or not path.is_file():
+            continue
+        log = read_csv(path, ("iteration", "global_step", "wall_time"))
+        steps, wall = log["global_step"], log["wall_time"]
+        hit = log.get("flow_hit_rate")  # empty strings on the dense split
+        hit = hit if hit is not None and hit.dtype.kind == "f" else None
+        after_first = (float(steps[-1] - steps[0]) / float(wall[-1] - wall[0])) if len(steps) > 1 else None
+        speed[run.name] = {"steps": int(steps[-1]), "wall_s": float(wall[-1]),
+                           "sps_overall": float(steps[-1] / wall[-1]), "sps_after_first_iteration": after_first,
+                           "first_iteration_s": float(wall[0]),
+                           "pool_hit_rate": None if hit is None else float(np.mean(hit))}
+    return speed
+
+
+def progress_logs(results: Path) -> list[Path]:
+    """``results/train/*/progress.csv`` of the finished runs (the training-speed table's inputs)."""
+    return [p for p in sorted((results / "train").glob("*/progress.csv")) if finished(p.parent)]
+
+
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     """Trailing moving average over ``window`` samples; NaN until the first full window (the curves
     start at episode ``window``, not with a shorter, noisier average)."""
