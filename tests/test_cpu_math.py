@@ -5,7 +5,9 @@ MKL, ATen and oneDNN pick their kernels from the CPU they run on, and kernels su
 the same training run gave different bits on two machines. ``configure_process`` (the CLI) pins all three
 through :data:`urbannav_cli.common.runtime.PORTABLE_CPU_MATH` before torch is imported, and numba's
 target through :data:`~urbannav_cli.common.runtime.PORTABLE_NUMBA_TARGET` before numba is imported (the
-SEM kernels are fastmath: an AVX-512 host build gave other grid bits; ``test_convert.py`` checks the files).
+SEM kernels are fastmath: an AVX-512 host build gave other grid bits; ``test_convert.py`` checks the files),
+and numpy's BLAS kernels and SIMD loops through :data:`~urbannav_cli.common.runtime.PORTABLE_NUMPY_MATH`
+before numpy is imported (the Zermelo plans of an AVX-512 host differed from an AVX2 host's without it).
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import sys
 
 import pytest
 
-from urbannav_cli.common.runtime import PORTABLE_CPU_MATH, PORTABLE_NUMBA_TARGET, host_runs_haswell_code
+from urbannav_cli.common.runtime import (PORTABLE_CPU_MATH, PORTABLE_NUMBA_TARGET, PORTABLE_NUMPY_MATH,
+                                         host_runs_haswell_code)
 
 # a policy-sized GEMM + tanh (MKL, ATen) and the flow encoder's Conv1d (oneDNN); prints a digest of each
 MATH = """
@@ -33,7 +36,8 @@ CONFIGURE = "from urbannav_cli.common.runtime import configure_process; configur
 
 
 def _run(code: str, **env_vars: str) -> str:
-    env = {k: v for k, v in os.environ.items() if k not in PORTABLE_CPU_MATH and k not in PORTABLE_NUMBA_TARGET}
+    pinned = {**PORTABLE_CPU_MATH, **PORTABLE_NUMBA_TARGET, **PORTABLE_NUMPY_MATH}
+    env = {k: v for k, v in os.environ.items() if k not in pinned}
     env.update(env_vars)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -57,6 +61,40 @@ def test_configure_process_pins_numba_to_haswell_where_the_host_runs_it_and_keep
     target = _run(CONFIGURE + "from numba.core.registry import cpu_target\n"
                   "print(cpu_target.target_context.codegen()._get_host_cpu_name())")
     assert (target == "haswell") == host_runs_haswell_code()
+
+
+# what numpy and its OpenBLAS actually run: the OpenBLAS kernel family and numpy's enabled AVX-512 dispatch targets
+NUMPY_PATHS = """
+import json, numpy as np
+from threadpoolctl import threadpool_info
+umath = np._core._multiarray_umath  # numpy >= 2 (the project's); the dispatch targets numpy found on this CPU
+found = [f for f in umath.__cpu_dispatch__ if umath.__cpu_features__.get(f)]
+print(json.dumps({"blas": sorted({i.get("architecture") for i in threadpool_info() if i["internal_api"] == "openblas"}),
+                  "avx512_loops": sorted(f for f in found if "512" in f or f == "X86_V4")}))
+"""
+
+
+@pytest.mark.skipif(not host_runs_haswell_code(), reason="the pin applies where the host runs haswell code")
+def test_configure_process_puts_numpy_and_openblas_on_their_avx2_paths_and_keeps_the_users_choice():
+    """OpenBLAS (numpy's and scipy's) runs its Haswell kernels and numpy none of its AVX-512 loops, on
+    every such host. An AVX2 EPYC's OpenBLAS picks Zen (reported as Haswell) by itself, so there this
+    holds either way; on an AVX-512 EPYC the host's own paths are SkylakeX and numpy's X86_V4 and
+    AVX512_ICL loops, and the assertion fails without the pin."""
+    pytest.importorskip("threadpoolctl")
+    pinned = json.loads(_run(CONFIGURE + "import scipy.linalg\n" + NUMPY_PATHS))
+    assert pinned == {"blas": ["Haswell"], "avx512_loops": []}, pinned
+    kept = json.loads(_run(CONFIGURE + NUMPY_PATHS, OPENBLAS_CORETYPE="Sandybridge"))
+    assert kept["blas"] == ["Sandybridge"], kept
+    show = CONFIGURE + "import json, os; print(json.dumps({k: os.environ.get(k) for k in %r}))" % list(PORTABLE_NUMPY_MATH)
+    assert json.loads(_run(show)) == PORTABLE_NUMPY_MATH
+
+
+def test_configure_process_after_numpy_warns_and_changes_nothing():
+    code = ("import warnings, os, numpy\nwarnings.simplefilter('error')\n"
+            "from urbannav_cli.common.runtime import portable_numpy_math\n"
+            "try:\n    portable_numpy_math()\n"
+            "except UserWarning as w:\n    print('warned', os.environ.get('OPENBLAS_CORETYPE'))")
+    assert _run(code) == "warned None"
 
 
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="haswell is an x86-64 target")

@@ -1,5 +1,6 @@
-"""Process-wide settings, in one place: offscreen VTK, numba's threading layer, torch's CPU threads,
-and the CPU code paths of torch's math libraries (:func:`portable_cpu_math`).
+"""Process-wide settings, in one place: offscreen VTK, numba's threading layer and target, torch's CPU
+threads, and the CPU code paths of numpy's and torch's math libraries (:func:`portable_numpy_math`,
+:func:`portable_cpu_math`).
 
 These settings belong to the process, not to a library call: the ``urbannav`` CLI applies them once at
 start (:func:`configure_process`); library functions take thread counts as arguments and never set
@@ -149,6 +150,43 @@ def portable_numba_target() -> dict[str, str]:
     return numba_target_settings()
 
 
+# numpy and scipy pick their code from the CPU too: the OpenBLAS they bundle chooses its kernels at load
+# time (SkylakeX on an AVX-512 EPYC, Haswell's on the AVX2 ones), and numpy dispatches its own loops
+# (exp, log, trigonometry, reductions) to AVX-512 versions where the CPU has it. Measured (Dec 21 2026),
+# 40 frozen-random Zermelo plans of the paper-local profile (scipy's SLSQP on numpy costs) made on the
+# AVX-512 EPYC against the committed ones from an AVX2 EPYC: 0 of 40 identical on the host's paths,
+# 39 of 40 with OpenBLAS on its Haswell kernels, 40 of 40 with numpy's AVX-512 loops disabled as well.
+# Both are read when the libraries load, so they must be set before numpy is imported. The names of
+# numpy's AVX-512 dispatch targets changed over its versions (2.4: X86_V4, AVX512_ICL, AVX512_SPR; before:
+# AVX512F ... AVX512_SPR); numpy ignores the names it does not know, so the list covers both.
+PORTABLE_NUMPY_MATH = {
+    "OPENBLAS_CORETYPE": "Haswell",
+    "NPY_DISABLE_CPU_FEATURES": ("X86_V4 AVX512_ICL AVX512_SPR AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX "
+                                 "AVX512_CLX AVX512_CNL"),
+}
+
+
+def portable_numpy_math() -> dict[str, str]:
+    """OpenBLAS on its Haswell kernels and numpy without its AVX-512 loops (:data:`PORTABLE_NUMPY_MATH`)
+    where the host runs haswell code, each unless the user set it; returns the settings in effect.
+    numpy reads them when it is imported: afterwards this changes nothing and says so with a warning."""
+    if "numpy" in sys.modules:
+        if any(os.environ.get(k) != v for k, v in PORTABLE_NUMPY_MATH.items()):
+            import warnings
+
+            warnings.warn("portable_numpy_math: numpy is already imported; its BLAS kernels and SIMD loops are "
+                          "left as they are", stacklevel=2)
+    elif host_runs_haswell_code():
+        for key, value in PORTABLE_NUMPY_MATH.items():
+            os.environ.setdefault(key, value)
+    return numpy_math_settings()
+
+
+def numpy_math_settings() -> dict[str, str]:
+    """The variables of :data:`PORTABLE_NUMPY_MATH` as this process has them (absent = the host's paths)."""
+    return {key: os.environ[key] for key in PORTABLE_NUMPY_MATH if key in os.environ}
+
+
 def numba_target_settings() -> dict[str, str]:
     """The variables of :data:`PORTABLE_NUMBA_TARGET` as this process has them (absent = numba's host build)."""
     return {key: os.environ[key] for key in PORTABLE_NUMBA_TARGET if key in os.environ}
@@ -156,16 +194,18 @@ def numba_target_settings() -> dict[str, str]:
 
 def cpu_math_settings() -> dict[str, str]:
     """The CPU code-path variables of :data:`PORTABLE_CPU_MATH` as this process has them ("" = unset),
-    and numba's target (:func:`numba_target_settings`) where one is set."""
-    return {**{key: os.environ.get(key, "") for key in PORTABLE_CPU_MATH}, **numba_target_settings()}
+    numba's target (:func:`numba_target_settings`) and numpy's paths (:func:`numpy_math_settings`) where set."""
+    return {**{key: os.environ.get(key, "") for key in PORTABLE_CPU_MATH}, **numba_target_settings(),
+            **numpy_math_settings()}
 
 
 def configure_process() -> None:
     """The CLI's process-wide settings, applied once before any stage module is imported:
-    offscreen VTK, numba's ``workqueue`` layer and haswell target, and torch's AVX2 math paths (torch
-    threads are set per run from the config with :func:`set_torch_threads`, because they depend on the
-    stage's config)."""
+    offscreen VTK, numba's ``workqueue`` layer and haswell target, numpy's and OpenBLAS's AVX2 paths, and
+    torch's AVX2 math paths (torch threads are set per run from the config with :func:`set_torch_threads`,
+    because they depend on the stage's config)."""
     offscreen_vtk()
     prefer_workqueue_threads()
     portable_numba_target()
+    portable_numpy_math()
     portable_cpu_math()
