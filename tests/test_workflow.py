@@ -256,6 +256,20 @@ def test_local_trainings_take_their_torch_threads_and_the_longest_starts_first(t
     assert all(flow > job["priority"] for job in jobs.values()), jobs
 
 
+@needs_snakemake
+@pytest.mark.parametrize("cores", [2, 4])
+def test_local_planning_and_evaluation_jobs_take_half_the_cores(tmp_path, cores):
+    """Zermelo, evaluation and influence jobs ask for half the cores (and run that many numba threads),
+    so on 2 cores they run beside a one-core training instead of waiting for every core."""
+    work = _workdir(tmp_path)
+    (work / "data" / "default" / "index").mkdir(parents=True)
+    proc = _run(work, "results/default/zermelo_plans", "results/default/eval/straight.csv", "-n", "-p", "--forceall",
+                "--cores", str(cores), "--allowed-rules", "zermelo", "evaluate_straight")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    commands = [line for line in proc.stdout.splitlines() if "urbannav zermelo" in line or "urbannav evaluate" in line]
+    assert len(commands) == 2 and all(f"NUMBA_NUM_THREADS={cores // 2} " in c for c in commands), commands
+
+
 def _touch_pipeline(work, configfile, targets):
     """Mark the smoke pipeline's outputs up to ``targets`` as made by this workflow (empty outputs,
     metadata recorded by ``snakemake --touch``), without running a stage."""

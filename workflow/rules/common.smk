@@ -117,6 +117,12 @@ THREADS = _available_cores()
 # with 2 threads alone, and the study's flow-GTrXL ablations 1170-1211 s with 1 thread, two at once). `--set-threads train=N` (the slurm profile's 16)
 # overrides it; the outputs do not depend on the thread count (docs/architecture.md "Determinism").
 TRAIN_THREADS = min(THREADS, int(CFG["agents"]["torch_threads"]))
+# Planning, evaluation and the influence diagnostic split their pairs over numba threads, with the same
+# bits for any count (tests/test_determinism.py). A job asking for every core waits until no training
+# holds one, so each asks for half the cores: on 2 cores they run one thread each beside a training,
+# two at once otherwise. Measured on the default profile before this (Dec 21, 2 cores): the three
+# Zermelo models waited for the flow-aware training's last minutes with one core idle.
+ANALYSIS_THREADS = max(1, THREADS // 2)
 
 # Training seconds per 1 M steps by arch, measured with 2 threads alone on the 2-core znver4 machine
 # (results/default, Dec 21: flow-gtrxl 1075 s, gtrxl 360 s, lstm 315 s; mlp has no such run: it is

@@ -21,7 +21,7 @@ rule zermelo:
         f"{LOGS}/zermelo.log",
     benchmark:
         f"{BENCH}/zermelo.tsv"
-    threads: THREADS
+    threads: ANALYSIS_THREADS
     resources:
         mem_mb=EVAL_MB,
         runtime=ZERMELO_MINUTES,
@@ -48,7 +48,7 @@ rule zermelo_model:
         f"{LOGS}/zermelo_{{model}}.log",
     benchmark:
         f"{BENCH}/zermelo_{{model}}.tsv"
-    threads: THREADS
+    threads: ANALYSIS_THREADS
     resources:
         mem_mb=EVAL_MB,
         runtime=ZERMELO_MINUTES,
@@ -75,14 +75,14 @@ rule evaluate_agent:
         f"{LOGS}/evaluate_{{variant}}_s{{seed}}.log",
     benchmark:
         f"{BENCH}/evaluate_{{variant}}_s{{seed}}.tsv"
-    threads: THREADS
+    threads: ANALYSIS_THREADS
     resources:
         mem_mb=EVAL_MB,
         runtime=EVAL_MINUTES,
     conda:
         ENV_YAML
     shell:
-        "urbannav evaluate --config {params.cfg} --method {wildcards.variant} --index {input.index}"
+        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg} --method {wildcards.variant} --index {input.index}"
         " --checkpoint {input.run}/checkpoint.pt --out {output.table} > {log} 2>&1"
 
 
@@ -101,14 +101,14 @@ rule evaluate_zermelo:
         f"{LOGS}/evaluate_{{method}}.log",
     benchmark:
         f"{BENCH}/evaluate_{{method}}.tsv"
-    threads: THREADS
+    threads: ANALYSIS_THREADS
     resources:
         mem_mb=EVAL_MB,
         runtime=EVAL_MINUTES,
     conda:
         ENV_YAML
     shell:
-        "urbannav evaluate --config {params.cfg} --method {wildcards.method} --index {input.index}"
+        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg} --method {wildcards.method} --index {input.index}"
         " --plans {input.plans} --out {output.table} > {log} 2>&1"
 
 
@@ -124,14 +124,14 @@ rule evaluate_straight:
         f"{LOGS}/evaluate_straight.log",
     benchmark:
         f"{BENCH}/evaluate_straight.tsv"
-    threads: 2
+    threads: ANALYSIS_THREADS
     resources:
         mem_mb=EVAL_MB,
         runtime=EVAL_MINUTES,
     conda:
         ENV_YAML
     shell:
-        "urbannav evaluate --config {params.cfg} --method straight --index {input.index}"
+        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg} --method straight --index {input.index}"
         " --out {output.table} > {log} 2>&1"
 
 
@@ -153,14 +153,14 @@ rule influence_agent:
         f"{LOGS}/influence_{{variant}}_s{{seed}}.log",
     benchmark:
         f"{BENCH}/influence_{{variant}}_s{{seed}}.tsv"
-    threads: THREADS
+    threads: ANALYSIS_THREADS
     resources:
         mem_mb=INFLUENCE_MB,
         runtime=EVAL_MINUTES * (1 + len(CFG["influence"]["agent_flows"])),
     conda:
         ENV_YAML
     shell:
-        "urbannav influence --config {params.cfg} --index {input.index} --run {input.run}"
+        "NUMBA_NUM_THREADS={threads} urbannav influence --config {params.cfg} --index {input.index} --run {input.run}"
         " --out {output.record} > {log} 2>&1"
 
 
@@ -181,14 +181,14 @@ rule influence:
         f"{LOGS}/influence.log",
     benchmark:
         f"{BENCH}/influence.tsv"
-    threads: THREADS
+    threads: ANALYSIS_THREADS
     resources:
         mem_mb=INFLUENCE_MB,
         runtime=EVAL_MINUTES * 4,  # the straight line in the real flow and three variants
     conda:
         ENV_YAML
     shell:
-        "urbannav influence --config {params.cfg} --index {input.index} {params.records}"
+        "NUMBA_NUM_THREADS={threads} urbannav influence --config {params.cfg} --index {input.index} {params.records}"
         " --out {params.out} > {log} 2>&1"
 
 

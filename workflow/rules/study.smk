@@ -35,14 +35,14 @@ rule evaluate_zero_shot:
         f"{LOGS}/zeroshot_{{condition}}_{{method}}.log",
     benchmark:
         f"{BENCH}/zeroshot_{{condition}}_{{method}}.tsv"
-    threads: THREADS
+    threads: ANALYSIS_THREADS
     resources:
         mem_mb=4000,
         runtime=60,
     conda:
         ENV_YAML
     shell:
-        "urbannav evaluate --config {params.cfg} {params.args} --condition {params.condition}"
+        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg} {params.args} --condition {params.condition}"
         " --index {input.index} --out {output.table} > {log} 2>&1"
 
 
