@@ -170,7 +170,8 @@ def main() -> None:
         with np.load(args.load) as d:
             mean, rms, n, wall, steps = d["mean"], d["rms"], int(d["n"]), float(d["wall"]), int(d["steps"])
             cs = float(d["cs"])
-        report(args, spec, mean, rms, n, wall, steps, cs)
+            half_means = d["half_means"] if "half_means" in d else None  # absent in files saved before it
+        report(args, spec, mean, rms, n, wall, steps, cs, half_means)
         return
     run = LBMRun(spec, channel_inflow(spec, exp, seed=int(cfg["simulate"]["seed"])))
     zc = spec.node_coords(2)
@@ -184,30 +185,34 @@ def main() -> None:
         run.advance(min(100, spin - run.step_count))
         run.update_macroscopic()
         run.check()
-    s1 = np.zeros((spec.shape[0], spec.shape[1]))            # centre plane (x, y): Σu, Σu²
-    s2 = np.zeros_like(s1)
-    n = 0
+    s1 = np.zeros((2, spec.shape[0], spec.shape[1]))         # centre plane (x, y) per half of the window: Σu
+    s2 = np.zeros((spec.shape[0], spec.shape[1]))            # Σu² over the whole window
+    counts = np.zeros(2, int)
+    half = spin + (total - spin) // 2
     while run.step_count < total:
         run.advance(args.every)
         run.update_macroscopic()
         for k in k0:
             u = run.velocity_field()[:, :, k, 0].astype(np.float64)
-            s1 += u
+            s1[int(run.step_count > half)] += u
             s2 += u * u
-            n += 1
-        if n % 50 == 0:
+            counts[int(run.step_count > half)] += 1
+        if counts.sum() % 50 == 0:
             run.check()
     run.check()
     wall = time.perf_counter() - t0
-    mean = s1 / n
+    n = int(counts.sum())
+    mean = s1.sum(axis=0) / n
     rms = np.sqrt(np.maximum(s2 / n - mean ** 2, 0.0))
+    half_means = s1 / counts[:, None, None]
     if args.save:
-        np.savez(args.save, mean=mean, rms=rms, n=n, wall=wall, steps=run.step_count, cs=cs)
-    report(args, spec, mean, rms, n, wall, run.step_count, cs)
+        np.savez(args.save, mean=mean, rms=rms, n=n, wall=wall, steps=run.step_count, cs=cs, half_means=half_means)
+    report(args, spec, mean, rms, n, wall, run.step_count, cs, half_means)
 
 
-def report(args, spec, mean, rms, n, wall, steps, cs) -> None:
-    """Print X_R and the profile differences; draw the comparison figure."""
+def report(args, spec, mean, rms, n, wall, steps, cs, half_means=None) -> None:
+    """Print X_R and the profile differences; draw the comparison figure. ``half_means``: (2, nx, ny)
+    centre-plane mean u over each half of the averaging window, whose two X_R show the sampling spread."""
     x, y = spec.node_coords(0), spec.node_coords(1)
     x_r = reattachment_length(x, mean[:, 0])
     exp = load_experiment()
@@ -216,6 +221,11 @@ def report(args, spec, mean, rms, n, wall, steps, cs) -> None:
           f"{args.average:g} H/U after {args.spinup:g} H/U; {steps} steps in {wall:.0f} s")
     print(f"mean reattachment length X_R = {x_r:.3f} H (published {X_R_PUBLISHED} H): "
           f"error {100 * (x_r / X_R_PUBLISHED - 1):+.1f} %")
+    if half_means is not None:
+        halves = [reattachment_length(x, m[:, 0]) for m in half_means]
+        print(f"X_R over each half of the averaging window ({args.average / 2:g} H/U each): "
+              f"{halves[0]:.3f} H and {halves[1]:.3f} H (errors {100 * (halves[0] / X_R_PUBLISHED - 1):+.1f} % and "
+              f"{100 * (halves[1] / X_R_PUBLISHED - 1):+.1f} %)")
     errors = {}
     for st in STATIONS:
         i = int(np.argmin(np.abs(x - st)))
