@@ -171,9 +171,14 @@ def finished(run: Path) -> bool:
     return (run / "checkpoint.pt").is_file()
 
 
+def finished_run_files(results: Path, name: str) -> list[Path]:
+    """``results/train/*/<name>`` of the runs that finished (:func:`finished`)."""
+    return [p for p in sorted((results / "train").glob(f"*/{name}")) if finished(p.parent)]
+
+
 def finished_training_logs(results: Path) -> list[Path]:
     """``results/train/*/episodes.csv`` of the runs that finished (:func:`finished`)."""
-    return [p for p in sorted((results / "train").glob("*/episodes.csv")) if finished(p.parent)]
+    return finished_run_files(results, "episodes.csv")
 
 
 def learning_logs(results: Path) -> dict[str, dict[int, dict]]:
@@ -198,25 +203,22 @@ def training_speed(results: Path) -> dict[str, dict]:
     second iteration on, and the block pool's mean hit rate (``flow_hit_rate``; ``None`` for a run on
     the dense split, which logs no such column)."""
     speed = {}
-    for run in sorted((results / "train").glob("*_s*")):
-        path = run / "progress.csv"
-        if not run.is_dir() or not finished(run) or not path.is_file():
-            continue
+    for path in progress_logs(results):
         log = read_csv(path, ("iteration", "global_step", "wall_time"))
         steps, wall = log["global_step"], log["wall_time"]
         hit = log.get("flow_hit_rate")  # empty strings on the dense split
         hit = hit if hit is not None and hit.dtype.kind == "f" else None
         after_first = (float(steps[-1] - steps[0]) / float(wall[-1] - wall[0])) if len(steps) > 1 else None
-        speed[run.name] = {"steps": int(steps[-1]), "wall_s": float(wall[-1]),
-                           "sps_overall": float(steps[-1] / wall[-1]), "sps_after_first_iteration": after_first,
-                           "first_iteration_s": float(wall[0]),
-                           "pool_hit_rate": None if hit is None else float(np.mean(hit))}
+        speed[path.parent.name] = {"steps": int(steps[-1]), "wall_s": float(wall[-1]),
+                                   "sps_overall": float(steps[-1] / wall[-1]),
+                                   "sps_after_first_iteration": after_first, "first_iteration_s": float(wall[0]),
+                                   "pool_hit_rate": None if hit is None else float(np.mean(hit))}
     return speed
 
 
 def progress_logs(results: Path) -> list[Path]:
     """``results/train/*/progress.csv`` of the finished runs (the training-speed table's inputs)."""
-    return [p for p in sorted((results / "train").glob("*/progress.csv")) if finished(p.parent)]
+    return finished_run_files(results, "progress.csv")
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:

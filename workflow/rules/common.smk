@@ -112,10 +112,11 @@ def _available_cores(default=2):
 THREADS = _available_cores()
 # A training job's cores: its torch threads (agents.torch_threads, 1 by default). Rollout and update
 # alternate in one process, so the env's numba steps run on the same cores between updates and a job
-# never keeps more than these busy; on 2 cores two trainings then run at once (the update, ~90 % of a
+# never keeps more than these busy; on 2 cores two trainings then run at once. The update, ~90 % of a
 # run, is single-threaded either way: on the same 2-core machine a flow-GTrXL 1 M-step run took 1075 s
-# with 2 threads alone, and the study's flow-GTrXL ablations 1170-1211 s with 1 thread, two at once). `--set-threads train=N` (the slurm profile's 16)
-# overrides it; the outputs do not depend on the thread count (docs/architecture.md "Determinism").
+# with 2 threads alone, and the study's flow-GTrXL ablations 1170-1211 s with 1 thread, two at once.
+# `--set-threads train=N` (the slurm profile's 16) overrides it; the outputs do not depend on the
+# thread count (docs/architecture.md "Determinism").
 TRAIN_THREADS = min(THREADS, int(CFG["agents"]["torch_threads"]))
 # Planning, evaluation and the influence diagnostic split their pairs over numba threads, with the same
 # bits for any count (tests/test_determinism.py). A job asking for every core waits until no training
@@ -124,17 +125,17 @@ TRAIN_THREADS = min(THREADS, int(CFG["agents"]["torch_threads"]))
 # Zermelo models waited for the flow-aware training's last minutes with one core idle.
 ANALYSIS_THREADS = max(1, THREADS // 2)
 
-# Training seconds per 1 M steps by arch, measured with 2 threads alone on the 2-core znver4 machine
-# (results/default, Dec 21: flow-gtrxl 1075 s, gtrxl 360 s, lstm 315 s; mlp has no such run: it is
-# put below lstm, as the study's mlp runs trained faster than its lstm runs). Only their order matters: the longest trainings start first (longest-processing-time
-# scheduling), so on 2 cores the flow-aware run does not wait behind the short ones.
-TRAIN_SECONDS_PER_MSTEP = {"flow-gtrxl": 1075, "gtrxl": 360, "lstm": 315, "mlp": 300}
+# Archs from the longest training to the shortest (1 M steps, 2 threads alone, results/default of Dec 21:
+# flow-gtrxl 1075 s, gtrxl 360 s, lstm 315 s; the study's mlp runs trained faster than its lstm runs).
+# The longest trainings start first (longest-processing-time scheduling), so on 2 cores the flow-aware
+# run does not wait behind the short ones.
+TRAIN_LONGEST_FIRST = ("flow-gtrxl", "gtrxl", "lstm", "mlp")
 
 
 def train_priority(wildcards):
-    """Snakemake priority of one training job: longer trainings first (see TRAIN_SECONDS_PER_MSTEP)."""
+    """Snakemake priority of one training job: longer trainings first (see TRAIN_LONGEST_FIRST)."""
     arch, _ = resolve_variant(CFG, wildcards.variant)
-    return TRAIN_SECONDS_PER_MSTEP[arch] // 100
+    return len(TRAIN_LONGEST_FIRST) - TRAIN_LONGEST_FIRST.index(arch)
 
 
 # The grid as a Snakemake temp() output (grid.temporary, e.g. the paper-local profile): deleted once
