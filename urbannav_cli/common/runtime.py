@@ -88,19 +88,28 @@ PORTABLE_CPU_MATH = {
 }
 
 
+def _set_before_import(module: str, settings: dict[str, str], caller: str, unchanged: str,
+                       host_ok=lambda: True) -> None:
+    """Put ``settings`` into the environment, each unless already set, for ``module``, which reads them
+    when it is imported; where ``host_ok()`` is false they stay unset. Once ``module`` is imported they
+    would change nothing: then, if they differ, a warning names ``caller`` and says what is ``unchanged``."""
+    if module in sys.modules:
+        if any(os.environ.get(k) != v for k, v in settings.items()):
+            import warnings
+
+            warnings.warn(f"{caller}: {module} is already imported; {unchanged}", stacklevel=3)
+        return
+    if host_ok():
+        for key, value in settings.items():
+            os.environ.setdefault(key, value)
+
+
 def portable_cpu_math() -> dict[str, str]:
     """Pin torch's CPU math libraries to their AVX2 code paths (:data:`PORTABLE_CPU_MATH`), unless the
     user set a variable already; returns the settings in effect. The libraries read these variables when
     they initialise, so this must run before torch is imported: afterwards it changes nothing and says so
     with a warning."""
-    if "torch" in sys.modules and any(os.environ.get(k) != v for k, v in PORTABLE_CPU_MATH.items()):
-        import warnings
-
-        warnings.warn("portable_cpu_math: torch is already imported; its CPU code paths are left as they are",
-                      stacklevel=2)
-    else:
-        for key, value in PORTABLE_CPU_MATH.items():
-            os.environ.setdefault(key, value)
+    _set_before_import("torch", PORTABLE_CPU_MATH, "portable_cpu_math", "its CPU code paths are left as they are")
     return cpu_math_settings()
 
 
@@ -138,15 +147,9 @@ def portable_numba_target() -> dict[str, str]:
     unless the user named a target (``NUMBA_CPU_NAME`` or ``NUMBA_CPU_FEATURES`` set); returns the
     settings in effect. numba reads them when it is imported: afterwards this changes nothing and says so.
     numba's cache keys each kernel on its target, so a pinned and a host build never mix."""
-    if any(key in os.environ for key in PORTABLE_NUMBA_TARGET):
-        return numba_target_settings()
-    if "numba" in sys.modules:
-        import warnings
-
-        warnings.warn("portable_numba_target: numba is already imported; its target CPU is left as it is",
-                      stacklevel=2)
-    elif host_runs_haswell_code():
-        os.environ.update(PORTABLE_NUMBA_TARGET)
+    if not any(key in os.environ for key in PORTABLE_NUMBA_TARGET):  # a target the user named is kept whole
+        _set_before_import("numba", PORTABLE_NUMBA_TARGET, "portable_numba_target",
+                           "its target CPU is left as it is", host_runs_haswell_code)
     return numba_target_settings()
 
 
@@ -170,15 +173,8 @@ def portable_numpy_math() -> dict[str, str]:
     """OpenBLAS on its Haswell kernels and numpy without its AVX-512 loops (:data:`PORTABLE_NUMPY_MATH`)
     where the host runs haswell code, each unless the user set it; returns the settings in effect.
     numpy reads them when it is imported: afterwards this changes nothing and says so with a warning."""
-    if "numpy" in sys.modules:
-        if any(os.environ.get(k) != v for k, v in PORTABLE_NUMPY_MATH.items()):
-            import warnings
-
-            warnings.warn("portable_numpy_math: numpy is already imported; its BLAS kernels and SIMD loops are "
-                          "left as they are", stacklevel=2)
-    elif host_runs_haswell_code():
-        for key, value in PORTABLE_NUMPY_MATH.items():
-            os.environ.setdefault(key, value)
+    _set_before_import("numpy", PORTABLE_NUMPY_MATH, "portable_numpy_math",
+                       "its BLAS kernels and SIMD loops are left as they are", host_runs_haswell_code)
     return numpy_math_settings()
 
 
