@@ -150,7 +150,7 @@ def portable_numba_target() -> dict[str, str]:
     if not any(key in os.environ for key in PORTABLE_NUMBA_TARGET):  # a target the user named is kept whole
         _set_before_import("numba", PORTABLE_NUMBA_TARGET, "portable_numba_target",
                            "its target CPU is left as it is", host_runs_haswell_code)
-    return numba_target_settings()
+    return _in_environment(PORTABLE_NUMBA_TARGET)
 
 
 # numpy and scipy pick their code from the CPU too: the OpenBLAS they bundle chooses its kernels at load
@@ -175,24 +175,20 @@ def portable_numpy_math() -> dict[str, str]:
     numpy reads them when it is imported: afterwards this changes nothing and says so with a warning."""
     _set_before_import("numpy", PORTABLE_NUMPY_MATH, "portable_numpy_math",
                        "its BLAS kernels and SIMD loops are left as they are", host_runs_haswell_code)
-    return numpy_math_settings()
+    return _in_environment(PORTABLE_NUMPY_MATH)
 
 
-def numpy_math_settings() -> dict[str, str]:
-    """The variables of :data:`PORTABLE_NUMPY_MATH` as this process has them (absent = the host's paths)."""
-    return {key: os.environ[key] for key in PORTABLE_NUMPY_MATH if key in os.environ}
-
-
-def numba_target_settings() -> dict[str, str]:
-    """The variables of :data:`PORTABLE_NUMBA_TARGET` as this process has them (absent = numba's host build)."""
-    return {key: os.environ[key] for key in PORTABLE_NUMBA_TARGET if key in os.environ}
+def _in_environment(settings: dict[str, str]) -> dict[str, str]:
+    """The variables of ``settings`` as this process has them; an absent one means the library's own
+    choice for the host (numba's host build, numpy's and OpenBLAS's host paths)."""
+    return {key: os.environ[key] for key in settings if key in os.environ}
 
 
 def cpu_math_settings() -> dict[str, str]:
     """The CPU code-path variables of :data:`PORTABLE_CPU_MATH` as this process has them ("" = unset),
-    numba's target (:func:`numba_target_settings`) and numpy's paths (:func:`numpy_math_settings`) where set."""
-    return {**{key: os.environ.get(key, "") for key in PORTABLE_CPU_MATH}, **numba_target_settings(),
-            **numpy_math_settings()}
+    and numba's target and numpy's paths (:data:`PORTABLE_NUMBA_TARGET`, :data:`PORTABLE_NUMPY_MATH`) where set."""
+    return {**{key: os.environ.get(key, "") for key in PORTABLE_CPU_MATH}, **_in_environment(PORTABLE_NUMBA_TARGET),
+            **_in_environment(PORTABLE_NUMPY_MATH)}
 
 
 def configure_process() -> None:
