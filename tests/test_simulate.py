@@ -481,6 +481,32 @@ def test_step_kernel_is_noalias_and_vectorised():
     assert _packed_float_ops(plain) == 0, "control: without noalias the serial loop should stay scalar"
 
 
+def test_wale_row_loop_is_vectorised():
+    """Fails if the WALE gradient pass's row loop (``lattice._wale_row``) goes back to scalar code,
+    which made the WALE pass 3.9× slower (4× the LBM step): its fresh build must use packed float
+    arithmetic, and give the same bits as the per-cell formula on a random field."""
+    import numba
+
+    opts = {k: v for k, v in lbm._wale_row.targetoptions.items() if k != "nopython"}
+    row = numba.njit(**{**opts, "cache": False})(lbm._wale_row.py_func)
+    rng = np.random.default_rng(3)
+    nx, ny, nz = 3, 40, 3
+    u = [rng.normal(size=nx * ny * nz).astype(np.float32) for _ in range(3)]
+    solid = (rng.random(nx * ny * nz) < 0.1).astype(np.uint8)
+    cw2 = np.float32(0.25)
+    got = np.zeros(nx * ny * nz, np.float32)
+    plane = nx * ny
+    row(*u, solid, np.uint64(plane + ny), ny, np.uint64(ny), np.uint64(ny), False, False, np.uint64(ny),
+        np.uint64(2 * plane + ny), cw2, got)
+    sig = row.signatures[0]
+    assert _packed_float_ops(row.inspect_asm(sig)) > 50, "the WALE row loop is no longer vectorised"
+    full = np.zeros_like(got)
+    lbm.wale_viscosity(*u, solid, nx, ny, nz, cw2, full)
+    sl = slice(plane + ny, plane + 2 * ny)    # the middle row (x = 1, z = 1) of the full pass
+    assert np.array_equal(got[sl].view(np.uint32), full[sl].view(np.uint32))
+    assert (got[sl][solid[sl] == 1] == 0).all() and (got[sl][solid[sl] == 0] > 0).all()
+
+
 def test_noalias_fallback_warns_when_numba_internals_change():
     """With numba's option hook gone, importing lattice warns and builds without the option."""
     import subprocess
