@@ -26,7 +26,7 @@ simulate:
   re_h: 10000.0               # U_inf h / nu
   u_lattice: 0.08             # U_inf in lattice units
   smagorinsky: 0.15
-  sgs_model: smagorinsky      # smagorinsky (Cs above) | wale (vanishes at walls; Cw below; blew up at Re_h 1e4 on h/32 with both inflows, see docs/simulate.md)
+  sgs_model: smagorinsky      # smagorinsky (Cs above) | wale (vanishes at walls; Cw below; config/wale.yaml: the same flow statistics at h/32 for 2.6x the simulate time, docs/simulate.md)
   wale_cw: 0.5                # WALE constant Cw (dimensionless; Nicoud & Ducros 1999: 0.5)
   spinup: 10.0                # h/U_inf before the first saved snapshot
   inflow_model: sem           # sem: synthetic eddies on a rough-wall log law | fourier: Fourier modes on a power law (calm profile)
