@@ -194,7 +194,11 @@ def _convert_case(comm, case, out, bounds, shape, allow_outside, plan_path, prog
     with lock:
         try:
             mine = np.array_split(np.arange(len(series)), comm.size)[comm.rank]
-            written = collective(comm, _convert_snapshots, series, plan, tmp, mine, progress, pressure)
+            # the last rank also writes the plan file and rank 0 the points file, each on its writer
+            # thread beside its evaluations, so that no rank waits at the end while one writes them
+            # serially (250 MB and 187 MB at paper-local size)
+            written = collective(comm, _convert_snapshots, series, plan, tmp, mine, progress, pressure, None,
+                                 comm.rank == comm.size - 1, comm.rank == 0)
             hashes = _in_output(_merge(comm.allgather(written)), tmp, out)
             if comm.rank == 0:
                 collective(comm, _finish, series, plan, tmp, out)
@@ -257,11 +261,14 @@ def _write_and_hash(path: Path, snap: GridSnapshot, sources: list[Path], hashes:
 
 
 def _convert_snapshots(series: NekSeries, plan: InterpolationPlan, tmp: Path, mine, progress,
-                       pressure: bool = False, hashes: dict[str, str] | None = None) -> dict[str, str]:
+                       pressure: bool = False, hashes: dict[str, str] | None = None,
+                       save_plan: bool = False, save_points: bool = False) -> dict[str, str]:
     """Read, evaluate and write the snapshots ``mine``. A writer thread writes snapshot i (and
     hashes it and its source files, see :func:`_write_and_hash`) while the (GIL-free) evaluation
-    of snapshot i + 1 runs; two output buffers alternate. Returns the hashes, keyed by the
-    resolved path in ``tmp``."""
+    of snapshot i + 1 runs; two output buffers alternate. ``save_plan`` / ``save_points``: the
+    writer first writes (and hashes) the plan file ``tmp/PLAN_FILE`` / the points file
+    ``tmp/POINTS_FILE``, beside the first evaluation. Returns the hashes, keyed by the resolved
+    path in ``tmp``."""
     hashes = {} if hashes is None else hashes
     solid = plan.solid
     ncomp = 4 if pressure else 3
@@ -277,6 +284,12 @@ def _convert_snapshots(series: NekSeries, plan: InterpolationPlan, tmp: Path, mi
                 progress.advance(task)
 
     with ThreadPoolExecutor(max_workers=1) as writer:
+        saved = []
+        if save_plan:
+            saved.append(writer.submit(_save_and_hash, plan.save, tmp / PLAN_FILE, hashes))
+        if save_points:
+            saved.append(writer.submit(_save_and_hash, lambda path: write_points(path, plan.x, plan.y, plan.z),
+                                       tmp / POINTS_FILE, hashes))
         for count, i in enumerate(mine):
             slot = count % 2
             wait(slot)
@@ -288,12 +301,19 @@ def _convert_snapshots(series: NekSeries, plan: InterpolationPlan, tmp: Path, mi
                 [h.path for h in series.steps[i]], hashes)
         wait(len(mine) % 2)
         wait((len(mine) + 1) % 2)
+        for future in saved:
+            future.result()
     return hashes
 
 
+def _save_and_hash(save, path: Path, hashes: dict[str, str]) -> None:
+    """``save(path)``, then put the file's sha256 into ``hashes`` (see :func:`_write_and_hash`)."""
+    save(path)
+    hashes[str(path.resolve())] = sha256_file(path)
+
+
 def _finish(series: NekSeries, plan: InterpolationPlan, tmp: Path, out: Path) -> None:
-    plan.save(tmp / PLAN_FILE)
-    write_points(tmp / POINTS_FILE, plan.x, plan.y, plan.z)
+    """The XDMF index (the plan and points files are already there), then ``tmp`` → ``out``."""
     names = [snapshot_path(Path("."), i).name for i in range(len(series))]
     write_xdmf(tmp / XDMF_FILE, names, [float(t) for t in series.times], plan.shape)
     replace_dir(tmp, out)

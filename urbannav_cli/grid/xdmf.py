@@ -17,11 +17,15 @@ POINTS_FILE = "xdmf_points.h5"
 
 
 def write_points(path: Path, x, y, z) -> None:
-    """(npts, 3) float32 point coordinates in C order over (nx, ny, nz)."""
-    X, Y, Z = np.meshgrid(x, y, z, indexing="ij")
+    """(npts, 3) float32 point coordinates in C order over (nx, ny, nz). Filled by broadcasting the
+    float32 axes into one array (the same values as a float64 meshgrid cast to float32, without
+    the 3·npts float64 temporaries)."""
+    xyz = np.empty((len(x), len(y), len(z), 3), np.float32)
+    xyz[..., 0] = np.asarray(x, np.float32)[:, None, None]
+    xyz[..., 1] = np.asarray(y, np.float32)[None, :, None]
+    xyz[..., 2] = np.asarray(z, np.float32)[None, None, :]
     with h5py.File(path, "w") as f:
-        f.create_dataset("xyz", data=np.stack([X, Y, Z], axis=-1).reshape(-1, 3).astype(np.float32),
-                         track_times=False)
+        f.create_dataset("xyz", data=xyz.reshape(-1, 3), track_times=False)
 
 
 def write_xdmf(path: Path, files: list[str], times: list[float], shape, has_pressure: bool = False) -> None:
