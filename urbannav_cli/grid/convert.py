@@ -197,8 +197,9 @@ def _convert_case(comm, case, out, bounds, shape, allow_outside, plan_path, prog
             # the last rank also writes the plan file and rank 0 the points file, each on its writer
             # thread beside its evaluations, so that no rank waits at the end while one writes them
             # serially (250 MB and 187 MB at paper-local size)
-            written = collective(comm, _convert_snapshots, series, plan, tmp, mine, progress, pressure, None,
-                                 comm.rank == comm.size - 1, comm.rank == 0)
+            written = collective(comm, lambda: _convert_snapshots(
+                series, plan, tmp, mine, progress, pressure, save_plan=comm.rank == comm.size - 1,
+                save_points=comm.rank == 0))
             hashes = _in_output(_merge(comm.allgather(written)), tmp, out)
             if comm.rank == 0:
                 collective(comm, _finish, series, plan, tmp, out)
@@ -252,8 +253,7 @@ def _write_and_hash(path: Path, snap: GridSnapshot, sources: list[Path], hashes:
     ``hashes`` (resolved path → digest). Both are still in the page cache, and this runs on the
     writer thread beside the next evaluation, so the manifest record needs no serial hashing pass
     over the whole grid on rank 0 afterwards."""
-    write_snapshot(path, snap)
-    hashes[str(path.resolve())] = sha256_file(path)
+    _save_and_hash(lambda out: write_snapshot(out, snap), path, hashes)
     for src in sources:
         key = str(src.resolve())
         if key not in hashes:
