@@ -192,11 +192,12 @@ def main() -> None:
     while run.step_count < total:
         run.advance(args.every)
         run.update_macroscopic()
+        second = int(run.step_count > half)    # which half of the averaging window this sample is in
         for k in k0:
             u = run.velocity_field()[:, :, k, 0].astype(np.float64)
-            s1[int(run.step_count > half)] += u
+            s1[second] += u
             s2 += u * u
-            counts[int(run.step_count > half)] += 1
+            counts[second] += 1
         if counts.sum() % 50 == 0:
             run.check()
     run.check()
