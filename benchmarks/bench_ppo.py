@@ -3,7 +3,8 @@
 Both train on the same env (UrbanFlowNavVec on the packaged analytic flow, train split; pass
 ``--standin`` for the tiny stand-in env of ``urbannav_cli.agents.standin``) with the same LSTM size,
 rollout size, epochs, minibatches and learning rate from ``config/config.yaml``, in the same run
-and the same process (numba on its workqueue threading layer for both). Prints SPS (env included)
+and the same process, with the CLI's process settings (:func:`urbannav_cli.common.runtime.configure_process`:
+numba's workqueue layer, the AVX2 math paths) for both. Prints SPS (env included)
 for each of our variants, RecurrentPPO's SPS, the speed ratio, and the success rate over the last
 200 episodes after the same budget. Asserts nothing about time.
 
@@ -18,10 +19,13 @@ import time
 
 import numpy as np
 
-from urbannav_cli.agents.standin import StandInNavVec
-from urbannav_cli.agents.train import make_env, train
-from urbannav_cli.common.runtime import prefer_workqueue_threads, set_torch_threads
-from urbannav_cli.common.config import load_config
+from urbannav_cli.common.runtime import configure_process, set_torch_threads
+
+configure_process()  # before torch: the CLI's settings (AVX2 math paths, workqueue), as `urbannav train` runs
+
+from urbannav_cli.agents.standin import StandInNavVec  # noqa: E402
+from urbannav_cli.agents.train import make_env, train  # noqa: E402
+from urbannav_cli.common.config import load_config  # noqa: E402
 
 
 def success_recorder(successes: list[int]):
@@ -43,7 +47,6 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200000)
     parser.add_argument("--standin", action="store_true")
     args = parser.parse_args()
-    prefer_workqueue_threads()
     cfg = load_config("config/config.yaml")
     ppo = cfg["agents"]["ppo"]
     hidden = int(cfg["agents"]["lstm"]["hidden_size"])

@@ -8,9 +8,18 @@ windows of M keys/values) and the per-step attention run on them (``GTrXLBlock.f
 the rollout runs). Both compute the same outputs (checked here
 to 1e-5, and in tests/test_agents_speed.py). Times are CPU seconds of this process
 (``time.process_time``, 1 torch thread), which a machine loaded by other jobs disturbs less than
-wall time; the ratio is reference / new. Asserts nothing about time.
+wall time; the ratio is reference / new.
 
-    .venv/bin/python benchmarks/bench_update.py [--repeats 10] [--minibatch-envs 16] [--config config/paper.yaml]
+It also counts each minibatch's floating-point work (``torch.utils.flop_counter``: matrix
+products and convolutions, forward and backward; element-wise work is not counted) and prints the
+rate reached against single-thread sgemm measured in the same run, at the update's own widest
+product shape and on a large square product (the machine's practical peak). From these it prints
+the update's time per rollout (``update_epochs x num_minibatches`` minibatches) and the SPS that
+the update alone allows, today and at the sgemm peak: an upper bound for any implementation of the
+same network and recipe on one core. Asserts nothing about time.
+
+    .venv/bin/python benchmarks/bench_update.py [--repeats 10] [--variants mlp,lstm,gtrxl,flow-gtrxl]
+        [--minibatch-envs 16] [--config config/paper.yaml]
 """
 
 from __future__ import annotations
@@ -18,10 +27,15 @@ from __future__ import annotations
 import argparse
 import time
 
-import torch
+from urbannav_cli.common.runtime import configure_process
 
-from urbannav_cli.agents.networks import AgentOutput, make_agent
-from urbannav_cli.common.config import load_config
+configure_process()  # before torch: the CLI's AVX2 math paths, so this measures what `urbannav train` runs
+
+import torch  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
+
+from urbannav_cli.agents.networks import AgentOutput, make_agent  # noqa: E402
+from urbannav_cli.common.config import load_config  # noqa: E402
 
 
 def rollout_like_inputs(agent, cfg: dict, steps: int, envs: int, seed: int = 0):
@@ -61,12 +75,32 @@ def cpu_seconds(fn, repeats: int) -> float:
     return (time.process_time() - start) / repeats
 
 
+def minibatch_flops(fn) -> int:
+    """Floating-point operations of one call of ``fn`` (matrix products and convolutions)."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def sgemm_rate(m: int, k: int, n: int, seconds: float = 0.5) -> float:
+    """Single-thread float32 ``(m, k) @ (k, n)`` rate, GFLOP/s of CPU time, over ``seconds``."""
+    a, b = torch.randn(m, k), torch.randn(k, n)
+    for _ in range(3):
+        a @ b
+    start, calls = time.process_time(), 0
+    while time.process_time() - start < seconds:
+        a @ b
+        calls += 1
+    return 2 * m * k * n * calls / (time.process_time() - start) / 1e9
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--minibatch-envs", type=int, default=0, help="envs per minibatch (0: the config's)")
     parser.add_argument("--config", default="config/config.yaml", help="profile whose sizes are measured")
-    parser.add_argument("--variants", default="lstm,gtrxl,flow-gtrxl")
+    parser.add_argument("--variants", default="mlp,lstm,gtrxl,flow-gtrxl")
     args = parser.parse_args()
     torch.set_num_threads(1)
     cfg = load_config(args.config)
@@ -74,6 +108,11 @@ def main() -> None:
     steps = int(ppo["num_steps"])
     envs = args.minibatch_envs or int(ppo["num_envs"]) // int(ppo["num_minibatches"])
     memory = cfg["agents"]["gtrxl"]["attention_memory_inference"]
+    per_rollout = int(ppo["update_epochs"]) * int(ppo["num_minibatches"])
+    rollout_steps = int(ppo["num_envs"]) * steps
+    peak = sgemm_rate(1024, 1024, 1024)
+    print(f"single-thread sgemm, same run: {peak:.1f} GFLOP/s (1024 x 1024 x 1024), "
+          f"{sgemm_rate(steps * envs, 32, 96):.1f} GFLOP/s ({steps * envs} x 32 x 96)")
     print(f"{args.config}: minibatch {envs} envs x {steps} steps, memory {memory}; "
           f"1 torch thread; CPU ms per forward+backward "
           f"(mean of {args.repeats})")
@@ -87,6 +126,12 @@ def main() -> None:
             loss_of(forward(agent, obs, starts, state, records), agent, obs).backward()
 
         new = cpu_seconds(lambda: step(lambda a, *x: a.forward_sequence(*x)), args.repeats)
+        flops = minibatch_flops(lambda: step(lambda a, *x: a.forward_sequence(*x)))
+        print(f"  {variant:<11} {flops / 1e9:6.3f} GFLOP per minibatch, {flops / new / 1e9:5.1f} GFLOP/s; "
+              f"update {per_rollout} minibatches = {per_rollout * new:5.2f} s per {rollout_steps}-step rollout "
+              f"(update-only bound {rollout_steps / (per_rollout * new):6.0f} SPS), "
+              f"at the sgemm peak {per_rollout * flops / peak / 1e9:5.2f} s "
+              f"({rollout_steps * peak * 1e9 / (per_rollout * flops):6.0f} SPS)")
         if not hasattr(agent, "core"):
             print(f"  {variant:<11} {1e3 * new:8.2f} ms   (no memory windows: no reference)")
             continue
