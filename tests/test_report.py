@@ -85,6 +85,9 @@ def test_report_numbers_and_findings(tmp_path, results):
     assert metrics["stage_max_rss_mb"] == {"zermelo": 100.0}  # Snakemake's max_rss beside the wall time
     md = (res / "report.md").read_text()
     assert "| zermelo | 12.5 | 100 |" in md
+    # the total is the listed jobs', and the text says that the table covers only this checkout's jobs
+    assert "| total of the listed jobs | 12.5 | 100 (largest) |" in md
+    assert "lists only the jobs that ran in this checkout" in md and "wall time of every finished training run (1)" in md
     # 3 x 4096 steps in 14 s overall, 2 x 4096 in the 4 s after the first iteration, mean hit rate 0.95
     assert "| lstm_s0 | 12,288 | 14.0 | 10.0 | 878 | 2048 | 0.9500 |" in md
     assert "61.3" in md and "86.7" in md  # the paper's numbers beside ours

@@ -5,6 +5,7 @@ from __future__ import annotations
 import html
 import math
 
+from ..common.manifest import BENCHMARK_DIR
 from .metrics import PAPER
 from .study import SINGLE_SEED, ci_text, verdict
 
@@ -171,11 +172,17 @@ def sections(cfg: dict, evaluation: dict, rates: dict, times: dict, figures: dic
     if times:
         rss = rss or {}
         rows = [[stage, f"{s:.1f}", f"{rss[stage]:.0f}" if stage in rss else "–"] for stage, s in times.items()]
-        rows.append(["total", f"{sum(times.values()):.1f}", f"{max(rss.values()):.0f} (largest)" if rss else "–"])
+        rows.append(["total of the listed jobs", f"{sum(times.values()):.1f}",
+                     f"{max(rss.values()):.0f} (largest)" if rss else "–"])
+        trained = (f" The training-speed table below has the wall time of every finished training run ({len(speed)})."
+                   if speed else "")
         out += [("heading", "Wall time and peak memory per stage (Snakemake benchmarks, from a single run)"),
                 ("para", "One run of each stage on this machine, not an average over repeats; other work on the machine "
                          "at the time changes them. Peak RSS is Snakemake's max_rss of the job, summed over its "
-                         "processes (every rank of an MPI convert)."),
+                         "processes (every rank of an MPI convert). Snakemake's benchmark files are not committed "
+                         f"({BENCHMARK_DIR.format(profile=cfg['profile'])}), so the table lists only the jobs that "
+                         "ran in this checkout, and its total is theirs, not the whole profile's: a profile run over "
+                         f"several sittings or machines lists only the last ones' jobs.{trained}"),
                 ("table", (["stage", "seconds", "peak RSS (MB)"], rows))]
     if speed:
         rows = [[run, f"{v['steps']:,}", f"{v['wall_s']:.1f}", f"{v['first_iteration_s']:.1f}", f"{v['sps_overall']:.0f}",
