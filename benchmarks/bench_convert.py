@@ -247,8 +247,13 @@ def hemi_section():
 def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=None, runs=((1, 1), (1, 2), (2, 1))):
     """Section 4: the whole stage, in fresh processes, on a synthetic series of ``nsnap`` snapshots
     of a ``mesh`` of axis-aligned ``lx1`` elements onto ``shape``. Prints wall time (best of 2),
-    the children's CPU seconds and the load average around each run (the machine is shared), and
-    whether 1 and 2 ranks wrote the same bytes."""
+    the children's CPU seconds and the load average around each run (the machine is shared),
+    whether 1 and 2 ranks wrote the same bytes, and the same-run reference of the write path alone
+    (:func:`write_path_reference`: the stage's output files written by 1 and by 2 processes, process
+    start-up included), which bounds what more ranks can gain where the writes dominate. The ceiling
+    on the rank ratio follows from CPU time: 2 ranks cannot end before their CPU seconds spread over
+    all the machine's CPUs, so T1/T2 <= ncpu * T1 / CPU2; a 1-rank run whose writer threads already
+    keep more than one CPU busy leaves less for a second rank to gain."""
     nsnap = nsnap or (8 if QUICK else 24)
     shape = tuple(map(str, shape or ((160, 70, 48) if QUICK else (250, 120, 80))))
     mesh = mesh or ((16, 8, 6) if QUICK else (24, 12, 8))
@@ -293,14 +298,51 @@ def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=Non
                     if (ranks, threads, rep) != (1, 1, 0):
                         shutil.rmtree(out)
                 times[(ranks, threads)] = best
+            sizes = [f.stat().st_size for f in sorted((tmp / "g1x1-0").rglob("*")) if f.is_file()]
             shutil.rmtree(tmp / "g1x1-0")
             for key in runs:
                 print(f"  {name}: {key[0]} rank(s) x {key[1]} thread(s) {times[key]:.2f} s wall, {cpu[key]:.1f} CPU s, "
                       f"load average {load[key][0]:.1f} -> {load[key][1]:.1f}")
-            line = (f"  {name}: 2 ranks / 1 rank (1 thread) = {times[(1, 1)] / times[(2, 1)]:.2f}x (target >= 1.7)")
+            # 2 ranks cannot finish before their CPU seconds spread over every CPU: T2 >= CPU2 / ncpu
+            ceiling = os.cpu_count() * times[(1, 1)] / cpu[(2, 1)]
+            line = (f"  {name}: 2 ranks / 1 rank (1 thread) = {times[(1, 1)] / times[(2, 1)]:.2f}x (target >= 1.7; "
+                    f"at most {ceiling:.2f}x here: {os.cpu_count()} CPUs x {times[(1, 1)]:.2f} s / "
+                    f"{cpu[(2, 1)]:.1f} CPU s of the 2 ranks; 1 rank keeps {cpu[(1, 1)] / times[(1, 1)]:.2f} CPUs busy)")
             if (1, 2) in times:
                 line += f", 2 ranks / 1 rank (2 threads) = {times[(1, 2)] / times[(2, 1)]:.2f}x"
             print(line + f"; output identical 1 vs 2 ranks: {same}")
+        # same-run reference: the stage's output files written with nothing else to do, by 1 and 2 processes
+        write = {n: min(write_path_reference(sizes, tmp / f"w{n}-{rep}", n) for rep in range(REPS)) for n in (1, 2)}
+        print(f"  write path alone ({len(sizes)} files, {sum(sizes) / 1e9:.2f} GB, buffered as the stage writes, "
+              f"best of {REPS}): 1 writer {write[1]:.2f} s ({sum(sizes) / write[1] / 1e6:.0f} MB/s), 2 writers "
+              f"{write[2]:.2f} s ({sum(sizes) / write[2] / 1e6:.0f} MB/s), ratio {write[1] / write[2]:.2f}x; "
+              f"the stage's time beyond it: 1 rank {times[(1, 1)] - write[1]:.2f} s, 2 ranks "
+              f"{times[(2, 1)] - write[2]:.2f} s")
+
+
+WRITER = ("import sys, numpy as np\n"
+          "sizes = [int(v) for v in sys.argv[2::2]]\n"
+          "block = np.ones(max(sizes), np.uint8)\n"
+          "for path, size in zip(sys.argv[1::2], sizes):\n"
+          "    with open(path, 'wb') as f:\n"
+          "        f.write(block[:size])\n")
+
+
+def write_path_reference(sizes: list[int], folder: Path, writers: int) -> float:
+    """Wall seconds for ``writers`` fresh processes to write files of ``sizes`` bytes (the stage's own
+    output files, shared out round-robin) into ``folder``, as the stage writes them (buffered, no
+    fsync): the write path alone (page cache, then the disk), with no reading or evaluation."""
+    folder.mkdir()
+    jobs = [[] for _ in range(writers)]
+    for i, size in enumerate(sizes):
+        jobs[i % writers] += [str(folder / f"f{i}"), str(size)]
+    t = time.perf_counter()
+    children = [subprocess.Popen([sys.executable, "-c", WRITER, *job]) for job in jobs]
+    if any(child.wait() for child in children):
+        raise RuntimeError("a write-path reference writer failed")
+    wall = time.perf_counter() - t
+    shutil.rmtree(folder)
+    return wall
 
 
 def paper_local_section(nsnap: int):
