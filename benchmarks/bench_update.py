@@ -11,7 +11,8 @@ to 1e-5, and in tests/test_agents_speed.py). Times are CPU seconds of this proce
 wall time; the ratio is reference / new.
 
 It also counts each minibatch's floating-point work (``torch.utils.flop_counter``: matrix
-products and convolutions, forward and backward; element-wise work is not counted) and prints the
+products and convolutions, forward and backward; element-wise work is not counted; the fused LSTM
+layer, which the counter does not see, is added by hand) and prints the
 rate reached against single-thread sgemm measured in the same run, at the update's own widest
 product shape and on a large square product (the machine's practical peak). From these it prints
 the update's time per rollout (``update_epochs x num_minibatches`` minibatches) and the SPS that
@@ -34,7 +35,7 @@ configure_process()  # before torch: the CLI's AVX2 math paths, so this measures
 import torch  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
-from urbannav_cli.agents.networks import AgentOutput, make_agent  # noqa: E402
+from urbannav_cli.agents.networks import AgentOutput, LSTMAgent, lstm_segments, make_agent  # noqa: E402
 from urbannav_cli.common.config import load_config  # noqa: E402
 
 
@@ -83,6 +84,16 @@ def minibatch_flops(fn) -> int:
     return counter.get_total_flops()
 
 
+def lstm_layer_flops(agent: LSTMAgent, episode_starts: torch.Tensor) -> int:
+    """Floating-point operations of the fused ``nn.LSTM`` call of one minibatch, forward and backward,
+    which ``FlopCounterMode`` does not count (oneDNN's RNN op): per padded segment step (segments x
+    the longest, :func:`~urbannav_cli.agents.networks.lstm_segments`) the four gates' products with
+    the input and the hidden state, 2 * 4H * (E + H); the backward about twice the forward."""
+    _, _, _, count, longest = lstm_segments(episode_starts)
+    hidden, inputs = agent.lstm.hidden_size, agent.lstm.input_size
+    return 3 * 2 * count * longest * 4 * hidden * (inputs + hidden)
+
+
 def sgemm_rate(m: int, k: int, n: int, seconds: float = 0.5) -> float:
     """Single-thread float32 ``(m, k) @ (k, n)`` rate, GFLOP/s of CPU time, over ``seconds``."""
     a, b = torch.randn(m, k), torch.randn(k, n)
@@ -127,6 +138,11 @@ def main() -> None:
 
         new = cpu_seconds(lambda: step(lambda a, *x: a.forward_sequence(*x)), args.repeats)
         flops = minibatch_flops(lambda: step(lambda a, *x: a.forward_sequence(*x)))
+        if isinstance(agent, LSTMAgent):
+            lstm = lstm_layer_flops(agent, starts)
+            flops += lstm
+            print(f"  {variant:<11} (of which {lstm / 1e9:.3f} GFLOP the fused LSTM layer on the padded episode "
+                  f"segments, counted by hand: the counter does not see that op)")
         print(f"  {variant:<11} {flops / 1e9:6.3f} GFLOP per minibatch, {flops / new / 1e9:5.1f} GFLOP/s; "
               f"update {per_rollout} minibatches = {per_rollout * new:5.2f} s per {rollout_steps}-step rollout "
               f"(update-only bound {rollout_steps / (per_rollout * new):6.0f} SPS), "
