@@ -64,8 +64,8 @@ def cast_all_rays(state, buildings, p, elevations, azimuths, rays):
 
 def block_pool_figures(cfg: dict, args, actions, dense_flow) -> None:
     """The same steps on the block pool (flow.dense_max_mb = 0) beside the dense env, passes of the two
-    alternating (the best of each kept; a loaded machine drifts): a warm pool (a first pass over the
-    actions fills it; ``--pool-mb``), then the pool's hit rate, stall and prefetch loads, and this
+    alternating (the best of each kept; a loaded machine drifts): a warm pool (a first, untimed pass of
+    the same steps as the timed ones fills it; ``--pool-mb``), then the pool's hit rate, stall and prefetch loads, and this
     process's peak RSS."""
     n = args.envs
     block_cfg = {**cfg, "flow": {**cfg["flow"], "dense_max_mb": 0, "pool_mb": args.pool_mb}}
@@ -74,9 +74,8 @@ def block_pool_figures(cfg: dict, args, actions, dense_flow) -> None:
     for parallel in (True, False):
         dense = UrbanFlowNavVec(n, cfg, flow=dense_flow, parallel=parallel)
         venv = UrbanFlowNavVec(n, block_cfg, flow=flow, parallel=parallel)
-        venv.reset(seed=0)
-        for a in actions:  # warm-up pass: the pool fills with the blocks these episodes read
-            venv.step(a)
+        venv.reset(seed=0)  # warm-up pass: the very steps that are timed (steps_per_second's first step included),
+        steps_per_second(venv, actions)  # so the pool holds the blocks those episodes read
         before = dict(flow.counts)
         best = {"dense": 0.0, "blocks": 0.0}
         for _ in range(args.rounds):

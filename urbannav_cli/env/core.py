@@ -35,21 +35,6 @@ STATE_FIELDS = ("state", "ground_velocity", "target", "time", "steps", "d_target
                 "ep_totals")
 
 
-def _cos_range(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least and greatest cos over each angle interval [a, b] (rad, arrays, a ≤ b)."""
-    lo, hi = np.minimum(np.cos(a), np.cos(b)), np.maximum(np.cos(a), np.cos(b))
-    two_pi = 2.0 * np.pi
-    hi = np.where(two_pi * np.floor(b / two_pi) >= a, 1.0, hi)  # a multiple of 2π inside: cos = 1
-    lo = np.where(two_pi * np.floor((b - np.pi) / two_pi) + np.pi >= a, -1.0, lo)  # an odd multiple of π: -1
-    return lo, hi
-
-
-def _product_range(a_lo, a_hi, b_lo, b_hi) -> tuple[np.ndarray, np.ndarray]:
-    """Least and greatest x·y for x in [a_lo, a_hi] and y in [b_lo, b_hi] (elementwise)."""
-    corners = np.stack([a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi])
-    return corners.min(axis=0), corners.max(axis=0)
-
-
 FLOW_MARGIN = 0.5  # U_inf: how far the flow met over a step may stray from the flow at its start (predicted box)
 
 
@@ -68,32 +53,15 @@ def flight_box(state: np.ndarray, actions: np.ndarray | None, spec: EnvSpec, flo
     range; None, any action of the action box (the next step, for prefetching). Everything is widened
     by one RK4 substep, where the last stage of a substep queries. Neither box decides a number the env
     returns: a query outside it misses and the step reruns on a wider one."""
-    p = spec.params
-    dt = float(p[K.P_DT])
-    widen = 1.0 + 1.0 / float(p[K.P_SUBSTEPS])
-    psi, theta = state[:, 3], state[:, 4]
-    if actions is None:
-        turn = spec.turn_max * widen
-        v_lo, v_hi = np.full(len(state), -spec.speed_max), np.full(len(state), spec.speed_max)
-        psi_lo, psi_hi, th_lo, th_hi = psi - turn, psi + turn, theta - turn, theta + turn
-    else:
-        v_lo = v_hi = actions[:, 0]
-        psi_lo, psi_hi = psi + widen * np.minimum(actions[:, 1], 0.0), psi + widen * np.maximum(actions[:, 1], 0.0)
-        th_lo, th_hi = theta + widen * np.minimum(actions[:, 2], 0.0), theta + widen * np.maximum(actions[:, 2], 0.0)
-    cos_th, cos_psi = _cos_range(th_lo, th_hi), _cos_range(psi_lo, psi_hi)
-    sin_th, sin_psi = _cos_range(th_lo - 0.5 * np.pi, th_hi - 0.5 * np.pi), _cos_range(psi_lo - 0.5 * np.pi,
-                                                                                       psi_hi - 0.5 * np.pi)
-    heading = (_product_range(*cos_th, *cos_psi), sin_th, _product_range(*cos_th, *sin_psi))
-    lo, hi = np.empty((len(state), 3)), np.empty((len(state), 3))
-    for a, (e_lo, e_hi) in enumerate(heading):
-        d_lo, d_hi = _product_range(v_lo, v_hi, e_lo, e_hi)
-        if flow_now is None:
-            f_lo, f_hi = -flow_bound[a], flow_bound[a]
-        else:
-            f_lo, f_hi = flow_now[:, a] - FLOW_MARGIN, flow_now[:, a] + FLOW_MARGIN
-        lo[:, a] = widen * dt * np.minimum(d_lo + f_lo, 0.0)
-        hi[:, a] = widen * dt * np.maximum(d_hi + f_hi, 0.0)
-    return state[:, :3] + 0.5 * (lo + hi), 0.5 * (hi - lo) + 1e-9
+    n = len(state)
+    centre, half = np.empty((n, 3)), np.empty((n, 3))
+    no_rows = np.zeros((0, 3))
+    K.flight_boxes(np.ascontiguousarray(state, np.float64),
+                   no_rows if actions is None else np.ascontiguousarray(actions, np.float64), actions is None,
+                   spec.params, np.ascontiguousarray(flow_bound, np.float64),
+                   no_rows if flow_now is None else np.ascontiguousarray(flow_now, np.float64), flow_now is not None,
+                   FLOW_MARGIN, centre, half)
+    return centre, half
 
 
 def episode_info(totals: dict, done: np.ndarray) -> dict:

@@ -472,6 +472,75 @@ def patch_batch_serial(rows, state, time, data, fg, p, patch):
         write_flow_patch(patch[i], state[i, 0], state[i, 1], state[i, 2], state[i, 3], time[i], data, fg, p)
 
 
+@njit(inline="always", **NUMBA_OPTS)
+def _cos_range(a, b):
+    """Least and greatest cos over the angle interval [a, b] (rad, a ≤ b)."""
+    ca, cb = math.cos(a), math.cos(b)
+    lo, hi = min(ca, cb), max(ca, cb)
+    two_pi = 2.0 * math.pi
+    if two_pi * math.floor(b / two_pi) >= a:  # a multiple of 2π inside: cos = 1
+        hi = 1.0
+    if two_pi * math.floor((b - math.pi) / two_pi) + math.pi >= a:  # an odd multiple of π: cos = -1
+        lo = -1.0
+    return lo, hi
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _product_range(a_lo, a_hi, b_lo, b_hi):
+    """Least and greatest x·y for x in [a_lo, a_hi] and y in [b_lo, b_hi]."""
+    c0, c1, c2, c3 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi
+    return min(min(c0, c1), min(c2, c3)), max(max(c0, c1), max(c2, c3))
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _axis_travel(v_lo, v_hi, e_lo, e_hi, f_lo, f_hi, scale):
+    """Displacement range [lo, hi] (h) along one axis over τ ∈ [0, Δt] (``scale`` = widened Δt): air
+    speed in [v_lo, v_hi] times a heading component in [e_lo, e_hi], plus a flow in [f_lo, f_hi]."""
+    d_lo, d_hi = _product_range(v_lo, v_hi, e_lo, e_hi)
+    return scale * min(d_lo + f_lo, 0.0), scale * max(d_hi + f_hi, 0.0)
+
+
+@njit(**NUMBA_OPTS)
+def flight_boxes(state, actions, any_action, p, flow_bound, flow_now, use_flow_now, flow_margin, centre, half):
+    """Per UAV, the box (``centre`` ± ``half``, (N, 3) h, written in place) that one step's flow queries
+    stay in (see :func:`urbannav_cli.env.core.flight_box`). ``state`` (N, ≥5) [x, y, z, ψ, ϑ];
+    ``actions`` (N, 3) (V, Δψ, Δϑ), read unless ``any_action`` (then every action of the action box);
+    the flow along each axis within ±``flow_bound`` (3,) (U_inf), or with ``use_flow_now`` within
+    ``flow_now`` (N, 3) ± ``flow_margin``. Every interval is widened by one RK4 substep."""
+    widen = 1.0 + 1.0 / p[P_SUBSTEPS]
+    scale = widen * p[P_DT]
+    turn = p[P_TURN_MAX] * widen
+    half_pi = 0.5 * math.pi
+    for i in range(state.shape[0]):
+        psi, theta = state[i, 3], state[i, 4]
+        if any_action:
+            v_lo, v_hi = -p[P_SPEED_MAX], p[P_SPEED_MAX]
+            psi_lo, psi_hi, th_lo, th_hi = psi - turn, psi + turn, theta - turn, theta + turn
+        else:
+            v_lo = v_hi = actions[i, 0]
+            psi_lo, psi_hi = psi + widen * min(actions[i, 1], 0.0), psi + widen * max(actions[i, 1], 0.0)
+            th_lo, th_hi = theta + widen * min(actions[i, 2], 0.0), theta + widen * max(actions[i, 2], 0.0)
+        cth_lo, cth_hi = _cos_range(th_lo, th_hi)
+        cpsi_lo, cpsi_hi = _cos_range(psi_lo, psi_hi)
+        sth_lo, sth_hi = _cos_range(th_lo - half_pi, th_hi - half_pi)
+        spsi_lo, spsi_hi = _cos_range(psi_lo - half_pi, psi_hi - half_pi)
+        ex_lo, ex_hi = _product_range(cth_lo, cth_hi, cpsi_lo, cpsi_hi)  # e = (cos ϑ cos ψ, sin ϑ, cos ϑ sin ψ)
+        ez_lo, ez_hi = _product_range(cth_lo, cth_hi, spsi_lo, spsi_hi)
+        for a in range(3):
+            if use_flow_now:
+                f_lo, f_hi = flow_now[i, a] - flow_margin, flow_now[i, a] + flow_margin
+            else:
+                f_lo, f_hi = -flow_bound[a], flow_bound[a]
+            if a == 0:
+                lo, hi = _axis_travel(v_lo, v_hi, ex_lo, ex_hi, f_lo, f_hi, scale)
+            elif a == 1:
+                lo, hi = _axis_travel(v_lo, v_hi, sth_lo, sth_hi, f_lo, f_hi, scale)
+            else:
+                lo, hi = _axis_travel(v_lo, v_hi, ez_lo, ez_hi, f_lo, f_hi, scale)
+            centre[i, a] = state[i, a] + 0.5 * (lo + hi)
+            half[i, a] = 0.5 * (hi - lo) + 1e-9
+
+
 @njit(**NUMBA_OPTS)
 def clip_actions(actions, low, high, out):
     """Clip ``actions`` (N, 3) into [low, high] (3,) into ``out``; returns the flat index of the first
