@@ -316,7 +316,7 @@ def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=Non
         print(f"  write path alone ({len(sizes)} files, {sum(sizes) / 1e9:.2f} GB, buffered as the stage writes, "
               f"best of {REPS}): 1 writer {write[1]:.2f} s ({sum(sizes) / write[1] / 1e6:.0f} MB/s), 2 writers "
               f"{write[2]:.2f} s ({sum(sizes) / write[2] / 1e6:.0f} MB/s), ratio {write[1] / write[2]:.2f}x; "
-              f"the stage's time beyond it: 1 rank {times[(1, 1)] - write[1]:.2f} s, 2 ranks "
+              f"the stage's time beyond it ({name}): 1 rank {times[(1, 1)] - write[1]:.2f} s, 2 ranks "
               f"{times[(2, 1)] - write[2]:.2f} s")
 
 

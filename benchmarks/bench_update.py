@@ -13,8 +13,9 @@ wall time; the ratio is reference / new.
 It also counts each minibatch's floating-point work (``torch.utils.flop_counter``: matrix
 products and convolutions, forward and backward; element-wise work is not counted; the fused LSTM
 layer, which the counter does not see, is added by hand) and prints the
-rate reached against single-thread sgemm measured in the same run, at the update's own widest
-product shape and on a large square product (the machine's practical peak). From these it prints
+rate reached against single-thread sgemm measured in the same run, on a product of the update's
+own shape (a minibatch through a GRU's gates) and on a large square product (the machine's
+practical peak). From these it prints
 the update's time per rollout (``update_epochs x num_minibatches`` minibatches) and the SPS that
 the update alone allows, today and at the sgemm peak: an upper bound for any implementation of the
 same network and recipe on one core. Asserts nothing about time.
@@ -122,8 +123,10 @@ def main() -> None:
     per_rollout = int(ppo["update_epochs"]) * int(ppo["num_minibatches"])
     rollout_steps = int(ppo["num_envs"]) * steps
     peak = sgemm_rate(1024, 1024, 1024)
+    width = int(cfg["agents"]["gtrxl"]["attention_dim"])  # a minibatch's rows through a width -> 3 x width layer
     print(f"single-thread sgemm, same run: {peak:.1f} GFLOP/s (1024 x 1024 x 1024), "
-          f"{sgemm_rate(steps * envs, 32, 96):.1f} GFLOP/s ({steps * envs} x 32 x 96)")
+          f"{sgemm_rate(steps * envs, width, 3 * width):.1f} GFLOP/s ({steps * envs} x {width} x {3 * width}: "
+          f"a minibatch through a GRU's gates at the transformer width)")
     print(f"{args.config}: minibatch {envs} envs x {steps} steps, memory {memory}; "
           f"1 torch thread; CPU ms per forward+backward "
           f"(mean of {args.repeats})")
