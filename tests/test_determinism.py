@@ -95,7 +95,6 @@ def _pipeline(run: Path, config: Path, cache: Path) -> None:
     env = dict(os.environ, URBANNAV_NUMBA_CACHE=str(cache), XDG_CACHE_HOME=str(run / ".cache"),
                PYTHONPATH=str(ROOT),
                VTK_DEFAULT_OPENGL_WINDOW="vtkEGLRenderWindow")
-    env.pop("NUMBA_CACHE_DIR", None)  # set by urbannav_cli's import in this process: the child picks its own
     for stage in STAGES:
         proc = subprocess.run([sys.executable, "-m", "urbannav_cli.cli", stage[0], "--config", str(config),
                                *stage[1:]], cwd=run, env=env, capture_output=True, text=True, timeout=1200)

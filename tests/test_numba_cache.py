@@ -1,4 +1,5 @@
-"""The numba cache cannot go stale: its folder is keyed by a digest of every kernel source."""
+"""The numba cache cannot go stale, and an edit recompiles only the kernels that depend on it: each
+kernel file's cache folder is keyed by a digest of the file and of every package module it imports."""
 
 from __future__ import annotations
 
@@ -20,66 +21,106 @@ PACKAGE = Path(urbannav_cli.__file__).resolve().parent
 DEP = "from numba import njit\n\n\n@njit(cache=True)\ndef offset():\n    return {value}\n"
 KERNEL = ("from numba import njit\n\nfrom .probe_dep import offset\n\n\n"
           "@njit(cache=True)\ndef shifted(x):\n    return x + offset()\n")
-PROBE = ("import json, numba, urbannav_cli.probe_kernel as k\n"
-         "v = k.shifted(1.0)\n"
-         "print(json.dumps({'value': v, 'hits': sum(k.shifted.stats.cache_hits.values()),"
-         " 'misses': sum(k.shifted.stats.cache_misses.values()), 'dir': numba.config.CACHE_DIR}))\n")
+UNRELATED = "from numba import njit\n\n\n@njit(cache=True)\ndef doubled(x):\n    return 2.0 * x\n"
+PROBE = ("import json, urbannav_cli.probe_kernel as k, urbannav_cli.probe_unrelated as u\n"
+         "out = {}\n"
+         "for name, f, x in (('kernel', k.shifted, 1.0), ('unrelated', u.doubled, 1.0)):\n"
+         "    v = f(x)\n"
+         "    out[name] = {'value': v, 'hits': sum(f.stats.cache_hits.values()),"
+         " 'misses': sum(f.stats.cache_misses.values()), 'dir': f.stats.cache_path}\n"
+         "print(json.dumps(out))\n")
 
 
 def _run(root: Path, cache: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(root), "URBANNAV_NUMBA_CACHE": str(cache)}
-    env.pop("NUMBA_CACHE_DIR", None)
+    for key in ("NUMBA_CACHE_DIR", "NUMBA_CACHE_LOCATOR_CLASSES"):
+        env.pop(key, None)
     proc = subprocess.run([sys.executable, "-c", PROBE], cwd=root, env=env, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def test_changing_an_inlined_dependency_recompiles_the_caller(tmp_path):
-    """A kernel in one file inlines a jitted function of another file (as env/kernels.py does with
-    flow/kernels.py). numba alone keys the caller's cache on the caller's file and would return the
-    stale 2.0 after the dependency changes; with the digest-keyed folder it recompiles."""
+@pytest.fixture
+def package_copy(tmp_path) -> Path:
+    """A copy of the package with three probe kernel files: ``probe_kernel`` inlines ``probe_dep``,
+    ``probe_unrelated`` imports neither."""
     root = tmp_path / "copy"
     shutil.copytree(PACKAGE, root / "urbannav_cli", ignore=shutil.ignore_patterns("__pycache__"))
-    dep = root / "urbannav_cli" / "probe_dep.py"
-    dep.write_text(DEP.format(value=1.0))
+    (root / "urbannav_cli" / "probe_dep.py").write_text(DEP.format(value=1.0))
     (root / "urbannav_cli" / "probe_kernel.py").write_text(KERNEL)
-    cache = tmp_path / "cache"
+    (root / "urbannav_cli" / "probe_unrelated.py").write_text(UNRELATED)
+    return root
 
-    cold = _run(root, cache)
-    assert cold["value"] == 2.0 and cold["hits"] == 0 and cold["misses"] == 1
-    assert Path(cold["dir"]).parent == cache
-    warm = _run(root, cache)  # unchanged sources: the same folder, loaded from the cache
-    assert warm["value"] == 2.0 and warm["hits"] == 1 and warm["dir"] == cold["dir"]
+
+def test_changing_an_inlined_dependency_recompiles_its_callers_only(package_copy, tmp_path):
+    """A kernel in one file inlines a jitted function of another file (as env/kernels.py does with
+    flow/kernels.py). numba alone keys the caller's cache on the caller's file and would return the
+    stale 2.0 after the dependency changes; keyed by the import closure, the caller recompiles, and a
+    kernel of a file that imports neither stays cached."""
+    cache = tmp_path / "cache"
+    cold = _run(package_copy, cache)
+    assert cold["kernel"]["value"] == 2.0 and cold["kernel"]["hits"] == 0 and cold["kernel"]["misses"] == 1
+    assert Path(cold["kernel"]["dir"]).parent == cache
+    assert Path(cold["kernel"]["dir"]).name.startswith("probe_kernel-")
+    warm = _run(package_copy, cache)  # unchanged sources: the same folders, loaded from the cache
+    assert warm["kernel"]["hits"] == 1 and warm["unrelated"]["hits"] == 1
+    assert warm["kernel"]["dir"] == cold["kernel"]["dir"]
 
     time.sleep(0.01)
-    dep.write_text(DEP.format(value=5.0))  # only the dependency changes, not the caller's file
-    changed = _run(root, cache)
-    assert changed["value"] == 6.0, "the caller kept the stale inlined dependency"
-    assert changed["dir"] != cold["dir"] and changed["hits"] == 0
+    (package_copy / "urbannav_cli" / "probe_dep.py").write_text(DEP.format(value=5.0))  # not the caller's file
+    changed = _run(package_copy, cache)
+    assert changed["kernel"]["value"] == 6.0, "the caller kept the stale inlined dependency"
+    assert changed["kernel"]["dir"] != cold["kernel"]["dir"] and changed["kernel"]["hits"] == 0
+    assert changed["unrelated"]["hits"] == 1 and changed["unrelated"]["dir"] == cold["unrelated"]["dir"], \
+        "a kernel that does not import the changed file was recompiled"
 
 
-def test_digest_covers_every_kernel_file_and_only_kernel_files(tmp_path):
-    sources = {p.relative_to(PACKAGE).as_posix() for p in numba_cache.kernel_sources()}
-    assert {"flow/kernels.py", "env/kernels.py", "zermelo/rollout.py", "simulate/lattice.py"} <= sources
-    assert "agents/ppo.py" not in sources and "common/numba_cache.py" not in sources
+def test_same_bytes_with_a_new_mtime_reuse_the_cache(package_copy, tmp_path):
+    """The source stamp is the content digest: a fresh clone (new mtimes, same bytes) loads the cache."""
+    cache = tmp_path / "cache"
+    _run(package_copy, cache)
+    time.sleep(0.01)
+    for name in ("probe_dep.py", "probe_kernel.py"):
+        path = package_copy / "urbannav_cli" / name
+        path.write_bytes(path.read_bytes())
+    assert _run(package_copy, cache)["kernel"]["hits"] == 1
+
+
+def test_digest_covers_the_import_closure_and_only_it(tmp_path):
+    """Editing flow/kernels.py changes the digests of the files that import it (directly or not) and
+    of no other kernel file; a file outside every closure changes none."""
     root = tmp_path / "urbannav_cli"
     shutil.copytree(PACKAGE, root, ignore=shutil.ignore_patterns("__pycache__"))
-    before = numba_cache.kernel_digest(root)
+    closure = {p.relative_to(root.resolve()).as_posix() for p in numba_cache.import_closure(root / "env" / "kernels.py", root)}
+    assert {"env/kernels.py", "flow/kernels.py", "flow/block_kernels.py"} <= closure
+    kernel_files = ["flow/kernels.py", "flow/block_kernels.py", "env/kernels.py", "zermelo/rollout.py",
+                    "simulate/lattice.py", "grid/sem.py", "blocks/layout.py"]
+
+    def digests() -> dict:
+        numba_cache._digest.cache_clear()
+        return {f: numba_cache.file_digest(root / f, root) for f in kernel_files}
+
+    before = digests()
     (root / "agents" / "ppo.py").write_text((root / "agents" / "ppo.py").read_text() + "\n# no kernel\n")
-    assert numba_cache.kernel_digest(root) == before
+    assert digests() == before
     (root / "flow" / "kernels.py").write_text((root / "flow" / "kernels.py").read_text() + "\n# changed\n")
-    assert numba_cache.kernel_digest(root) != before
+    after = digests()
+    numba_cache._digest.cache_clear()
+    changed = {f for f in kernel_files if after[f] != before[f]}
+    assert changed == {"flow/kernels.py", "flow/block_kernels.py", "env/kernels.py", "zermelo/rollout.py"}
 
 
 def test_numba_uses_the_keyed_folder():
     import numba
 
-    assert numba.config.CACHE_DIR == str(numba_cache.CACHE_DIR) == os.environ["NUMBA_CACHE_DIR"]
-    assert numba_cache.CACHE_DIR.name == numba_cache.kernel_digest()
+    assert os.environ["NUMBA_CACHE_LOCATOR_CLASSES"].split(",")[0] == numba_cache.LOCATOR
+    assert numba.config.CACHE_LOCATOR_CLASSES == os.environ["NUMBA_CACHE_LOCATOR_CLASSES"]
     from urbannav_cli.flow import kernels
 
-    assert kernels.velocity_at.stats.cache_path.startswith(str(numba_cache.CACHE_DIR))
+    expected = numba_cache.cache_folder(Path(kernels.__file__))
+    assert kernels.velocity_at.stats.cache_path == str(expected)
+    assert expected.parent == numba_cache.cache_root()
 
 
 ENV_RUN = """
@@ -107,7 +148,7 @@ def test_env_gives_the_same_bits_from_a_cold_and_a_warm_cache(tmp_path, repo):
     """30 batched env steps (RK4, rays, rewards, observations) compiled afresh and loaded from the
     cache give identical bytes."""
     env = {**os.environ, "URBANNAV_NUMBA_CACHE": str(tmp_path / "cache")}
-    env.pop("NUMBA_CACHE_DIR", None)
+    env.pop("NUMBA_CACHE_LOCATOR_CLASSES", None)
     runs = []
     for _ in range(2):
         proc = subprocess.run([sys.executable, "-c", ENV_RUN], cwd=repo, env=env, capture_output=True, text=True,

@@ -7,5 +7,5 @@ Subpackages, in the order data flows (a module imports only from those to its le
 
 __version__ = "0.1.0"
 
-# Before any kernel module: numba's cache folder, keyed by a digest of all kernel sources.
+# Before any kernel module: numba's cache locator, keyed by each kernel file's import closure.
 from .common import numba_cache as _numba_cache  # noqa: E402, F401

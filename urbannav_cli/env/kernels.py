@@ -20,8 +20,8 @@ which sets its miss flag instead of reading a block that is not resident). ``bui
 
 numba's cache of these kernels embeds :func:`urbannav_cli.flow.kernels.velocity_at` (and the block
 kernels); numba itself
-keys it on this file only, so :mod:`urbannav_cli.common.numba_cache` keys the whole cache folder
-on a digest of every kernel file of the package (docs/architecture.md, "numba cache").
+keys it on this file only, so :mod:`urbannav_cli.common.numba_cache` keys this file's cache folder
+on a digest of the file and of every package module it imports (docs/architecture.md, "numba cache").
 """
 
 from __future__ import annotations

@@ -11,8 +11,8 @@ Packed parameters (so the scalar call pays for few arguments):
 
 Per-point status: 0 computed, 1 a needed block is not resident (nothing written), 2 cache hit.
 
-The stencil core is inlined from :mod:`urbannav_cli.flow.kernels`; the cache folder is keyed on
-every kernel file (:mod:`urbannav_cli.common.numba_cache`), so changing that core recompiles these.
+The stencil core is inlined from :mod:`urbannav_cli.flow.kernels`; this file's cache folder is keyed
+on its import closure (:mod:`urbannav_cli.common.numba_cache`), so changing that core recompiles these.
 
 Compile time: :func:`point_velocity` and :func:`_block_value` are ordinary jitted functions that
 :func:`evaluate_batch` and :func:`mark_needed` call, not numba-IR inlined into each caller
