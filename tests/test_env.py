@@ -554,6 +554,35 @@ def test_render_rgb_array_shows_the_scene(cfg):
     assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # buildings, slice colours, trajectory
 
 
+# UAV positions at (or within 0.02 h of) every face of the domain box x [-2, 5], y [0, 3], z [-1, 1],
+# on its edges and at its corners; the ground (y = 0) itself is solid, so y stops just above it.
+NEAR_FACES = {
+    "x_min": [-2.0, 1.5, 0.0], "x_max": [5.0, 1.5, 0.0], "ground": [-1.0, 0.01, 0.0], "y_max": [-1.0, 3.0, 0.0],
+    "z_min": [-1.0, 1.5, -1.0], "z_min_inside": [-1.04, 0.48, -0.86], "z_max": [-1.0, 1.5, 1.0],
+    "edge": [5.0, 3.0, 0.5], "corner_low": [-2.0, 0.01, -1.0], "corner_high": [5.0, 3.0, 1.0],
+}
+
+
+def assert_shows_a_scene(image):
+    """An RGB frame of the env's window size with the scene in it (no constant or near-blank picture)."""
+    from urbannav_cli.env.render import WINDOW_SIZE
+
+    assert image.dtype == np.uint8 and image.shape == (WINDOW_SIZE[1], WINDOW_SIZE[0], 3)
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # buildings, slice colours, spheres
+    assert image.std() > 10
+
+
+@pytest.mark.parametrize("where", sorted(NEAR_FACES))
+def test_render_never_raises_near_a_face_edge_or_corner(cfg, where):
+    """The velocity slice stays strictly inside the grid, so a UAV at any face of the box renders
+    (pyvista's slice exactly on a face of the grid is empty and refused to plot)."""
+    env = gym.make(uenv.ENV_ID, cfg=cfg, render_mode="rgb_array")
+    env.reset(seed=0, options={"start": NEAR_FACES[where]})
+    assert_shows_a_scene(env.render())
+    env.step(np.array([0.5, 0.3, -0.3], np.float32))
+    assert_shows_a_scene(env.render())
+
+
 # ---------------------------------------------------------------- the pipeline's index as flow source
 def test_env_on_a_pipeline_index_reads_only_its_split(cfg, tmp_path):
     from flow_fixtures import build_dataset, smooth_field

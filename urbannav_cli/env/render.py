@@ -11,12 +11,23 @@ from .params import EnvSpec
 
 WINDOW_SIZE = (800, 450)
 SLICE_BEHIND = 0.15  # h: the velocity slice sits this far behind the UAV, as seen from the camera (+z)
+SLICE_INSET = 0.01  # grid cells: the slice keeps this far inside the grid's z faces
 
 
 def _snapshot_at(flow: DenseFlow, t: float) -> np.ndarray:
     """The snapshot (nx, ny, nz, 3) nearest to time ``t`` (clamped to the split)."""
     n = int(np.clip(np.rint((t - flow.t0) / flow.dt), 0, flow.n_times - 1))
     return flow.data[n]
+
+
+def slice_z(flow: DenseFlow, z: float) -> float:
+    """``z`` clamped strictly inside the grid's z range, by :data:`SLICE_INSET` of a cell: VTK's cutter
+    returns no points for a plane exactly on (or outside) a face of the grid, and pyvista refuses to plot
+    an empty mesh. A UAV within ``SLICE_BEHIND`` of the z-min face (or anywhere, on a grid thinner than
+    that) would otherwise put its slice there."""
+    inset = SLICE_INSET * float(flow.spacing[2])
+    lo, hi = float(flow.lower[2]) + inset, float(flow.upper[2]) - inset
+    return float(np.clip(z, lo, max(lo, hi)))
 
 
 def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: np.ndarray, t: float) -> np.ndarray:
@@ -30,12 +41,12 @@ def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: n
     snap = _snapshot_at(flow, t)
     grid.point_data["u"] = snap[..., 0].ravel(order="F")
     z_uav = trajectory[-1, 2] if len(trajectory) else 0.0
-    z_now = float(np.clip(z_uav - SLICE_BEHIND, flow.lower[2], flow.upper[2]))  # just behind the UAV
-    plane = grid.slice(normal="z", origin=(0.0, 0.0, z_now))
+    plane = grid.slice(normal="z", origin=(0.0, 0.0, slice_z(flow, z_uav - SLICE_BEHIND)))
 
     plotter = pv.Plotter(off_screen=True, window_size=WINDOW_SIZE)
-    plotter.add_mesh(plane, scalars="u", cmap="coolwarm", clim=(-0.5, 1.2), opacity=0.7,
-                     scalar_bar_args={"title": "u / U_inf"})
+    if plane.n_points:  # never empty inside the grid (slice_z); a degenerate grid still renders the rest
+        plotter.add_mesh(plane, scalars="u", cmap="coolwarm", clim=(-0.5, 1.2), opacity=0.7,
+                         scalar_bar_args={"title": "u / U_inf"})
     for b in spec.buildings:
         plotter.add_mesh(pv.Box(bounds=tuple(b)), color="lightgray", show_edges=True)
     plotter.add_mesh(pv.Box(bounds=(spec.lower[0], spec.upper[0], spec.lower[1], spec.upper[1],
