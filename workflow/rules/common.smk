@@ -228,10 +228,11 @@ def zero_shot_inputs(w):
 
 
 def zero_shot_args(w, input):
-    """The `urbannav evaluate` arguments of one zero-shot table."""
+    """The `urbannav evaluate` arguments of one zero-shot table, one word each (the rule quotes every
+    one with ``{params.args:q}``, so a path with a space stays one argument)."""
     if w.method in ZERMELO_PLANS:
-        return f"--method {w.method} --plans {input.plans}"
+        return ["--method", w.method, "--plans", input.plans]
     if w.method == "straight":
-        return "--method straight"
+        return ["--method", "straight"]
     variant = w.method.rsplit("_s", 1)[0]
-    return f"--method {variant} --checkpoint {input.run}/checkpoint.pt --trained-index {input.trained}"
+    return ["--method", variant, "--checkpoint", f"{input.run}/checkpoint.pt", "--trained-index", input.trained]

@@ -28,8 +28,8 @@ rule zermelo:
     conda:
         ENV_YAML
     shell:
-        "NUMBA_NUM_THREADS={threads} urbannav zermelo --config {params.cfg} --index {input.index}"
-        " --out {output.plans} > {log} 2>&1"
+        "NUMBA_NUM_THREADS={threads} urbannav zermelo --config {params.cfg:q} --index {input.index:q}"
+        " --out {output.plans:q} > {log:q} 2>&1"
 
 
 rule zermelo_model:
@@ -55,8 +55,8 @@ rule zermelo_model:
     conda:
         ENV_YAML
     shell:
-        "NUMBA_NUM_THREADS={threads} urbannav zermelo --config {params.cfg} --index {input.index}"
-        " --model {params.model} --out {output.plans} > {log} 2>&1"
+        "NUMBA_NUM_THREADS={threads} urbannav zermelo --config {params.cfg:q} --index {input.index:q}"
+        " --model {params.model:q} --out {output.plans:q} > {log:q} 2>&1"
 
 
 rule evaluate_agent:
@@ -82,8 +82,8 @@ rule evaluate_agent:
     conda:
         ENV_YAML
     shell:
-        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg} --method {wildcards.variant} --index {input.index}"
-        " --checkpoint {input.run}/checkpoint.pt --out {output.table} > {log} 2>&1"
+        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg:q} --method {wildcards.variant:q}"
+        " --index {input.index:q} --checkpoint {input.run:q}/checkpoint.pt --out {output.table:q} > {log:q} 2>&1"
 
 
 rule evaluate_zermelo:
@@ -108,8 +108,8 @@ rule evaluate_zermelo:
     conda:
         ENV_YAML
     shell:
-        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg} --method {wildcards.method} --index {input.index}"
-        " --plans {input.plans} --out {output.table} > {log} 2>&1"
+        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg:q} --method {wildcards.method:q}"
+        " --index {input.index:q} --plans {input.plans:q} --out {output.table:q} > {log:q} 2>&1"
 
 
 rule evaluate_straight:
@@ -131,8 +131,8 @@ rule evaluate_straight:
     conda:
         ENV_YAML
     shell:
-        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg} --method straight --index {input.index}"
-        " --out {output.table} > {log} 2>&1"
+        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg:q} --method straight --index {input.index:q}"
+        " --out {output.table:q} > {log:q} 2>&1"
 
 
 rule influence_agent:
@@ -160,8 +160,8 @@ rule influence_agent:
     conda:
         ENV_YAML
     shell:
-        "NUMBA_NUM_THREADS={threads} urbannav influence --config {params.cfg} --index {input.index} --run {input.run}"
-        " --out {output.record} > {log} 2>&1"
+        "NUMBA_NUM_THREADS={threads} urbannav influence --config {params.cfg:q} --index {input.index:q} --run {input.run:q}"
+        " --out {output.record:q} > {log:q} 2>&1"
 
 
 rule influence:
@@ -175,7 +175,7 @@ rule influence:
     params:
         cfg=CFG_PATH,
         settings=rerun_key(*FLOW_ENV_SECTIONS, "evaluate", "influence"),
-        records=lambda w, input: " ".join(f"--record {path}" for path in input.records),
+        records=lambda w, input: [word for path in input.records for word in ("--record", path)],  # quoted one by one
         out=lambda w, output: os.path.dirname(output.summary),
     log:
         f"{LOGS}/influence.log",
@@ -188,8 +188,8 @@ rule influence:
     conda:
         ENV_YAML
     shell:
-        "NUMBA_NUM_THREADS={threads} urbannav influence --config {params.cfg} --index {input.index} {params.records}"
-        " --out {params.out} > {log} 2>&1"
+        "NUMBA_NUM_THREADS={threads} urbannav influence --config {params.cfg:q} --index {input.index:q} {params.records:q}"
+        " --out {params.out:q} > {log:q} 2>&1"
 
 
 rule report:
@@ -226,4 +226,5 @@ rule report:
     conda:
         ENV_YAML
     shell:
-        "urbannav report --config {params.cfg} --results {params.results} --bench-dir {params.bench} --out {params.results} > {log} 2>&1"
+        "urbannav report --config {params.cfg:q} --results {params.results:q} --bench-dir {params.bench:q}"
+        " --out {params.results:q} > {log:q} 2>&1"

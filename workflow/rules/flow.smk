@@ -20,7 +20,7 @@ if not USER_CASE:
         conda:
             ENV_YAML
         shell:
-            "NUMBA_NUM_THREADS={threads} urbannav simulate --config {params.cfg} --out {output.case} > {log} 2>&1"
+            "NUMBA_NUM_THREADS={threads} urbannav simulate --config {params.cfg:q} --out {output.case:q} > {log:q} 2>&1"
 
 
 rule convert:
@@ -50,8 +50,8 @@ rule convert:
     conda:
         ENV_YAML
     shell:
-        "NUMBA_NUM_THREADS=1 {resources.mpi} -n {resources.tasks} urbannav convert --config {params.cfg}"
-        " --case {params.series} --out {output.grid} > {log} 2>&1"
+        "NUMBA_NUM_THREADS=1 {resources.mpi} -n {resources.tasks} urbannav convert --config {params.cfg:q}"
+        " --case {params.series:q} --out {output.grid:q} > {log:q} 2>&1"
 
 
 rule decompose:
@@ -74,7 +74,7 @@ rule decompose:
     conda:
         ENV_YAML
     shell:
-        "urbannav decompose --config {params.cfg} --grid {input.grid} --out {output.blocks} > {log} 2>&1"
+        "urbannav decompose --config {params.cfg:q} --grid {input.grid:q} --out {output.blocks:q} > {log:q} 2>&1"
 
 
 rule index:
@@ -96,4 +96,4 @@ rule index:
     conda:
         ENV_YAML
     shell:
-        "urbannav index --config {params.cfg} --blocks {input.blocks} --out {output.index} > {log} 2>&1"
+        "urbannav index --config {params.cfg:q} --blocks {input.blocks:q} --out {output.index:q} > {log:q} 2>&1"

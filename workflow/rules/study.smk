@@ -42,8 +42,8 @@ rule evaluate_zero_shot:
     conda:
         ENV_YAML
     shell:
-        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg} {params.args} --condition {params.condition}"
-        " --index {input.index} --out {output.table} > {log} 2>&1"
+        "NUMBA_NUM_THREADS={threads} urbannav evaluate --config {params.cfg:q} {params.args:q}"
+        " --condition {params.condition:q} --index {input.index:q} --out {output.table:q} > {log:q} 2>&1"
 
 
 if REALISATION:

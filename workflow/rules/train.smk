@@ -25,6 +25,6 @@ rule train:
     conda:
         ENV_YAML
     shell:
-        "OMP_NUM_THREADS={threads} NUMBA_NUM_THREADS={threads} urbannav train --config {params.cfg}"
-        " --variant {wildcards.variant} --seed {wildcards.seed} --index {input.index}"
-        " --out {output.run} > {log} 2>&1"
+        "OMP_NUM_THREADS={threads} NUMBA_NUM_THREADS={threads} urbannav train --config {params.cfg:q}"
+        " --variant {wildcards.variant:q} --seed {wildcards.seed:q} --index {input.index:q}"
+        " --out {output.run:q} > {log:q} 2>&1"
