@@ -11,18 +11,26 @@ the next episode's first observation and ``infos[i]`` holds ``terminal_observati
 episode's last observation, which SB3 uses to bootstrap a truncated episode) and
 ``TimeLimit.truncated`` (truncated and not terminated). Without those two SB3 silently treats every
 time-limit end as a true terminal. ``infos[i]`` also carries the env's per-step values (outcome,
-reward terms, energy, …) and, at an episode's end, ``episode_totals``. Wrap in SB3's ``VecMonitor``
-for its ``rollout/ep_rew_mean`` logging.
+reward terms, energy, …) and, at an episode's end, ``episode_totals``.
+
+The adapter is its own monitor: at an episode's end ``infos[i]["episode"]`` holds ``{"r", "l", "t"}``
+exactly as SB3's ``Monitor``/``VecMonitor`` write it (the sum of the rewards returned since the env's
+reset, the step count, seconds since the adapter was made), and ``env_is_wrapped(Monitor)`` is True. So
+PPO logs ``rollout/ep_rew_mean`` and ``evaluate_policy`` counts episodes without its "not wrapped with a
+``Monitor``" warning, with no ``VecMonitor`` added (adding one warns that it overwrites these figures
+with its own, which are the same unless a wrapper in between changes the rewards).
 
 Needs stable-baselines3 (a test extra), imported only when this module is.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..common.errors import fail
@@ -79,6 +87,9 @@ class UrbanFlowNavSB3(VecEnv):
         self.venv = venv
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self._actions: np.ndarray | None = None
+        self._t_start = time.time()  # Monitor's episode clock
+        self._returns = np.zeros(self.num_envs, np.float32)
+        self._lengths = np.zeros(self.num_envs, np.int32)
 
     # ---- the VecEnv interface -------------------------------------------------------------------
     def reset(self):
@@ -92,6 +103,7 @@ class UrbanFlowNavSB3(VecEnv):
                 fail("UrbanFlowNavSB3.reset: every env's options must have the same keys")
             options = {k: np.stack([np.asarray(o[k]) for o in self._options]) for k in keys}
         obs, info = self.venv.reset(seed=seeds, options=options)
+        self._returns[:], self._lengths[:] = 0, 0
         self.reset_infos = per_env_infos(info, self.num_envs)
         self._reset_seeds()
         self._reset_options()
@@ -104,15 +116,21 @@ class UrbanFlowNavSB3(VecEnv):
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
         terminated, truncated = np.asarray(terminated, np.bool_), np.asarray(truncated, np.bool_)
         dones = terminated | truncated
+        rewards = np.asarray(rewards, np.float32)
         infos = per_env_infos(info, self.num_envs)
+        self._returns += rewards
+        self._lengths += 1
         ended = np.flatnonzero(dones)
         if ended.size:
             if "final_obs" not in info:
                 fail(f"{type(self.venv).__name__}: an episode ended without info['final_obs']")
+            t = round(time.time() - self._t_start, 6)
             for i in ended:
                 infos[i]["terminal_observation"] = _row(info["final_obs"], i)
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-        return obs, np.asarray(rewards, np.float32), dones, infos
+                infos[i]["episode"] = {"r": self._returns[i], "l": self._lengths[i], "t": t}  # as VecMonitor
+            self._returns[ended], self._lengths[ended] = 0, 0
+        return obs, rewards, dones, infos
 
     def close(self) -> None:
         self.venv.close()
@@ -128,7 +146,8 @@ class UrbanFlowNavSB3(VecEnv):
         fail(f"UrbanFlowNavSB3.env_method({method_name!r}): the batched env has no per-env methods")
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
+        """True for SB3's ``Monitor`` only: every env reports ``info["episode"]`` as a Monitor-wrapped one."""
+        return [wrapper_class is Monitor for _ in self._get_indices(indices)]
 
     def get_images(self):
         return [None for _ in range(self.num_envs)]
