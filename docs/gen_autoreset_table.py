@@ -7,8 +7,9 @@ each autoreset mode, measured on the installed gymnasium; writes the table into 
 "Accepted" means: the wrapper is constructed on ``UrbanFlowNavVec(2, cfg, autoreset=mode)`` (smoke
 profile, analytic flow), then ``reset(seed=0)`` and enough random steps that every env ends an episode
 (the time limit, ``env.max_steps``, bounds each one) run without an exception. Warnings raised meanwhile
-are listed. It does not check that the wrapper's output is right in that mode. tests/test_autoreset_table.py
-runs the same measurement and fails when docs/env.md is stale.
+that name the autoreset mode are listed (others, e.g. numpy's about a space's bounds, are not). It does
+not check that the wrapper's output is right in that mode. tests/test_autoreset_table.py runs the same
+measurement and fails when docs/env.md is stale.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ def try_wrapper(build: Callable, obs_mode: str, mode: str, cfg: dict, folder: st
             error = None
         except Exception as exc:  # noqa: BLE001 - the table reports whatever the wrapper raises
             error = f"{stage}: {type(exc).__name__}: {_clean(exc)}"
-    found = [f"{w.category.__name__}: {_clean(w.message)}" for w in caught]
+    found = [f"{w.category.__name__}: {_clean(w.message)}" for w in caught if "autoreset" in str(w.message).lower()]
     return error, list(dict.fromkeys(found))
 
 
