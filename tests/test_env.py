@@ -301,6 +301,74 @@ def test_vector_env_fixed_episodes_and_disabled_autoreset(cfg):
     assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.DISABLED
 
 
+END_ONLY = ("episode_totals", "final_obs", "final_info")  # info keys of the steps that end episodes
+
+
+def step_keys(info):
+    return sorted(k for k in info if k.lstrip("_") not in END_ONLY)
+
+
+def test_single_env_info_has_the_same_keys_at_reset_and_every_step(cfg):
+    """reset's info has every step key (step values 0) and every step's the episode's snapshot, start,
+    target and heading, with the types of the reset's."""
+    env = UrbanFlowNav(deep_merge(cfg, {"env": {"max_steps": 4}}))
+    _, first = env.reset(seed=3, options={"heading": [4.0, 0.1]})  # yaw past π: the info keeps it as given
+    assert first["heading"].tolist() == [4.0, 0.1] and env.uav_state[6] == pytest.approx(4.0 - 2 * math.pi)
+    assert all(first[name] == 0.0 for name in uenv.TERM_NAMES) and first["outcome"] == 0
+    assert first["energy"] == 0.0 and first["path_length"] == 0.0
+    done = False
+    while not done:
+        _, _, term, trunc, info = env.step(np.array([1.0, 0.1, 0.0], np.float32))
+        done = term or trunc
+        assert step_keys(info) == sorted(first), "step and reset info keys differ"
+        for key, value in first.items():
+            assert type(info[key]) is type(value), key
+            if key in ("snapshot", "start", "target", "heading"):
+                np.testing.assert_array_equal(info[key], value, err_msg=key)
+    _, second = env.reset()
+    assert sorted(second) == sorted(first) and not np.array_equal(second["start"], first["start"])
+
+
+@pytest.mark.parametrize("autoreset", ["same_step", "next_step", "disabled"])
+def test_vector_env_info_has_the_same_keys_at_reset_and_every_step(cfg, autoreset):
+    """UrbanFlowNavVec's reset and step infos carry the same keys in every autoreset mode, and each step's
+    snapshot, start, target and heading are those of the episode the step belongs to (SAME_STEP: the
+    ending step's are the ended episode's, the new episode's follow at its first step)."""
+    n = 3
+    venv = UrbanFlowNavVec(n, deep_merge(cfg, {"env": {"max_steps": 5}}), autoreset=autoreset)
+    _, info = venv.reset(seed=4)
+    keys = step_keys(info)
+    episode = {key: info[key].copy() for key in ("snapshot", "start", "target", "heading")}
+    rng = np.random.default_rng(0)
+    ended = 0
+    pending = np.zeros(n, bool)
+    for _ in range(14):
+        actions = rng.uniform([0.0, -0.5, -0.5], [2.0, 0.5, 0.5], (n, 3)).astype(np.float32)
+        _, _, term, trunc, info = venv.step(actions)
+        assert step_keys(info) == keys
+        for key, value in episode.items():
+            assert info[key].dtype == value.dtype and info[key].shape == value.shape, key
+            if autoreset == "next_step":  # the envs reset by this step report their new episode
+                value[pending] = getattr(venv.batch, key)[pending]
+            stepped = info["_" + key]
+            np.testing.assert_array_equal(info[key][stepped], value[stepped], err_msg=key)
+        done = term | trunc
+        ended += int(done.sum())
+        if autoreset == "same_step" and done.any():
+            np.testing.assert_array_equal(info["final_info"]["start"], info["start"])
+            for key, value in episode.items():  # the new episodes, reported from their first step on
+                value[done] = getattr(venv.batch, key)[done]
+            assert not np.any(np.all(episode["start"][done] == info["start"][done], axis=1))
+        pending = done
+        if autoreset == "disabled" and done.any():
+            _, reset_info = venv.reset(options={"reset_mask": done})
+            assert step_keys(reset_info) == keys
+            np.testing.assert_array_equal(reset_info["_start"], done)
+            for key in episode:
+                episode[key][done] = reset_info[key][done]
+    assert ended >= n
+
+
 def assert_info_equal(ours, theirs, where):
     """Same keys, same masks, same values bit for bit (recursing into nested info dicts)."""
     assert sorted(ours) == sorted(theirs), f"{where}: keys {sorted(ours)} != {sorted(theirs)}"
@@ -343,7 +411,7 @@ def test_next_step_autoreset_equals_sync_vector_env_bit_for_bit(cfg, obs_mode):
                 assert a[k].dtype == b[k].dtype
                 np.testing.assert_array_equal(a[k], b[k], err_msg=f"step {t} {name}")
         assert_info_equal(a[4], b[4], f"step {t} info")
-        resets += int(a[4].get("_snapshot", np.zeros(n, bool)).sum())
+        resets += int((a[2] | a[3]).sum())  # reset at the next step
     assert resets >= 2  # the comparison crossed NEXT_STEP resets
 
 
@@ -412,6 +480,36 @@ def test_get_state_set_state_continues_bit_for_bit(cfg, autoreset):
     for act in actions[5:9, 0]:
         assert single.step(act)[1] == copy.step(act)[1]
     assert single.reset()[0].tolist() == copy.reset()[0].tolist()  # np_random restored
+
+
+def test_a_state_saved_without_the_episode_start_and_heading_still_restores(cfg):
+    """A get_state() from before the core kept each episode's start and heading (checkpoints on disk)
+    restores: the same observations, rewards, flags and other info; the info's start and heading are
+    NaN until the env's episode ends, then the new episode's."""
+    short = deep_merge(cfg, {"env": {"max_steps": 6}})
+    a = UrbanFlowNavVec(2, short, autoreset=True)
+    a.reset(seed=8)
+    state = a.get_state()
+    for key in ("start", "heading"):
+        del state["core"][key]
+    b = UrbanFlowNavVec(2, short, autoreset=True)
+    b.set_state(state)
+    rng = np.random.default_rng(4)
+    ended = np.zeros(2, bool)  # an episode of the env ended at an earlier step
+    for _ in range(14):
+        act = rng.uniform([0.0, -0.5, -0.5], [2.0, 0.5, 0.5], (2, 3)).astype(np.float32)
+        ra, rb = a.step(act), b.step(act)
+        for x, y in zip(ra[:4], rb[:4]):
+            np.testing.assert_array_equal(x, y)
+        for key in ("start", "heading"):
+            assert np.all(np.isnan(rb[4][key][~ended])) and not np.isnan(ra[4][key]).any()
+            np.testing.assert_array_equal(rb[4][key][ended], ra[4][key][ended])
+            for info in (ra[4], rb[4]):
+                for part in (info, info.get("final_info", {})):
+                    part.pop(key, None)
+        assert_info_equal(rb[4], ra[4], "info")
+        ended |= ra[2] | ra[3]
+    assert ended.all()
 
 
 def test_checkpoints_take_the_env_state_only_through_get_state(cfg, tmp_path):

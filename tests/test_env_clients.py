@@ -154,3 +154,93 @@ def test_sb3_ppo_trains_through_the_adapter_and_bootstraps_truncated_episodes(cf
     assert model.num_timesteps >= 4 * 32 * 3
     assert record.checked >= 8
     assert len(model.ep_info_buffer) > 0 and np.isfinite(model.logger.name_to_value["train/loss"])
+
+
+# ---------------------------------------------------------------- TorchRL's batched paths
+EPISODE_INFO = {"snapshot": (), "start": (3,), "target": (3,), "heading": (2,)}
+
+
+def assert_episode_info_follows_the_episodes(rollout, n, steps, skip_done_steps=False):
+    """Each ("next", key) of the episode info (snapshot, start, target, heading) has its shape at every
+    step and stays constant through an episode: it only changes at a step after an episode ended.
+    ``skip_done_steps``: leave out the steps that end episodes (TorchRL's GymEnv(num_envs) writes zeros
+    there: its VecGymEnvTransform puts its "final" buffer, empty without a SAME_STEP ``final_obs``,
+    over the next observation and info of gymnasium 1.x's NEXT_STEP AsyncVectorEnv)."""
+    done = rollout["next", "done"].reshape(n, steps).numpy()
+    for key, shape in EPISODE_INFO.items():
+        values = rollout["next", key].numpy()
+        assert values.shape == (n, steps, *shape), key
+        same = np.all((values[:, 1:] == values[:, :-1]).reshape(n, steps - 1, -1), axis=-1)
+        exempt = done[:, :-1] | (done[:, 1:] if skip_done_steps else False)
+        assert np.all(same | exempt), f"{key} changed inside an episode"
+        assert np.all(values[~done] != 0) if key == "start" else True  # a real start, not a zero fill
+    assert done.any()
+
+
+def test_torchrl_gymenv_batched_checks_specs_and_rolls_out(cfg):
+    """``GymEnv(ID, num_envs=4)`` (TorchRL's AsyncVectorEnv of single envs, in spawned workers) passes
+    ``check_env_specs`` and rolls out across episode ends. The id is module-qualified, so the workers
+    import the package that registers it (a spawned worker of pytest imports no test module); from a
+    script importing ``urbannav_cli.env`` the plain id works too
+    (:func:`test_torchrl_example_runs_the_batched_paths`)."""
+    pytest.importorskip("torchrl")
+    from torchrl.envs import GymEnv
+    from torchrl.envs.utils import check_env_specs
+
+    from urbannav_cli.common.config import deep_merge
+    from urbannav_cli.env import ENV_ID
+
+    env = GymEnv(f"urbannav_cli.env:{ENV_ID}", num_envs=4, cfg=deep_merge(cfg, {"env": {"max_steps": 6}}))
+    try:
+        check_env_specs(env)
+        env.set_seed(0)
+        rollout = env.rollout(max_steps=16, break_when_any_done=False)
+        assert tuple(rollout.batch_size) == (4, 16)
+        assert_episode_info_follows_the_episodes(rollout, 4, 16, skip_done_steps=True)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("autoreset", ["same_step", "disabled"])
+def test_torchrl_gymwrapper_on_make_vec_checks_specs_and_rolls_out(cfg, autoreset):
+    """``GymWrapper(gym.make_vec(ENV_ID, ...))`` over the native vector env in both autoreset modes TorchRL
+    accepts (it refuses NEXT_STEP) passes ``check_env_specs`` and rolls out across episode ends with the
+    info keys. (On a DISABLED env TorchRL reads no info unless given a reader.)"""
+    pytest.importorskip("torchrl")
+    import gymnasium as gym
+    from torchrl.envs import GymWrapper, default_info_dict_reader
+    from torchrl.envs.utils import check_env_specs
+
+    from urbannav_cli.common.config import deep_merge
+    from urbannav_cli.env import ENV_ID
+
+    venv = gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point",
+                        cfg=deep_merge(cfg, {"env": {"max_steps": 6}}), autoreset=autoreset)
+    env = GymWrapper(venv)
+    if autoreset == "disabled":
+        env.set_info_dict_reader(default_info_dict_reader())
+    check_env_specs(env)
+    env.set_seed(0)
+    rollout = env.rollout(max_steps=16, break_when_any_done=False)
+    assert tuple(rollout.batch_size) == (4, 16)
+    assert_episode_info_follows_the_episodes(rollout, 4, 16)
+    env.close()
+
+
+def test_torchrl_example_runs_the_batched_paths(repo):
+    """examples/torchrl_gymenv.py as a user runs it: ``GymEnv("urbannav/UrbanFlowNav-v0", num_envs=4)``
+    (the plain id: the spawned workers re-import the script, which registers it) and ``GymWrapper`` over
+    ``gym.make_vec`` (SAME_STEP) pass ``check_env_specs`` and roll out with the episode info."""
+    pytest.importorskip("torchrl")
+    import re
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "examples/torchrl_gymenv.py", "--config", "config/smoke.yaml",
+                          "--frames", "64", "--num-envs", "4", "--max-steps", "6"], cwd=repo, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    for path in ("GymEnv", "GymWrapper"):
+        match = re.search(rf"torchrl batched {path}: 4 envs x (\d+) steps, (\d+) episodes ended, "
+                          rf"info snapshot start target heading", out.stdout)
+        assert match and int(match[2]) >= 4, out.stdout

@@ -28,11 +28,20 @@ OUTCOME_NAMES = ("running", "success", "crash", "out_of_bounds", "timeout")
 EPISODE_KEY = "episode_totals"
 # Per-step info keys (each (N,) or (N, 3) in the batched env; scalars or (3,) in the single env).
 STEP_KEYS = K.TERM_NAMES + ("outcome", "energy", "path_length", "flow_next", "d_target")
+# The episode's own info keys (snapshot (N,) int64, start (N, 3), target (N, 3), heading (N, 2): what the
+# episode was started with), constant through an episode.
+EPISODE_INFO_KEYS = ("snapshot", "start", "target", "heading")
+# Every info key of a reset and of a step (same keys at both, as TorchRL's info reader needs); at a
+# reset the step values are 0 (reward terms, energy, path_length; outcome 0, running).
+INFO_KEYS = STEP_KEYS + EPISODE_INFO_KEYS
 # The episode state of a BatchCore (get_state/set_state); everything else is built from the config
 # and the flow, or is per-call scratch.
 STATE_FIELDS = ("state", "ground_velocity", "target", "time", "steps", "d_target", "rays", "obs", "flow_hist",
                 "patch", "active", "reward", "terms", "outcome", "energy", "path", "flow_now", "snapshot",
-                "ep_totals")
+                "ep_totals", "start", "heading")
+# Fields a state saved before they existed lacks: restored as NaN (they feed the info only, never the
+# dynamics) until the env's next reset of that row.
+LATER_STATE_FIELDS = ("start", "heading")
 
 
 FLOW_MARGIN = 0.5  # U_inf: how far the flow met over a step may stray from the flow at its start (predicted box)
@@ -179,6 +188,8 @@ class BatchCore:
         self.path = np.zeros(n)
         self.flow_now = np.zeros((n, 3))
         self.snapshot = np.zeros(n, np.int64)
+        self.start = np.zeros((n, 3))  # the episode's start and (yaw, pitch) as drawn or given (before the
+        self.heading = np.zeros((n, 2))  # yaw wrap and pitch clip): the info's start and heading
         # per-episode totals
         self.ep_totals = np.zeros((n, 3))  # return, energy, path length of the running episode
         self._actions = np.zeros((n, 3))
@@ -191,7 +202,12 @@ class BatchCore:
         return {name: getattr(self, name).copy() for name in STATE_FIELDS}
 
     def set_state(self, state: dict) -> None:
-        """Copy :meth:`get_state`'s arrays back in place; a missing field or another shape or dtype is refused."""
+        """Copy :meth:`get_state`'s arrays back in place; a missing field or another shape or dtype is refused
+        (a missing :data:`LATER_STATE_FIELDS` field, from a state saved before it existed, is NaN)."""
+        state = dict(state)
+        for name in LATER_STATE_FIELDS:
+            if name not in state:
+                state[name] = np.full_like(getattr(self, name), np.nan)
         for name in STATE_FIELDS:
             if name not in state:
                 fail(f"env state: missing array {name!r}")
@@ -242,6 +258,8 @@ class BatchCore:
             self.state[i] = (*ep["start"], yaw, pitch)
             self.target[i] = ep["target"]
             self.snapshot[i] = ep["snapshot"]
+            self.start[i] = ep["start"]
+            self.heading[i] = ep["heading"]
             self.time[i] = self.flow.t0 + (ep["snapshot"] - self.snapshot_range[0]) * self.flow.dt
         self.steps[rows] = 0
         self.active[rows] = True
@@ -370,11 +388,27 @@ class BatchCore:
                 "flow_patch": self.patch[rows].copy()}
 
     def step_info(self) -> dict:
-        """Per-env arrays of this step: every reward term, outcome, energy, path_length, flow_next, d_target."""
+        """Per-env arrays of this step (:data:`INFO_KEYS`): every reward term, outcome, energy, path_length,
+        flow_next, d_target, and the running episode's snapshot, start, target and heading."""
         info = {name: self.terms[:, k].copy() for k, name in enumerate(K.TERM_NAMES)}  # the STEP_KEYS
         info.update(outcome=self.outcome.copy(), energy=self.energy.copy(), path_length=self.path.copy(),
                     flow_next=self.flow_now.copy(), d_target=self.d_target.copy())
+        info.update(self.episode_values())
         return info
+
+    def reset_info(self) -> dict:
+        """Per-env arrays of a reset, the same :data:`INFO_KEYS` as :meth:`step_info`: the reward terms,
+        energy and path_length 0, outcome 0 (running), flow_next and d_target at the start, and the episode's
+        snapshot, start, target and heading."""
+        info = self.step_info()
+        for name in K.TERM_NAMES + ("outcome", "energy", "path_length"):
+            info[name][...] = 0
+        return info
+
+    def episode_values(self) -> dict:
+        """The running episodes' :data:`EPISODE_INFO_KEYS` (copies): snapshot, start, target, heading."""
+        return {"snapshot": self.snapshot.copy(), "start": self.start.copy(), "target": self.target.copy(),
+                "heading": self.heading.copy()}
 
     def episode_totals(self) -> dict:
         """Per-env totals of the current episode: r (return), l (length), outcome, energy, path_length."""

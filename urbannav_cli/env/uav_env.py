@@ -13,6 +13,12 @@ from .episodes import make_flow
 from .params import env_spec
 
 
+def _row0(values: dict) -> dict:
+    """Row 0 of a BatchCore's batched info arrays as the single env's info: a (1,) array as a Python
+    number (float, or int for outcome and snapshot), a (1, k) array as a (k,) array."""
+    return {key: value[0].item() if value.ndim == 1 else value[0].copy() for key, value in values.items()}
+
+
 class UrbanFlowNav(gym.Env):
     """UAV navigation through the turbulent wake of two buildings (Tonti & Vinuesa 2025).
 
@@ -92,7 +98,11 @@ class UrbanFlowNav(gym.Env):
 
     Per-step ``info``: r_trans … r_terminal, outcome, energy (this step's ∫‖u_g − u_flow‖dt),
     path_length (this step's increment), flow_next (3,) the flow at the UAV after the step (the
-    flow-aware agent's auxiliary target), d_target.
+    flow-aware agent's auxiliary target), d_target, and the episode's snapshot (int, global index),
+    start (3,), target (3,) and heading (2,) (yaw, pitch as drawn or given to ``reset``, before the yaw
+    wrap and pitch clip). ``reset``'s info has the same keys (the step values 0, outcome 0 = running;
+    flow_next and d_target at the start): TorchRL's batched ``GymEnv`` takes the keys of the first info
+    and needs each of them at every step.
 
     ## Arguments
     ``UrbanFlowNav(cfg=None, flow=None, split="train", obs_mode="flat", render_mode=None, index_dir=None)``:
@@ -134,9 +144,7 @@ class UrbanFlowNav(gym.Env):
         episode = core.draw_episode(self.np_random, options, None)
         core.start_episodes(np.zeros(1, np.int64), [episode])
         self._trajectory = [core.state[0, :3].copy()]
-        info = {"d_target": float(core.d_target[0]), "flow_next": core.flow_now[0].copy(),
-                "snapshot": int(core.snapshot[0]), "start": episode["start"], "target": episode["target"],
-                "heading": episode["heading"]}
+        info = _row0(core.reset_info())
         core.prefetch_next()
         return self._obs(), info
 
@@ -149,9 +157,7 @@ class UrbanFlowNav(gym.Env):
         code = int(core.outcome[0])
         terminated = code in (K.SUCCESS, K.CRASH, K.OUT_OF_BOUNDS)
         truncated = code == K.TIMEOUT
-        info = dict(zip(K.TERM_NAMES, core.terms[0].tolist()))
-        info.update(outcome=code, energy=float(core.energy[0]), path_length=float(core.path[0]),
-                    flow_next=core.flow_now[0].copy(), d_target=float(core.d_target[0]))
+        info = _row0(core.step_info())
         if terminated or truncated:
             core.active[0] = False
             info[EPISODE_KEY] = {k: v[0].item() for k, v in core.episode_totals().items()}

@@ -10,7 +10,7 @@ from gymnasium.vector.utils import batch_space
 from ..common.config import load_config
 from ..common.errors import fail
 from . import kernels as K
-from .core import EPISODE_KEY, STEP_KEYS, BatchCore, action_space, episode_info, generator_from_state, observation_space
+from .core import EPISODE_KEY, INFO_KEYS, BatchCore, action_space, episode_info, generator_from_state, observation_space
 from .episodes import make_flow
 from .params import env_spec
 
@@ -48,25 +48,39 @@ class UrbanFlowNavVec(VectorEnv):
       its reward and terminated/truncated flags, the returned observation is already the new episode's
       first one, and the ended episode's last observation is in ``info["final_obs"]`` (a batched array,
       or dict of arrays, valid where ``info["_final_obs"]``). ``info["final_info"]`` (mask
-      ``_final_info``) and the top-level info keys both hold the ending step's per-env values (unlike
-      SyncVectorEnv, which puts the reset info at the top level).
+      ``_final_info``) and the top-level info keys both hold the ending step's per-env values, the
+      ended episode's ``snapshot``/``start``/``target``/``heading`` included (unlike SyncVectorEnv,
+      which puts the reset info at the top level); the new episode's appear from its first step on
+      (and in :attr:`batch` at once). TorchRL's ``GymWrapper`` accepts this mode.
     - ``"next_step"``: **NEXT_STEP**, gymnasium's default and what ``gym.make_vec(ENV_ID, N,
-      vectorization_mode="vector_entry_point")`` returns; the vector wrappers (``NormalizeObservation``,
-      ``RecordEpisodeStatistics``) accept only this mode or DISABLED. The step that ends an episode
-      returns its last observation; the next ``step`` ignores that env's action, resets it and returns
-      the new episode's first observation with reward 0, not terminated or truncated, and the reset info
-      (``snapshot``, ``start``, ``target``, ``heading``, masks on the reset envs). Bit for bit what
-      ``gym.vector.SyncVectorEnv`` over N ``UrbanFlowNav`` gives, info included.
+      vectorization_mode="vector_entry_point")`` returns. The step that ends an episode returns its last
+      observation; the next ``step`` ignores that env's action, resets it and returns the new episode's
+      first observation with reward 0, not terminated or truncated, and that env's reset info (the step
+      values 0, the new episode's ``snapshot``, ``start``, ``target``, ``heading``). Bit for bit what
+      ``gym.vector.SyncVectorEnv`` over N ``UrbanFlowNav`` gives, info included. TorchRL's
+      ``GymWrapper`` refuses this mode (its ``GymEnv(ENV_ID, num_envs=N)`` runs an AsyncVectorEnv of
+      single envs instead).
     - ``False`` or ``"disabled"``: **DISABLED**, an ended env stays idle (reward 0, not terminated again)
-      until ``reset(options={"reset_mask": mask})``; ``info["active"]`` says which envs were stepped.
+      until ``reset(options={"reset_mask": mask})``; ``info["active"]`` says which envs were stepped
+      (at a reset: which envs are in an episode). TorchRL's ``GymWrapper`` accepts this mode.
+
+    Gymnasium 1.4's vector wrappers (docs/env.md, autoreset table, has the measured wrapper × mode
+    grid): ``NormalizeObservation`` accepts only NEXT_STEP (it refuses SAME_STEP and DISABLED); every
+    observation wrapper refuses SAME_STEP (they would transform the returned observation but never
+    ``info["final_obs"]``); ``RecordEpisodeStatistics``, ``NormalizeReward`` and the action and reward
+    wrappers accept all three modes.
 
     ``info["episode_totals"]`` (mask ``_episode_totals``) at the step that ends episodes: r (return),
     l (length), outcome, energy, path_length of the ended episodes (0 elsewhere), each with its
     ``_key`` mask. (``info["episode"]`` is left to gymnasium's ``RecordEpisodeStatistics``.)
 
-    Per-step info keys, arrays (N,) (flow_next (N, 3)): r_trans, r_obs, r_free, r_best, r_step,
-    r_prox, r_energy, r_terminal, outcome, energy, path_length, flow_next, d_target, each with a
-    ``_key`` mask.
+    Info keys, the same at every reset and step (TorchRL's info readers take the first info's keys and
+    need each of them at every step), each with a ``_key`` mask (the envs stepped or reset):
+    r_trans, r_obs, r_free, r_best, r_step, r_prox, r_energy, r_terminal, outcome, energy, path_length
+    and d_target (N,), flow_next (N, 3); the episode's snapshot (N,) int64, start (N, 3), target (N, 3)
+    and heading (N, 2) (yaw, pitch as drawn or given to ``reset``, before the yaw wrap and pitch clip),
+    constant through an episode. At a reset the step values are 0 (outcome 0, running), flow_next and
+    d_target those at the start; 0 with the mask False for the envs not reset.
 
     ``parallel=True`` steps the UAVs on numba's threads (bounded by ``numba.set_num_threads``), on the
     ``workqueue`` layer unless the process chose one before (:func:`urbannav_cli.common.runtime.
@@ -75,8 +89,7 @@ class UrbanFlowNavVec(VectorEnv):
 
     ``reset(seed=s, options=...)``: ``seed`` an int (env i gets s + i) or a list of N ints; options
     ``start`` (N, 3), ``target`` (N, 3), ``snapshot`` (N,), ``heading`` (N, 2) fix the episodes
-    (evaluation, Zermelo replay), ``reset_mask`` (N,) bool resets only those envs. The reset info holds
-    ``d_target``, ``flow_next``, ``snapshot``, ``start``, ``target``, ``heading``, each with a mask.
+    (evaluation, Zermelo replay), ``reset_mask`` (N,) bool resets only those envs.
 
     ``sensor_noise``: an :class:`urbannav_cli.env.noise.SensorNoise` (None: exact observations) applied
     to every returned observation (reset, step, ``final_obs``); reseeded at every seeded ``reset``.
@@ -155,16 +168,9 @@ class UrbanFlowNavVec(VectorEnv):
         self._pending[rows] = False
         mask = np.zeros(self.num_envs, np.bool_)
         mask[rows] = True
-        info = {}
-        for key, values in (("d_target", core.d_target), ("flow_next", core.flow_now), ("snapshot", core.snapshot)):
-            info[key] = np.zeros_like(values)  # 0 outside ``rows``, as SyncVectorEnv batches infos
-            info[key][rows] = values[rows]
-        for key in ("start", "target", "heading"):
-            values = np.zeros((self.num_envs, 2 if key == "heading" else 3))
-            if len(rows):
-                values[rows] = [ep[key] for ep in episodes]
-            info[key] = values
-        for key in list(info):
+        info = core.reset_info()
+        for key in INFO_KEYS:
+            info[key][~mask] = 0  # 0 outside ``rows``, as SyncVectorEnv batches infos
             info["_" + key] = mask.copy()
         return info
 
@@ -179,6 +185,8 @@ class UrbanFlowNavVec(VectorEnv):
         mask = options.pop("reset_mask", None)
         mask = self._all if mask is None else np.asarray(mask, np.bool_).reshape(self.num_envs)
         info = self._start(np.flatnonzero(mask), options)
+        if self.autoreset_mode == AutoresetMode.DISABLED:
+            info["active"] = self._core.active.copy()  # as at every step (there: the envs stepped)
         self._core.prefetch_next()
         return self._observation(), info
 
@@ -193,14 +201,14 @@ class UrbanFlowNavVec(VectorEnv):
         done = terminated | truncated
         rewards = core.reward.copy()
         info = core.step_info()
-        for key in STEP_KEYS:
+        for key in INFO_KEYS:
             info["_" + key] = stepped.copy()
         ended = np.flatnonzero(done)
         if ended.size:
             info[EPISODE_KEY], info["_" + EPISODE_KEY] = episode_info(core.episode_totals(), done), done.copy()
             if mode == AutoresetMode.SAME_STEP:
                 info["final_obs"], info["_final_obs"] = self._observation(), done.copy()
-                info["final_info"] = {k: info[k].copy() for k in STEP_KEYS}
+                info["final_info"] = {k: info[k].copy() for k in INFO_KEYS}
                 info["_final_info"] = done.copy()
             core.active[ended] = False
             if mode == AutoresetMode.SAME_STEP:
@@ -208,14 +216,10 @@ class UrbanFlowNavVec(VectorEnv):
             elif mode == AutoresetMode.NEXT_STEP:
                 self._pending[ended] = True
         if resetting is not None and resetting.size:
-            for key in STEP_KEYS:  # not stepped: no step values (as SyncVectorEnv leaves them)
-                info[key][resetting] = 0
             reset_info = self._start(resetting, None)
-            for key in ("d_target", "flow_next"):  # these two are both step and reset info
+            for key in INFO_KEYS:  # not stepped: the new episode's reset info (as SyncVectorEnv)
                 info[key][resetting] = reset_info[key][resetting]
                 info["_" + key][resetting] = True
-                del reset_info[key], reset_info["_" + key]
-            info.update(reset_info)
         if mode == AutoresetMode.DISABLED:
             info["active"] = stepped
         core.prefetch_next()  # the next step's blocks, read while the caller's policy runs
