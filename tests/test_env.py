@@ -681,6 +681,91 @@ def test_render_never_raises_near_a_face_edge_or_corner(cfg, where):
     assert_shows_a_scene(env.render())
 
 
+def video_frames(path):
+    """The frames of an mp4 file (read with imageio's ffmpeg plugin, which moviepy installs)."""
+    import imageio.v2 as imageio
+
+    reader = imageio.get_reader(str(path), "ffmpeg")
+    frames = [frame for frame in reader]
+    reader.close()
+    return frames
+
+
+def test_vector_env_renders_each_env_as_the_single_env_does(cfg, monkeypatch):
+    """UrbanFlowNavVec(render_mode="rgb_array").render(): one frame per env (a sequence, as SyncVectorEnv's
+    tuple, drawing a frame only when it is read), env i's the very picture UrbanFlowNav draws after the
+    same actions; None without a render mode; a bad render mode is refused."""
+    from urbannav_cli.env import render
+
+    drawn = []
+    draw = render.render_rgb
+    monkeypatch.setattr(render, "render_rgb", lambda *scene: drawn.append(scene) or draw(*scene))
+    flow = make_flow(cfg)
+    start = np.array([NEAR_FACES["z_min_inside"], NEAR_FACES["corner_low"]])
+    venv = UrbanFlowNavVec(2, cfg, flow=flow, render_mode="rgb_array", autoreset="next_step")
+    assert venv.metadata["render_modes"] == ["rgb_array"] and venv.metadata["render_fps"] > 0
+    heading = np.array([[0.0, 0.0], [0.3, 0.2]])
+    venv.reset(seed=3, options={"start": start, "heading": heading})
+    single = UrbanFlowNav(cfg, flow=flow, render_mode="rgb_array")
+    single.reset(seed=4, options={"start": start[1], "heading": heading[1]})
+    for _ in range(3):
+        venv.step(np.tile([1.0, 0.2, 0.1], (2, 1)).astype(np.float32))
+        single.step(np.array([1.0, 0.2, 0.1], np.float32))
+    frames = venv.render()
+    assert len(frames) == 2 and not drawn
+    assert frames[-2].shape == frames[0].shape and len(drawn) == 1  # drawn once, when first read
+    assert len(list(frames)) == 2 and len(frames[1:]) == 1 and len(drawn) == 2
+    venv.step(np.tile([1.0, 0.2, 0.1], (2, 1)).astype(np.float32))  # drawn from the state at render()
+    for frame in frames:
+        assert_shows_a_scene(frame)
+    np.testing.assert_array_equal(frames[1], single.render())
+    assert np.array(frames).shape == (2, *frames[0].shape)
+    assert UrbanFlowNavVec(2, cfg, flow=flow).render() is None
+    with pytest.raises(UrbannavError, match="render_mode"):
+        UrbanFlowNavVec(2, cfg, flow=flow, render_mode="human")
+
+
+@pytest.mark.parametrize("autoreset", ["next_step", "same_step"])
+def test_vector_record_video_writes_the_tiled_episode(cfg, tmp_path, autoreset):
+    """gymnasium.wrappers.vector.RecordVideo over gym.make_vec(..., render_mode="rgb_array") records the
+    first episode, every env's frame tiled side by side, into an mp4 (UAVs next to the z-min face)."""
+    pytest.importorskip("moviepy")
+    from gymnasium.wrappers.vector import RecordVideo
+
+    from urbannav_cli.env.render import WINDOW_SIZE
+
+    venv = gym.make_vec(uenv.ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", render_mode="rgb_array",
+                        cfg=deep_merge(cfg, {"env": {"max_steps": 3}}), autoreset=autoreset)
+    env = RecordVideo(venv, str(tmp_path / "videos"), episode_trigger=lambda episode: episode == 0)
+    env.reset(seed=0, options={"start": np.array([NEAR_FACES["z_min_inside"], NEAR_FACES["z_min"]])})
+    for _ in range(5):
+        env.step(np.tile([1.0, 0.0, 0.0], (2, 1)).astype(np.float32))
+    env.close()
+    (video,) = (tmp_path / "videos").glob("*.mp4")
+    frames = video_frames(video)
+    # the reset and 3 steps (SAME_STEP: the wrapper leaves out the ending step's frame, already the next episode's)
+    assert len(frames) == (4 if autoreset == "next_step" else 3)
+    assert frames[0].shape == (WINDOW_SIZE[1], 2 * WINDOW_SIZE[0], 3) and frames[-1].std() > 10
+
+
+def test_single_env_record_video_of_an_episode_next_to_a_face(cfg, tmp_path):
+    """gymnasium.wrappers.RecordVideo over gym.make(..., render_mode="rgb_array"): a whole episode
+    started 0.14 h above the z-min face (where render() raised) is recorded, one frame per step."""
+    pytest.importorskip("moviepy")
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(gym.make(uenv.ENV_ID, cfg=deep_merge(cfg, {"env": {"max_steps": 5}}), render_mode="rgb_array"),
+                      str(tmp_path / "videos"), episode_trigger=lambda episode: episode == 0)
+    env.reset(seed=0, options={"start": NEAR_FACES["z_min_inside"], "heading": [0.0, -0.3]})
+    steps, done = 0, False
+    while not done:
+        _, _, term, trunc, _ = env.step(np.array([1.0, 0.0, -0.2], np.float32))
+        steps, done = steps + 1, term or trunc
+    env.close()
+    (video,) = (tmp_path / "videos").glob("*.mp4")
+    assert len(video_frames(video)) == steps + 1
+
+
 # ---------------------------------------------------------------- the pipeline's index as flow source
 def test_env_on_a_pipeline_index_reads_only_its_split(cfg, tmp_path):
     from flow_fixtures import build_dataset, smooth_field

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ..common.runtime import offscreen_vtk
@@ -10,6 +12,7 @@ from . import kernels as K
 from .params import EnvSpec
 
 WINDOW_SIZE = (800, 450)
+RENDER_FPS = 10  # the envs' metadata["render_fps"]: RecordVideo's frame rate
 SLICE_BEHIND = 0.15  # h: the velocity slice sits this far behind the UAV, as seen from the camera (+z)
 SLICE_INSET = 0.01  # grid cells: the slice keeps this far inside the grid's z faces
 
@@ -60,3 +63,27 @@ def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: n
     image = plotter.screenshot(return_img=True)
     plotter.close()
     return np.asarray(image[..., :3], dtype=np.uint8)
+
+
+class Frames(Sequence):
+    """The frames of N envs, each an (H, W, 3) uint8 :func:`render_rgb` picture drawn the first time it is
+    read, from the scene it was given: ``scenes[i]`` the arguments of :func:`render_rgb` for env i (copied
+    when the frames were asked for, so a later step does not change them). A read-only sequence like the
+    tuple ``SyncVectorEnv.render`` returns (``len``, indexing, slicing to a tuple, iteration, ``np.array``)."""
+
+    def __init__(self, scenes: list[tuple]):
+        self._scenes = scenes
+        self._frames: list[np.ndarray | None] = [None] * len(scenes)
+
+    def __len__(self) -> int:
+        return len(self._scenes)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return tuple(self[i] for i in range(*index.indices(len(self))))
+        i = index + len(self) if index < 0 else index
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {index} of {len(self)}")
+        if self._frames[i] is None:
+            self._frames[i] = render_rgb(*self._scenes[i])
+        return self._frames[i]

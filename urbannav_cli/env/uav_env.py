@@ -11,6 +11,7 @@ from . import kernels as K
 from .core import EPISODE_KEY, BatchCore, action_space, generator_from_state, observation_space
 from .episodes import make_flow
 from .params import env_spec
+from .render import RENDER_FPS
 
 
 def _row0(values: dict) -> dict:
@@ -117,7 +118,7 @@ class UrbanFlowNav(gym.Env):
     v0: first version.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
 
     def __init__(self, cfg: dict | None = None, flow=None, split: str = "train", obs_mode: str = "flat",
                  render_mode: str | None = None, index_dir=None):

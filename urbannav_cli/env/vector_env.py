@@ -13,6 +13,7 @@ from . import kernels as K
 from .core import EPISODE_KEY, INFO_KEYS, BatchCore, action_space, episode_info, generator_from_state, observation_space
 from .episodes import make_flow
 from .params import env_spec
+from .render import RENDER_FPS, Frames
 
 
 _MODE_NAMES = {"same_step": AutoresetMode.SAME_STEP, "next_step": AutoresetMode.NEXT_STEP,
@@ -68,7 +69,8 @@ class UrbanFlowNavVec(VectorEnv):
     grid): ``NormalizeObservation`` accepts only NEXT_STEP (it refuses SAME_STEP and DISABLED); every
     observation wrapper refuses SAME_STEP (they would transform the returned observation but never
     ``info["final_obs"]``); ``RecordEpisodeStatistics``, ``NormalizeReward`` and the action and reward
-    wrappers accept all three modes.
+    wrappers accept all three modes; ``RecordVideo`` accepts all three with ``render_mode="rgb_array"``
+    (in SAME_STEP its videos lack each episode's last frame).
 
     ``info["episode_totals"]`` (mask ``_episode_totals``) at the step that ends episodes: r (return),
     l (length), outcome, energy, path_length of the ended episodes (0 elsewhere), each with its
@@ -90,6 +92,9 @@ class UrbanFlowNavVec(VectorEnv):
     ``reset(seed=s, options=...)``: ``seed`` an int (env i gets s + i) or a list of N ints; options
     ``start`` (N, 3), ``target`` (N, 3), ``snapshot`` (N,), ``heading`` (N, 2) fix the episodes
     (evaluation, Zermelo replay), ``reset_mask`` (N,) bool resets only those envs.
+
+    ``render_mode="rgb_array"``: :meth:`render` returns N frames, one per env (as SyncVectorEnv), for
+    ``gymnasium.wrappers.vector.RecordVideo``; it keeps each env's trajectory for its picture.
 
     ``sensor_noise``: an :class:`urbannav_cli.env.noise.SensorNoise` (None: exact observations) applied
     to every returned observation (reset, step, ``final_obs``); reseeded at every seeded ``reset``.
@@ -116,13 +121,16 @@ class UrbanFlowNavVec(VectorEnv):
     per-env RNGs, pending NEXT_STEP resets) as plain arrays and dicts, never the flow (checkpoints).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
 
     def __init__(self, num_envs: int, cfg: dict | None = None, flow=None, split: str = "train",
                  obs_mode: str = "flat", autoreset: bool | str | AutoresetMode = True, index_dir=None,
-                 parallel: bool = True, sensor_noise=None, flow_obs: str = "simulated"):
+                 parallel: bool = True, sensor_noise=None, flow_obs: str = "simulated",
+                 render_mode: str | None = None):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or int(num_envs) < 1:
             fail(f"num_envs: expected a positive integer, got {num_envs!r}")
+        if render_mode not in (None, "rgb_array"):
+            fail(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.autoreset_mode = autoreset_mode(autoreset)
         self.cfg = load_config() if cfg is None else cfg
         self.nav_spec = env_spec(self.cfg)
@@ -136,8 +144,11 @@ class UrbanFlowNavVec(VectorEnv):
         self.single_observation_space = observation_space(self.nav_spec, obs_mode)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.render_mode = None
+        self.render_mode = render_mode
         self._core = BatchCore(self.num_envs, self.nav_spec, self.flow, obs_mode, parallel=parallel, flow_obs=flow_obs)
+        # rgb_array: each env's positions at its step ends since its episode began, (N, max_steps + 1, 3)
+        self._path = np.zeros((self.num_envs, self.nav_spec.max_steps + 1, 3)) if render_mode else None
+        self._path_len = np.zeros(self.num_envs, np.int64)
         self.flow_obs = flow_obs
         self._rngs: list[np.random.Generator] | None = None
         self._all = np.ones(self.num_envs, np.bool_)
@@ -166,6 +177,9 @@ class UrbanFlowNavVec(VectorEnv):
         episodes = [core.draw_episode(self._rngs[i], options, i) for i in rows]
         core.start_episodes(rows, episodes)
         self._pending[rows] = False
+        if self._path is not None:
+            self._path[rows, 0] = core.state[rows, :3]
+            self._path_len[rows] = 1
         mask = np.zeros(self.num_envs, np.bool_)
         mask[rows] = True
         info = core.reset_info()
@@ -200,6 +214,8 @@ class UrbanFlowNavVec(VectorEnv):
         truncated = stepped & (code == K.TIMEOUT)
         done = terminated | truncated
         rewards = core.reward.copy()
+        if self._path is not None:
+            self._record_positions(np.flatnonzero(stepped))
         info = core.step_info()
         for key in INFO_KEYS:
             info["_" + key] = stepped.copy()
@@ -225,6 +241,28 @@ class UrbanFlowNavVec(VectorEnv):
         core.prefetch_next()  # the next step's blocks, read while the caller's policy runs
         return self._observation(), rewards, terminated, truncated, info
 
+    # ---- rendering --------------------------------------------------------------------------------
+    def _record_positions(self, rows: np.ndarray) -> None:
+        """Append the UAVs ``rows``' positions after a step to their rendered trajectories."""
+        at = np.minimum(self._path_len[rows], self._path.shape[1] - 1)
+        self._path[rows, at] = self._core.state[rows, :3]
+        self._path_len[rows] = at + 1
+
+    def render(self):
+        """``render_mode="rgb_array"``: a sequence of N frames, frame i the (H, W, 3) uint8 picture
+        ``UrbanFlowNav.render`` draws of env i (buildings, its trajectory since its episode began, target,
+        the u slice just behind the UAV), as gymnasium's vector envs return (``SyncVectorEnv``: a tuple of
+        N frames). ``gymnasium.wrappers.vector.RecordVideo`` tiles the N frames into one video frame (the
+        rows × columns nearest its ``video_aspect_ratio``), or with ``record_first_only=True`` keeps
+        env 0's. The sequence (:class:`~urbannav_cli.env.render.Frames`) draws a frame only when it is
+        read, from the state at this call: ``record_first_only`` then draws one frame a step, not N
+        (each takes 0.3-0.7 s on a CPU renderer). None when ``render_mode`` is None."""
+        if self.render_mode != "rgb_array":
+            return None
+        core = self._core
+        return Frames([(self.nav_spec, self.flow, self._path[i, :self._path_len[i]].copy(), core.target[i].copy(),
+                        float(core.time[i])) for i in range(self.num_envs)])
+
     # ---- checkpoint state -------------------------------------------------------------------------
     def get_state(self) -> dict:
         """The episode state as plain data (``state_dict`` convention): the batch arrays, the per-env
@@ -243,6 +281,9 @@ class UrbanFlowNavVec(VectorEnv):
                  f"this env has {self.num_envs} in {self.autoreset_mode.value}")
         self._core.set_state(state["core"])
         self._pending[...] = np.asarray(state["pending"], np.bool_).reshape(self.num_envs)
+        if self._path is not None:  # the state holds no trajectories: each starts anew where its UAV is
+            self._path[:, 0] = self._core.state[:, :3]
+            self._path_len[:] = 1
         rngs = state["rngs"]
         if rngs is not None and len(rngs) != self.num_envs:
             fail(f"env state: rngs holds {len(rngs)} generators, expected {self.num_envs}")
