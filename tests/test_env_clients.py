@@ -173,7 +173,7 @@ def assert_episode_info_follows_the_episodes(rollout, n, steps, skip_done_steps=
         same = np.all((values[:, 1:] == values[:, :-1]).reshape(n, steps - 1, -1), axis=-1)
         exempt = done[:, :-1] | (done[:, 1:] if skip_done_steps else False)
         assert np.all(same | exempt), f"{key} changed inside an episode"
-        assert np.all(values[~done] != 0) if key == "start" else True  # a real start, not a zero fill
+    assert np.all(rollout["next", "start"].numpy()[~done] != 0)  # real starts, not a reader's zero fill
     assert done.any()
 
 
