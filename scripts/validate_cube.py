@@ -167,7 +167,7 @@ def main() -> None:
     cs = cfg["simulate"]["smagorinsky"]
     spec = lattice_spec(cfg)
     if args.load:
-        with np.load(args.load) as d:
+        with np.load(args.load, allow_pickle=False) as d:
             mean, rms, n, wall, steps = d["mean"], d["rms"], int(d["n"]), float(d["wall"]), int(d["steps"])
             cs = float(d["cs"])
             half_means = d["half_means"] if "half_means" in d else None  # absent in files saved before it

@@ -135,7 +135,7 @@ def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
     for name, expected in (info.get("index_files") or {}).items():  # indices written before this check lack it
         check_file(index_dir / name, expected, f"{path} (the index changed after it was written; rerun `urbannav index`)")
     try:
-        with np.load(index_dir / "blocks.npz") as arrays:
+        with np.load(index_dir / "blocks.npz", allow_pickle=False) as arrays:
             block_int, block_float = arrays["block_int"], arrays["block_float"]
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         fail(f"{index_dir / 'blocks.npz'}: unreadable block table ({type(exc).__name__}: {exc})")

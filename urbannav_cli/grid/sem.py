@@ -274,7 +274,7 @@ class InterpolationPlan:
     @classmethod
     def load(cls, path: Path) -> "InterpolationPlan":
         try:
-            with np.load(path) as d:
+            with np.load(path, allow_pickle=False) as d:
                 version, lx1, n_outside, n_affine, nelgt = (int(v) for v in d["meta"])
                 if version != PLAN_VERSION:
                     fail(f"{path}: interpolation plan version {version}, expected {PLAN_VERSION}")

@@ -71,7 +71,7 @@ def _save_restart(work: Path, run: LBMRun, written: int, key: str) -> None:
 def _load_restart(work: Path, run: LBMRun, key: str) -> int:
     path = work / RESTART_NAME
     try:
-        with np.load(path) as data:
+        with np.load(path, allow_pickle=False) as data:
             if str(data["key"]) != key:
                 fail(f"{path}: restart was written with a different simulate/domain/snapshots config; "
                      f"run without --resume to start over")
