@@ -13,6 +13,7 @@ import torch
 from typer.testing import CliRunner
 
 from urbannav_cli.agents import load_policy
+from urbannav_cli.agents.checkpoint import load_checkpoint
 from urbannav_cli.agents.networks import ContrastiveFlowLoss, info_nce, lstm_segments, make_agent
 from urbannav_cli.agents.policy import env_config_hash
 from urbannav_cli.agents.ppo import PPO, gaussian_logprob_entropy
@@ -239,8 +240,8 @@ def test_resume_after_kill_matches_uninterrupted_run(cfg, tmp_path, variant):
     for a, b in zip(full, cut):
         assert {k: v for k, v in a.items() if k not in volatile} == {k: v for k, v in b.items() if k not in volatile}
     assert read_csv(tmp_path / "full" / "episodes.csv") == read_csv(tmp_path / "cut" / "episodes.csv")
-    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)["agent"]
-    b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["agent"]
+    a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")["agent"]
+    b = load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["agent"]
     for name in a:
         torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
 
@@ -268,8 +269,8 @@ def test_a_staged_run_killed_and_run_again_resumes_by_itself_and_matches_the_uni
     assert [{k: v for k, v in r.items() if k not in volatile} for r in full] == \
         [{k: v for k, v in r.items() if k not in volatile} for r in cut]
     assert read_csv(tmp_path / "full" / "episodes.csv") == read_csv(out / "episodes.csv")
-    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)["agent"]
-    b = torch.load(out / "checkpoint.pt", weights_only=False)["agent"]
+    a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")["agent"]
+    b = load_checkpoint(out / "checkpoint.pt")["agent"]
     for name in a:
         torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
 
@@ -328,8 +329,8 @@ def test_train_leaves_global_rng_and_torch_threads_as_the_caller_set_them(cfg, t
     assert torch.equal(torch.get_rng_state(), torch_state)
     after = np.random.get_state()
     assert after[0] == numpy_state[0] and np.array_equal(after[1], numpy_state[1]) and after[2:] == numpy_state[2:]
-    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)["agent"]
-    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)["agent"]
+    a = load_checkpoint(tmp_path / "a" / "checkpoint.pt")["agent"]
+    b = load_checkpoint(tmp_path / "b" / "checkpoint.pt")["agent"]
     for key in a:
         torch.testing.assert_close(a[key], b[key], atol=0, rtol=0)
 
@@ -414,8 +415,8 @@ def test_resume_with_the_real_env_matches_uninterrupted_run(cfg, tmp_path):
     for a, b in zip(full, cut):
         assert float(a.pop("return")) == pytest.approx(float(b.pop("return")), rel=1e-6, abs=1e-6)
         assert a == b
-    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)["agent"]
-    b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["agent"]
+    a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")["agent"]
+    b = load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["agent"]
     for name in a:
         torch.testing.assert_close(a[name], b[name], atol=1e-4, rtol=1e-4)
 

@@ -9,6 +9,7 @@ import torch
 import yaml
 from typer.testing import CliRunner
 
+from urbannav_cli.agents.checkpoint import load_checkpoint
 from urbannav_cli.agents.ppo import resolve_device
 from urbannav_cli.agents.standin import StandInNavVec
 from urbannav_cli.agents.train import train
@@ -69,7 +70,7 @@ def test_auto_on_this_machine_trains_the_same_bits_as_cpu(cfg, tmp_path, variant
         train(small(cfg, device), variant, 1, tmp_path / device, env_factory=factory, show_progress=False)
         with open(tmp_path / device / "progress.csv") as f:
             runs[device] = [{k: v for k, v in r.items() if k not in ("wall_time", "sps")} for r in csv.DictReader(f)]
-        weights = torch.load(tmp_path / device / "checkpoint.pt", weights_only=False)["agent"]
+        weights = load_checkpoint(tmp_path / device / "checkpoint.pt")["agent"]
         assert all(t.device.type == "cpu" for t in weights.values())  # checkpoints load on the CPU
         runs[device + "_weights"] = weights
     assert runs["cpu"] == runs["auto"]

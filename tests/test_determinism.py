@@ -61,9 +61,9 @@ def content_digest(path: Path) -> str:
                 if key not in TIMING:
                     h.update(key.encode() + np.ascontiguousarray(data[key]).tobytes())
     elif path.suffix == ".pt":
-        import torch
+        from urbannav_cli.agents.checkpoint import load_checkpoint
 
-        _digest_value(h, torch.load(path, map_location="cpu", weights_only=False))
+        _digest_value(h, load_checkpoint(path))
     else:
         h.update(path.read_bytes())
     return h.hexdigest()

@@ -161,11 +161,12 @@ def test_plans_from_another_config_are_refused(setup, tmp_path):
 
 
 def test_checkpoint_from_another_env_config_is_refused(setup, tmp_path):
-    torch = pytest.importorskip("torch")
+    pytest.importorskip("torch")
+    from urbannav_cli.agents.checkpoint import write_checkpoint
     from urbannav_cli.agents.policy import env_config_hash
 
-    ckpt = tmp_path / "checkpoint.pt"
-    torch.save({"variant": "lstm", "agent": {}, "env_hash": "0" * 16, "normalizer": {}, "model_cfg": {}}, ckpt)
+    ckpt = write_checkpoint(tmp_path / "checkpoint.pt",
+                            {"variant": "lstm", "agent": {}, "env_hash": "0" * 16, "normalizer": {}, "model_cfg": {}})
     assert env_config_hash(setup["cfg"]) != "0" * 16
     with pytest.raises(UrbannavError, match=f"{ckpt}: trained with .*config hash"):
         evaluate_method(setup["cfg"], "lstm", checkpoint=ckpt)

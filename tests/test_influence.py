@@ -270,10 +270,11 @@ def test_agent_flows_must_be_known_variants(setup):
 
 
 def test_a_checkpoint_from_another_config_fails_before_any_flight(setup, tmp_path):
-    torch = pytest.importorskip("torch")
-    ckpt = tmp_path / "lstm_s0" / "checkpoint.pt"
-    ckpt.parent.mkdir()
-    torch.save({"variant": "lstm", "agent": {}, "env_hash": "0" * 16, "normalizer": {}, "model_cfg": {}}, ckpt)
+    pytest.importorskip("torch")
+    from urbannav_cli.agents.checkpoint import write_checkpoint
+
+    write_checkpoint(tmp_path / "lstm_s0" / "checkpoint.pt",
+                     {"variant": "lstm", "agent": {}, "env_hash": "0" * 16, "normalizer": {}, "model_cfg": {}})
     flown = []
     with pytest.raises(UrbannavError, match="checkpoint.pt: trained with .*config hash"):
         I.diagnose(setup["cfg"], setup["flow"], setup["pairs"], I.find_runs(tmp_path), log=flown.append)

@@ -117,12 +117,11 @@ def test_flipped_byte_in_a_grid_file_is_refused_by_decompose(tmp_path, smoke_cfg
 
 
 def _fake_checkpoint(path, **kw):
-    import torch
+    from urbannav_cli.agents.checkpoint import write_checkpoint
 
     ckpt = {"variant": "lstm", "agent": {}, "env_hash": "0" * 16, "normalizer": {}, "model_cfg": {},
             "obs_dim": 53, "action_dim": 3, "action_scale": np.ones(3, np.float32), **kw}
-    torch.save(ckpt, path)
-    return path
+    return write_checkpoint(path, ckpt)
 
 
 def test_flipped_byte_in_a_checkpoint_is_refused(tmp_path, smoke_cfg):

@@ -11,6 +11,7 @@ import torch
 from typer.testing import CliRunner
 
 from urbannav_cli.agents import load_policy
+from urbannav_cli.agents.checkpoint import load_checkpoint
 from urbannav_cli.agents.flow_input import FlowInputWrapper, cyclic_permutation
 from urbannav_cli.agents.networks import MLPAgent, make_agent
 from urbannav_cli.agents.policy import build_agent, checkpoint_arch, checkpoint_flow_input
@@ -118,7 +119,7 @@ def test_train_records_the_variant_and_its_policy_loads(cfg, tmp_path, variant):
     shuffle's generator, whose state travels with the env state)."""
     run_cfg = tiny(cfg)
     train(run_cfg, variant, 1, tmp_path / "run", env_factory=standin, show_progress=False)
-    saved = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    saved = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
     arch, agents = resolve_variant(run_cfg, variant)
     assert (saved["variant"], saved["arch"], saved["agents_cfg"]) == (variant, arch, agents)
     assert saved["flow_input"] == agents["flow_gtrxl"]["flow_input"] == checkpoint_flow_input(saved)
@@ -133,8 +134,8 @@ def test_train_records_the_variant_and_its_policy_loads(cfg, tmp_path, variant):
         train(longer, variant, 1, tmp_path / "cut", env_factory=standin, show_progress=False,
               on_iteration=stop_after(2))
     train(longer, variant, 1, tmp_path / "cut", env_factory=standin, show_progress=False, resume=True)
-    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)["agent"]
-    b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["agent"]
+    a = load_checkpoint(tmp_path / "full" / "checkpoint.pt")["agent"]
+    b = load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["agent"]
     for name in a:
         torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
 
@@ -148,7 +149,7 @@ def test_committed_default_checkpoints_still_build_and_act(name, legacy):
     path = ROOT / "results" / "default" / "train" / f"{name}_s0" / "checkpoint.pt"
     if not path.exists():
         pytest.skip(f"{path} not committed")
-    saved = torch.load(path, map_location="cpu", weights_only=False)
+    saved = load_checkpoint(path)
     assert saved["arch"] == name and saved["flow_input"] == "simulated"
     if legacy:
         saved = {k: v for k, v in saved.items() if k not in ("arch", "flow_input")}

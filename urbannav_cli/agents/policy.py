@@ -13,6 +13,7 @@ from ..blocks.index import INDEX_FILE
 from ..common.config import section_hash
 from ..common.errors import fail
 from ..common.manifest import verify_inputs
+from .checkpoint import load_checkpoint
 from .networks import make_agent
 from .normalize import ObservationNormalizer, as_obs_dict
 from .ppo import obs_to_tensors
@@ -103,17 +104,15 @@ class Policy:
 
 
 def read_checkpoint(path: str | Path, cfg: dict | None = None) -> dict:
-    """Load a checkpoint file; one-line error naming the file when it is missing or unreadable, or
+    """Load a checkpoint file without running code from it (:func:`.checkpoint.load_checkpoint`);
+    one-line error naming the file when it is missing, unreadable or in the old pickled format, or
     (with ``cfg``) when it differs from the training stage's manifest record (size and sha256)."""
     path = Path(path)
     if not path.is_file():
         fail(f"{path}: checkpoint not found")
     if cfg is not None:
         verify_inputs(cfg, [path])
-    try:
-        return torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure is bad input
-        fail(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})")
+    return load_checkpoint(path)
 
 
 def load_policy(checkpoint_path: str | Path, cfg: dict, index_dir: str | Path | None = None) -> Policy:

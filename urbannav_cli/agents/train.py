@@ -1,6 +1,6 @@
 """``urbannav train``: build the env and agent from the config, run the PPO core, log and checkpoint.
 
-Run directory layout:
+Run directory layout (checkpoints in the format of :mod:`.checkpoint`, which loads without running code):
 - ``checkpoint.pt``: final policy (variant name, arch, the variant's merged ``agents`` section, model
   config, flow input, obs-normalisation stats, env-config hash);
 - ``checkpoints/iter_NNNNNN.pt``: periodic full trainer state (``--resume`` continues from the last);
@@ -30,6 +30,7 @@ import torch
 
 from ..common.atomic import atomic_file
 from ..common.errors import fail
+from .checkpoint import write_checkpoint
 from .flow_input import apply_flow_input, env_flow_obs
 from .networks import make_agent
 from .policy import env_config_hash, model_config, read_checkpoint
@@ -304,8 +305,7 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
 
     final = {**meta, "agent": agent.state_dict(), "normalizer": ppo.normalizer.state_dict(),
              "iterations": ppo.iteration, "global_step": ppo.global_step}
-    with atomic_file(run_dir / "checkpoint.pt") as tmp:
-        torch.save(final, tmp)
+    write_checkpoint(run_dir / "checkpoint.pt", final)
     window = stats.summarize(recent)
     wall = wall_before + time.perf_counter() - start
     summary("train", f"{variant} seed {seed}: {ppo.global_step} steps in {wall:.1f} s "
@@ -340,8 +340,7 @@ def save_checkpoint(run_dir: Path, ppo: PPO, venv, stats: EpisodeStats, meta: di
     path = run_dir / "checkpoints" / f"iter_{ppo.iteration:06d}.pt"
     state = {**meta, "ppo": ppo.state_dict(), "env": env_snapshot(venv),
              "return_range": (stats.min_return, stats.max_return), "wall_time": wall_time}
-    with atomic_file(path) as tmp:
-        torch.save(state, tmp)
+    write_checkpoint(path, state)
     for old in sorted((run_dir / "checkpoints").glob("iter_*.pt"))[:-KEEP_CHECKPOINTS]:
         old.unlink()
     return path

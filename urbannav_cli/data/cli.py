@@ -1,4 +1,5 @@
-"""``urbannav data``: verify, lineage and status over ``data_manifest/<profile>/``."""
+"""``urbannav data``: verify, lineage, status and settle over ``data_manifest/<profile>/``; convert-checkpoint
+rewrites checkpoints of the old pickled format (:mod:`.convert`)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from ..common.errors import fail
 from ..common.progress import console as diagnostics  # stderr
 from . import checks
 
-app = typer.Typer(help="Data versioning: verify hashes, show lineage, find stale stages.", no_args_is_help=True)
+app = typer.Typer(help="Data versioning: verify hashes, show lineage, find stale stages; convert old checkpoints.",
+                  no_args_is_help=True)
 results = Console()  # stdout: the per-file and per-stage findings; summaries and errors go to stderr
 
 ManifestOpt = typer.Option(None, "--manifest", help="Manifest root directory (default: $URBANNAV_MANIFEST, "
@@ -99,3 +101,26 @@ def settle(profile: str = typer.Option(None, help="Profile to settle (default: a
     verb = "to stamp" if dry_run else "stamped"
     diagnostics.print(f"settle: {len(settled)} up-to-date stages, {stamped} files and folders {verb} in lineage "
                       f"order; {len(stale)} stale left as they are")
+
+
+@app.command("convert-checkpoint")
+def convert_checkpoint(paths: list[Path] = typer.Argument(..., help="checkpoint files (*.pt), or folders to search "
+                                                                     "for them (a run directory, results/)"),
+                       manifest: Path = ManifestOpt):
+    """Rewrite checkpoints written before format_version 2 in the format that loads without running code,
+    in place (weights and every value bit for bit the same), and update the manifest records that hash them.
+
+    ONLY FOR FILES YOU TRUST: the old format is a pickle, and converting it runs whatever it holds
+    (urbannav evaluate, influence and train --resume refuse such a file unread). A file already in
+    format 2 is left as it is; nothing is written unless every file converts.
+    """
+    from .convert import convert_checkpoints
+
+    converted, current, written = convert_checkpoints(paths, find_manifest(manifest))
+    for path, old, new in converted:
+        results.print(f"{path}: converted to format 2 (sha256 {old['sha256'][:12]} → {new['sha256'][:12]})",
+                      soft_wrap=True)
+    for path in current:
+        results.print(f"{path}: already in format 2", soft_wrap=True)
+    diagnostics.print(f"convert-checkpoint: {len(converted)} converted, {len(current)} already in format 2; "
+                      f"{len(written)} manifest records updated")
