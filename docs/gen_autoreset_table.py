@@ -53,9 +53,13 @@ WRAPPERS: list[tuple[str, str, Callable]] = [
     ("VectorizeTransformReward", "flat",
      lambda e, _: V.VectorizeTransformReward(e, gym.wrappers.ClipReward, min_reward=-10.0, max_reward=10.0)),
     ("ClipReward", "flat", lambda e, _: V.ClipReward(e, -10.0, 10.0)),
-    ("RecordVideo", "flat", lambda e, folder: V.RecordVideo(e, video_folder=folder)),
+    ("RecordVideo", "flat",  # a 3-frame clip of env 0 (rendering is ~0.5 s a frame)
+     lambda e, folder: V.RecordVideo(e, video_folder=folder, record_first_only=True, video_length=3,
+                                     step_trigger=lambda step: step == 0)),
     ("HumanRendering", "flat", lambda e, _: V.HumanRendering(e)),
 ]
+RENDER_MODES = {"RecordVideo": "rgb_array", "HumanRendering": "rgb_array"}
+"""Wrappers that need a rendering env: the env is built with this ``render_mode``."""
 # The rest of gymnasium.wrappers.vector.__all__, and why it is not in the table.
 NOT_TABULATED = {
     "GrayscaleObservation": "image observations only",
@@ -75,11 +79,12 @@ def _clean(message: str) -> str:
     return " ".join(message.split())
 
 
-def try_wrapper(build: Callable, obs_mode: str, mode: str, cfg: dict, folder: str) -> tuple[str | None, list[str]]:
+def try_wrapper(build: Callable, obs_mode: str, mode: str, cfg: dict, folder: str,
+                render_mode: str | None = None) -> tuple[str | None, list[str]]:
     """(error or None, warnings) for one wrapper on one autoreset mode: construct, reset, step."""
     from urbannav_cli.env import UrbanFlowNavVec
 
-    env = UrbanFlowNavVec(2, cfg, obs_mode=obs_mode, autoreset=mode, parallel=False)
+    env = UrbanFlowNavVec(2, cfg, obs_mode=obs_mode, autoreset=mode, parallel=False, render_mode=render_mode)
     stage = "construction"
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -104,7 +109,7 @@ def measure(cfg: dict | None = None) -> dict[str, dict[str, tuple[str | None, li
 
     cfg = load_config(REPO / "config" / "smoke.yaml") if cfg is None else cfg
     with tempfile.TemporaryDirectory() as folder:
-        return {name: {mode: try_wrapper(build, obs_mode, mode, cfg, folder) for mode in MODES}
+        return {name: {mode: try_wrapper(build, obs_mode, mode, cfg, folder, RENDER_MODES.get(name)) for mode in MODES}
                 for name, obs_mode, build in WRAPPERS}
 
 
