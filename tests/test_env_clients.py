@@ -121,8 +121,6 @@ def test_sb3_ppo_trains_through_the_adapter_and_bootstraps_truncated_episodes(cf
     terminal it does not."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import VecMonitor
-
     from urbannav_cli.common.config import deep_merge
     from urbannav_cli.env.sb3 import UrbanFlowNavSB3
 
@@ -147,7 +145,7 @@ def test_sb3_ppo_trains_through_the_adapter_and_bootstraps_truncated_episodes(cf
             assert not np.any(term & trunc)
 
     short = deep_merge(cfg, {"env": {"max_steps": 8}})
-    venv = VecMonitor(UrbanFlowNavSB3(4, short))
+    venv = UrbanFlowNavSB3(4, short)  # its own Monitor: ep_info_buffer fills without VecMonitor
     model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=2, seed=0, device="cpu", verbose=0)
     record = Record()
     model.learn(total_timesteps=4 * 32 * 3, callback=record)
