@@ -4,10 +4,35 @@ threads, and the CPU code paths of numpy's and torch's math libraries (:func:`po
 
 These settings belong to the process, not to a library call: the ``urbannav`` CLI applies them once at
 start (:func:`configure_process`); library functions take thread counts as arguments and never set
-global seeds. The one choice the library makes by itself is numba's threading layer for the parallel
-env kernels (:func:`prefer_workqueue_threads`), because without it ``UrbanFlowNavVec`` used from a plain
-Python script ran several times slower than from the CLI (on numba's default OpenMP layer, whose workers
-spin beside torch's OpenMP runtime and on a loaded machine; ``benchmarks/bench_env_threads.py`` measures it).
+global seeds. The one choice the library makes by itself is numba's threading layer
+(:data:`THREADING_LAYER`, applied by :func:`prefer_threading_layer`), because numba fixes the layer at its
+first parallel launch and whichever kernel launches first decides it for the whole process: importing
+``urbannav_cli.flow`` (which every env, ``make_flow``, ``FlowField`` and the CLI import) applies it before
+any of the package's parallel kernels can run. Opening a dataset flow used to launch first (the block
+assembly of ``FlowField.dense``, ``blocks.layout.scatter_blocks``) and fixed numba's default, ``omp``, before
+the env asked for its layer.
+
+The layer: ``workqueue``, by the median of same-run measurements and because ``omp`` breaks forked
+workers. ``benchmarks/bench_env_threads.py`` (each layer in processes of its own, alternating, 3 pairs a
+run; 64 UAVs, ``parallel=True``, 2 numba threads; UAV-steps/s, median of a run) on this project's 2-core
+AMD EPYC (family 26, AVX-512, KVM), Dec 24 2026, 12 runs while other jobs shared the cores:
+
+- cores busy (load average 3.2-10.8, the benchmark included), 9 runs: omp / workqueue 0.15-0.48 in every
+  run, e.g. analytic flow 4.2 k against 27.4 k, a default-sized dataset (113 x 49 x 33 x 200 snapshots,
+  438 MB) 8.4 k against 26.5 k, a torch policy forward between steps 1.5 k against 4.8 k;
+- cores quieter (load average 1.3-3.9 at the start, 1.4-2.6 at the end), 3 runs: 1.72-1.97, analytic 57.3 k against 29.1 k,
+  the dataset 48.3 k against 24.6 k, with the policy 46.5 k against 27.1 k (the ~1.6x of an earlier
+  probe, 62-67 k against 37-41 k);
+- the median of the 12 runs' ratios is 0.35. omp's workers spin between launches: fastest on idle cores,
+  2-7x slower on shared ones (the pipeline runs two jobs on 2 cores).
+
+``omp`` has another cost: GNU OpenMP is not fork-safe, and numba's ``omp`` layer terminates a forked child
+that launches a parallel kernel after its parent did ("Terminating: fork() called from a process already
+using GNU OpenMP, this is unsafe."): ``gym.make_vec(..., vectorization_mode="async", index_dir=...)``
+(gymnasium forks its workers by default on Linux; its parent opens the dataset once for the spaces) died
+so. On a machine of your own with idle cores and no forked workers, ``NUMBA_THREADING_LAYER=omp`` may be
+about 2x faster for the env alone. A layer the process chose (``NUMBA_THREADING_LAYER``,
+``NUMBA_THREADING_LAYER_PRIORITY``, or ``numba.config`` set before) is kept.
 """
 
 from __future__ import annotations
@@ -17,6 +42,8 @@ import os
 import sys
 
 WORKQUEUE = "workqueue"
+THREADING_LAYER = WORKQUEUE
+"""The numba threading layer of the package's parallel kernels (see the module docstring)."""
 
 
 def offscreen_vtk() -> None:
@@ -24,30 +51,36 @@ def offscreen_vtk() -> None:
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 
-def prefer_workqueue_threads() -> str | None:
-    """Run numba's parallel kernels on the ``workqueue`` threading layer unless the process chose one.
+def prefer_threading_layer() -> str | None:
+    """Run numba's parallel kernels on :data:`THREADING_LAYER` unless the process chose a layer.
 
-    A layer named in ``NUMBA_THREADING_LAYER``, or set in ``numba.config.THREADING_LAYER`` before,
-    is kept. numba fixes the layer at its first parallel launch; after that this changes nothing.
-    Measured (``benchmarks/bench_env_threads.py``, 64 UAVs, 2 cores under heavy load): 1.1k env steps/s
-    on the ``omp`` layer against 5.2k on ``workqueue``; with torch beside it a flow-GTrXL policy step
-    took 20 ms instead of 3 ms (agents/train.py).
-    Returns the layer numba will use (None when it is left to numba's own default order).
+    A layer named in ``NUMBA_THREADING_LAYER`` (or a ``NUMBA_THREADING_LAYER_PRIORITY``), or set in
+    ``numba.config.THREADING_LAYER`` before, is kept. numba fixes the layer at its first parallel launch;
+    after that this changes nothing. The choice is also put into ``NUMBA_THREADING_LAYER`` (numba reads
+    it when imported, re-reads it whenever a ``NUMBA_*`` variable changes, and child processes inherit it).
+    Returns the layer numba will use (None when it is left to numba's own order).
     """
     chosen = os.environ.get("NUMBA_THREADING_LAYER")
     if chosen:
         return chosen
+    if os.environ.get("NUMBA_THREADING_LAYER_PRIORITY"):
+        return None
     if "numba" not in sys.modules:
-        os.environ["NUMBA_THREADING_LAYER"] = WORKQUEUE  # read when numba is imported
-        return WORKQUEUE
+        os.environ["NUMBA_THREADING_LAYER"] = THREADING_LAYER  # read when numba is imported
+        return THREADING_LAYER
     import numba
     from numba.np.ufunc import parallel
 
     if getattr(parallel, "_is_initialized", False):  # threads already launched: the layer is fixed
         return numba.threading_layer()
-    if numba.config.THREADING_LAYER in ("default", "", None):
-        numba.config.THREADING_LAYER = WORKQUEUE
-    return numba.config.THREADING_LAYER
+    if numba.config.THREADING_LAYER not in ("default", "", None):
+        return numba.config.THREADING_LAYER
+    os.environ["NUMBA_THREADING_LAYER"] = THREADING_LAYER  # a config reload reads it again
+    numba.config.THREADING_LAYER = THREADING_LAYER
+    return THREADING_LAYER
+
+
+prefer_workqueue_threads = prefer_threading_layer  # its earlier name
 
 
 def set_torch_threads(threads: int) -> None:
@@ -193,11 +226,11 @@ def cpu_math_settings() -> dict[str, str]:
 
 def configure_process() -> None:
     """The CLI's process-wide settings, applied once before any stage module is imported:
-    offscreen VTK, numba's ``workqueue`` layer and haswell target, numpy's and OpenBLAS's AVX2 paths, and
+    offscreen VTK, numba's threading layer (:data:`THREADING_LAYER`) and haswell target, numpy's and OpenBLAS's AVX2 paths, and
     torch's AVX2 math paths (torch threads are set per run from the config with :func:`set_torch_threads`,
     because they depend on the stage's config)."""
     offscreen_vtk()
-    prefer_workqueue_threads()
+    prefer_threading_layer()
     portable_numba_target()
     portable_numpy_math()
     portable_cpu_math()
