@@ -16,11 +16,24 @@ divergence-light in the wakes. The whole field is then multiplied by a smooth so
 ``d`` the distance to the nearest building or the ground, so the velocity is zero inside the
 buildings and at the ground (divergence-light near walls). Lengths in h, velocity in U_inf,
 time in h/U_inf.
+
+:func:`analytic_dense_flow` samples it on a grid as the env's DenseFlow (computed once per process). That
+flow pickles by reference, as its parameters and the CRC-32 of its data: where it is unpickled
+(:func:`shared_analytic_flow`) the first process computes it again into a cache file that the others map
+read-only (``flow/dense_cache.py``), so N ``AsyncVectorEnv`` workers hold one copy and compute it once. A
+flow computed with other bits (numpy's math paths differ between the processes) is refused.
 """
 
 from __future__ import annotations
 
+import json
+import zlib
+
 import numpy as np
+
+from ..common.errors import fail
+from ..flow.dense import DenseFlow, from_function, with_recipe
+from ..flow.dense_cache import cache_key, mapped_split
 
 BOUNDARY_LAYER_DEPTH = 1.5  # δ, in h
 BOUNDARY_LAYER_EXPONENT = 1.0 / 7.0
@@ -109,3 +122,65 @@ def analytic_velocity(x, y, z, t, buildings, steady=None):
     w += -GUST_AMPLITUDE * k * np.cos(phase2) * hy * fz
 
     return u * mask, v * mask, w * mask
+
+
+# ---- the env's DenseFlow of the analytic flow ---------------------------------------------------
+_FLOWS: dict[str, DenseFlow] = {}  # analytic_dense_flow's, by key (the last few)
+_KEPT = 4
+
+
+def _grid(spec: dict):
+    """Box corners, points per axis and snapshot times of the analytic flow ``spec`` (its key, parsed)."""
+    lo, hi = spec["range"]
+    return (np.asarray(spec["lower"], np.float64), np.asarray(spec["upper"], np.float64), spec["shape"],
+            np.arange(lo, hi) * spec["dt"])
+
+
+def _computed(key: str) -> DenseFlow:
+    """The analytic flow of ``key`` sampled on its grid (no recipe)."""
+    spec = json.loads(key)
+    steady: dict = {}  # the time-independent part, computed once for the grid
+
+    def velocity(x, y, z, t):
+        if "part" not in steady:
+            steady["part"] = steady_part(x, y, z, spec["buildings"])
+        return analytic_velocity(x, y, z, t, spec["buildings"], steady["part"])
+
+    flow = from_function(velocity, *_grid(spec))
+    return flow._replace(first_snapshot=spec["range"][0], dt=float(spec["dt"]))
+
+
+def analytic_dense_flow(key: str) -> DenseFlow:
+    """The analytic flow of ``key`` (a JSON object: snapshot ``range`` and ``dt``, grid ``shape``, box
+    ``lower`` and ``upper``, ``buildings``; ``episodes.analytic_flow`` writes it) as a read-only DenseFlow,
+    computed once per process; it pickles as :func:`shared_analytic_flow` of ``key`` and its data's CRC-32."""
+    if key not in _FLOWS:
+        flow = _computed(key)
+        _FLOWS[key] = with_recipe(flow, shared_analytic_flow, key, zlib.crc32(flow.data))
+        while len(_FLOWS) > _KEPT:
+            _FLOWS.pop(next(iter(_FLOWS)))
+    return _FLOWS[key]
+
+
+def shared_analytic_flow(key: str, crc: int) -> DenseFlow:
+    """The pickled analytic flow of ``key`` where it is unpickled: this process's own when it has one,
+    else mapped read-only from the cache file of (``key``, ``crc``), which the first process to need it
+    computes; refused with a one-line error if the computed data's CRC-32 is not ``crc``."""
+    own = _FLOWS.get(key)
+    if own is not None and own.__reduce__()[1] == (key, crc):
+        return own
+    spec = json.loads(key)
+    lower, upper, shape, times = _grid(spec)
+
+    def compute(out: np.ndarray) -> None:
+        data = _computed(key).data
+        if zlib.crc32(data) != crc:
+            fail(f"unpickling the analytic flow: computed here it has other bits than the pickled one (CRC-32 "
+                 f"{zlib.crc32(data):08x}, pickled {crc:08x}); numpy's math paths differ between the two processes "
+                 "(urbannav_cli.common.runtime.portable_numpy_math)")
+        out[...] = data
+
+    data = mapped_split(cache_key("analytic", key, crc), (len(times), *shape, 3), compute)
+    flow = DenseFlow(data, lower, (upper - lower) / (np.asarray(shape) - 1), float(times[0]), float(spec["dt"]),
+                     int(spec["range"][0]))
+    return with_recipe(flow, shared_analytic_flow, key, crc)

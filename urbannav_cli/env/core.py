@@ -117,6 +117,19 @@ def observation_space(spec: EnvSpec, obs_mode: str) -> spaces.Space:
     })
 
 
+KERNEL_FIELDS = ("_step_kernel", "_reset_kernel", "_patch_kernel")  # a BatchCore's numba kernels (of env.kernels)
+
+
+def kernel_data(flow):
+    """The ``data`` argument the env kernels sample ``flow`` through: a DenseFlow's array (read-only), a
+    BlockFlow's :attr:`~urbannav_cli.flow.blockflow.BlockFlow.kernel_source`."""
+    if hasattr(flow, "kernel_source"):
+        return flow.kernel_source
+    data = np.ascontiguousarray(flow.data, dtype=np.float32)
+    data.setflags(write=False)
+    return data
+
+
 class BatchCore:
     """State, observation and per-step output arrays of N UAVs in one flow (see kernels.py for shapes).
 
@@ -149,11 +162,8 @@ class BatchCore:
         # The block pool samples the flow patch in a second phase of each step, around where the UAVs
         # ended it (`step`), so no one residency set spans both the flight and the patch around its end.
         self._patch_later = self.blocks is not None and self.with_flow and flow_obs == "simulated"
-        if self.blocks is None:
-            self.data = np.ascontiguousarray(flow.data, dtype=np.float32)
-            self.data.setflags(write=False)  # constant: never part of the episode state (STATE_FIELDS)
-        else:
-            self.data = flow.kernel_source
+        self.data = kernel_data(flow)  # constant: never part of the episode state (STATE_FIELDS)
+        if self.blocks is not None:
             # the flow patch is a horizontal (x-z) slice turned with the heading: its half-diagonal along x
             # and z, nothing along y (per-axis reach, h; a cube of the diagonal overfilled the pool at 250³);
             # none when no patch is sampled (flat observations, onboard flow history)
@@ -313,6 +323,23 @@ class BatchCore:
             self._unresolved()
         if self._patch_later:
             self._write_patches()
+
+    # ---- pickling -------------------------------------------------------------------------------
+    def __getstate__(self) -> dict:
+        """Everything but what the flow and the kernel module give again: ``data`` (the flow's arrays as
+        the kernels read them; the flow pickles itself by reference, flow/dense.py) and the numba kernels
+        (by name: a pickled dispatcher would be compiled afresh, uncached, where it is unpickled)."""
+        state = self.__dict__.copy()
+        del state["data"]
+        for name in KERNEL_FIELDS:
+            state[name] = state[name].__name__
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        for name in KERNEL_FIELDS:
+            setattr(self, name, getattr(K, state[name]))
+        self.data = kernel_data(self.flow)
 
     # ---- the block pool (BlockFlow) --------------------------------------------------------------
     def _still_air_reach(self) -> np.ndarray:

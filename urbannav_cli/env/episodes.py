@@ -8,7 +8,6 @@ reads the other split.
 
 from __future__ import annotations
 
-import functools
 import json
 from pathlib import Path
 
@@ -16,8 +15,8 @@ import numpy as np
 
 from ..common.config import load_config
 from ..common.errors import fail
-from ..flow.dense import DenseFlow, from_function
-from .analytic_flow import analytic_velocity, steady_part
+from ..flow.dense import DenseFlow
+from .analytic_flow import analytic_dense_flow
 from .params import EnvSpec, env_spec
 
 SPLITS = ("train", "test")
@@ -32,26 +31,10 @@ def split_range(cfg: dict, split: str) -> tuple[int, int]:
     return int(lo), int(hi)
 
 
-@functools.lru_cache(maxsize=4)
-def _analytic_flow_cached(key: str) -> DenseFlow:
-    spec = json.loads(key)
-    lo, hi = spec["range"]
-    times = np.arange(lo, hi) * spec["dt"]
-    steady: dict = {}  # the time-independent part, computed once for the grid
-
-    def velocity(x, y, z, t):
-        if "part" not in steady:
-            steady["part"] = steady_part(x, y, z, spec["buildings"])
-        return analytic_velocity(x, y, z, t, spec["buildings"], steady["part"])
-
-    flow = from_function(velocity, spec["lower"], spec["upper"], spec["shape"], times)
-    flow.data.setflags(write=False)
-    return flow._replace(first_snapshot=lo, dt=float(spec["dt"]))
-
-
 def analytic_flow(cfg: dict, split: str = "train") -> DenseFlow:
     """The packaged analytic flow on ``cfg["env"]["analytic_grid_shape"]`` points over the domain, at the split's
-    snapshot times ``n * snapshots.dt`` (n global); cached per (domain, grid, snapshots, split), read-only."""
+    snapshot times ``n * snapshots.dt`` (n global); cached per (domain, grid, snapshots, split), read-only;
+    it pickles by reference (:func:`~urbannav_cli.env.analytic_flow.analytic_dense_flow`)."""
     dom = cfg["domain"]
     key = json.dumps({
         "range": split_range(cfg, split), "dt": float(cfg["snapshots"]["dt"]),
@@ -59,7 +42,7 @@ def analytic_flow(cfg: dict, split: str = "train") -> DenseFlow:
         "buildings": dom["buildings"],
         "lower": [dom["x"][0], dom["y"][0], dom["z"][0]], "upper": [dom["x"][1], dom["y"][1], dom["z"][1]],
     }, sort_keys=True)
-    return _analytic_flow_cached(key)
+    return analytic_dense_flow(key)
 
 
 def make_flow(cfg: dict | None = None, index_dir: str | Path | None = None, split: str = "train",

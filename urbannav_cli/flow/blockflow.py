@@ -14,6 +14,11 @@ its flow patch around where it is predicted to end) and reads them on a backgrou
 policy runs, so the steady state seldom waits on disk. A query that still finds a block missing (a
 flow faster than the reach assumed) sets :attr:`flag`; the caller then discards the kernel's results, calls
 :meth:`prepare` with a larger reach and reruns, so results never depend on what was resident.
+
+Pickling is by reference: a BlockFlow pickles as its FlowField (the index path and open arguments,
+``field.py``), its wind scale and, for a steady variant, its one snapshot's blocks; it is opened again,
+with an empty pool, where it is unpickled. The dense split of :func:`open_flow` pickles as its index and
+split, and is mapped from a file shared by every process that unpickles it (``dense_cache.py``).
 """
 
 from __future__ import annotations
@@ -25,7 +30,9 @@ import numpy as np
 
 from ..common.errors import fail
 from . import block_kernels as bk
-from .field import FlowField
+from .dense import DenseFlow, with_recipe
+from .dense_cache import cache_key, mapped_split
+from .field import FlowField, check_digest
 from .pool import BlockPool
 
 # The margin on the reach of a prefetch that is a guess: the env's flow patch around where it predicts
@@ -112,6 +119,10 @@ class BlockFlow:
         self.flow_peak = np.zeros(4)
         self.counts = {"needed": 0, "hits": 0, "stall_loads": 0, "prefetch_loads": 0, "prepares": 0, "step_retries": 0}
         self.data = SnapshotArray(self)
+
+    def __reduce__(self):
+        steady = None if self.pool is self.field.pool else self.pool.pool  # a steady variant's own blocks
+        return reopen_block_flow, (self.field, self.dense_max_mb, float(self.pool.scale), steady)
 
     def refuse_whole_split(self, what: str):
         """The one-line error for a consumer ``what`` that needs the whole split as one array."""
@@ -336,10 +347,45 @@ def open_flow(index_dir, split: str, cfg: dict, copies: int = 1):
     field = FlowField.open(index_dir, split=split, cfg=cfg, cache=False)
     if copies * dense_megabytes(field) <= limit:
         try:
-            return field.dense()
+            flow = field.dense()
         finally:
             field.close()
+        return with_recipe(flow, open_dense_split, *dense_reference(field))
     return BlockFlow(field, limit)
+
+
+def dense_reference(field: FlowField) -> tuple:
+    """What :func:`open_dense_split` needs to open ``field``'s dense split again: index and blocks
+    directories, split and the index file's sha256."""
+    index_dir, split, *_, blocks_dir, digest = field.reference
+    return index_dir, split, blocks_dir, digest
+
+
+def open_dense_split(index_dir: str, split: str, blocks_dir: str, digest: str) -> DenseFlow:
+    """The dense split of :func:`open_flow`, opened again where it is unpickled: mapped read-only from the
+    shared cache file (``dense_cache.py``), assembled there from the blocks by the first process; refused
+    if the index changed since it was pickled. Its pickle is the same reference."""
+    check_digest(index_dir, digest, f"the {split} split")
+    field = FlowField.open(index_dir, split=split, cache=False, blocks_dir=blocks_dir)
+    try:
+        first, stop = field.snapshot_range
+        data = mapped_split(cache_key(digest, first, stop), field.dense_shape(),
+                            lambda out: field.dense(out=out))
+        lay = field.index.layout
+        flow = DenseFlow(data, np.asarray(lay.origin, np.float64), np.asarray(lay.spacing, np.float64),
+                         float(field.index.times[first]), field.index.dt, first)
+    finally:
+        field.close()
+    return with_recipe(flow, open_dense_split, index_dir, split, blocks_dir, digest)
+
+
+def reopen_block_flow(field: FlowField, dense_max_mb: float, scale: float, steady) -> BlockFlow:
+    """A pickled :class:`BlockFlow` opened again on ``field`` (itself reopened): its wind ``scale`` and,
+    for a steady variant, the ``steady`` blocks it holds."""
+    flow = BlockFlow(field, dense_max_mb)
+    if steady is not None:
+        return flow.steady(steady)
+    return flow.scaled(scale) if scale != 1 else flow
 
 
 def require_dense(flow, what: str):

@@ -3,6 +3,16 @@
 A :class:`DenseFlow` is the plain-array form of a flow: it can be assembled from blocks by
 ``FlowField.dense(...)``, from grid files, or from an analytic function (the env's demo flow).
 Sample it with :func:`urbannav_cli.flow.kernels.velocity_at` (numba) or :meth:`DenseFlow.velocity`.
+
+**Pickling by reference.** A DenseFlow that knows how it was made (:func:`with_recipe`: the packaged
+analytic flow from its parameters, a dataset split from its index) pickles as that recipe, a few hundred
+bytes instead of the split (58 MB for the analytic flow, 438 MB for the default dataset's train split),
+and is rebuilt from it where it is unpickled (``AsyncVectorEnv`` workers, ``multiprocessing``), mapped
+read-only from one cache file that every process unpickling it shares (``dense_cache.py``). The rebuilt
+flow has the same bits: a dataset split is read from the block files its index verifies, the analytic
+flow is checked against the CRC-32 of the pickled one's data (``env/analytic_flow.py``). Its arrays are
+read-only from then on, so the recipe stays true. A flow made any other way, or changed with ``_replace``,
+has no recipe and pickles its arrays.
 """
 
 from __future__ import annotations
@@ -14,13 +24,30 @@ import numpy as np
 from .kernels import velocity_batch
 
 
-class DenseFlow(NamedTuple):
+class _DenseFields(NamedTuple):
     data: np.ndarray  # float32 (T, nx, ny, nz, 3): velocity in U_inf
     origin: np.ndarray  # float64 (3,): position of grid point (0, 0, 0), in h
     spacing: np.ndarray  # float64 (3,): grid spacing, in h
     t0: float  # time of data[0], in h/U_inf
     dt: float  # time between snapshots, in h/U_inf
     first_snapshot: int = 0  # global index of data[0] in the dataset
+
+
+class DenseFlow(_DenseFields):
+    """The flow as arrays (fields ``data``, ``origin``, ``spacing``, ``t0``, ``dt``, ``first_snapshot``;
+    see the module docstring for how it pickles). A subclass of the named tuple without ``__slots__``,
+    so that an instance can carry its recipe; ``_replace`` gives a new instance without one."""
+
+    def __reduce__(self):
+        return self.__dict__.get("_recipe") or (DenseFlow, tuple(self))
+
+    def __copy__(self):
+        return self  # immutable: its arrays are shared by every copy anyway
+
+    def __deepcopy__(self, memo):
+        import copy
+
+        return DenseFlow(*copy.deepcopy(tuple(self), memo))  # new arrays: no recipe
 
     @property
     def n_times(self) -> int:
@@ -46,6 +73,18 @@ class DenseFlow(NamedTuple):
         velocity_batch(self.data, np.asarray(self.origin, np.float64), np.asarray(self.spacing, np.float64),
                        float(self.t0), float(self.dt), points, times, out)
         return out
+
+
+def with_recipe(flow: DenseFlow, rebuild, *args) -> DenseFlow:
+    """``flow`` marked as made by ``rebuild(*args)`` (a module-level function, pickled by name, that
+    returns the same flow with its recipe, and checks that it has the same bits): it pickles as that call
+    from now on. The flow's arrays are made read-only; a new flow (the same arrays) is returned."""
+    arrays = [np.asarray(flow.data), np.array(flow.origin, np.float64), np.array(flow.spacing, np.float64)]
+    for a in arrays:
+        a.setflags(write=False)
+    marked = DenseFlow(*arrays, float(flow.t0), float(flow.dt), int(flow.first_snapshot))
+    marked.__dict__["_recipe"] = (rebuild, tuple(args))
+    return marked
 
 
 def from_function(func, lower, upper, shape, times) -> DenseFlow:

@@ -3,15 +3,20 @@
 Tricubic Catmull-Rom in space inside each block that contains the point, inverse-distance blend
 when several do (nearest block otherwise), Catmull-Rom cubic over the 4 bracketing snapshots in
 time, a quantised (t, position) cache, and a bounded LRU pool of blocks loaded on demand.
+
+A FlowField pickles by reference: as the arguments it was opened with and the sha256 of its index file.
+It is opened again where it is unpickled (an empty pool and cache: the same numbers, which never depend
+on what is resident or cached), and refused with a one-line error if the index changed in between.
 """
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
 
-from ..blocks.index import BlockIndex, load_index
+from ..blocks.index import INDEX_FILE, BlockIndex, load_index
 from ..blocks.store import BlockFileReader, block_file
 from ..blocks.layout import scatter_blocks
 from ..common.config import defaults
@@ -58,6 +63,10 @@ class FlowField:
             fail(f"FlowField lookup {lookup!r}: expected regular or kdtree")
         self.index = index
         self.split = split
+        # what open() needs to open this field again where it is unpickled (__reduce__)
+        self.reference = (str(Path(index.index_dir).resolve()), split, float(pool_mb), mode, bool(cache),
+                          dict(cfg_flow), bool(strict), lookup, str(Path(index.blocks_dir).resolve()),
+                          index_digest(index.index_dir))
         self.mode = mode
         self.strict = strict
         self.lookup = lookup
@@ -103,6 +112,9 @@ class FlowField:
         index = load_index(Path(index_dir), blocks_dir)
         return cls(index, split, float(pool_mb if pool_mb is not None else flow_cfg["pool_mb"]),
                    mode or flow_cfg["mode"], cache, flow_cfg, strict, lookup)
+
+    def __reduce__(self):
+        return open_field, self.reference
 
     # ------------------------------------------------------------------ properties
     @property
@@ -241,12 +253,19 @@ class FlowField:
         self._assemble(int(i), out)
         return out
 
-    def dense(self, first: int | None = None, stop: int | None = None) -> DenseFlow:
-        """The split's snapshots [first, stop) (global indices; default the whole split) in memory."""
+    def dense_shape(self, first: int | None = None, stop: int | None = None) -> tuple:
+        """Shape (T, nx, ny, nz, 3) of :meth:`dense` for snapshots [first, stop) (default the split)."""
+        first = self._first if first is None else int(first)
+        stop = self._stop if stop is None else int(stop)
+        return (stop - first, *self.index.layout.shape, 3)
+
+    def dense(self, first: int | None = None, stop: int | None = None, out: np.ndarray | None = None) -> DenseFlow:
+        """The split's snapshots [first, stop) (global indices; default the whole split) in memory, or in
+        ``out`` (float32 :meth:`dense_shape`, e.g. a memory-mapped file) when given."""
         first = self._first if first is None else int(first)
         stop = self._stop if stop is None else int(stop)
         self._check_range(first, stop)
-        data = np.empty((stop - first, *self.index.layout.shape, 3), np.float32)
+        data = np.empty(self.dense_shape(first, stop), np.float32) if out is None else out
         for n in range(first, stop):
             self._assemble(n, data[n - first])
         lay = self.index.layout
@@ -255,3 +274,27 @@ class FlowField:
 
     def close(self) -> None:
         self.reader.close()
+
+
+def index_digest(index_dir) -> str:
+    """sha256 of the index file of ``index_dir`` (it hashes the block files and block tables in turn)."""
+    return hashlib.sha256((Path(index_dir) / INDEX_FILE).read_bytes()).hexdigest()
+
+
+def open_field(index_dir: str, split: str, pool_mb: float, mode: str, cache: bool, cfg_flow: dict, strict: bool,
+               lookup: str, blocks_dir: str, digest: str) -> FlowField:
+    """Open a pickled :class:`FlowField` again (its ``reference``); refused if the index changed since."""
+    check_digest(index_dir, digest, "a pickled FlowField")
+    return FlowField.open(index_dir, split, pool_mb, mode, {"flow": cfg_flow}, cache=cache, strict=strict,
+                          lookup=lookup, blocks_dir=blocks_dir)
+
+
+def check_digest(index_dir, digest: str, what: str) -> None:
+    """Refuse to reopen ``what`` from ``index_dir`` when its index file's sha256 is no longer ``digest``."""
+    path = Path(index_dir) / INDEX_FILE
+    try:
+        now = index_digest(index_dir)
+    except OSError as exc:
+        fail(f"{path}: {what} cannot be opened again ({exc.strerror or exc})")
+    if now != digest:
+        fail(f"{path}: the index changed since {what} was pickled (sha256 {now[:12]}, pickled {digest[:12]})")
