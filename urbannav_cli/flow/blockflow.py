@@ -37,7 +37,7 @@ from .pool import BlockPool
 
 # The margin on the reach of a prefetch that is a guess: the env's flow patch around where it predicts
 # each UAV to end its next step (the flight's own box needs none: env.core.flight_box bounds every action).
-# When it scaled a cube around the present position (session 8, paper-local 250^3 pool, 100 steps of 64
+# When it scaled a cube around the present position (Dec 21 2026, commit 32d856c, paper-local 250^3 pool, 100 steps of 64
 # UAVs): 2.0 took 76.4 s, 1.25 took 32.4 s at the same hit rate (0.961), 1.0 fell to 0.914.
 # Residency only: results are the same bits.
 AHEAD_FACTOR = 1.25
