@@ -105,7 +105,13 @@ def child(entry: str) -> str:
     return CHILD.format(imports=imports, body=ENTRY_POINTS[entry])
 
 
-@pytest.mark.parametrize("entry", list(ENTRY_POINTS))
+def fast_tier(values, keep: tuple) -> list:
+    """``values`` as parameters, those not in ``keep`` marked slow: each case spawns an interpreter
+    (~2 s warm, tens of seconds on a cold numba cache); the fast tier keeps the representative ones."""
+    return [v if v in keep else pytest.param(v, marks=pytest.mark.slow) for v in values]
+
+
+@pytest.mark.parametrize("entry", fast_tier(ENTRY_POINTS, keep=("gym.make_vec", "make_flow")))
 def test_every_entry_point_runs_on_the_chosen_threading_layer(dataset, entry):
     """A plain script gets runtime.THREADING_LAYER whichever entry point opens the dataset first (opening
     the flow had fixed numba's default, omp, before the env asked for its layer)."""
@@ -113,7 +119,7 @@ def test_every_entry_point_runs_on_the_chosen_threading_layer(dataset, entry):
     assert layer_of(child(entry), SMOKE, index) == THREADING_LAYER
 
 
-@pytest.mark.parametrize("entry", ["gym.make_vec", "make_flow"])
+@pytest.mark.parametrize("entry", fast_tier(["gym.make_vec", "make_flow"], keep=("gym.make_vec",)))
 def test_the_users_threading_layer_is_kept(dataset, entry):
     index, _ = dataset
     other = "omp" if THREADING_LAYER != "omp" else "workqueue"
@@ -212,7 +218,7 @@ def test_a_pickled_env_is_small_and_continues_bit_for_bit(dataset, kind):
         assert_same_flight(env, copy, actions_for(env, 40, seed=2))
 
 
-@pytest.mark.parametrize("kind", FLOWS)
+@pytest.mark.parametrize("kind", fast_tier(FLOWS, keep=("dataset",)))
 def test_an_env_unpickled_in_a_fresh_process_flies_the_same_bits(dataset, kind, tmp_path, flow_cache):
     """A fresh interpreter rebuilds the flow from its reference (the analytic flow computed again, the
     dataset split assembled from its blocks, both into one cache file that later processes map; the block
@@ -313,7 +319,7 @@ def test_field_and_block_flow_variants_pickle_by_reference(dataset):
         np.testing.assert_array_equal(copy.velocity(points, times), variant.velocity(points, times))
 
 
-@pytest.mark.parametrize("kind", FLOWS)
+@pytest.mark.parametrize("kind", fast_tier(FLOWS, keep=("dataset",)))
 def test_async_vector_env_with_two_spawned_workers_flies_like_the_envs_it_holds(dataset, kind):
     """gymnasium's AsyncVectorEnv (spawned workers: the env functions are pickled, by cloudpickle) over
     UrbanFlowNav on a flow this process has already flown (its block files open) gives the bits of the
