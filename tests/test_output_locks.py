@@ -59,3 +59,30 @@ def test_second_zermelo_into_a_plans_folder_is_refused_before_planning(tmp_path,
     result = CliRunner().invoke(app, ["zermelo", "--config", str(cfg), "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert (out / "plans.npz").is_file() and not (tmp_path / ".plans.lock").exists() and planned == [1]
+
+
+def test_a_waiting_lock_takes_over_when_the_holder_releases(tmp_path):
+    """``output_lock(path, wait=True)`` (the shared flow cache's): a second holder is not refused but
+    waits, and gets the lock only after the first released it."""
+    import threading
+
+    out = tmp_path / "cache.npy"
+    released, acquired = threading.Event(), threading.Event()
+    holding = threading.Event()
+
+    def holder():
+        with output_lock(out):
+            holding.set()
+            acquired.wait(0.5)  # the waiter must not get in while this holds
+            released.set()
+
+    thread = threading.Thread(target=holder)
+    thread.start()
+    holding.wait(10)
+    with pytest.raises(UrbannavError, match="another process"):  # the default still refuses at once
+        with output_lock(out):
+            pass
+    with output_lock(out, wait=True):
+        acquired.set()
+        assert released.is_set(), "the waiting lock was granted while the first holder held it"
+    thread.join(10)

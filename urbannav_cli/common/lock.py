@@ -26,14 +26,16 @@ def lock_path(path: str | os.PathLike) -> Path:
 
 
 @contextlib.contextmanager
-def output_lock(path: str | os.PathLike) -> Iterator[Path]:
-    """Hold the write lock of output ``path`` (a file or directory); a second writer gets a one-line error."""
+def output_lock(path: str | os.PathLike, wait: bool = False) -> Iterator[Path]:
+    """Hold the write lock of output ``path`` (a file or directory); a second writer gets a one-line
+    error, or with ``wait`` waits until the first has released it (a shared cache that one process
+    fills for all)."""
     lock = lock_path(path)
     lock.parent.mkdir(parents=True, exist_ok=True)
     while True:
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
             holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
             os.close(fd)

@@ -17,8 +17,6 @@ read-only or full disk) the flow is assembled in memory, as ``make_flow`` does.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import hashlib
 import json
 import os
@@ -28,6 +26,7 @@ import numpy as np
 
 from ..common.atomic import atomic_file
 from ..common.errors import UrbannavError
+from ..common.lock import output_lock
 from ..common.manifest import VerifiedFiles, sha256_file, verified_cache_dir
 
 
@@ -41,17 +40,6 @@ def cache_key(*parts) -> str:
     """A cache file's name (no suffix) for what ``parts`` name, e.g. an index file's sha256 and a split's
     snapshots [first, stop)."""
     return hashlib.sha256(":".join(map(str, parts)).encode()).hexdigest()[:32]
-
-
-@contextlib.contextmanager
-def _held(lock: Path):
-    """Hold an exclusive flock on ``lock``, waiting for another holder (the lock file stays)."""
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)
 
 
 def _valid(path: Path, folder: Path) -> bool:
@@ -71,7 +59,7 @@ def mapped_split(key: str, shape: tuple, assemble) -> np.ndarray:
     path = folder / f"{key}.npy"
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        with _held(folder / f".{key}.lock"):
+        with output_lock(path, wait=True):
             if not _valid(path, folder):
                 with atomic_file(path) as tmp:
                     out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=tuple(shape))
@@ -82,7 +70,7 @@ def mapped_split(key: str, shape: tuple, assemble) -> np.ndarray:
                 with atomic_file(path.with_suffix(".json")) as tmp:
                     tmp.write_text(json.dumps(record))
                 VerifiedFiles(folder).remember(path, record["sha256"])
-            data = np.load(path, mmap_mode="r")
+            data = np.load(path, mmap_mode="r", allow_pickle=False)
     except OSError:
         data = np.empty(tuple(shape), np.float32)
         assemble(data)
