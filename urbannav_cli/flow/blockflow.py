@@ -371,9 +371,7 @@ def open_dense_split(index_dir: str, split: str, blocks_dir: str, digest: str) -
         first, stop = field.snapshot_range
         data = mapped_split(cache_key(digest, first, stop), field.dense_shape(),
                             lambda out: field.dense(out=out))
-        lay = field.index.layout
-        flow = DenseFlow(data, np.asarray(lay.origin, np.float64), np.asarray(lay.spacing, np.float64),
-                         float(field.index.times[first]), field.index.dt, first)
+        flow = field.dense_flow(data, first)
     finally:
         field.close()
     return with_recipe(flow, open_dense_split, index_dir, split, blocks_dir, digest)

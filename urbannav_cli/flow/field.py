@@ -268,6 +268,11 @@ class FlowField:
         data = np.empty(self.dense_shape(first, stop), np.float32) if out is None else out
         for n in range(first, stop):
             self._assemble(n, data[n - first])
+        return self.dense_flow(data, first)
+
+    def dense_flow(self, data: np.ndarray, first: int) -> DenseFlow:
+        """``data`` (float32 (T, nx, ny, nz, 3), snapshots from global index ``first``) as a DenseFlow on
+        this field's grid and time axis."""
         lay = self.index.layout
         return DenseFlow(data, np.asarray(lay.origin, np.float64), np.asarray(lay.spacing, np.float64),
                          float(self.index.times[first]), self.index.dt, first)
