@@ -80,8 +80,6 @@ def prefer_threading_layer() -> str | None:
     return THREADING_LAYER
 
 
-prefer_workqueue_threads = prefer_threading_layer  # its earlier name
-
 
 def set_torch_threads(threads: int) -> None:
     """torch's intra-op CPU threads for this process (``agents.torch_threads``; the env's numba uses the rest)."""

@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..common.errors import fail
-from ..common.runtime import prefer_workqueue_threads
+from ..common.runtime import prefer_threading_layer
 from ..flow.blockflow import AHEAD_FACTOR
 from ..flow.dense import DenseFlow
 from . import kernels as K
@@ -149,7 +149,7 @@ class BatchCore:
             spec = dataclasses.replace(spec, params=params)
         self.flow_obs = flow_obs
         if parallel:
-            prefer_workqueue_threads()
+            prefer_threading_layer()
         self.n = int(n)
         self._step_kernel = K.step_batch if parallel else K.step_batch_serial
         self._reset_kernel = K.reset_batch if parallel else K.reset_batch_serial

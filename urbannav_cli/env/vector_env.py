@@ -85,8 +85,8 @@ class UrbanFlowNavVec(VectorEnv):
     d_target those at the start; 0 with the mask False for the envs not reset.
 
     ``parallel=True`` steps the UAVs on numba's threads (bounded by ``numba.set_num_threads``), on the
-    ``workqueue`` layer unless the process chose one before (:func:`urbannav_cli.common.runtime.
-    prefer_workqueue_threads`); ``False`` on the calling thread (better when the cores are already
+    package's layer (``workqueue``) unless the process chose one before (:func:`urbannav_cli.common.runtime.
+    prefer_threading_layer`); ``False`` on the calling thread (better when the cores are already
     busy, e.g. torch training).
 
     ``reset(seed=s, options=...)``: ``seed`` an int (env i gets s + i) or a list of N ints; options
