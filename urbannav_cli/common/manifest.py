@@ -323,6 +323,12 @@ def record_file(profile_dir: Path, stage: str, outputs: list, root: Path) -> Pat
     return profile_dir / f"{stage}@{tag}.json"
 
 
+def save_record(path: Path, record: dict) -> None:
+    """Write ``record`` to the record file ``path`` atomically, as every record is stored (sorted keys)."""
+    with atomic_file(path) as tmp:
+        tmp.write_text(json.dumps(record, indent=2, sort_keys=True, default=str) + "\n")
+
+
 def write_record(cfg: dict, stage: str, params: dict, inputs: Iterable, outputs: Iterable,
                  known: dict[str, str] | None = None) -> Path:
     """Hash ``inputs``/``outputs`` (files or dirs) and write ``data_manifest/<profile>/<stage>.json``
@@ -349,8 +355,7 @@ def write_record(cfg: dict, stage: str, params: dict, inputs: Iterable, outputs:
         "versions": library_versions(),
         "cpu": cpu_description(),
     }
-    with atomic_file(path) as tmp:
-        tmp.write_text(json.dumps(record, indent=2, sort_keys=True, default=str) + "\n")
+    save_record(path, record)
     remember_hashes(output_files, root)  # the next stage then only stats what it reads
     if path.stem != stage:
         console.print(f"manifest: {profile_dir / (stage + '.json')} records {stage} writing elsewhere; "

@@ -16,15 +16,14 @@ naming the converted bytes is accepted).
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..common.atomic import atomic_file, clean_stale, tmp_sibling
+from ..common.atomic import clean_stale, tmp_sibling
 from ..common.errors import fail
 from ..common.manifest import (VerifiedFiles, load_records, project_root, record_digest, resolve_record_path,
-                               sha256_file)
+                               save_record, sha256_file)
 
 
 def file_entry(path: Path) -> dict:
@@ -99,10 +98,9 @@ class Records:
                 return
 
     def write(self) -> list[Path]:
-        """Write the changed records as :func:`urbannav_cli.common.manifest.write_record` does."""
+        """Write the changed records (:func:`urbannav_cli.common.manifest.save_record`)."""
         for key in sorted(self.changed):
-            with atomic_file(key) as tmp:
-                tmp.write_text(json.dumps(self.records[key], indent=2, sort_keys=True, default=str) + "\n")
+            save_record(key, self.records[key])
         return sorted(self.changed)
 
 
