@@ -491,7 +491,9 @@ class FlowPatchEncoder(nn.Module):
 def info_nce(pred_embedding: torch.Tensor, true_embedding: torch.Tensor, temperature: float) -> torch.Tensor:
     """InfoNCE over a batch of L2-normalised embeddings ``(B, h)``; row ``i``'s negatives are the
     other rows' targets (other times and places). With ``B == 1`` (no negatives): ``-sim₊``."""
-    logits = pred_embedding @ true_embedding.T / temperature  # (B, B): sim_+ on the diagonal
+    # 1/τ scales the (B, h) factor, not the (B, B) product: one pass over B·h values instead of B²,
+    # forward and backward (at B = 1024 the division of the logits cost a third of the loss).
+    logits = (pred_embedding * (1.0 / temperature)) @ true_embedding.T  # (B, B): sim_+ on the diagonal
     if logits.shape[0] == 1:
         return -logits[0, 0]
     return F.cross_entropy(logits, torch.arange(logits.shape[0], device=logits.device))
