@@ -1,9 +1,9 @@
 """Summarise the training-recipe measurement (``config/recipe-speed.yaml``) against the committed study.
 
 Reads the runs of ``results/recipe-speed`` (variants ``<variant>-<recipe>``: ``e4m4`` is 4 epochs x
-4 minibatches, ``e4m2`` 4 x 2) and the same variants' runs of ``results/study`` (the old recipe,
-10 epochs x 4 minibatches), and applies the rule fixed in ``config/recipe-speed.yaml``: a recipe keeps
-the learning of a variant when
+4 minibatches, ``e4m2`` 4 x 2, ``e4m4lr6`` 4 x 4 at a learning rate of 6e-4) and the same variants'
+runs of ``results/study`` (the old recipe, 10 epochs x 4 minibatches), and applies the rule fixed in
+``config/recipe-speed.yaml``: a recipe keeps the learning of a variant when
 
 - its mean test success over its seeds is within :data:`SUCCESS_TOLERANCE` points of the study's, and
 - the median over its seeds of the env steps to a training success of :data:`TRAIN_SUCCESS` (the first
@@ -34,13 +34,13 @@ OUT = RESULTS / "recipe-speed"
 STUDY = RESULTS / "study"
 VARIANTS = {"mlp": "PPO+MLP", "lstm": "PPO+LSTM", "gtrxl": "PPO+GTrXL", "flow-gtrxl": "Flow-aware PPO+GTrXL"}
 RECIPES = {"study": "10 epochs x 4 minibatches (study)", "e4m4": "4 epochs x 4 minibatches",
-           "e4m2": "4 epochs x 2 minibatches"}
+           "e4m2": "4 epochs x 2 minibatches", "e4m4lr6": "4 epochs x 4 minibatches, learning rate 6e-4"}
 SUCCESS_TOLERANCE = 0.5  # points of test success
 STEPS_TOLERANCE = 1.25  # x the study's median env steps to TRAIN_SUCCESS
 TRAIN_SUCCESS = 0.95
 WINDOW = 5  # iterations in the moving mean of the plotted curves
 BOOTSTRAP = 4000
-RUN = re.compile(r"(?P<variant>.+?)(?:-(?P<recipe>e\d+m\d+))?_s(?P<seed>\d+)$")
+RUN = re.compile(r"(?P<variant>.+?)(?:-(?P<recipe>e\d+m\d+(?:lr\d+)?))?_s(?P<seed>\d+)$")
 
 
 def runs() -> list[dict]:
@@ -125,7 +125,7 @@ def main() -> None:
 
 
 def plot(found: list[dict]) -> None:
-    colours = {"study": "0.55", "e4m4": "tab:blue", "e4m2": "tab:orange"}
+    colours = {"study": "0.55", "e4m4": "tab:blue", "e4m2": "tab:orange", "e4m4lr6": "tab:green"}
     fig, axes = plt.subplots(1, len(VARIANTS), figsize=(4.6 * len(VARIANTS), 4.2), sharey=True)
     for ax, (variant, title) in zip(axes, VARIANTS.items()):
         for r in found:
