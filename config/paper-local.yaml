@@ -44,6 +44,9 @@ agents:
   ppo:
     num_envs: 64
     num_steps: 64
+    update_epochs: 10        # the recipe of the committed runs (the default before Dec 24 2026)
+    learning_rate: 3.0e-4
+    num_minibatches: 4
     total_timesteps: 65536   # 16 iterations of 4096 steps per variant: exercises the shape and measures
                              # SPS, RSS and the pool's hit rate (the block pool runs ~160 env steps/s at
                              # 250^3); far too short to learn

@@ -15,6 +15,8 @@
 # 0.13). So a third candidate, fixed before its runs: e4m4 at twice the learning rate (e4m4lr6,
 # 6e-4), run on seeds 0-2 at once. It replaces e4m4 if it keeps the learning for more of the four
 # variants on three seeds; if both keep it for all four, the one with less training wall time wins.
+# It kept the learning of all four (the MLP's steps to 0.95 at 1.25x, the limit) and is the default
+# since Dec 24 2026.
 #   snakemake --cores 2 --configfile config/recipe-speed.yaml
 profile: recipe-speed
 paths:
@@ -22,14 +24,14 @@ paths:
   results: results/recipe-speed
 agents:
   variants:
-    mlp-e4m4: {arch: mlp, label: "PPO+MLP, 4 epochs x 4 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4}}}
-    lstm-e4m4: {arch: lstm, label: "PPO+LSTM, 4 epochs x 4 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4}}}
-    gtrxl-e4m4: {arch: gtrxl, label: "PPO+GTrXL, 4 epochs x 4 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4}}}
-    flow-gtrxl-e4m4: {arch: flow-gtrxl, label: "Flow-aware, 4 epochs x 4 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4}}}
-    mlp-e4m2: {arch: mlp, label: "PPO+MLP, 4 epochs x 2 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 2}}}
-    lstm-e4m2: {arch: lstm, label: "PPO+LSTM, 4 epochs x 2 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 2}}}
-    gtrxl-e4m2: {arch: gtrxl, label: "PPO+GTrXL, 4 epochs x 2 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 2}}}
-    flow-gtrxl-e4m2: {arch: flow-gtrxl, label: "Flow-aware, 4 epochs x 2 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 2}}}
+    mlp-e4m4: {arch: mlp, label: "PPO+MLP, 4 epochs x 4 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4, learning_rate: 3.0e-4}}}
+    lstm-e4m4: {arch: lstm, label: "PPO+LSTM, 4 epochs x 4 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4, learning_rate: 3.0e-4}}}
+    gtrxl-e4m4: {arch: gtrxl, label: "PPO+GTrXL, 4 epochs x 4 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4, learning_rate: 3.0e-4}}}
+    flow-gtrxl-e4m4: {arch: flow-gtrxl, label: "Flow-aware, 4 epochs x 4 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4, learning_rate: 3.0e-4}}}
+    mlp-e4m2: {arch: mlp, label: "PPO+MLP, 4 epochs x 2 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 2, learning_rate: 3.0e-4}}}
+    lstm-e4m2: {arch: lstm, label: "PPO+LSTM, 4 epochs x 2 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 2, learning_rate: 3.0e-4}}}
+    gtrxl-e4m2: {arch: gtrxl, label: "PPO+GTrXL, 4 epochs x 2 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 2, learning_rate: 3.0e-4}}}
+    flow-gtrxl-e4m2: {arch: flow-gtrxl, label: "Flow-aware, 4 epochs x 2 minibatches", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 2, learning_rate: 3.0e-4}}}
     mlp-e4m4lr6: {arch: mlp, label: "PPO+MLP, 4 x 4, lr 6e-4", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4, learning_rate: 6.0e-4}}}
     lstm-e4m4lr6: {arch: lstm, label: "PPO+LSTM, 4 x 4, lr 6e-4", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4, learning_rate: 6.0e-4}}}
     gtrxl-e4m4lr6: {arch: gtrxl, label: "PPO+GTrXL, 4 x 4, lr 6e-4", seeds: [0, 1, 2], set: {ppo: {update_epochs: 4, num_minibatches: 4, learning_rate: 6.0e-4}}}

@@ -10,7 +10,7 @@ paths:
   data: data/default          # the default profile's dataset, reused as it is
   results: results/study-thrust0
 agents:
-  ppo: {thrust_init: 0.0}   # the recipe of these runs
+  ppo: {thrust_init: 0.0, update_epochs: 10, num_minibatches: 4, learning_rate: 3.0e-4}   # the recipe of these runs
   variants:
     lstm: {seeds: [0, 1, 2, 3, 4]}
     gtrxl: {seeds: [0, 1, 2, 3, 4]}

@@ -8,6 +8,7 @@ paths:
   data: data/default          # the default profile's dataset, reused as it is
   results: results/study
 agents:
+  ppo: {update_epochs: 10, num_minibatches: 4, learning_rate: 3.0e-4}   # the recipe of these runs (the default before Dec 24 2026, docs/agents.md)
   variants:
     lstm: {seeds: [0, 1, 2, 3, 4]}
     gtrxl: {seeds: [0, 1, 2, 3, 4]}

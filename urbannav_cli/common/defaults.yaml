@@ -111,12 +111,15 @@ agents:
     num_envs: 64               # 64 x 64 = 4096 steps per iteration
     num_steps: 64
     total_timesteps: 1000000   # same budget for every variant
-    learning_rate: 3.0e-4      # 1e-3 (with 8 minibatches) clipped 30 % of the ratios and collapsed the entropy
+    learning_rate: 6.0e-4      # 3e-4 until Dec 24 2026 (with 10 epochs); at 4 epochs 3e-4 moved the policy half as far
+                               # per iteration and learnt slower. 1e-3 with 10 x 8 minibatches collapsed the entropy
     anneal_lr: false
     gamma: 0.99
     gae_lambda: 0.95
-    num_minibatches: 4         # 4 x 10 = 40 gradient steps of 1024 samples per 4096-step rollout
-    update_epochs: 10
+    num_minibatches: 4         # 4 x 4 = 16 gradient steps of 1024 samples per 4096-step rollout
+    update_epochs: 4           # 10 until Dec 24 2026. 4 (at lr 6e-4) keeps the study's test success and env steps to
+                               # 0.95 training success, at 2.5x less update work; 4 x 2 minibatches and 4 x 4 at lr 3e-4
+                               # learnt slower (results/recipe-speed/README.md, docs/agents.md)
     clip_coef: 0.2
     clip_vloss: false
     ent_coef: 0.0
