@@ -15,7 +15,8 @@ resident and proportional set sizes (Rss, Pss, from ``/proc/<pid>/smaps_rollup``
 the sum over the workers. ``--touch`` has every worker read its whole flow first (the pages a long run
 reaches), so a mapping's Rss is at its largest. A block-pool flow (``flow.dense_max_mb`` too small, or
 ``--blocks``) has no by-value case: it cannot be pickled by value (open files, a thread pool). Writes
-the record to ``benchmarks/out/bench_async_rss.json``. Asserts nothing.
+the record ``results/benchmarks/bench_async_rss/`` (``benchmarks/records.py``), its headline the parent +
+workers Pss by reference against by value. Asserts nothing.
 
     .venv/bin/python benchmarks/bench_async_rss.py [--workers 8] [--config C] [--index DIR [--blocks]]
         [--context spawn] [--steps 20] [--touch] [--record PATH]
@@ -31,7 +32,7 @@ import pickle
 import gymnasium as gym
 import numpy as np
 
-from records import machine, write_record
+from records import Headline, machine, write_record
 
 MB = 2 ** 20
 
@@ -93,7 +94,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--touch", action="store_true", help="every worker reads its whole flow before measuring")
     ap.add_argument("--rounds", type=int, default=1, help="alternating by-value / by-reference pairs")
-    ap.add_argument("--record", default=None, help="record path (default benchmarks/out/bench_async_rss.json)")
+    ap.add_argument("--record", default=None, help="record path (default: a new file in results/benchmarks/bench_async_rss/)")
     args = ap.parse_args()
     started = machine()
     cfg = load_config(args.config)
@@ -117,12 +118,22 @@ def main() -> None:
             print(f"{name:12s}: env function pickle {r['pickle_bytes'] / MB:9.3f} MB; parent Rss {p['rss']:7.0f} "
                   f"Pss {p['pss']:7.0f} MB; {args.workers} workers Rss {w['rss']:7.0f} Pss {w['pss']:7.0f} "
                   f"private {w['private']:7.0f} MB; parent + workers Pss {p['pss'] + w['pss']:7.0f} MB", flush=True)
+    least = {k: min(r["parent"]["pss"] + r["workers"]["pss"] for r in runs) for k, runs in results.items()}
     if "by value" in results:
-        before, after = (min(r["parent"]["pss"] + r["workers"]["pss"] for r in results[k])
-                         for k in ("by value", "by reference"))
+        before, after = least["by value"], least["by reference"]
         print(f"parent + workers Pss, least of {args.rounds}: by value {before:.0f} MB, by reference {after:.0f} MB "
               f"({before / after:.2f}x less)")
-    path = write_record("bench_async_rss", vars(args), results, started, args.record)
+    summary = {"flow": type(flow).__name__, "flow_mb": flow.data.nbytes / MB if dense else None,
+               "least_total_pss_mb": least}
+    if "by value" in least:
+        summary["pss_ratio_by_value_by_reference"] = least["by value"] / least["by reference"]
+    headline = [Headline.compare(
+        f"parent + {args.workers} AsyncVectorEnv workers Pss, flows pickled by reference ({what}, {args.context}, "
+        f"{args.steps} steps{', whole flow read' if args.touch else ''}; least of {args.rounds})",
+        least["by reference"], "MiB",
+        "flows pickled by value, same run" if "by value" in least else "none: a block-pool flow has no by-value case",
+        least.get("by value"), higher_is_better=False)]
+    path = write_record("bench_async_rss", vars(args), {"runs": results, **summary}, started, args.record, headline)
     print(f"record: {path}")
 
 

@@ -8,9 +8,11 @@ read is announced with ``POSIX_FADV_WILLNEED`` first) and the same reads without
 prints each pass and the ratio of the medians. The bytes read are the same either way (the counts
 are printed). The first pass is shown and left out (caches below the guest's page cache). Asserts
 nothing about time; the disk's speed varies from run to run on shared storage, so read the passes,
-not only the ratio.
+not only the ratio. Writes the record ``results/benchmarks/bench_cold_pool/`` (``benchmarks/records.py``),
+its headline the median cold reset and steps with the hints against without them.
 
     .venv/bin/python benchmarks/bench_cold_pool.py --index data/paper-local/index --config config/paper-local.yaml
+        [--envs 64] [--steps 64] [--pairs 2] [--record PATH]
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from records import Headline, machine, write_record
 
 from urbannav_cli.agents.train import make_env
 from urbannav_cli.blocks import store
@@ -64,7 +68,7 @@ def cold_pass(cfg: dict, index: Path, envs: int, steps: int, hints: bool) -> dic
     loads = counts["stall_loads"] + counts["prefetch_loads"]
     megabytes = loads * env.flow.block_bytes / 2 ** 20
     env.flow.close()
-    return {"reset": reset_s, "steps": steps_s, "loads": loads, "mb": megabytes}
+    return {"reset": reset_s, "steps": steps_s, "loads": int(loads), "mb": float(megabytes)}
 
 
 def main() -> None:
@@ -74,14 +78,18 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--steps", type=int, default=64)
     parser.add_argument("--pairs", type=int, default=2, help="passes with and without the hints, alternating")
+    parser.add_argument("--record", default=None,
+                        help="record path (default: a new file in results/benchmarks/bench_cold_pool/)")
     args = parser.parse_args()
     if not hasattr(os, "posix_fadvise"):
         raise SystemExit("posix_fadvise is not available on this platform: the hints are off here")
+    started = machine()
     cfg = load_config(args.config)
     # The first pass of a run is slow with or without the hints (75.7 s of reset against ~11 s for the
     # later ones here): below the guest's page cache, the virtual disk has caches of its own that the
     # eviction cannot reach. It is shown and left out, so that every compared pass starts alike.
     r = cold_pass(cfg, args.index, args.envs, args.steps, True)
+    first = r
     print(f"  first pass (left out): reset {r['reset']:.1f} s, {args.steps} steps {r['steps']:.1f} s", flush=True)
     results: dict[bool, list[dict]] = {True: [], False: []}
     for _ in range(args.pairs):
@@ -90,11 +98,20 @@ def main() -> None:
             results[hints].append(r)
             print(f"  {'with' if hints else 'without'} hints: reset {r['reset']:.1f} s, {args.steps} steps "
                   f"{r['steps']:.1f} s, {r['loads']} blocks read ({r['mb']:.0f} MB)", flush=True)
+    medians, headline = {}, []
     for part in ("reset", "steps"):
         without = statistics.median(r[part] for r in results[False])
         with_hints = statistics.median(r[part] for r in results[True])
         print(f"cold {part}: median {with_hints:.1f} s with the hints, {without:.1f} s without: "
               f"{without / with_hints:.2f}x")
+        medians[part] = {"with_hints": with_hints, "without_hints": without, "ratio_without_with": without / with_hints}
+        headline.append(Headline.compare(
+            f"cold {'reset' if part == 'reset' else f'{args.steps} steps'} of {args.envs} UAVs on the block pool with the "
+            f"read-ahead hints ({args.index}, page cache evicted; median of {args.pairs})", with_hints, "s",
+            "the same reads without the hints, same run", without, higher_is_better=False))
+    out = {"first_pass": first, "with_hints": results[True], "without_hints": results[False], "median": medians}
+    path = write_record("bench_cold_pool", vars(args), out, started, args.record, headline)
+    print(f"record: {path}")
 
 
 if __name__ == "__main__":

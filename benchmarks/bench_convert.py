@@ -14,7 +14,11 @@
    same command (without the CLI's imports of every other stage).
 5. The projected paper-profile wall time (250³ × 300 snapshots) for N ranks.
 
-Usage: python benchmarks/bench_convert.py [--quick] [--stage-only]
+Writes the record ``results/benchmarks/bench_convert/`` (``benchmarks/records.py``; ``--record PATH``
+writes it elsewhere), its headline the evaluation against the previous implementation and scipy, the
+peak memory of one snapshot against its data, and the stage on 2 ranks against 1 rank.
+
+Usage: python benchmarks/bench_convert.py [--quick] [--stage-only] [--record PATH]
        python benchmarks/bench_convert.py --paper-local [N]   # section 4 only, on the paper-local
        convert's per-snapshot size (h/32 LES elements -> 250^3 grid), N snapshots (default 12);
        BENCH_TMP=<dir> puts its temporary series and grids there (N x 0.2 GB per run);
@@ -23,6 +27,7 @@ Usage: python benchmarks/bench_convert.py [--quick] [--stage-only]
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import shutil
@@ -36,6 +41,8 @@ import numba
 import numba as nb
 import numpy as np
 
+from records import Headline, machine, write_record
+
 from urbannav_cli.grid.io import GridSnapshot, write_snapshot
 from urbannav_cli.grid.sem import build_plan, eval_schedule, evaluate, grid_axes, lagrange_tables, _basis
 from urbannav_cli.nek import gll_points, read_series, write_series, write_std
@@ -47,6 +54,7 @@ LX1 = 8
 MESH = (40, 20, 16)
 BIG_GRID = (200, 96, 64)
 REPS = int(os.environ.get("BENCH_REPS", "2"))  # runs per configuration in section 4 (best taken)
+JSON_TAG = "@json "  # a memory child's line of figures for the parent
 LEAN = ("import sys, typer; from urbannav_cli.grid.cli import command; sys.argv[0] = 'convert'; "
         "typer.run(command)")
 
@@ -177,7 +185,14 @@ def synthetic(coords, vel, shape, threads):
         snap = GridSnapshot(x=plan.x, y=plan.y, z=plan.z, velocity=out, solid=plan.solid, time=0.0, index=0)
         t_write = best_time(write_snapshot, Path(tmp) / "g.h5", snap, repeat=3)
     print(f"    one HDF5 snapshot write {t_write * 1e3:.1f} ms ({out.nbytes / t_write / 2**20:.0f} MB/s)")
-    return rate, npts / t_plan, t_write / npts
+    figures = {"shape": list(shape), "points": npts, "box_path_points": int(sched.n_box_points),
+               "per_point_points": int(sched.points.size), "plan_s": t_plan, "schedule_s": t_sched,
+               "schedule_mb": sched.nbytes / 2 ** 20, "eval_s": t_eval, "eval_points_s": rate,
+               "eval_1_thread_points_s": npts / t_eval1, "threads": threads, "previous_points_s": npts / t_prev,
+               "ratio_new_previous": t_prev / t_eval, "max_diff_previous": float(np.abs(out - prev).max()),
+               "per_point_path_points_s": npts / t_pts, "scipy_rgi_points_s": rgi_rate, "ratio_new_scipy": rate / rgi_rate,
+               "hdf5_write_s": t_write, "hdf5_write_mb_s": out.nbytes / t_write / 2 ** 20}
+    return rate, npts / t_plan, t_write / npts, figures
 
 
 def memory_child(mode: str, folder: str) -> None:
@@ -194,6 +209,8 @@ def memory_child(mode: str, folder: str) -> None:
         plan.save(folder / "plan.npz")
         print(f"  plan build: peak RSS {peak_rss_mb():.0f} MB ({base:.0f} MB after imports; mesh coords "
               f"{coords.nbytes / 2**20:.0f} MB)")
+        print(JSON_TAG + json.dumps({"peak_rss_mb": peak_rss_mb(), "imports_mb": base,
+                                     "coords_mb": coords.nbytes / 2 ** 20}))
         return
     plan = InterpolationPlan.load(folder / "plan.npz")
     series = read_series(folder / "m.nek5000")
@@ -205,9 +222,14 @@ def memory_child(mode: str, folder: str) -> None:
     print(f"  one snapshot (plan reused): peak RSS {peak_rss_mb():.0f} MB ({base:.0f} MB after imports); one "
           f"snapshot in {snap_in:.0f} MB + one grid out {grid_out:.0f} MB = {snap_in + grid_out:.0f} MB; plan + "
           f"schedule {plan_mb:.0f} MB; (peak - imports) / (in + out) = {(peak_rss_mb() - base) / (snap_in + grid_out):.1f}x")
+    print(JSON_TAG + json.dumps({"peak_rss_mb": peak_rss_mb(), "imports_mb": base, "snapshot_in_mb": snap_in,
+                                 "grid_out_mb": grid_out, "plan_schedule_mb": plan_mb,
+                                 "ratio_peak_over_in_out": (peak_rss_mb() - base) / (snap_in + grid_out)}))
 
 
-def memory_section():
+def memory_section() -> dict:
+    """Section 2; returns the figures of both children (``plan``, ``snapshot``)."""
+    figures = {}
     print(f"[memory] fresh processes, {MESH[0] * MESH[1] * MESH[2]} elements lx1 = {LX1}, grid "
           f"{BIG_GRID[0]}x{BIG_GRID[1]}x{BIG_GRID[2]}:")
     with tempfile.TemporaryDirectory() as tmp:
@@ -221,14 +243,17 @@ def memory_section():
         for mode in ("plan", "snapshot"):
             res = subprocess.run([sys.executable, __file__, "--memory-child", mode, str(tmp)], capture_output=True,
                                  text=True, check=True)
-            print(res.stdout.rstrip())
+            lines = res.stdout.rstrip().splitlines()
+            print("\n".join(line for line in lines if not line.startswith(JSON_TAG)))
+            figures[mode] = next(json.loads(line[len(JSON_TAG):]) for line in lines if line.startswith(JSON_TAG))
+    return figures
 
 
-def hemi_section():
+def hemi_section() -> dict | None:
     hemi = Path("/work/shared/nek5000-samples/hemi/hemi.nek5000")
     if not hemi.exists():
         print("[hemi] samples not found, skipped")
-        return
+        return None
     series = read_series(hemi)
     hx = series.read(0, fields=("X",)).coords
     hv = series.read(10, fields=("U",)).velocity
@@ -242,6 +267,9 @@ def hemi_section():
     print(f"[hemi] 2042 elements ({hplan.n_affine} affine), lx1 = 5, grid {hn / 1e6:.2f} M points: plan "
           f"{t_hp:.2f} s, evaluation {hn / t_he / 1e6:.2f} M points/s ({sched.n_box_points} box-path points, "
           f"{sched.points.size} per-point incl. {int((hplan.element < 0).sum())} solid)")
+    return {"elements": int(hx.shape[0]), "affine": int(hplan.n_affine), "points": hn, "plan_s": t_hp,
+            "eval_points_s": hn / t_he, "box_path_points": int(sched.n_box_points),
+            "per_point_points": int(sched.points.size), "solid_points": int((hplan.element < 0).sum())}
 
 
 def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=None, runs=((1, 1), (1, 2), (2, 1))):
@@ -253,11 +281,13 @@ def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=Non
     start-up included), which bounds what more ranks can gain where the writes dominate. The ceiling
     on the rank ratio follows from CPU time: 2 ranks cannot end before their CPU seconds spread over
     all the machine's CPUs, so T1/T2 <= ncpu * T1 / CPU2; a 1-rank run whose writer threads already
-    keep more than one CPU busy leaves less for a second rank to gain."""
+    keep more than one CPU busy leaves less for a second rank to gain. Returns these figures."""
     nsnap = nsnap or (8 if QUICK else 24)
     shape = tuple(map(str, shape or ((160, 70, 48) if QUICK else (250, 120, 80))))
     mesh = mesh or ((16, 8, 6) if QUICK else (24, 12, 8))
     exe = Path(sys.executable).parent
+    figures = {"snapshots": nsnap, "elements": int(np.prod(mesh)), "lx1": lx1, "shape": [int(v) for v in shape],
+               "reps": REPS, "cpus": os.cpu_count(), "launchers": {}}
     with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as tmp:
         tmp = Path(tmp)
         c2, v2 = box_mesh(*mesh, lx1, BOUNDS)
@@ -311,6 +341,12 @@ def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=Non
             if (1, 2) in times:
                 line += f", 2 ranks / 1 rank (2 threads) = {times[(1, 2)] / times[(2, 1)]:.2f}x"
             print(line + f"; output identical 1 vs 2 ranks: {same}")
+            figures["launchers"][name] = {
+                "runs": {f"{r}x{t}": {"wall_s": times[(r, t)], "cpu_s": cpu[(r, t)], "load_before": load[(r, t)][0],
+                                      "load_after": load[(r, t)][1]} for r, t in runs},
+                "ratio_2_ranks_1_rank": times[(1, 1)] / times[(2, 1)], "ceiling": ceiling,
+                "cpus_busy_1_rank": cpu[(1, 1)] / times[(1, 1)], "identical_1_vs_2_ranks": bool(same),
+                **({"ratio_2_ranks_1_rank_2_threads": times[(1, 2)] / times[(2, 1)]} if (1, 2) in times else {})}
         # same-run reference: the stage's output files written with nothing else to do, by 1 and 2 processes
         write = {n: min(write_path_reference(sizes, tmp / f"w{n}-{rep}", n) for rep in range(REPS)) for n in (1, 2)}
         print(f"  write path alone ({len(sizes)} files, {sum(sizes) / 1e9:.2f} GB, buffered as the stage writes, "
@@ -318,6 +354,19 @@ def stage_section(mesh=None, lx1=LX1, shape=None, nsnap=None, launcher_names=Non
               f"{write[2]:.2f} s ({sum(sizes) / write[2] / 1e6:.0f} MB/s), ratio {write[1] / write[2]:.2f}x; "
               f"the stage's time beyond it ({name}): 1 rank {times[(1, 1)] - write[1]:.2f} s, 2 ranks "
               f"{times[(2, 1)] - write[2]:.2f} s")
+        figures["write_path"] = {"files": len(sizes), "bytes": int(sum(sizes)), "1_writer_s": write[1],
+                                 "2_writers_s": write[2], "ratio": write[1] / write[2]}
+    return figures
+
+
+def stage_headline(stage: dict) -> list[Headline]:
+    """The stage on 2 ranks x 1 thread against 1 rank x 1 thread, for each launcher timed."""
+    shape = "x".join(map(str, stage["shape"]))
+    return [Headline.compare(
+        f"convert stage through {name} on 2 ranks x 1 thread ({stage['snapshots']} snapshots, {stage['elements']} "
+        f"elements lx1 = {stage['lx1']} -> {shape}, {stage['cpus']} CPUs; best of {stage['reps']})",
+        f["runs"]["2x1"]["wall_s"], "s", "1 rank x 1 thread, same run", f["runs"]["1x1"]["wall_s"], higher_is_better=False)
+        for name, f in stage["launchers"].items()]
 
 
 WRITER = ("import sys, numpy as np\n"
@@ -361,34 +410,56 @@ def paper_local_section(nsnap: int):
     print(f"[paper-local] mesh {mesh} elements lx1 = {sim['lx1']} (h/{sim['cells_per_h']}, {sim['element_cells']} "
           f"cells per element), grid {cfg['grid']['shape']}, {nsnap} of the profile's {cfg['snapshots']['count']} "
           f"snapshots")
-    stage_section(mesh=mesh, lx1=int(sim["lx1"]), shape=tuple(cfg["grid"]["shape"]), nsnap=nsnap,
-                  launcher_names=("urbannav convert",), runs=((1, 1), (2, 1)))
+    return stage_section(mesh=mesh, lx1=int(sim["lx1"]), shape=tuple(cfg["grid"]["shape"]), nsnap=nsnap,
+                         launcher_names=("urbannav convert",), runs=((1, 1), (2, 1)))
+
+
+def record_path() -> str | None:
+    """``--record PATH`` of the command line (None: a new file in results/benchmarks/bench_convert/)."""
+    if "--record" not in sys.argv:
+        return None
+    k = sys.argv.index("--record")
+    if k + 1 >= len(sys.argv):
+        sys.exit("--record needs a path")
+    return sys.argv[k + 1]
+
+
+def record(mode: str, results: dict, started: dict, headline: list[Headline], **args) -> None:
+    args = {"mode": mode, "quick": QUICK, "bench_reps": REPS, "bench_tmp": os.environ.get("BENCH_TMP"), **args,
+            "record": record_path()}
+    path = write_record("bench_convert", args, results, started, args["record"], headline)
+    print(f"record: {path}")
 
 
 def main():
-    if "--paper-local" in sys.argv:
-        k = sys.argv.index("--paper-local")
-        nsnap = int(sys.argv[k + 1]) if k + 1 < len(sys.argv) and sys.argv[k + 1].isdigit() else 12
-        paper_local_section(nsnap)
-        return
-    if "--stage-only" in sys.argv:
-        stage_section()
-        return
     if "--memory-child" in sys.argv:
         k = sys.argv.index("--memory-child")
         memory_child(sys.argv[k + 1], sys.argv[k + 2])
+        return
+    started = machine()
+    if "--paper-local" in sys.argv:
+        k = sys.argv.index("--paper-local")
+        nsnap = int(sys.argv[k + 1]) if k + 1 < len(sys.argv) and sys.argv[k + 1].isdigit() else 12
+        stage = paper_local_section(nsnap)
+        record("paper-local", {"stage": stage}, started, stage_headline(stage), paper_local_snapshots=nsnap)
+        return
+    if "--stage-only" in sys.argv:
+        stage = stage_section()
+        record("stage-only", {"stage": stage}, started, stage_headline(stage))
         return
     threads = numba.get_num_threads()
     coords, vel = box_mesh(*MESH, LX1, BOUNDS)
     print(f"[synthetic] {coords.shape[0]} affine elements, lx1 = {LX1}, {threads} numba threads "
           f"(machine shared with other jobs: timings are noisy; best of repeats)")
     build_plan(coords[:8], grid_axes([(-2, -1.6), (0, 0.3), (-1, -0.75)], (4, 4, 4)))  # compile
-    synthetic(coords, vel, (113, 49, 33), threads)
-    rate, plan_rate, write_per_pt = synthetic(coords, vel, BIG_GRID if not QUICK else (150, 72, 48), threads)
+    results = {"synthetic": {"elements": int(coords.shape[0]), "lx1": LX1, "threads": threads}}
+    results["synthetic"]["default_grid"] = synthetic(coords, vel, (113, 49, 33), threads)[3]
+    rate, plan_rate, write_per_pt, big = synthetic(coords, vel, BIG_GRID if not QUICK else (150, 72, 48), threads)
+    results["synthetic"]["big_grid"] = big
     del coords, vel
-    memory_section()
-    hemi_section()
-    stage_section()
+    results["memory"] = memory_section()
+    results["hemi"] = hemi_section()
+    results["stage"] = stage_section()
     paper = 250 ** 3
     per_snap = paper / rate + paper * write_per_pt
     print(f"[paper projection] 250^3 x 300 snapshots at lx1 = 8: evaluation at {rate / 1e6:.2f} M points/s + "
@@ -396,6 +467,23 @@ def main():
           f"~{paper / plan_rate:.0f} s once (split across ranks):")
     for ranks in (1, 2, 8, 32):
         print(f"  {ranks:3d} ranks of {threads} cores: {(300 * per_snap + paper / plan_rate) / ranks / 60:.1f} min")
+    results["paper_projection"] = {"s_per_snapshot": per_snap, "plan_s": paper / plan_rate,
+                                   "minutes": {str(r): (300 * per_snap + paper / plan_rate) / r / 60 for r in (1, 2, 8, 32)}}
+    grid = "x".join(map(str, big["shape"]))
+    what = f"{results['synthetic']['elements']} affine elements lx1 = {LX1} onto {grid}, {threads} numba threads"
+    snap = results["memory"]["snapshot"]
+    headline = [
+        Headline.compare(f"SEM -> grid evaluation of one snapshot ({what}; best of repeats)", big["eval_points_s"] / 1e6,
+                         "M points/s", "the previous implementation (per-point Lagrange, commit 9232527), same run",
+                         big["previous_points_s"] / 1e6),
+        Headline.compare(f"SEM -> grid evaluation against trilinear interpolation ({what})", big["eval_points_s"] / 1e6,
+                         "M points/s", "scipy RegularGridInterpolator (trilinear), same run", big["scipy_rgi_points_s"] / 1e6),
+        Headline.compare(f"convert peak memory of one snapshot, beyond the imports ({MESH[0] * MESH[1] * MESH[2]} elements "
+                         f"lx1 = {LX1} onto {'x'.join(map(str, BIG_GRID))}, plan reused)",
+                         snap["peak_rss_mb"] - snap["imports_mb"], "MiB", "one snapshot in + one grid out, same run",
+                         snap["snapshot_in_mb"] + snap["grid_out_mb"], higher_is_better=False),
+        *stage_headline(results["stage"])[:1]]
+    record("full", results, started, headline)
 
 
 if __name__ == "__main__":

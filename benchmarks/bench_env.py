@@ -6,9 +6,11 @@ pipeline index (``--index DIR``) that DenseFlow is the packaged analytic flow. P
 and a profile of where one batched step's time goes (flow queries, rays, the rest, Python).
 With ``--index`` it also runs the same steps on the block pool (flow.dense_max_mb = 0, a warm pool
 of ``--pool-mb``) and prints its steps/s as a ratio to the dense env of the same run, the pool's hit
-rate and the peak RSS. Asserts nothing about time.
+rate and the peak RSS. Writes the record ``results/benchmarks/bench_env/`` (``benchmarks/records.py``),
+its headline the batched env on all threads and on one against SyncVectorEnv and, with ``--index``,
+the block pool against the dense env. Asserts nothing about time.
 
-    .venv/bin/python benchmarks/bench_env.py [--envs 64] [--steps 200] [--index DIR [--pool-mb 2048]]
+    .venv/bin/python benchmarks/bench_env.py [--envs 64] [--steps 200] [--index DIR [--pool-mb 2048]] [--record PATH]
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import gymnasium as gym
 import numba
 import numpy as np
 from numba import njit
+
+from records import Headline, machine, write_record
 
 from urbannav_cli.common.config import load_config
 from urbannav_cli.env import UrbanFlowNav, UrbanFlowNavVec, make_flow
@@ -62,15 +66,16 @@ def cast_all_rays(state, buildings, p, elevations, azimuths, rays):
                 azimuths, rays[i])
 
 
-def block_pool_figures(cfg: dict, args, actions, dense_flow) -> None:
+def block_pool_figures(cfg: dict, args, actions, dense_flow) -> dict:
     """The same steps on the block pool (flow.dense_max_mb = 0) beside the dense env, passes of the two
     alternating (the best of each kept; a loaded machine drifts): a warm pool (a first, untimed pass of
     the same steps as the timed ones fills it; ``--pool-mb``), then the pool's hit rate, stall and prefetch loads, and this
-    process's peak RSS."""
+    process's peak RSS; returns these figures."""
     n = args.envs
     block_cfg = {**cfg, "flow": {**cfg["flow"], "dense_max_mb": 0, "pool_mb": args.pool_mb}}
     flow = make_flow(block_cfg, args.index, "train")
     print(f"block pool vs dense, {args.rounds} alternating rounds of {len(actions)} steps:")
+    figures: dict = {}
     for parallel in (True, False):
         dense = UrbanFlowNavVec(n, cfg, flow=dense_flow, parallel=parallel)
         venv = UrbanFlowNavVec(n, block_cfg, flow=flow, parallel=parallel)
@@ -88,11 +93,30 @@ def block_pool_figures(cfg: dict, args, actions, dense_flow) -> None:
         print(f"UrbanFlowNavVec({n}), {label}: dense {best['dense']:8.0f}, blocks {best['blocks']:8.0f} env steps/s "
               f"= {best['blocks'] / best['dense']:.2f} x dense (target >= 0.6 x); timed passes: hit rate {hit:.4f}, "
               f"{warm['stall_loads']} stall loads, {warm['prefetch_loads']} prefetched")
+        figures["threads" if parallel else "serial"] = {
+            "numba_threads": numba.get_num_threads() if parallel else 1, "dense_sps": best["dense"],
+            "blocks_sps": best["blocks"], "ratio_blocks_dense": best["blocks"] / best["dense"], "hit_rate": hit,
+            "stall_loads": int(warm["stall_loads"]), "prefetch_loads": int(warm["prefetch_loads"])}
     stats = flow.stats()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 10
     print(f"  pool {stats['flow_pool_mb']:.0f} MB, {stats['flow_resident_mb']:.0f} MB resident (split {flow.dense_mb:.0f} "
           f"MB dense); since opening: hit rate {stats['flow_hit_rate']:.4f}, {stats['flow_stall_loads']} stall "
           f"loads, {stats['flow_prefetch_loads']} prefetched; peak RSS {rss:.0f} MB (the dense split included)")
+    figures.update({"pool_mb": float(stats["flow_pool_mb"]), "resident_mb": float(stats["flow_resident_mb"]),
+                    "dense_mb": float(flow.dense_mb), "hit_rate_since_open": float(stats["flow_hit_rate"]),
+                    "stall_loads_since_open": int(stats["flow_stall_loads"]),
+                    "prefetch_loads_since_open": int(stats["flow_prefetch_loads"]), "peak_rss_mb": rss})
+    return figures
+
+
+def block_headline(args, figures: dict) -> list[Headline]:
+    """The block pool's steps/s against the dense env's, on all numba threads and on one."""
+    return [Headline.compare(
+        f"UrbanFlowNavVec({args.envs}) on the block pool, {label} ({args.index} train split, warm pool of "
+        f"{figures['pool_mb']:.0f} MB; best of {args.rounds} alternating passes of {args.steps} steps)", f["blocks_sps"],
+        "env steps/s", "the same env on the dense split, same run", f["dense_sps"])
+        for label, f in ((f"{figures['threads']['numba_threads']} numba threads", figures["threads"]),
+                         ("parallel=False", figures["serial"]))]
 
 
 def main() -> None:
@@ -104,14 +128,19 @@ def main() -> None:
     ap.add_argument("--pool-mb", type=float, default=2048, help="block pool for the block-pool figures (MB)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating dense/block passes")
     ap.add_argument("--blocks-only", action="store_true", help="with --index: only the dense/block comparison")
+    ap.add_argument("--record", default=None, help="record path (default: a new file in results/benchmarks/bench_env/)")
     args = ap.parse_args()
+    started = machine()
 
     cfg = load_config()
     t = time.perf_counter()
     flow = make_flow(cfg, args.index, "train")
     source = "pipeline index" if args.index else "analytic flow (no dataset given)"
+    build_s = time.perf_counter() - t
     print(f"flow: {source}, {flow.data.shape[1:4]} points x {flow.n_times} snapshots, "
-          f"{flow.data.nbytes / 2**20:.0f} MiB, built in {time.perf_counter() - t:.1f} s")
+          f"{flow.data.nbytes / 2**20:.0f} MiB, built in {build_s:.1f} s")
+    results: dict = {"flow": {"points": [int(v) for v in flow.data.shape[1:4]], "snapshots": int(flow.n_times),
+                              "mib": flow.data.nbytes / 2 ** 20, "build_s": build_s}}
     n = args.envs
     rng = np.random.default_rng(0)
     venv = UrbanFlowNavVec(n, cfg, flow=flow)
@@ -121,7 +150,10 @@ def main() -> None:
 
     threads = numba.get_num_threads()
     if args.blocks_only and args.index:
-        block_pool_figures(cfg, args, actions, flow)
+        results["block_pool"] = block_pool_figures(cfg, args, actions, flow)
+        headline = block_headline(args, results["block_pool"])
+        path = write_record("bench_env", vars(args), results, started, args.record, headline)
+        print(f"record: {path}")
         return
     venv.reset(seed=0)
     batched = steps_per_second(venv, actions, repeats=2)
@@ -140,8 +172,18 @@ def main() -> None:
     print(f"ratio batched ({threads} threads) / SyncVectorEnv : {batched / reference:6.1f} x  (target >= 10 x)")
     print(f"ratio batched (1 thread) / SyncVectorEnv  : {batched_serial / reference:6.1f} x")
     print(f"best batched / 20k env steps/s target     : {max(batched, batched_serial) / 20000:6.2f}")
+    results.update({"numba_threads": threads, "batched_sps": batched, "batched_serial_sps": batched_serial,
+                    "sync_vector_env_sps": reference, "ratio_batched_sync": batched / reference,
+                    "ratio_batched_serial_sync": batched_serial / reference,
+                    "best_batched_over_20k": max(batched, batched_serial) / 20000})
+    what = (f"{'dataset ' + args.index if args.index else 'analytic flow'}, {flow.data.shape[1]}x{flow.data.shape[2]}x"
+            f"{flow.data.shape[3]} x {flow.n_times} snapshots; best of 2 passes of {args.steps} steps")
+    headline = [Headline.compare(f"UrbanFlowNavVec({n}) batched env, {label} ({what})", value, "env steps/s",
+                                 f"SyncVectorEnv of {n} UrbanFlowNav, same run", reference)
+                for label, value in ((f"{threads} numba threads", batched), ("parallel=False", batched_serial))]
     if args.index:
-        block_pool_figures(cfg, args, actions, flow)
+        results["block_pool"] = block_pool_figures(cfg, args, actions, flow)
+        headline += block_headline(args, results["block_pool"])
 
     # ---- profile of one step of n UAVs, all active, on one thread --------------------------------
     core = serial._core
@@ -191,6 +233,10 @@ def main() -> None:
           f"({100 * rest / t_step:.0f} %)")
     print(f"  Python around the kernel (action checks, totals): {(t_step - t_kernel) * 1e3:.3f} ms "
           f"({100 * (t_step - t_kernel) / t_step:.1f} %)")
+    results["profile_ms"] = {"step": t_step * 1e3, "flow_queries": t_flow * 1e3, "queries": int(queries),
+                             "rays": t_rays * 1e3, "rest_of_kernel": rest * 1e3, "python": (t_step - t_kernel) * 1e3}
+    path = write_record("bench_env", vars(args), results, started, args.record, headline)
+    print(f"record: {path}")
 
 
 if __name__ == "__main__":

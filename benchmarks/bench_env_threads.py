@@ -14,8 +14,8 @@ index_dir=DIR)`` does), and keeps the best of 3 passes of ``--steps`` steps. ``-
 rollout does between steps: a torch MLP forward on the observations (``--torch-threads``, default 1 as
 ``agents.torch_threads``). Prints UAV-steps/s of every child, the median of each layer, the ratio
 omp / workqueue of each round and of the medians, and which layer ``library`` and ``cli`` got; writes
-the record to ``benchmarks/out/bench_env_threads.json`` (``benchmarks/records.py``). Asserts nothing
-about time.
+the record ``results/benchmarks/bench_env_threads/`` (``benchmarks/records.py``), its headline the median
+of the library's layer against the other one. Asserts nothing about time.
 
     .venv/bin/python benchmarks/bench_env_threads.py [--envs 64] [--steps 100] [--rounds 3]
         [--config config/smoke.yaml] [--index DIR] [--policy] [--record PATH]
@@ -30,7 +30,7 @@ import statistics
 import subprocess
 import sys
 
-from records import machine, write_record
+from records import Headline, machine, write_record
 
 LAYERS = ("workqueue", "omp")
 
@@ -106,7 +106,8 @@ def main() -> None:
     ap.add_argument("--index", default=None, help="dataset index (default: the analytic flow)")
     ap.add_argument("--policy", action="store_true", help="a torch MLP forward between steps, as a rollout")
     ap.add_argument("--torch-threads", type=int, default=1)
-    ap.add_argument("--record", default=None, help="record path (default benchmarks/out/bench_env_threads.json)")
+    ap.add_argument("--record", default=None,
+                    help="record path (default: a new file in results/benchmarks/bench_env_threads/)")
     args = ap.parse_args()
     started = machine()
     print(f"{started['model']}, {started['cpus']} CPUs, load average {started['loadavg'][0]:.2f}; "
@@ -133,7 +134,16 @@ def main() -> None:
         if results.get(mode):
             summary[f"{mode}_layer"] = results[mode][0]["layer"]
             print(f"{mode} runs on {results[mode][0]['layer']}")
-    path = write_record("bench_env_threads", vars(args), {"runs": results, **summary}, started, args.record)
+    headline = []
+    if "median" in summary:
+        chosen = summary.get("library_layer") if summary.get("library_layer") in LAYERS else "workqueue"
+        other = next(layer for layer in LAYERS if layer != chosen)
+        headline.append(Headline.compare(
+            f"UrbanFlowNavVec env steps/s on numba's {chosen} layer (the one the library chose; {args.envs} UAVs, "
+            f"{'dataset ' + args.index if args.index else 'analytic flow'}"
+            f"{', torch policy between steps' if args.policy else ''}; median of {args.rounds} processes)",
+            summary["median"][chosen], "UAV-steps/s", f"numba's {other} layer, same run", summary["median"][other]))
+    path = write_record("bench_env_threads", vars(args), {"runs": results, **summary}, started, args.record, headline)
     print(f"record: {path}")
 
 

@@ -12,7 +12,10 @@ With ``--fastmath-cost`` it also times the AA kernel pair compiled with the reas
 flags the kernels used before they were made deterministic, alternating with the exact build in the
 same run, and prints the speed ratio (the cost of determinism).
 
-    .venv/bin/python benchmarks/bench_lbm.py [--steps 30] [--cells-per-h 16 32] [--fastmath-cost]
+Writes the record ``results/benchmarks/bench_lbm/`` (``benchmarks/records.py``), its headline per
+lattice the AA full step against the pull scheme and against the bandwidth bound.
+
+    .venv/bin/python benchmarks/bench_lbm.py [--steps 30] [--cells-per-h 16 32] [--fastmath-cost] [--record PATH]
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import time
 
 import numba
 import numpy as np
+
+from records import Headline, machine, write_record
 
 from urbannav_cli.common.config import load_config
 from urbannav_cli.simulate import lattice as lbm
@@ -87,8 +92,12 @@ def main() -> None:
     parser.add_argument("--cells-per-h", type=int, nargs="+", default=[16, 32], help="lattices to time")
     parser.add_argument("--fastmath-cost", action="store_true",
                         help="also time the AA kernels built with the old fastmath flags")
+    parser.add_argument("--record", default=None, help="record path (default: a new file in results/benchmarks/bench_lbm/)")
     args = parser.parse_args()
+    started = machine()
     steps = args.steps + args.steps % 2
+    results: dict = {"numba_threads": numba.get_num_threads(), "lattices": {}}
+    headline = []
     print(f"numba threads {numba.get_num_threads()}, load average at start {os.getloadavg()[0]:.2f}")
     for cells_per_h in args.cells_per_h:
         # 0.25 h elements at every resolution (the building faces lie on element faces)
@@ -140,7 +149,30 @@ def main() -> None:
             * spec.steps_per_snapshot
         print(f"  -> {steps_default} steps for spin-up + {cfg['snapshots']['count']} snapshots: "
               f"{steps_default * t['aa']:.0f} s of solver time (AA), {steps_default * t['pull']:.0f} s (pull)")
+        shape = f"{nx}x{ny}x{nz}"
+        results["lattices"][f"h/{cells_per_h}"] = {
+            "shape": [int(nx), int(ny), int(nz)], "cells": int(spec.ncell), "aa_array_mib": aa.f.nbytes / 2 ** 20,
+            "copy_bandwidth_gb_s": bandwidth / 1e9, "bound_mlups": bound, "seconds_per_step": t, "mlups": mlups,
+            "ratio_to_bound": {name: m / bound for name, m in mlups.items()}, "aa_over_pull_speed": t["pull"] / t["aa"],
+            "inlet_slot_share": 1 - t["kernel"] / t["aa"], "slot_copies": int(aa.fixups[0][0].size),
+            "aa_1_thread_mlups": spec.ncell / t_aa_1 / 1e6, "wale_mlups": spec.ncell / t_wale / 1e6,
+            "wale_viscosity_pass_ms": t_wale_nu * 1e3, "wale_viscosity_share": t_wale_nu / t_wale,
+            "wale_over_smagorinsky_time": t_wale / t["aa"], "steps_default": int(steps_default),
+            "solver_s_aa": steps_default * t["aa"], "solver_s_pull": steps_default * t["pull"]}
+        if args.fastmath_cost:
+            results["lattices"][f"h/{cells_per_h}"]["exact_over_fastmath_speed"] = t["fastmath"] / t["kernel"]
+        what = f"h/{cells_per_h}, {numba.get_num_threads()} numba threads"
+        headline.append(Headline.compare(f"LBM full step on {shape}, in-place AA against the two-array pull scheme ({what})",
+                                         mlups["aa"], "MLUPS", "two-array pull scheme, same run", mlups["pull"]))
+        headline.append(Headline.compare(f"LBM full step on {shape}, in-place AA against the memory bandwidth bound ({what}; "
+                                         f"bound: copy bandwidth / {BYTES_PER_UPDATE} B per update)", mlups["aa"], "MLUPS",
+                                         "numpy copy bandwidth bound, same run", bound))
+        if args.fastmath_cost:
+            headline.append(Headline.compare(f"LBM AA kernel on {shape}, exact build against the old fastmath flags ({what})",
+                                             mlups["kernel"], "MLUPS", "fastmath build, same run", mlups["fastmath"]))
         aa = None
+    path = write_record("bench_lbm", vars(args), results, started, args.record, headline)
+    print(f"record: {path}")
 
 
 if __name__ == "__main__":

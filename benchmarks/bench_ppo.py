@@ -6,9 +6,10 @@ rollout size, epochs, minibatches and learning rate from ``config/config.yaml``,
 and the same process, with the CLI's process settings (:func:`urbannav_cli.common.runtime.configure_process`:
 numba's workqueue layer, the AVX2 math paths) for both. Prints SPS (env included)
 for each of our variants, RecurrentPPO's SPS, the speed ratio, and the success rate over the last
-200 episodes after the same budget. Asserts nothing about time.
+200 episodes after the same budget, and writes the record ``results/benchmarks/bench_ppo/``
+(``benchmarks/records.py``). Asserts nothing about time.
 
-    .venv/bin/python benchmarks/bench_ppo.py [--steps 200000] [--standin]
+    .venv/bin/python benchmarks/bench_ppo.py [--steps 200000] [--standin] [--record PATH]
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import tempfile
 import time
 
 import numpy as np
+
+from records import Headline, machine, write_record
 
 from urbannav_cli.common.runtime import configure_process, set_torch_threads
 
@@ -46,7 +49,9 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=200000)
     parser.add_argument("--standin", action="store_true")
+    parser.add_argument("--record", default=None, help="record path (default: a new file in results/benchmarks/bench_ppo/)")
     args = parser.parse_args()
+    started = machine()
     cfg = load_config("config/config.yaml")
     ppo = cfg["agents"]["ppo"]
     hidden = int(cfg["agents"]["lstm"]["hidden_size"])
@@ -93,7 +98,16 @@ def main() -> None:
     for variant, (sps, success) in ours.items():
         print(f"  ours {variant:<11} {sps:8.0f} SPS   success(last 200) {success:.3f}")
     print(f"  sb3 RecurrentPPO {sb3_sps:8.0f} SPS   success(last 200) {sb3_success:.3f}")
-    print(f"  speed ratio ours-lstm / RecurrentPPO: {ours['lstm'][0] / sb3_sps:.2f}x")
+    for variant in ours:
+        print(f"  speed ratio ours-{variant} / RecurrentPPO: {ours[variant][0] / sb3_sps:.2f}x")
+    results = {"env": env_name, "recipe": {k: ppo[k] for k in ("num_envs", "num_steps", "update_epochs", "num_minibatches")},
+               "ours": {v: {"sps": sps, "success_last200": success} for v, (sps, success) in ours.items()},
+               "recurrent_ppo": {"sps": sb3_sps, "success_last200": sb3_success},
+               "ratio": {v: sps / sb3_sps for v, (sps, _) in ours.items()}}
+    headline = [Headline.compare(f"our {variant} training SPS against sb3-contrib RecurrentPPO (same env, sizes, "
+                                 f"epochs, minibatches and learning rate; {env_name})", sps, "SPS",
+                                 "RecurrentPPO, same run", sb3_sps) for variant, (sps, _) in ours.items()]
+    print(f"record: {write_record('bench_ppo', vars(args), results, started, args.record, headline)}")
 
 
 if __name__ == "__main__":

@@ -18,16 +18,21 @@ own shape (a minibatch through a GRU's gates) and on a large square product (the
 practical peak). From these it prints
 the update's time per rollout (``update_epochs x num_minibatches`` minibatches) and the SPS that
 the update alone allows, today and at the sgemm peak: an upper bound for any implementation of the
-same network and recipe on one core. Asserts nothing about time.
+same network and recipe on one core. Writes the record ``results/benchmarks/bench_update/``
+(``benchmarks/records.py``), its headline per variant the minibatch's CPU time against the gathered-windows
+reference (the transformer agents) or its GFLOP/s against the sgemm peak (the others). Asserts nothing
+about time.
 
     .venv/bin/python benchmarks/bench_update.py [--repeats 10] [--variants mlp,lstm,gtrxl,flow-gtrxl]
-        [--minibatch-envs 16] [--config config/paper.yaml]
+        [--minibatch-envs 16] [--config config/paper.yaml] [--record PATH]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+
+from records import Headline, machine, write_record
 
 from urbannav_cli.common.runtime import configure_process
 
@@ -113,7 +118,9 @@ def main() -> None:
     parser.add_argument("--minibatch-envs", type=int, default=0, help="envs per minibatch (0: the config's)")
     parser.add_argument("--config", default="config/config.yaml", help="profile whose sizes are measured")
     parser.add_argument("--variants", default="mlp,lstm,gtrxl,flow-gtrxl")
+    parser.add_argument("--record", default=None, help="record path (default: a new file in results/benchmarks/bench_update/)")
     args = parser.parse_args()
+    started = machine()
     torch.set_num_threads(1)
     cfg = load_config(args.config)
     ppo = cfg["agents"]["ppo"]
@@ -124,9 +131,15 @@ def main() -> None:
     rollout_steps = int(ppo["num_envs"]) * steps
     peak = sgemm_rate(1024, 1024, 1024)
     width = int(cfg["agents"]["gtrxl"]["attention_dim"])  # a minibatch's rows through a width -> 3 x width layer
+    shaped = sgemm_rate(steps * envs, width, 3 * width)
     print(f"single-thread sgemm, same run: {peak:.1f} GFLOP/s (1024 x 1024 x 1024), "
-          f"{sgemm_rate(steps * envs, width, 3 * width):.1f} GFLOP/s ({steps * envs} x {width} x {3 * width}: "
+          f"{shaped:.1f} GFLOP/s ({steps * envs} x {width} x {3 * width}: "
           f"a minibatch through a GRU's gates at the transformer width)")
+    results: dict = {"sgemm_gflop_s": {"1024x1024x1024": peak, f"{steps * envs}x{width}x{3 * width}": shaped},
+                     "minibatch_envs": envs, "minibatch_steps": steps, "memory": int(memory),
+                     "minibatches_per_rollout": per_rollout, "rollout_steps": rollout_steps, "variants": {}}
+    headline = []
+    sizes = f"{args.config}: minibatch {envs} envs x {steps} steps, 1 torch thread, CPU time"
     print(f"{args.config}: minibatch {envs} envs x {steps} steps, memory {memory}; "
           f"1 torch thread; CPU ms per forward+backward "
           f"(mean of {args.repeats})")
@@ -141,6 +154,7 @@ def main() -> None:
 
         new = cpu_seconds(lambda: step(lambda a, *x: a.forward_sequence(*x)), args.repeats)
         flops = minibatch_flops(lambda: step(lambda a, *x: a.forward_sequence(*x)))
+        lstm = 0
         if isinstance(agent, LSTMAgent):
             lstm = lstm_layer_flops(agent, starts)
             flops += lstm
@@ -151,8 +165,16 @@ def main() -> None:
               f"(update-only bound {rollout_steps / (per_rollout * new):6.0f} SPS), "
               f"at the sgemm peak {per_rollout * flops / peak / 1e9:5.2f} s "
               f"({rollout_steps * peak * 1e9 / (per_rollout * flops):6.0f} SPS)")
+        r = results["variants"][variant] = {
+            "ms": 1e3 * new, "gflop": flops / 1e9, "lstm_gflop": lstm / 1e9, "gflop_s": flops / new / 1e9,
+            "update_s_per_rollout": per_rollout * new, "update_only_sps": rollout_steps / (per_rollout * new),
+            "update_s_at_peak": per_rollout * flops / peak / 1e9,
+            "sps_at_peak": rollout_steps * peak * 1e9 / (per_rollout * flops)}
         if not hasattr(agent, "core"):
             print(f"  {variant:<11} {1e3 * new:8.2f} ms   (no memory windows: no reference)")
+            headline.append(Headline.compare(
+                f"{variant} PPO minibatch forward+backward, GFLOP/s against single-thread sgemm ({sizes})",
+                r["gflop_s"], "GFLOP/s", "sgemm 1024 x 1024 x 1024, same run", peak))
             continue
         with torch.no_grad():
             a = agent.forward_sequence(obs, starts, state, records)
@@ -161,6 +183,13 @@ def main() -> None:
         ref = cpu_seconds(lambda: step(lambda a, *x: a.forward_sequence_gathered(*x)), args.repeats)
         print(f"  {variant:<11} {1e3 * new:8.2f} ms   reference (gathered windows) {1e3 * ref:8.2f} ms   "
               f"ratio {ref / new:5.2f}x   max |difference| {diff:.1e}")
+        r.update({"reference_ms": 1e3 * ref, "ratio": ref / new, "max_difference": diff})
+        headline.append(Headline.compare(
+            f"{variant} PPO minibatch forward+backward, attention over the history at once ({sizes}, memory {memory})",
+            1e3 * new, "ms", "gathered per-step windows (forward_sequence_gathered), same run", 1e3 * ref,
+            higher_is_better=False))
+    path = write_record("bench_update", vars(args), results, started, args.record, headline)
+    print(f"record: {path}")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 same run on the same pairs and planning snapshots with the same compiled rollout.
 
     .venv/bin/python benchmarks/bench_zermelo.py [--pairs 40] [--config config/config.yaml] [--index DIR]
+        [--record PATH]
 
 The reference is the planner before issue 12's last changes: SLSQP on the unscaled J (it stalls at
 starts deep in the collision penalty, reporting success), the best ``zermelo.starts`` of the cold
@@ -14,7 +15,9 @@ wall time includes waiting for a core, the CPU time does not), SLSQP iterations,
 the fraction converged and feasible in its own model; the clairvoyant (time-varying) planner on 2
 threads; the ratio of the medians planner / reference; the cost of one exact gradient against one
 forward-difference gradient. Targets (issue 12): median <= 0.1 s per plan on 2 threads, clairvoyant
-<= 1 s per plan. Asserts nothing.
+<= 1 s per plan. Writes the record ``results/benchmarks/bench_zermelo/`` (``benchmarks/records.py``), its
+headline the planner's median seconds per plan against the reference's on 1 and 2 threads and the exact
+gradient against forward differences. Asserts nothing.
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.optimize import minimize
+
+from records import Headline, machine, write_record
 
 from urbannav_cli.common.config import load_config
 from urbannav_cli.env.episodes import make_flow, sample_pairs
@@ -82,8 +87,8 @@ def planner(problem, model, state0, target):
     return problem.solve(model, state0, target)
 
 
-def describe(name: str, out: list, wall: float) -> float:
-    """Print one line; returns the median wall seconds per plan."""
+def describe(name: str, out: list, wall: float) -> dict:
+    """Print one line; returns its figures (``median``: the median wall seconds per plan)."""
     results = [r for r, _ in out]
     s = np.array([r.seconds for r in results])
     cpu = np.array([c for _, c in out])
@@ -95,7 +100,11 @@ def describe(name: str, out: list, wall: float) -> float:
           f"iterations {np.mean([r.iterations for r in results]):.1f}; "
           f"starts {np.mean([r.starts_run for r in results]):.2f}; converged {conv.mean():.1%}; "
           f"feasible {feas.mean():.1%}; both {(conv & feas).mean():.1%}")
-    return float(np.median(s))
+    return {"median": float(np.median(s)), "p10": float(np.percentile(s, 10)), "p90": float(np.percentile(s, 90)),
+            "max": float(s.max()), "wall_per_plan": wall / len(s), "cpu_median": float(np.median(cpu)),
+            "cpu_p90": float(np.percentile(cpu, 90)), "iterations": float(np.mean([r.iterations for r in results])),
+            "starts": float(np.mean([r.starts_run for r in results])), "converged": float(conv.mean()),
+            "feasible": float(feas.mean()), "both": float((conv & feas).mean())}
 
 
 def main() -> None:
@@ -103,7 +112,9 @@ def main() -> None:
     ap.add_argument("--config", default="config/config.yaml")
     ap.add_argument("--index", default=None, help="flow index directory (default: the analytic flow)")
     ap.add_argument("--pairs", type=int, default=40)
+    ap.add_argument("--record", default=None, help="record path (default: a new file in results/benchmarks/bench_zermelo/)")
     args = ap.parse_args()
+    started = machine()
     cfg = load_config(args.config)
     flow = make_flow(cfg, args.index, "test")
     pairs = sample_pairs(cfg, args.pairs, int(cfg["evaluate"]["seed"]), "test")
@@ -115,15 +126,25 @@ def main() -> None:
         timed(solve, problem, frozen[:2], states[:2], targets[:2], 1)
     timed(planner, problem, clairvoyant[:1], states[:1], targets[:1], 1)
     print(f"{args.pairs} pairs of {args.config} ({'index ' + args.index if args.index else 'analytic flow'}):")
-    medians = {}
+    medians, results = {}, {}
     for threads in (1, 2):
         for name, solve in (("planner", planner), ("reference", solve_reference)):
             tic = time.perf_counter()
             out = timed(solve, problem, frozen, states, targets, threads)
-            medians[(name, threads)] = describe(f"{name}, {threads} thread(s)", out, time.perf_counter() - tic)
+            figures = describe(f"{name}, {threads} thread(s)", out, time.perf_counter() - tic)
+            results[f"{name}_{threads}_threads"] = figures
+            medians[(name, threads)] = figures["median"]
     tic = time.perf_counter()
     out = timed(planner, problem, clairvoyant, states, targets, 2)
-    describe("clairvoyant (time-varying), 2 thr.", out, time.perf_counter() - tic)
+    results["clairvoyant_2_threads"] = describe("clairvoyant (time-varying), 2 thr.", out, time.perf_counter() - tic)
+    what = f"{args.pairs} pairs of {args.config}, {'index ' + args.index if args.index else 'analytic flow'}"
+    headline = []
+    for threads in (1, 2):
+        results[f"ratio_planner_reference_{threads}_threads"] = medians[("planner", threads)] / medians[("reference", threads)]
+        headline.append(Headline.compare(
+            f"Zermelo planner, median wall seconds per plan on {threads} thread(s) ({what}, frozen-random snapshots)",
+            medians[("planner", threads)], "s", "the previous planner (unscaled J, no fallback starts), same run",
+            medians[("reference", threads)], higher_is_better=False))
     for threads in (1, 2):
         print(f"median s/plan on {threads} thread(s): planner {medians[('planner', threads)]:.4f} "
               f"(target <= 0.1 on 2), reference {medians[('reference', threads)]:.4f} -> ratio planner/reference "
@@ -145,6 +166,12 @@ def main() -> None:
     t_fd = (time.perf_counter() - tic) / reps
     print(f"one gradient: exact forward mode {t_exact * 1e3:.3f} ms, forward differences {t_fd * 1e3:.3f} ms "
           f"-> ratio fd/exact {t_fd / t_exact:.2f}")
+    results["gradient_ms"] = {"exact": t_exact * 1e3, "forward_differences": t_fd * 1e3, "ratio_fd_exact": t_fd / t_exact}
+    headline.append(Headline.compare(
+        f"Zermelo cost + gradient, exact forward mode ({problem.n_params} parameters, {args.config}; mean of {reps})",
+        t_exact * 1e3, "ms", "forward differences, same run", t_fd * 1e3, higher_is_better=False))
+    path = write_record("bench_zermelo", vars(args), results, started, args.record, headline)
+    print(f"record: {path}")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 
@@ -25,6 +26,21 @@ def samples() -> Path:
     if not SAMPLES.is_dir():
         pytest.skip(f"Nek5000 samples not found at {SAMPLES}")
     return SAMPLES
+
+
+@pytest.fixture(scope="session")
+def repo_script():
+    """Load a script of the repository that is not a package module (``docs/gen_*.py``) by its path
+    relative to the repository root; returns the module."""
+
+    def load(relative: str):
+        path = REPO / relative
+        spec = importlib.util.spec_from_file_location(path.stem, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
 
 
 @pytest.fixture

@@ -3,23 +3,16 @@ gymnasium does with UrbanFlowNavVec (docs/gen_autoreset_table.py measures it).""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import gymnasium as gym
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def generator():
-    spec = importlib.util.spec_from_file_location("gen_autoreset_table", REPO / "docs" / "gen_autoreset_table.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+import pytest
 
 
-def test_docs_env_autoreset_table_matches_the_installed_gymnasium():
-    gen = generator()
+@pytest.fixture
+def gen(repo_script):
+    return repo_script("docs/gen_autoreset_table.py")
+
+
+def test_docs_env_autoreset_table_matches_the_installed_gymnasium(gen):
     results = gen.measure()
     committed = gen.committed_table(gen.DOC.read_text())
     assert committed == gen.table(results), (
@@ -30,8 +23,7 @@ def test_docs_env_autoreset_table_matches_the_installed_gymnasium():
     assert results["RecordEpisodeStatistics"]["same_step"][0] is None
 
 
-def test_every_gymnasium_vector_wrapper_is_tabulated_or_named_as_left_out():
-    gen = generator()
+def test_every_gymnasium_vector_wrapper_is_tabulated_or_named_as_left_out(gen):
     tabulated = {name for name, _, _ in gen.WRAPPERS}
     assert not tabulated & set(gen.NOT_TABULATED)
     assert set(gym.wrappers.vector.__all__) == tabulated | set(gen.NOT_TABULATED)
