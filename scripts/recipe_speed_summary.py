@@ -168,7 +168,14 @@ def write_readme(comp: pd.DataFrame) -> None:
                      f"({c['study_median_steps_to_0.95']:,.0f}) | {c.steps_ratio:.2f} | "
                      f"{'yes' if c.keeps_success else 'no'} | {'yes' if c.keeps_speed_of_learning else 'no'} | "
                      f"{c.train_wall_s_median:.0f} |")
-    lines += ["", "![learning curves](learning_curves.png)", ""]
+    verdict = []
+    for recipe, rows in comp.groupby("recipe", sort=False):
+        kept = rows[rows.keeps_success & rows.keeps_speed_of_learning]
+        seeds = "on three seeds" if (rows.seeds >= 3).all() else "on seed 0 (screened out: not run on more seeds)"
+        verdict.append(f"- {RECIPES[recipe]}: keeps the learning of {len(kept)} of {len(rows)} variants {seeds} "
+                       f"({', '.join(VARIANTS[v] for v in kept.variant) or 'none'}); summed median training wall time "
+                       f"{rows.train_wall_s_median.sum():.0f} s.")
+    lines += ["", "Verdict by the rule:", "", *verdict, "", "![learning curves](learning_curves.png)", ""]
     (OUT / "README.md").write_text("\n".join(lines))
 
 
