@@ -18,6 +18,14 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 RECORDS = REPO / "results" / "benchmarks"
 PAGE = REPO / "docs" / "benchmarks.md"
+README = REPO / "README.md"
+README_BEGIN, README_END = "<!-- benchmarks:begin -->", "<!-- benchmarks:end -->"
+# The benchmarks whose latest record the README's "Speed" table shows, in this order: name → (at most
+# this many of its headline figures, only those whose text contains this).
+README_BENCHMARKS = {"pipeline_default": (1, ""),
+                     "bench_train": (4, ""), "bench_ppo": (3, ""), "bench_update": (2, "attention"),
+                     "bench_env": (1, ""), "bench_flow": (1, ""), "bench_lbm": (1, ""), "bench_convert": (1, ""),
+                     "bench_zermelo": (1, "")}
 REQUIRED = ("benchmark", "date", "machine", "git_commit", "args", "headline", "results")
 
 
@@ -45,14 +53,15 @@ def number(value: float | None, unit: str = "") -> str:
 
 def machine_text(record: dict) -> str:
     m = record["machine"]
-    load = m.get("loadavg", [None])[0]
+    load = (m.get("loadavg") or [None])[0]
     load_text = "" if load is None else f", load {load:.1f} at start"
     return f"{m.get('model', '?')} ({m.get('machine', '?')}), {m.get('cpus', '?')} CPUs{load_text}"
 
 
 def commit_text(record: dict) -> str:
     commit = (record.get("git_commit") or "no git")[:7]
-    return f"`{commit}`" + (" + changes" if record.get("git_dirty") else "")
+    return (f"`{commit}`" + (" + changes" if record.get("git_dirty") else "")
+            + (" (transcribed)" if record.get("transcribed") else "") + (" (by hand)" if record.get("by_hand") else ""))
 
 
 def render(records: list[dict]) -> str:
@@ -62,7 +71,11 @@ def render(records: list[dict]) -> str:
              "[`benchmarks/`](../benchmarks/) measures a hot path against a reference **in the same run** "
              "and adds a record (`benchmarks/records.py`) with its figures, the reference, their ratio, the "
              "machine, the commit and the date. Absolute speeds differ up to twofold between the hosts this "
-             "project runs on; compare the ratios.", "",
+             "project runs on; compare the ratios. A commit marked *(transcribed)* is a measurement from before the "
+             "records, copied from the benchmark table of README.md as of commit `7e0fd41`: its figures are the "
+             "README's, its date the one the README gives (12:00 UTC where it gives no time) or that of the commit "
+             "that added it. One marked *(by hand)* was measured by following the steps its record states, not by "
+             "a script.", "",
              "## Latest record of each benchmark", "",
              "| benchmark | figure | value | reference (same run) | ratio | machine | date (UTC) | commit |",
              "|---|---|---|---|---|---|---|---|"]
@@ -89,14 +102,46 @@ def render(records: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def readme_table(records: list[dict]) -> str:
+    """The README's "Speed" table: each headline figure of the latest record of every
+    :data:`README_BENCHMARKS` entry that has one, with its ratio to the same-run reference."""
+    latest: dict[str, dict] = {}
+    for record in records:
+        latest.setdefault(record["benchmark"], record)
+    lines = ["| figure | value | reference (same run) | ratio | measured |", "|---|---|---|---|---|"]
+    for name, (most, containing) in README_BENCHMARKS.items():
+        record = latest.get(name)
+        if record is None:
+            continue
+        shown = [h for h in record["headline"] if h.get("ratio") is not None and containing in h["what"]][:most]
+        for h in shown:
+            what = h["what"].split(":")[0].split(" (")[0]
+            reference = h["reference"].removesuffix(", same run")
+            if h.get("reference_value") is not None:
+                reference += f" {number(h['reference_value'], h['unit'])}"
+            lines.append(f"| [{what}](docs/benchmarks.md) | {number(h['value'], h['unit'])} | {reference} | "
+                         f"{h['ratio']:.2f}× | {record['date'][:10]}, {commit_text(record)} |")
+    return "\n".join(lines) + "\n"
+
+
+def with_readme_table(readme: str, table: str) -> str:
+    """``readme`` with the text between its benchmark markers replaced by ``table``."""
+    head, rest = readme.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    return f"{head}{README_BEGIN}\n{table}{README_END}{tail}"
+
+
 def main() -> None:
-    page = render(load_records())
+    records = load_records()
+    page = render(records)
+    readme = with_readme_table(README.read_text(), readme_table(records))
     if "--check" in sys.argv[1:]:
-        if not PAGE.is_file() or PAGE.read_text() != page:
-            sys.exit(f"{PAGE.relative_to(REPO)} is stale: run python docs/gen_benchmarks_page.py")
+        if not PAGE.is_file() or PAGE.read_text() != page or README.read_text() != readme:
+            sys.exit("docs/benchmarks.md or the README's speed table is stale: run python docs/gen_benchmarks_page.py")
         return
     PAGE.write_text(page)
-    print(f"wrote {PAGE.relative_to(REPO)} from {len(load_records())} records")
+    README.write_text(readme)
+    print(f"wrote {PAGE.relative_to(REPO)} and the README's speed table from {len(records)} records")
 
 
 if __name__ == "__main__":

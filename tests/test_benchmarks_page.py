@@ -18,6 +18,13 @@ def test_the_benchmarks_page_is_rendered_from_the_committed_records(gen):
     assert gen.PAGE.read_text() == gen.render(records), "docs/benchmarks.md is stale: run python docs/gen_benchmarks_page.py"
 
 
+def test_the_readme_speed_table_is_rendered_from_the_committed_records(gen):
+    text = gen.README.read_text()
+    assert gen.with_readme_table(text, gen.readme_table(gen.load_records())) == text, \
+        "the README's speed table is stale: run python docs/gen_benchmarks_page.py"
+    assert "×" in text.split(gen.README_BEGIN, 1)[1].split(gen.README_END, 1)[0]
+
+
 def test_every_headline_ratio_is_its_figure_against_its_same_run_reference(gen):
     for record in gen.load_records():
         for h in record["headline"]:
