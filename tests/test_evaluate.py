@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +16,7 @@ from urbannav_cli.env import kernels as K
 from urbannav_cli.evaluate.protocol import evaluate_method, evaluation_pairs
 from urbannav_cli.evaluate.runner import COLUMNS
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_zermelo import smoke_yaml  # noqa: E402
+from helpers import smoke_yaml
 
 N_PAIRS = 6
 

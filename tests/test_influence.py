@@ -4,8 +4,6 @@ velocity change over Δt, the CLI and the report section, bad input."""
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +18,7 @@ from urbannav_cli.evaluate.protocol import evaluation_pairs
 from urbannav_cli.flow.dense import from_function
 from urbannav_cli.report import influence as R
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_zermelo import smoke_yaml  # noqa: E402
+from helpers import smoke_yaml
 
 N_PAIRS = 6
 

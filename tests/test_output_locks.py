@@ -5,7 +5,6 @@ second writer is refused at once with the one-line error, and leaves the output 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
@@ -15,8 +14,7 @@ from urbannav_cli.cli import app
 from urbannav_cli.common.errors import UrbannavError
 from urbannav_cli.common.lock import output_lock
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_zermelo import smoke_yaml  # noqa: E402
+from helpers import smoke_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,27 +13,9 @@ from typer.testing import CliRunner
 
 from urbannav_cli.cli import app
 from urbannav_cli.common.errors import UrbannavError
-from urbannav_cli.env import kernels as K
-from urbannav_cli.evaluate.runner import COLUMNS
 from urbannav_cli.report.metrics import find_eval_tables, moving_average
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_zermelo import smoke_yaml  # noqa: E402
-
-
-def write_eval(path: Path, success: np.ndarray, rng, thrust: float = 1.0) -> None:
-    """A per-episode table of ``evaluate``'s columns: ``success`` (N,) bool, the others crash;
-    pair i starts at (-1, 0.5, z_i) and ends at (3, 0.5, z_i) with z_i spread over [-0.8, 0.8]."""
-    n = len(success)
-    outcome = np.where(success, "success", "crash")
-    z = np.linspace(-0.8, 0.8, n)
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(COLUMNS)
-        for i in range(n):
-            terms = rng.normal(size=K.N_TERMS)
-            w.writerow([i, outcome[i], int(success[i]), int(not success[i]), 0, 0, 10 + i, 1.5, 3.0,
-                        terms.sum(), *terms, 0.1, 8, thrust, 0.05, -1.0, 0.5, z[i], 3.0, 0.5, z[i]])
+from helpers import smoke_yaml, write_eval
 
 
 def write_progress(path: Path, wall_times: list[float], hit_rates: list[float] | None = None) -> None:

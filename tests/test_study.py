@@ -22,9 +22,7 @@ from urbannav_cli.common.stats import wilson_interval
 from urbannav_cli.report import study as study_stats
 from urbannav_cli.report.study import SEEDS_AND_PAIRS, segment_crosses_boxes, verdict
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_report import write_eval  # noqa: E402
-from test_zermelo import smoke_yaml  # noqa: E402
+from helpers import smoke_yaml, write_eval
 
 ROOT = Path(__file__).resolve().parents[1]
 N = 100

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from scipy.interpolate import BSpline
 from typer.testing import CliRunner
 
+from helpers import smoke_yaml
 from urbannav_cli.cli import app
 from urbannav_cli.common.config import load_config
 from urbannav_cli.common.errors import UrbannavError
@@ -23,17 +23,6 @@ from urbannav_cli.zermelo.planner import ZermeloProblem, frozen_model, plan_many
 from urbannav_cli.zermelo.plans import planning_snapshots, read_plans
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def smoke_yaml(tmp_path: Path, **sections) -> Path:
-    """A copy of the smoke profile with its manifest in tmp_path and ``sections`` merged in."""
-    cfg = yaml.safe_load((REPO / "config" / "smoke.yaml").read_text())
-    cfg.setdefault("paths", {})["manifest"] = str(tmp_path / "manifest")
-    for name, values in sections.items():
-        cfg.setdefault(name, {}).update(values)
-    path = tmp_path / "cfg.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return path
 
 
 def uniform_flow(cfg, u=(0.6, 0.0, 0.1), n_times=4):

@@ -1,0 +1,41 @@
+"""Helpers shared by several test files (plain functions, no tests): import them as
+``from helpers import ...`` (the tests folder is on the path pytest gives its test modules)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from urbannav_cli.env import kernels as K
+from urbannav_cli.evaluate.runner import COLUMNS
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def smoke_yaml(tmp_path: Path, **sections) -> Path:
+    """A copy of the smoke profile with its manifest in tmp_path and ``sections`` merged in."""
+    cfg = yaml.safe_load((REPO / "config" / "smoke.yaml").read_text())
+    cfg.setdefault("paths", {})["manifest"] = str(tmp_path / "manifest")
+    for name, values in sections.items():
+        cfg.setdefault(name, {}).update(values)
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def write_eval(path: Path, success: np.ndarray, rng, thrust: float = 1.0) -> None:
+    """A per-episode table of ``evaluate``'s columns: ``success`` (N,) bool, the others crash;
+    pair i starts at (-1, 0.5, z_i) and ends at (3, 0.5, z_i) with z_i spread over [-0.8, 0.8]."""
+    n = len(success)
+    outcome = np.where(success, "success", "crash")
+    z = np.linspace(-0.8, 0.8, n)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS)
+        for i in range(n):
+            terms = rng.normal(size=K.N_TERMS)
+            w.writerow([i, outcome[i], int(success[i]), int(not success[i]), 0, 0, 10 + i, 1.5, 3.0,
+                        terms.sum(), *terms, 0.1, 8, thrust, 0.05, -1.0, 0.5, z[i], 3.0, 0.5, z[i]])
