@@ -1,7 +1,7 @@
 # Regime screening (issue 30): headwind, V_max/U_inf = 2.0, over the default dataset (no new simulation).
 # max_steps by the rule fixed before the screening: a straight flight at full thrust in still air over
 # the longest start-target distance (6.744 h) fits twice over: ceil(2 x 6.744 / (2.0 x 0.0875)) = 78.
-# Screening runs the baselines only (no agent is trained here):
+# Screening runs the baselines only:
 #   snakemake --cores 2 --configfile config/regimes/headwind-v2.yaml -- <the screening targets of scripts/regime_screening.py>
 profile: regime-headwind-v2
 paths:
@@ -12,5 +12,14 @@ env:
   max_steps: 78
   start_box: [[2.2, 4.6], [0.1, 1.5], [-0.8, 0.8]]    # swapped: the UAV starts behind B2
   target_box: [[-1.8, -0.6], [0.1, 1.5], [-0.8, 0.8]]   # and its target lies before B1
+# Chosen by the screening (results/regimes/README.md, Dec 24 2026): the regime study trains here, under the
+# default recipe, 1 M steps per run: the variants of issue 30 with 3 seeds, 5 for the key comparison
+# (flow-aware against its flow-zeroed twin).
 agents:
-  train_variants: []
+  variants:
+    mlp: {arch: mlp, label: "PPO+MLP (no memory)", seeds: [0, 1, 2]}
+    lstm: {seeds: [0, 1, 2]}
+    gtrxl: {seeds: [0, 1, 2]}
+    flow-gtrxl: {seeds: [0, 1, 2, 3, 4]}
+    flow-gtrxl-zeroflow: {arch: flow-gtrxl, label: "Flow-aware, flow zeroed", seeds: [0, 1, 2, 3, 4], set: {flow_gtrxl: {flow_input: zero}}}
+    flow-gtrxl-onboard: {arch: flow-gtrxl, label: "Flow-aware, onboard sensing", seeds: [0, 1, 2], set: {flow_gtrxl: {flow_input: onboard}}}
