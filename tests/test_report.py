@@ -181,3 +181,23 @@ def test_bad_inputs(tmp_path, results):
     assert isinstance(result.exception, UrbannavError)
     assert "straight.csv: missing columns" in str(result.exception)
     assert not (out / "report.md").exists()
+
+
+def test_table1_sets_failure_beside_failure_and_crash_beside_crash():
+    """The paper's Zermelo crash rate is all its failures (61.3 + 38.7 = 100), its agents' are crashes only:
+    Table 1 compares each with the same quantity of ours, and gives the paper no crash-only Zermelo figure."""
+    from urbannav_cli.report.document import table1
+
+    def stat(x):
+        return {"mean": x, "sd": float("nan"), "n_seeds": 1}
+
+    keys = ("crash", "out_of_bounds", "timeout", "steps_to_target", "energy", "path_length", "normalised_return",
+            "thrust")
+    methods = {m: {"display": m, "aggregate": {"success": stat(s), **{k: stat(1.0) for k in keys}}}
+               for m, s in (("zermelo", 86.2), ("flow-gtrxl", 99.8))}
+    header, rows = table1({"methods": methods})
+    cols = {name: i for i, name in enumerate(header)}
+    zermelo, flow = rows
+    assert zermelo[cols["Failure % (paper)¹"]] == "38.7" and zermelo[cols["Crash % (paper)¹"]] == "–"
+    assert zermelo[cols["Failure % (ours)¹"]] == "13.8"
+    assert flow[cols["Failure % (paper)¹"]] == "2.4" and flow[cols["Crash % (paper)¹"]] == "0.2"

@@ -29,15 +29,18 @@ def thrust_fraction(stat: dict, v_max: float) -> dict:
 def table1(evaluation: dict, v_max: float = 2.0) -> tuple[list[str], list[list[str]]]:
     """Header and rows of Table 1: our numbers beside the paper's, one row per method (``v_max``:
     env.speed_max, for the thrust column)."""
-    header = ["Method", "Success % (paper)", "Success % (ours)", "Crash % (paper)¹", "Failure % (ours)¹",
-              "Crash % (ours)", "Out of bounds %", "Timeout %", "Steps to target (successes)", "Energy (all ep.)",
+    header = ["Method", "Success % (paper)", "Success % (ours)", "Failure % (paper)¹", "Failure % (ours)¹",
+              "Crash % (paper)¹", "Crash % (ours)", "Out of bounds %", "Timeout %", "Steps to target (successes)",
+              "Energy (all ep.)",
               "Path length (all ep.)", "Eval. return, norm.²", "Thrust V/V_max", "Seeds"]
     rows = []
     for method, m in evaluation["methods"].items():
         a, paper = m["aggregate"], PAPER.get(method)
         failure = {"mean": 100.0 - a["success"]["mean"], "sd": a["success"]["sd"]}
+        paper_crash = "–" if not paper or paper["crash"] is None else f"{paper['crash']:.1f}"
         rows.append([m["display"], f"{paper['success']:.1f}" if paper else "–", fmt(a["success"]),
-                     f"{paper['crash']:.1f}" if paper else "–", fmt(failure), fmt(a["crash"]), fmt(a["out_of_bounds"]),
+                     f"{100.0 - paper['success']:.1f}" if paper else "–", fmt(failure), paper_crash, fmt(a["crash"]),
+                     fmt(a["out_of_bounds"]),
                      fmt(a["timeout"]), fmt(a["steps_to_target"]), fmt(a["energy"], 2), fmt(a["path_length"], 2),
                      fmt(a["normalised_return"], 3), fmt(thrust_fraction(a["thrust"], v_max), 2),
                      str(a["success"]["n_seeds"])])
@@ -151,9 +154,11 @@ def sections(cfg: dict, evaluation: dict, rates: dict, times: dict, figures: dic
                     "Mean ± s.d. over training seeds (s.d. omitted with one seed)."),
            ("heading", "Table 1: our results beside the paper's"),
            ("table", table1(evaluation, float(cfg["env"]["speed_max"]))),
-           ("para", "¹ The paper's \"crash rate\" counts every failure (its success and crash rates add up to "
-                    "100%), so it compares with our failure rate (100 − success); our crash rate counts only hits "
-                    "of a building or the ground, out of bounds and timeouts are listed separately."),
+           ("para", "¹ Failure is 100 − success. Crash is a hit of a building or the ground; out of bounds and "
+                    "timeouts are listed separately. The paper's Zermelo row gives a crash rate equal to its failure "
+                    "rate (38.7 = 100 − 61.3), so it counts every failure as a crash and has no crash-only figure "
+                    "(–); its agents' crash rates (0.2, 0.4, 0.5 %) are crashes only, beside 2.2, 3.9 and 12.8 % of "
+                    "failures that are not."),
            ("heading", "What the numbers say"),
            ("list", findings(evaluation, rates))]
     if "learning_curves" in figures:

@@ -33,8 +33,9 @@ def display_names(cfg: dict | None = None) -> dict[str, str]:
 DISPLAY = display_names()  # the packaged defaults' names (a profile's own: display_names(cfg))
 METHOD_ORDER = tuple(DISPLAY)
 # Table 1 of Tonti & Vinuesa 2025: success and crash rates (%) on 1000 start-goal pairs; the paper's
-# "crash" counts every failure (its success + crash = 100), ours only building/ground hits
-PAPER = {"zermelo": {"success": 61.3, "crash": 38.7}, "flow-gtrxl": {"success": 97.6, "crash": 0.2},
+# The paper's Table 1. Its Zermelo "crash" is every failure (success + crash = 100): no crash-only figure
+# (None); its agents' crash rates count crashes only, as ours do.
+PAPER = {"zermelo": {"success": 61.3, "crash": None}, "flow-gtrxl": {"success": 97.6, "crash": 0.2},
          "gtrxl": {"success": 95.7, "crash": 0.4}, "lstm": {"success": 86.7, "crash": 0.5}}
 METRICS = ("success", "crash", "out_of_bounds", "timeout", "steps_to_target", "energy", "path_length",
            "normalised_return", "thrust", "action_change")
