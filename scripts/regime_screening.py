@@ -35,7 +35,7 @@ OUT = ROOT / "results" / "regimes"
 PAPER = "tailwind-v2 (paper)"
 REGIMES = {PAPER: ("config/config.yaml", "results/default"),
            **{name: (f"config/regimes/{name}.yaml", f"results/regimes/{name}")
-              for name in ("tailwind-v1", "tailwind-v0.67", "headwind-v2", "headwind-v1.5")}}
+              for name in ("tailwind-v1", "tailwind-v0p67", "headwind-v2", "headwind-v1p5")}}
 METHODS = {"straight": "straight line", "zermelo": "Zermelo, open loop", "zermelo-start": "Zermelo, start snapshot",
            "zermelo-clairvoyant": "Zermelo, clairvoyant", "zermelo-mpc": "Zermelo, receding horizon"}
 FEASIBLE, OPEN_LOOP_HARD, STRAIGHT_HARD, FLOW_MATTERS = 90.0, 70.0, 30.0, 10.0

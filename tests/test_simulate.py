@@ -631,9 +631,9 @@ def test_limits_fail_before_the_run_with_file_and_key(tmp_path, override, messag
 
 
 def test_limits_pass_for_the_shipped_profiles():
-    """The default, smoke and every config/*.yaml profile pass the limits (and the WALE variant of
-    the default at Re_h = 1e4 on h/32)."""
-    for path in [None, *sorted((SMOKE.parent).glob("*.yaml"))]:
+    """The default, smoke and every config/*.yaml and config/regimes/*.yaml profile load and pass the
+    limits (and the WALE variant of the default at Re_h = 1e4 on h/32)."""
+    for path in [None, *sorted((SMOKE.parent).glob("*.yaml")), *sorted((SMOKE.parent / "regimes").glob("*.yaml"))]:
         lattice_spec(load_config(path))
     lattice_spec(load_config(None, overrides={"simulate": {"cells_per_h": 32, "element_cells": 8, "re_h": 1.0e4,
                                                            "sgs_model": "wale"}}))

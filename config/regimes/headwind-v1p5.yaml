@@ -2,11 +2,11 @@
 # max_steps by the rule fixed before the screening: a straight flight at full thrust in still air over
 # the longest start-target distance (6.744 h) fits twice over: ceil(2 x 6.744 / (1.5 x 0.0875)) = 103.
 # Screening runs the baselines only (no agent is trained here):
-#   snakemake --cores 2 --configfile config/regimes/headwind-v1.5.yaml -- <the screening targets of scripts/regime_screening.py>
-profile: regime-headwind-v1.5
+#   snakemake --cores 2 --configfile config/regimes/headwind-v1p5.yaml -- <the screening targets of scripts/regime_screening.py>
+profile: regime-headwind-v1p5
 paths:
   data: data/default
-  results: results/regimes/headwind-v1.5
+  results: results/regimes/headwind-v1p5
 env:
   speed_max: 1.5
   max_steps: 103
