@@ -95,3 +95,57 @@ def test_iqm_bootstrap_matches_the_per_replicate_loop():
     ref = np.array([iqm(x[idx[b], np.arange(2)]) for b in range(500)])
     assert point == iqm(x)
     np.testing.assert_allclose([lo, hi], np.quantile(ref, [0.025, 0.975]), rtol=1e-12, atol=1e-15)
+
+
+# ---- paired difference over seeds and pairs --------------------------------------------------------
+
+def _simulated(rng, n_seeds, pairs, shift, seed_sd=0.4):
+    """0/1 outcomes (n_seeds, n_pairs) of a method whose logit is pair difficulty + shift + a seed effect."""
+    logit = pairs[None, :] + shift + rng.normal(0.0, seed_sd, (n_seeds, 1))
+    return (rng.random(logit.shape) < 1.0 / (1.0 + np.exp(-logit))).astype(float)
+
+
+def test_paired_difference_of_identical_and_opposite_outcomes_is_exact():
+    x = np.random.default_rng(0).random((3, 50)) < 0.7
+    same = stats.paired_difference(x, x)  # the same runs seen as two methods: no per-pair difference,
+    assert same["difference"] == 0.0 and same["low"] == -same["high"] < 0  # but each side's seed spread
+    one = stats.paired_difference(x[:1], x[:1])  # one deterministic run each: nothing varies
+    assert one["difference"] == one["low"] == one["high"] == 0.0
+    ones, zeros = np.ones((3, 40)), np.zeros((1, 40))
+    apart = stats.paired_difference(ones, zeros)
+    assert (apart["difference"], apart["low"], apart["high"]) == (1.0, 1.0, 1.0)
+    swapped = stats.paired_difference(zeros, ones)
+    assert swapped["difference"] == -1.0
+
+
+def test_paired_difference_covers_the_true_difference_about_as_often_as_stated():
+    """Monte Carlo: 3 seeds against 3 seeds, seed effects and pair difficulties drawn afresh each time;
+    the true difference is that of the model's expected success over the pair and seed distributions."""
+    rng = np.random.default_rng(1)
+    truth_pairs = rng.normal(1.0, 1.5, 200_000)
+    seeds = rng.normal(0.0, 0.4, (200, 1))
+
+    def expected(shift):
+        return float(np.mean(1.0 / (1.0 + np.exp(-(truth_pairs[None, :2000] + shift + seeds)))))
+
+    true = expected(0.3) - expected(0.0)
+    covered, trials = 0, 300
+    for _ in range(trials):
+        pairs = rng.normal(1.0, 1.5, 300)
+        r = stats.paired_difference(_simulated(rng, 3, pairs, 0.3), _simulated(rng, 3, pairs, 0.0))
+        covered += r["low"] <= true <= r["high"]
+    assert 0.88 <= covered / trials <= 0.995, covered / trials
+
+
+def test_paired_difference_rejects_mismatched_pairs():
+    with pytest.raises(ValueError, match="same >= 2 pairs"):
+        stats.paired_difference(np.zeros((2, 10)), np.zeros((2, 9)))
+
+
+def test_difference_verdicts():
+    assert stats.difference_verdict(0.5, 2.0) == "A above B"
+    assert stats.difference_verdict(-2.0, -0.1) == "B above A"
+    assert stats.difference_verdict(-0.4, 0.3) == "not resolved"
+    assert stats.difference_verdict(-0.4, 0.3, claimed=1.9) == "not resolved; the claimed +1.9 excluded"
+    assert stats.difference_verdict(12.0, 15.0, claimed=36.3) == "A above B; the claimed +36.3 excluded"
+    assert stats.difference_verdict(-0.4, 2.3, claimed=1.9) == "not resolved"

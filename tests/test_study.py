@@ -239,3 +239,16 @@ def test_the_report_states_the_seed_target(study):
     # the fixture's multi-seed rows spread 4 points at most around their medians: all within
     assert "## Robustness to the training seed" in study["md"]
     assert "Met by 4 of the 4 methods with several seeds; 0 of their 18 seeds (0 %) lie farther off" in study["md"]
+
+
+def test_success_differences_name_the_paper_effect_and_refuse_one_seed_verdicts():
+    rng = np.random.default_rng(0)
+    agent = {s: {"success": (rng.random(400) < 0.99).astype(int)} for s in range(3)}
+    zermelo = {None: {"success": (rng.random(400) < 0.6).astype(int)}}
+    tables = {"lstm": agent, "zermelo": zermelo, "gtrxl": {0: agent[0]}}
+    d = study_stats.success_difference(tables, "lstm", "zermelo", study_stats.paper_difference("lstm", "zermelo"))
+    assert d["low"] > 0 and d["verdict"] == "A above B" + (
+        "" if d["low"] <= 25.4 <= d["high"] else "; the claimed +25.4 excluded")
+    assert study_stats.paper_difference("lstm", "zermelo") == pytest.approx(25.4)
+    one = study_stats.success_difference(tables, "gtrxl", "zermelo")
+    assert one["verdict"] == study_stats.SINGLE_SEED and one["n_a"] == 1

@@ -120,3 +120,54 @@ def rank_with_ties(names: Sequence[str], intervals: Sequence[tuple[float, float]
     sign = -1.0 if higher_is_better else 1.0
     order = sorted(range(len(names)), key=lambda i: (ranks[i], sign * points[i]))
     return [(ranks[i], names[i]) for i in order]
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> dict:
+    """Difference of two methods' mean outcome on the same pairs, with an interval over seeds and pairs.
+
+    ``a`` (n_a, P) and ``b`` (n_b, P): one row per training seed (a deterministic baseline has one
+    row), one column per test pair, the same pairs in the same order for both; values 0/1 (success) or
+    any per-pair score. The estimate is D = mean(a) − mean(b) (per-pair differences d_p of the
+    seed means, averaged over the pairs). Its variance has three parts, estimated separately:
+
+    - the spread between training runs of each method, s² / n over its per-seed means (none for a
+      method with one row: a deterministic baseline has no training seed; an agent with one seed then
+      covers the pairs only);
+    - the sampling of the pairs, the variance of d_p over the P pairs / P.
+
+    The interval is D ± t_ν √V with ν from Welch–Satterthwaite over the parts: a normal-theory interval
+    whose coverage is near nominal for seed effects that are roughly normal (checked by simulation in
+    ``tests/test_stats.py``; the pair part counts the seed-by-pair noise a second time, so it errs wide).
+    Returns ``{"difference", "low", "high", "se", "dof", "n_a", "n_b", "n_pairs"}`` in the units of the
+    inputs (× 100 for points of a success rate).
+    """
+    a, b = np.atleast_2d(np.asarray(a, np.float64)), np.atleast_2d(np.asarray(b, np.float64))
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1] or a.shape[1] < 2:
+        raise ValueError(f"outcomes must be (seeds, pairs) arrays over the same >= 2 pairs, got {a.shape} and {b.shape}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    pairs = a.shape[1]
+    d = a.mean(axis=0) - b.mean(axis=0)
+    parts = [(float(np.var(d, ddof=1)) / pairs, pairs - 1)]
+    for x in (a, b):
+        if x.shape[0] > 1:
+            parts.append((float(np.var(x.mean(axis=1), ddof=1)) / x.shape[0], x.shape[0] - 1))
+    variance = sum(v for v, _ in parts)
+    if variance > 0:
+        dof = variance ** 2 / sum(v ** 2 / k for v, k in parts if v > 0)
+        half = float(_st.t.ppf(0.5 + 0.5 * confidence, dof)) * variance ** 0.5
+    else:
+        dof, half = float("inf"), 0.0
+    diff = float(d.mean())
+    return {"difference": diff, "low": diff - half, "high": diff + half, "se": variance ** 0.5, "dof": float(dof),
+            "n_a": a.shape[0], "n_b": b.shape[0], "n_pairs": pairs}
+
+
+def difference_verdict(low: float, high: float, claimed: float | None = None) -> str:
+    """A difference's verdict from its interval [low, high]: "A above B" (the interval lies above 0),
+    "B above A" (below 0), else "not resolved"; with ``claimed`` (an effect size someone reports), a
+    claimed effect outside the interval is also named: "...; the claimed +x excluded"."""
+    text = "A above B" if low > 0 else "B above A" if high < 0 else "not resolved"
+    if claimed is not None and not low <= claimed <= high:
+        text += f"; the claimed {claimed:+.1f} excluded"
+    return text

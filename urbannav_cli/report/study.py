@@ -17,12 +17,20 @@ import math
 import numpy as np
 
 from ..common.config import deep_merge
-from ..common.stats import iqm, mcnemar, normal_quantile, rank_with_ties, stratified_bootstrap_ci, wilson_interval
+from ..common.stats import (difference_verdict, iqm, mcnemar, normal_quantile, paired_difference, rank_with_ties,
+                            stratified_bootstrap_ci, wilson_interval)
 from ..common.variants import resolve_variant, variant_names
 
 # the paper's ordering by success rate, as claims "a beats b" (Tonti & Vinuesa 2025, Table 1)
 PAPER_CLAIMS = (("flow-gtrxl", "gtrxl"), ("gtrxl", "lstm"), ("lstm", "zermelo"), ("flow-gtrxl", "zermelo"))
 MEMORY_VARIANTS = ("lstm", "gtrxl", "flow-gtrxl")
+
+
+def paper_difference(a: str, b: str) -> float | None:
+    """The paper's success of ``a`` − ``b`` in points (its Table 1), where it gives both."""
+    from .metrics import PAPER
+
+    return PAPER[a]["success"] - PAPER[b]["success"] if a in PAPER and b in PAPER else None
 ALPHA = 0.05  # McNemar significance level per seed
 
 
@@ -164,6 +172,29 @@ def paired_tests(tables: dict, a: str, b: str) -> dict:
             "no_difference": len(tests) - better_a - better_b}
 
 
+def success_difference(tables: dict, a: str, b: str, claimed: float | None = None) -> dict:
+    """Success of ``a`` − ``b`` in points on the same pairs, with the 95 % interval of
+    :func:`urbannav_cli.common.stats.paired_difference` over both methods' seeds and the pairs, and
+    its verdict (``claimed``: the paper's difference, named when the interval excludes it). An agent with
+    one training seed leaves it not resolved: its interval covers the pairs, not the spread between runs."""
+    def runs(m):
+        return np.stack([np.asarray(tables[m][s]["success"], np.float64) for s in sorted(tables[m], key=str)])
+
+    d = paired_difference(100.0 * runs(a), 100.0 * runs(b))
+    one_seed_agent = any(list(tables[m]) != [None] and len(tables[m]) == 1 for m in (a, b))
+    judged = SINGLE_SEED if one_seed_agent else difference_verdict(d["low"], d["high"], claimed)
+    return {"a": a, "b": b, **d, "claimed": claimed, "verdict": judged}
+
+
+def difference_pairs(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
+    """The differences the report gives intervals for: the paper's claims, the ablations against their
+    reference (:func:`comparisons`), and every trained variant against open-loop Zermelo."""
+    pairs = comparisons(cfg, methods)
+    pairs += [(v, "zermelo") for v in variant_names(cfg) if v in methods and "zermelo" in methods
+              and (v, "zermelo") not in pairs]
+    return pairs
+
+
 def comparisons(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
     """The pairs tested: the paper's claims, each variant against the memory variant of its
     architecture (ablations), the memoryless MLP against every memory variant."""
@@ -256,6 +287,8 @@ def study_statistics(cfg: dict, tables: dict, evaluation: dict, zero_shot: dict 
               for a, b in PAPER_CLAIMS if a in rates and b in rates]
     out = {"rates": rates, "ranking": [{"rank": r, "method": m} for r, m in ranking], "paper_claims": claims,
            "paired": [paired_tests(tables, a, b) for a, b in comparisons(cfg, methods)],
+           "differences": [success_difference(tables, a, b, paper_difference(a, b))
+                           for a, b in difference_pairs(cfg, methods)],
            "crossing": crossing_split(cfg, tables),
            "seed_robustness": seed_robustness(tables, float(cfg["env"]["speed_max"])),
            "aggregate": {m: evaluation["methods"][m]["aggregate"] for m in methods}}
@@ -366,6 +399,20 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
                            "single run is paired with every seed. Discordant pairs: A only / B only, one per seed."),
                   ("table", (["A", "B", "Seeds", "A better", "B better", "No significant difference",
                               "Discordant A/B"], rows))]
+    if stats.get("differences"):
+        rows = [[display[d["a"]], display[d["b"]], f"{d['difference']:+.2f}", f"[{d['low']:+.2f}, {d['high']:+.2f}]",
+                 f"{d['n_a']} / {d['n_b']}", "–" if d["claimed"] is None else f"{d['claimed']:+.1f}", d["verdict"]]
+                for d in stats["differences"]]
+        parts += [("heading", "Differences in success on the same pairs, with intervals over seeds and pairs"),
+                  ("para", "Success of A − B in points, over the same test pairs. The 95% interval is D ± t·se, where "
+                           "se² adds each side's spread between training seeds (s²/n over its per-seed rates; none "
+                           "for a one-run baseline) and the sampling of the pairs (the variance of the per-pair "
+                           "differences / pairs), with Welch–Satterthwaite degrees of freedom: a normal-theory "
+                           "interval, near nominal in simulation, slightly wide (common.stats.paired_difference). "
+                           "A above B / B above A: the interval excludes 0; a paper difference outside the interval "
+                           "is named as excluded."),
+                  ("table", (["A", "B", "A − B (points)", "95% interval", "Seeds A / B", "Paper's A − B", "Verdict"],
+                             rows))]
     if stats.get("crossing"):
         cr = stats["crossing"]
         rows = [[display[m], f"{v['crossing']:.1f}", f"{v['clear']:.1f}"] for m, v in cr["methods"].items()]
