@@ -149,3 +149,11 @@ def test_difference_verdicts():
     assert stats.difference_verdict(-0.4, 0.3, claimed=1.9) == "not resolved; the claimed +1.9 excluded"
     assert stats.difference_verdict(12.0, 15.0, claimed=36.3) == "A above B; the claimed +36.3 excluded"
     assert stats.difference_verdict(-0.4, 2.3, claimed=1.9) == "not resolved"
+
+
+def test_holm_matches_the_step_down_rule_and_keeps_the_order():
+    p = [0.01, 0.04, 0.03, 0.005]
+    # sorted 0.005, 0.01, 0.03, 0.04 → ×4, ×3, ×2, ×1 → 0.02, 0.03, 0.06, 0.06 (monotone)
+    assert stats.holm(p) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert stats.holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])
+    assert stats.holm([]) == []

@@ -252,3 +252,12 @@ def test_success_differences_name_the_paper_effect_and_refuse_one_seed_verdicts(
     assert study_stats.paper_difference("lstm", "zermelo") == pytest.approx(25.4)
     one = study_stats.success_difference(tables, "gtrxl", "zermelo")
     assert one["verdict"] == study_stats.SINGLE_SEED and one["n_a"] == 1
+
+
+def test_mcnemar_counts_use_holm_over_every_test_of_the_report():
+    paired = [{"tests": [{"p_value": 0.03, "a_only": 9, "b_only": 1}]},
+              {"tests": [{"p_value": 0.04, "a_only": 8, "b_only": 1}, {"p_value": 0.001, "a_only": 1, "b_only": 20}]}]
+    out = study_stats.holm_corrected(paired)
+    assert [t["p_holm"] for p in out for t in p["tests"]] == pytest.approx([0.06, 0.06, 0.003])
+    assert (out[0]["a_better"], out[0]["no_difference"]) == (0, 1)  # 0.03 alone would have counted
+    assert (out[1]["a_better"], out[1]["b_better"], out[1]["n_tests"]) == (0, 1, 3)

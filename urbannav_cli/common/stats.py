@@ -171,3 +171,17 @@ def difference_verdict(low: float, high: float, claimed: float | None = None) ->
     if claimed is not None and not low <= claimed <= high:
         text += f"; the claimed {claimed:+.1f} excluded"
     return text
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment of ``p_values`` (one family of tests): adjusted p-values, in the
+    input order, each ≤ 1; reject where the adjusted value is below the family-wise level."""
+    p = np.asarray(p_values, dtype=np.float64)
+    m = p.size
+    order = np.argsort(p, kind="stable")
+    adjusted = np.empty(m)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        adjusted[i] = running
+    return adjusted.tolist()

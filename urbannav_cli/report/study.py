@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from ..common.config import deep_merge
-from ..common.stats import (difference_verdict, iqm, mcnemar, normal_quantile, paired_difference, rank_with_ties,
+from ..common.stats import (difference_verdict, holm, iqm, mcnemar, normal_quantile, paired_difference, rank_with_ties,
                             stratified_bootstrap_ci, wilson_interval)
 from ..common.variants import resolve_variant, variant_names
 
@@ -195,6 +195,21 @@ def difference_pairs(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
     return pairs
 
 
+def holm_corrected(paired: list[dict]) -> list[dict]:
+    """The McNemar tests of every comparison of one report as one family: each test gets its Holm-adjusted
+    p-value (``p_holm``), and a comparison's counts of seeds where A (or B) is better use it at
+    :data:`ALPHA`; ``n_tests`` is the size of the family."""
+    tests = [t for p in paired for t in p["tests"]]
+    for t, adjusted in zip(tests, holm([t["p_value"] for t in tests])):
+        t["p_holm"] = adjusted
+    for p in paired:
+        p["a_better"] = sum(t["p_holm"] < ALPHA and t["a_only"] > t["b_only"] for t in p["tests"])
+        p["b_better"] = sum(t["p_holm"] < ALPHA and t["b_only"] > t["a_only"] for t in p["tests"])
+        p["no_difference"] = len(p["tests"]) - p["a_better"] - p["b_better"]
+        p["n_tests"] = len(tests)
+    return paired
+
+
 def comparisons(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
     """The pairs tested: the paper's claims, each variant against the memory variant of its
     architecture (ablations), the memoryless MLP against every memory variant."""
@@ -286,7 +301,7 @@ def study_statistics(cfg: dict, tables: dict, evaluation: dict, zero_shot: dict 
     claims = [{"better": a, "worse": b, "verdict": verdict(rates[a]["success"], rates[b]["success"])}
               for a, b in PAPER_CLAIMS if a in rates and b in rates]
     out = {"rates": rates, "ranking": [{"rank": r, "method": m} for r, m in ranking], "paper_claims": claims,
-           "paired": [paired_tests(tables, a, b) for a, b in comparisons(cfg, methods)],
+           "paired": holm_corrected([paired_tests(tables, a, b) for a, b in comparisons(cfg, methods)]),
            "differences": [success_difference(tables, a, b, paper_difference(a, b))
                            for a, b in difference_pairs(cfg, methods)],
            "crossing": crossing_split(cfg, tables),
@@ -394,9 +409,12 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
         rows = [[display[p["a"]], display[p["b"]], str(len(p["tests"])), str(p["a_better"]), str(p["b_better"]),
                  str(p["no_difference"]),
                  ", ".join(f"{t['a_only']}/{t['b_only']}" for t in p["tests"])] for p in stats["paired"]]
+        n_tests = stats["paired"][0].get("n_tests", sum(len(p["tests"]) for p in stats["paired"]))
         parts += [("heading", "Paired per-episode tests (McNemar, within seeds)"),
-                  ("para", f"Each seed's success on the same pairs, exact McNemar test at p < {ALPHA}; a baseline's "
-                           "single run is paired with every seed. Discordant pairs: A only / B only, one per seed."),
+                  ("para", f"Each seed's success on the same pairs, exact McNemar test; a baseline's single run is "
+                           f"paired with every seed. The {n_tests} tests of this report are one family: a seed counts "
+                           f"as better where its Holm-adjusted p-value is below {ALPHA}. Discordant pairs: A only / "
+                           "B only, one per seed."),
                   ("table", (["A", "B", "Seeds", "A better", "B better", "No significant difference",
                               "Discordant A/B"], rows))]
     if stats.get("differences"):
