@@ -9,9 +9,9 @@ runs of ``results/study`` (the old recipe, 10 epochs x 4 minibatches), and appli
 - the median over its seeds of the env steps to a training success of :data:`TRAIN_SUCCESS` (the first
   iteration whose finished episodes reach it) is at most :data:`STEPS_TOLERANCE` x the study's median.
 
-Test success is also compared as a difference (recipe − study) with a 95 % percentile interval from a
-bootstrap that resamples the 1000 test pairs (the same pairs for both, so paired) and, within each
-side, the training seeds. Writes ``results/recipe-speed/summary.csv`` (one row per run),
+Test success is also compared as a difference (recipe − study) on the same 1000 test pairs, with the
+95 % interval of :func:`urbannav_cli.common.stats.paired_difference` (each side's spread between
+training seeds and the sampling of the pairs). Writes ``results/recipe-speed/summary.csv`` (one row per run),
 ``comparison.csv`` (one row per variant and recipe), ``learning_curves.png`` and ``README.md``.
 
     python scripts/recipe_speed_summary.py
@@ -29,6 +29,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from urbannav_cli.common.stats import paired_difference  # noqa: E402
+
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 OUT = RESULTS / "recipe-speed"
 STUDY = RESULTS / "study"
@@ -39,7 +41,6 @@ SUCCESS_TOLERANCE = 0.5  # points of test success
 STEPS_TOLERANCE = 1.25  # x the study's median env steps to TRAIN_SUCCESS
 TRAIN_SUCCESS = 0.95
 WINDOW = 5  # iterations in the moving mean of the plotted curves
-BOOTSTRAP = 4000
 RUN = re.compile(r"(?P<variant>.+?)(?:-(?P<recipe>e\d+m\d+(?:lr\d+)?))?_s(?P<seed>\d+)$")
 
 
@@ -66,21 +67,6 @@ def steps_to(progress: pd.DataFrame, level: float) -> float:
     return float(hit.iloc[0]) if len(hit) else float("nan")
 
 
-def success_difference(new: list[np.ndarray], old: list[np.ndarray], seed: int = 0) -> tuple[float, float, float]:
-    """Mean success (points) of ``new`` − ``old`` (lists of per-seed 0/1 arrays over the same pairs),
-    with a 95 % interval resampling the pairs (shared) and each side's seeds."""
-    a, b = np.stack(new).astype(float), np.stack(old).astype(float)  # (seeds, pairs)
-    rng = np.random.default_rng(seed)
-    pairs = a.shape[1]
-    draws = np.empty(BOOTSTRAP)
-    for i in range(BOOTSTRAP):
-        p = rng.integers(0, pairs, pairs)
-        sa, sb = rng.integers(0, len(a), len(a)), rng.integers(0, len(b), len(b))
-        draws[i] = a[sa][:, p].mean() - b[sb][:, p].mean()
-    lo, hi = np.percentile(draws, [2.5, 97.5])
-    return 100 * (a.mean() - b.mean()), 100 * lo, 100 * hi
-
-
 def main() -> None:
     found = runs()
     rows = [{"run": r["run"], "variant": r["variant"], "recipe": r["recipe"], "seed": r["seed"],
@@ -103,8 +89,9 @@ def main() -> None:
             mine = [r for r in found if r["variant"] == variant and r["recipe"] == recipe]
             if not mine:
                 continue
-            diff, lo, hi = success_difference([r["test"].success.to_numpy() for r in mine],
-                                              [r["test"].success.to_numpy() for r in base])
+            d = paired_difference(100.0 * np.stack([r["test"].success.to_numpy() for r in mine]),
+                                  100.0 * np.stack([r["test"].success.to_numpy() for r in base]))
+            diff, lo, hi = d["difference"], d["low"], d["high"]
             steps = float(np.median([steps_to(r["progress"], TRAIN_SUCCESS) for r in mine]))
             success = float(np.mean([100 * r["test"].success.mean() for r in mine]))
             comparison.append({
@@ -156,8 +143,9 @@ def write_readme(comp: pd.DataFrame) -> None:
              "(`results/study`, the old recipe). The rule is the one fixed in `config/recipe-speed.yaml`: "
              f"test success within {SUCCESS_TOLERANCE} points of the study's and median env steps to "
              f"{TRAIN_SUCCESS} training success within {STEPS_TOLERANCE}x the study's median. "
-             "The difference is recipe − study, with a 95 % interval resampling the 1000 test pairs (paired) "
-             "and the seeds of each side. Training wall times are of two trainings at once on 2 cores.", "",
+             "The difference is recipe − study on the same 1000 test pairs, with the 95 % interval of "
+             "`common.stats.paired_difference` (each side's seed spread and the pairs' sampling). "
+             "Training wall times are of two trainings at once on 2 cores.", "",
              "| variant | recipe | seeds | test success % (study) | difference [95 %] | steps to 0.95, median (study) "
              "| ratio | keeps success | keeps speed of learning | train wall s, median |",
              "|---|---|---|---|---|---|---|---|---|---|"]
