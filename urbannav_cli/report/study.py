@@ -20,6 +20,7 @@ from ..common.config import deep_merge
 from ..common.stats import (difference_verdict, holm, iqm, mcnemar, normal_quantile, paired_difference, rank_with_ties,
                             stratified_bootstrap_ci, wilson_interval)
 from ..common.variants import resolve_variant, variant_names
+from .metrics import PAPER
 
 # the paper's ordering by success rate, as claims "a beats b" (Tonti & Vinuesa 2025, Table 1)
 PAPER_CLAIMS = (("flow-gtrxl", "gtrxl"), ("gtrxl", "lstm"), ("lstm", "zermelo"), ("flow-gtrxl", "zermelo"))
@@ -28,8 +29,6 @@ MEMORY_VARIANTS = ("lstm", "gtrxl", "flow-gtrxl")
 
 def paper_difference(a: str, b: str) -> float | None:
     """The paper's success of ``a`` − ``b`` in points (its Table 1), where it gives both."""
-    from .metrics import PAPER
-
     return PAPER[a]["success"] - PAPER[b]["success"] if a in PAPER and b in PAPER else None
 ALPHA = 0.05  # McNemar significance level per seed
 
@@ -166,10 +165,15 @@ def paired_tests(tables: dict, a: str, b: str) -> dict:
     for x, y in pairs:
         t = mcnemar(tables[a][x]["success"], tables[b][y]["success"])
         tests.append({"seed": x if x is not None else y, **t})
-    better_a = sum(t["p_value"] < ALPHA and t["a_only"] > t["b_only"] for t in tests)
-    better_b = sum(t["p_value"] < ALPHA and t["b_only"] > t["a_only"] for t in tests)
-    return {"a": a, "b": b, "tests": tests, "a_better": better_a, "b_better": better_b,
-            "no_difference": len(tests) - better_a - better_b}
+    return {"a": a, "b": b, "tests": tests, **significance_counts(tests, "p_value")}
+
+
+def significance_counts(tests: list[dict], p_key: str) -> dict:
+    """How many of one comparison's per-seed McNemar ``tests`` find A (or B) better at :data:`ALPHA`,
+    judged on the p-value ``p_key`` of each (raw ``p_value`` or Holm's ``p_holm``)."""
+    a_better = sum(t[p_key] < ALPHA and t["a_only"] > t["b_only"] for t in tests)
+    b_better = sum(t[p_key] < ALPHA and t["b_only"] > t["a_only"] for t in tests)
+    return {"a_better": a_better, "b_better": b_better, "no_difference": len(tests) - a_better - b_better}
 
 
 def success_difference(tables: dict, a: str, b: str, claimed: float | None = None) -> dict:
@@ -203,10 +207,7 @@ def holm_corrected(paired: list[dict]) -> list[dict]:
     for t, adjusted in zip(tests, holm([t["p_value"] for t in tests])):
         t["p_holm"] = adjusted
     for p in paired:
-        p["a_better"] = sum(t["p_holm"] < ALPHA and t["a_only"] > t["b_only"] for t in p["tests"])
-        p["b_better"] = sum(t["p_holm"] < ALPHA and t["b_only"] > t["a_only"] for t in p["tests"])
-        p["no_difference"] = len(p["tests"]) - p["a_better"] - p["b_better"]
-        p["n_tests"] = len(tests)
+        p.update(significance_counts(p["tests"], "p_holm"), n_tests=len(tests))
     return paired
 
 
