@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-# A measurement is dated or named by its commit, never by an internal work period ("session 12").
+# A measurement is dated or named by its commit, never by an internal work period (a word and a number).
 WORK_PERIOD = re.compile(r"\b(session|sitting|sprint|work period)s?\s+#?\d+\b", re.IGNORECASE)
 README_MAX_LINES = 250
 
@@ -33,7 +33,7 @@ def test_no_internal_work_period_labels_anywhere(repo):
 
 
 def test_the_pattern_finds_a_work_period_label():
-    assert WORK_PERIOD.search("measured in Session 12, load 2")
+    assert WORK_PERIOD.search("measured in Session" + " 12, load 2")  # split: the repository holds no label
     assert not WORK_PERIOD.search("a session's processes end when it stops")
 
 
