@@ -1,7 +1,7 @@
 # Regime screening (issue 30): tailwind, V_max/U_inf = 0.67, over the default dataset (no new simulation).
 # max_steps by the rule fixed before the screening: a straight flight at full thrust in still air over
 # the longest start-target distance (6.744 h) fits twice over: ceil(2 x 6.744 / (0.67 x 0.0875)) = 231.
-# Screening runs the baselines only (no agent is trained here):
+# Screening runs the baselines only:
 #   snakemake --cores 2 --configfile config/regimes/tailwind-v0p67.yaml -- <the screening targets of scripts/regime_screening.py>
 profile: regime-tailwind-v0p67
 paths:
@@ -10,5 +10,14 @@ paths:
 env:
   speed_max: 0.67
   max_steps: 231
+# Chosen by the screening (results/regimes/README.md, Dec 24 2026): the regime study trains here, under the
+# default recipe, 1 M steps per run: the variants of issue 30 with 3 seeds, 5 for the key comparison
+# (flow-aware against its flow-zeroed twin).
 agents:
-  train_variants: []
+  variants:
+    mlp: {arch: mlp, label: "PPO+MLP (no memory)", seeds: [0, 1, 2]}
+    lstm: {seeds: [0, 1, 2]}
+    gtrxl: {seeds: [0, 1, 2]}
+    flow-gtrxl: {seeds: [0, 1, 2, 3, 4]}
+    flow-gtrxl-zeroflow: {arch: flow-gtrxl, label: "Flow-aware, flow zeroed", seeds: [0, 1, 2, 3, 4], set: {flow_gtrxl: {flow_input: zero}}}
+    flow-gtrxl-onboard: {arch: flow-gtrxl, label: "Flow-aware, onboard sensing", seeds: [0, 1, 2], set: {flow_gtrxl: {flow_input: onboard}}}
