@@ -246,6 +246,7 @@ properties:
           properties:
             sensor_noise: {$ref: "#/definitions/sensor_noise"}
             wind_scale: {type: number, exclusiveMinimum: 0}
+            regime: {type: string, minLength: 1, description: "a profile YAML whose env section the agents fly"}
       zero_shot: {type: array, items: {type: string}}
       realisation_seed: {type: [integer, "null"], minimum: 0}
   influence:

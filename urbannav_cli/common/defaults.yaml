@@ -186,6 +186,8 @@ evaluate:
   conditions:                 # zero-shot conditions: `urbannav evaluate --condition NAME` merges NAME's keys over evaluate
     noise: {sensor_noise: {rays: 0.05, position: 0.05, velocity: 0.05}}   # noisy sensors (values above)
     wind: {wind_scale: 1.2}   # a 20 % stronger wind (the whole field scaled, so its gusts too)
+    # a condition may also name `regime: config/regimes/NAME.yaml`: the trained agents then fly that
+    # profile's env section (V_max, boxes, max_steps) zero-shot, in the same flow and reward
   zero_shot: []               # the conditions the workflow evaluates every method in (names of evaluate.conditions)
   realisation_seed: null      # int: the workflow also simulates {paths.data}-seed<N> with simulate.seed N and evaluates every method there
 

@@ -16,7 +16,8 @@ from ..common.errors import fail
 from ..common.lock import output_lock
 from ..common.manifest import write_record
 from ..common.progress import make_progress, summary
-from .protocol import BASELINE_METHODS, check_method, evaluate_method, with_condition
+from .protocol import (BASELINE_METHODS, agent_methods, check_method, evaluate_method, is_regime_condition,
+                       with_condition)
 from .runner import trajectories_path, write_table
 
 
@@ -64,19 +65,24 @@ def command(
 ) -> None:
     """Run the cfg.evaluate.n_pairs fixed pairs (seed cfg.evaluate.seed, test split) and write one row
     per episode: outcome, steps, energy, path length, return and every reward term."""
-    cfg = with_condition(load_config(config), condition)
+    trained_cfg = load_config(config)
+    cfg = with_condition(trained_cfg, condition)
     if split == "train":
         fail(f"--split train: evaluation on the training snapshots {cfg['snapshots']['train']} is refused; "
              "evaluate on the test split")
     if split != "test":
         fail(f"--split {split!r}: expected 'test'")
     check_method(cfg, method)
+    if is_regime_condition(trained_cfg, condition) and method not in agent_methods(cfg):
+        fail(f"--method {method}: --condition {condition} flies another regime, where only trained agents are "
+             "flown zero-shot (a baseline is evaluated in the regime's own profile)")
     with output_lock(out):  # a second evaluate writing the same table is refused (common/lock.py)
-        _run(cfg, method, out, checkpoint, plans, index, split, condition, trained_index)
+        _run(cfg, method, out, checkpoint, plans, index, split, condition, trained_index, trained_cfg)
 
 
 def _run(cfg: dict, method: str, out: Path, checkpoint: Optional[Path], plans: Optional[Path],
-         index: Optional[Path], split: str, condition: str, trained_index: Optional[Path]) -> None:
+         index: Optional[Path], split: str, condition: str, trained_index: Optional[Path],
+         trained_cfg: dict) -> None:
     """Evaluate, write the table + trajectories and the record, under ``out``'s write lock."""
     tic = time.perf_counter()
     n_pairs = int(cfg["evaluate"]["n_pairs"])
@@ -87,7 +93,8 @@ def _run(cfg: dict, method: str, out: Path, checkpoint: Optional[Path], plans: O
             progress.update(task, completed=n_pairs - running)
 
         table, trajectories, extra = evaluate_method(cfg, method, checkpoint=checkpoint, plans_dir=plans,
-                                                     index_dir=index, on_step=on_step, trained_index=trained_index)
+                                                     index_dir=index, on_step=on_step, trained_index=trained_index,
+                                                     trained_cfg=trained_cfg)
     with atomic_file(out) as tmp:
         write_table(tmp, table)
         npz = trajectories_path(out)

@@ -38,15 +38,54 @@ ZERMELO_METHODS = tuple(ZERMELO_PLAN_MODEL)
 BASELINE_METHODS = (*ZERMELO_METHODS, "straight")
 
 
+# What a regime condition (``evaluate.conditions.<name>.regime``) may not change: the flow the UAV
+# flies and how its flights are scored. Only the env section (the UAV and its task) is the regime's.
+REGIME_SHARED_SECTIONS = ("domain", "snapshots", "flow", "reward")
+
+
+def regime_env(cfg: dict, regime: str | Path, condition: str) -> dict:
+    """The ``env`` section of the regime profile ``regime`` (a profile YAML, read and validated like
+    any profile), after checking that it flies the same dataset and scores by the same rules as
+    ``cfg``: a one-line error naming the file and the first section that differs."""
+    from ..common.config import load_config
+
+    path = Path(regime)
+    if not path.is_file():
+        fail(f"evaluate.conditions.{condition}.regime: {path}: no such profile file")
+    other = load_config(path)
+    if other["paths"]["data"] != cfg["paths"]["data"]:
+        fail(f"evaluate.conditions.{condition}.regime: {path} flies paths.data {other['paths']['data']!r}, "
+             f"this profile {cfg['paths']['data']!r}; a regime condition changes the env only")
+    for section in REGIME_SHARED_SECTIONS:
+        if other[section] != cfg[section]:
+            fail(f"evaluate.conditions.{condition}.regime: {path} differs from this profile in section "
+                 f"{section!r}; a regime condition changes the env only")
+    return other["env"]
+
+
 def with_condition(cfg: dict, condition: str | None) -> dict:
     """``cfg`` with the zero-shot condition ``evaluate.conditions[condition]`` merged over its
-    ``evaluate`` section (None or "nominal": ``cfg`` itself)."""
+    ``evaluate`` section (None or "nominal": ``cfg`` itself). A condition with a ``regime`` (a
+    profile YAML) also takes that profile's ``env`` section: the agents trained under ``cfg`` fly
+    the other regime's UAV and task (its V_max, turn limits, boxes and max_steps) zero-shot, in the
+    same flow, scored by the same reward (:func:`regime_env`)."""
     if condition in (None, "nominal"):
         return cfg
     conditions = cfg["evaluate"].get("conditions") or {}
     if condition not in conditions:
         fail(f"--condition {condition!r}: not in evaluate.conditions (known: nominal, {', '.join(conditions)})")
-    return {**cfg, "evaluate": deep_merge(cfg["evaluate"], conditions[condition])}
+    change = dict(conditions[condition])
+    regime = change.pop("regime", None)
+    out = {**cfg, "evaluate": deep_merge(cfg["evaluate"], change)}
+    if regime is not None:
+        out["env"] = regime_env(cfg, regime, condition)
+    return out
+
+
+def is_regime_condition(cfg: dict, condition: str) -> bool:
+    """Whether zero-shot condition ``condition`` flies another regime's env (only trained agents are
+    flown there: a baseline's plans and the straight line belong to the regime they were made in)."""
+    return "regime" in ((cfg["evaluate"].get("conditions") or {}).get(condition) or {})
 
 
 def scaled_flow(flow, scale: float):
@@ -103,18 +142,39 @@ def checked_plans(cfg: dict, plans_dir: Path | None, pairs: dict, model: str = "
     return {k: v[:n] for k, v in arrays.items()}
 
 
+def flown_by(policy, trained_cfg: dict, cfg: dict, checkpoint: Path):
+    """``policy`` (trained under ``trained_cfg``) set up to fly ``cfg``'s env: the same observation
+    space is required (a one-line error otherwise), and its normalised actions in [-1, 1] are scaled
+    to the flown UAV's limits (V_max, turn_max): the policy commands a fraction of full thrust and of
+    the largest turn, on whichever airframe it flies."""
+    if trained_cfg["env"] == cfg["env"]:
+        return policy
+    from ..env.core import action_space, observation_space
+    from ..env.params import env_spec
+
+    trained, flown = env_spec(trained_cfg), env_spec(cfg)
+    if observation_space(trained, policy.obs_mode) != observation_space(flown, policy.obs_mode):
+        fail(f"{checkpoint}: its observation space under the profile it was trained in differs from the "
+             "flown regime's; a regime condition may not change what the UAV observes")
+    policy.action_scale = np.asarray(action_space(flown).high, np.float32)
+    return policy
+
+
 def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path | None, plans_dir: Path | None,
-                    index_dir: Path | None = None):
+                    index_dir: Path | None = None, trained_cfg: dict | None = None):
     """(controller, obs_mode, extra manifest params) for ``method`` (``index_dir``: the flow source,
     which an agent's checkpoint must have been trained on; None = the analytic flow). For an agent,
-    ``extra["flow_input"]`` is the checkpoint's flow input, which the evaluation env reproduces."""
+    ``extra["flow_input"]`` is the checkpoint's flow input, which the evaluation env reproduces.
+    ``trained_cfg``: the config the checkpoint was trained under, when ``cfg`` flies another regime
+    (:func:`with_condition`); default ``cfg``."""
     env = cfg["env"]
     if method in agent_methods(cfg):
         if checkpoint is None:
             fail(f"--checkpoint: required for --method {method}")
         from ..agents.policy import load_policy  # torch is imported only for the agents
 
-        policy = load_policy(checkpoint, cfg, index_dir)
+        trained_cfg = cfg if trained_cfg is None else trained_cfg
+        policy = flown_by(load_policy(checkpoint, trained_cfg, index_dir), trained_cfg, cfg, checkpoint)
         if getattr(policy, "variant", method) != method:
             fail(f"{checkpoint}: a {policy.variant} checkpoint, but --method is {method}")
         extra = {"checkpoint": str(checkpoint), "arch": policy.arch, "flow_input": policy.flow_input}
@@ -136,18 +196,20 @@ def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path 
 
 def evaluate_method(cfg: dict, method: str, checkpoint: Path | None = None, plans_dir: Path | None = None,
                     index_dir: Path | None = None, on_step=None,
-                    trained_index: Path | None = None) -> tuple[dict, dict, dict]:
+                    trained_index: Path | None = None, trained_cfg: dict | None = None) -> tuple[dict, dict, dict]:
     """(per-episode table, trajectories, extra manifest params) of ``method`` on the evaluation pairs,
     flown in the test split of ``index_dir`` under ``cfg["evaluate"]``'s sensor noise and wind scale
-    (see :func:`with_condition`). ``trained_index``: the flow source the checkpoint was trained on,
-    when it is another realisation than ``index_dir`` (default: ``index_dir``)."""
+    and ``cfg["env"]`` (see :func:`with_condition`). ``trained_index``: the flow source the checkpoint
+    was trained on, when it is another realisation than ``index_dir`` (default: ``index_dir``);
+    ``trained_cfg``: the config it was trained under, when ``cfg`` flies another regime."""
     check_method(cfg, method)
     pairs = evaluation_pairs(cfg)
     scale = float(cfg["evaluate"]["wind_scale"])
     flow = scaled_flow(make_flow(cfg, index_dir, split="test"), scale)
     noise = sensor_noise(cfg["evaluate"]["sensor_noise"])
     controller, obs_mode, extra = make_controller(cfg, method, flow, pairs, checkpoint, plans_dir,
-                                                  index_dir if trained_index is None else trained_index)
+                                                  index_dir if trained_index is None else trained_index,
+                                                  trained_cfg)
     table, trajectories = run_episodes(cfg, flow, pairs, controller, obs_mode=obs_mode,
                                        n_trajectories=int(cfg["evaluate"]["n_trajectories"]), on_step=on_step,
                                        sensor_noise=noise,

@@ -334,8 +334,14 @@ def _condition_text(cfg: dict, name: str) -> str:
     cond = cfg["evaluate"]["conditions"].get(name)
     if cond is None:
         return "an independent flow realisation (another simulate.seed), the agents trained on the default one"
+    cond = dict(cond)
+    regime = cond.pop("regime", None)
     evaluate = deep_merge(cfg["evaluate"], cond)  # the condition over the nominal evaluate section
     noise, scale, words = evaluate["sensor_noise"], evaluate["wind_scale"], []
+    if regime is not None:
+        words.append(f"the env of the regime profile `{regime}` (its V_max, boxes and max_steps; the same flow and "
+                     "reward), the agents trained in this profile flown zero-shot, their normalised actions scaled "
+                     "to that UAV's limits")
     if any(noise[k] for k in ("rays", "position", "velocity")):
         words.append(f"ray readings ± uniform {noise['rays']} of the sensor range, Gaussian position noise "
                      f"s.d. {noise['position']} h and flow-velocity noise s.d. {noise['velocity']} U_inf")

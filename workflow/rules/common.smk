@@ -209,7 +209,7 @@ ZERMELO_MINUTES = 30 + math.ceil(CFG["evaluate"]["n_pairs"] * 1.0 / 60)
 TRAIN_GPUS = 1 if CFG["agents"]["device"] == "cuda" else 0
 
 
-# ---- zero-shot evaluation (workflow/rules/study.smk; REALISATION*, ZERMELO_PLANS are defined there and in
+# ---- zero-shot evaluation (workflow/rules/study.smk; REALISATION*, REGIME_FILES, ZERMELO_PLANS are defined there and in
 # evaluate.smk, read when Snakemake calls these) ----
 
 def zero_shot_index(condition):
@@ -220,6 +220,8 @@ def zero_shot_index(condition):
 def zero_shot_inputs(w):
     """Inputs of one zero-shot table: the flow index, and the run directory or the Zermelo plans."""
     inputs = {"index": zero_shot_index(w.condition), "trained": f"{DATA}/index"}
+    if w.condition in REGIME_FILES:  # the regime's profile: a change to it re-flies the condition
+        inputs["regime"] = REGIME_FILES[w.condition]
     if w.method in ZERMELO_PLANS:
         inputs["plans"] = f"{RESULTS}/{ZERMELO_PLANS[w.method]}"
     elif w.method != "straight":

@@ -11,11 +11,16 @@ ZERO_SHOT = list(CFG["evaluate"]["zero_shot"])
 for _name in ZERO_SHOT:
     if _name not in CFG["evaluate"]["conditions"]:
         raise ValueError(f"evaluate.zero_shot: {_name!r} is not in evaluate.conditions")
+# condition -> the profile whose env it flies (evaluate.conditions.<name>.regime), an input of its tables
+REGIME_FILES = {c: CFG["evaluate"]["conditions"][c]["regime"] for c in ZERO_SHOT
+                if "regime" in CFG["evaluate"]["conditions"][c]}
 REALISATION = None if REALISATION_SEED is None else f"seed{REALISATION_SEED}"
 REALISATION_DATA = None if REALISATION is None else f"{DATA}-{REALISATION}"
 ZERO_SHOT_CONDITIONS = ZERO_SHOT + ([REALISATION] if REALISATION else [])
 ZERO_SHOT_METHODS = RUN_NAMES + ZERMELO_METHODS + ["straight"]
-ZERO_SHOT_TABLES = [f"{RESULTS}/zeroshot/{c}/{m}.csv" for c in ZERO_SHOT_CONDITIONS for m in ZERO_SHOT_METHODS]
+# a condition with a `regime` (another profile's env) flies the trained agents only
+ZERO_SHOT_TABLES = [f"{RESULTS}/zeroshot/{c}/{m}.csv" for c in ZERO_SHOT_CONDITIONS
+                    for m in (RUN_NAMES if c in REGIME_FILES else ZERO_SHOT_METHODS)]
 
 
 rule evaluate_zero_shot:
