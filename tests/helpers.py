@@ -39,3 +39,22 @@ def write_eval(path: Path, success: np.ndarray, rng, thrust: float = 1.0) -> Non
             terms = rng.normal(size=K.N_TERMS)
             w.writerow([i, outcome[i], int(success[i]), int(not success[i]), 0, 0, 10 + i, 1.5, 3.0,
                         terms.sum(), *terms, 0.1, 8, thrust, 0.05, -1.0, 0.5, z[i], 3.0, 0.5, z[i]])
+
+
+def plan_and_evaluate(cfg_path: Path, plans: Path, methods: tuple[str, ...]) -> dict[str, Path]:
+    """Run ``urbannav zermelo`` into ``plans`` and ``urbannav evaluate`` of each of ``methods`` (baselines)
+    into ``plans.parent/eval/<method>.csv``, asserting that each succeeds; returns the tables' paths."""
+    from typer.testing import CliRunner
+
+    from urbannav_cli.cli import app
+
+    runner = CliRunner()
+    result = runner.invoke(app, ["zermelo", "--config", str(cfg_path), "--out", str(plans)])
+    assert result.exit_code == 0, result.output
+    tables = {}
+    for method in methods:
+        tables[method] = plans.parent / "eval" / f"{method}.csv"
+        result = runner.invoke(app, ["evaluate", "--config", str(cfg_path), "--method", method,
+                                     "--plans", str(plans), "--out", str(tables[method])])
+        assert result.exit_code == 0, result.output
+    return tables

@@ -16,7 +16,7 @@ from urbannav_cli.env import kernels as K
 from urbannav_cli.evaluate.protocol import evaluate_method, evaluation_pairs
 from urbannav_cli.evaluate.runner import COLUMNS
 
-from helpers import smoke_yaml
+from helpers import plan_and_evaluate, smoke_yaml
 
 N_PAIRS = 6
 
@@ -26,15 +26,9 @@ def setup(tmp_path_factory):
     """A smoke config with 6 pairs, its Zermelo plans, and the straight and zermelo tables."""
     tmp = tmp_path_factory.mktemp("evaluate")
     cfg_path = smoke_yaml(tmp, evaluate={"n_pairs": N_PAIRS, "n_trajectories": 3})
-    runner = CliRunner()
     plans = tmp / "plans"
-    assert runner.invoke(app, ["zermelo", "--config", str(cfg_path), "--out", str(plans)]).exit_code == 0
     tables = {}
-    for method in ("straight", "zermelo"):
-        out = tmp / "eval" / f"{method}.csv"
-        result = runner.invoke(app, ["evaluate", "--config", str(cfg_path), "--method", method,
-                                     "--plans", str(plans), "--out", str(out)])
-        assert result.exit_code == 0, result.output
+    for method, out in plan_and_evaluate(cfg_path, plans, ("straight", "zermelo")).items():
         with open(out) as f:
             tables[method] = list(csv.DictReader(f))
     return {"tmp": tmp, "cfg_path": cfg_path, "cfg": load_config(cfg_path), "plans": plans, "tables": tables}

@@ -60,7 +60,7 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
                 figures.plot_trajectories(npz, cfg["domain"], out / name, m["display"])
                 made[f"trajectories_{method}"] = name
                 break
-    zermelo = zermelo_report.zermelo_metrics(results, evaluation)
+    zermelo = zermelo_report.zermelo_metrics(results, evaluation, cfg)
     parts = zermelo_report.insert_after_findings(document.sections(cfg, evaluation, statistics["rates"], times, made,
                                                                    window, rss, speed),
                                                  study.study_parts(statistics, labels, cfg, made)

@@ -78,9 +78,49 @@ def solved_elsewhere(results: Path, evaluation: dict) -> dict:
     return {"infeasible": bad, "solved_by": solved_by, "solved_by_none": sorted(set(bad) - anyone)}
 
 
-def zermelo_metrics(results: Path, evaluation: dict) -> dict:
-    """{"plans": plan_statistics, "decomposition": [row dicts], "infeasible": solved_elsewhere}
-    (rates in %); empty when no plans."""
+# The open-loop methods and the plans they replay (zermelo-mpc re-plans, so it has no single T_f)
+OPEN_LOOP_PLANS = {"zermelo": "frozen-random", "zermelo-start": "frozen-start", "zermelo-clairvoyant": "clairvoyant"}
+REPLAY_PROTOCOLS = {
+    "hold": "after T_f the UAV holds the plan's final thrust with no turn and flies on until the episode ends "
+            "(env.max_steps); the default, and the reading of the paper taken here: its Zermelo success and crash "
+            "rates add up to 100 %, so no flight there ended short of the target without crashing",
+    "stop": "the flight ends at the planned end time T_f: a flight that has not reached the target by then is a "
+            "timeout",
+}
+
+
+def replay_protocols(cfg: dict, results: Path, evaluation: dict) -> dict:
+    """Per open-loop Zermelo method, its outcome rates (%) under both replay protocols (:data:`REPLAY_PROTOCOLS`).
+
+    Exact, from the evaluated (hold) table and the plans: the two protocols fly the same steps up to
+    ceil(T_f / dt) (:meth:`ZermeloProblem.planned_steps`), so an episode that ended within them has
+    the same outcome under both, and one that ended later is a timeout under "stop". Also the number
+    of successes that arrived after T_f. {} without the tables or plans."""
+    from ..zermelo.planner import ZermeloProblem  # numba kernels: imported only when a report needs them
+
+    problem, out = ZermeloProblem.from_config(cfg), {}
+    for method, model in OPEN_LOOP_PLANS.items():
+        info = evaluation["methods"].get(method)
+        plans_dir = Path(results) / PLAN_DIRS[model]
+        if info is None or not (plans_dir / "plans.npz").is_file():
+            continue
+        arrays, _ = read_plans(plans_dir)
+        planned = {int(p): problem.planned_steps(x) for p, x in zip(arrays["pair_id"], arrays["params"])}
+        table = read_csv(Path(next(iter(info["tables"].values()))), ("pair_id", "outcome", "steps"))
+        late = np.array([int(s) > planned[int(p)] for p, s in zip(table["pair_id"], table["steps"])])
+        hold = np.asarray(table["outcome"]).astype(str)
+        stop = np.where(late, "timeout", hold)
+        out[method] = {"hold": {o: 100.0 * float(np.mean(hold == o)) for o in OUTCOMES},
+                       "stop": {o: 100.0 * float(np.mean(stop == o)) for o in OUTCOMES},
+                       "successes_after_t_final": int(np.sum(late & (hold == "success"))),
+                       "successes": int(np.sum(hold == "success")), "episodes": int(hold.size),
+                       "median_planned_steps": float(np.median(list(planned.values())))}
+    return out
+
+
+def zermelo_metrics(results: Path, evaluation: dict, cfg: dict | None = None) -> dict:
+    """{"plans": plan_statistics, "decomposition": [row dicts], "infeasible": solved_elsewhere,
+    "replay": replay_protocols (with ``cfg``)} (rates in %); empty when no plans."""
     plans = plan_statistics(results)
     if not plans:
         return {}
@@ -97,7 +137,10 @@ def zermelo_metrics(results: Path, evaluation: dict) -> dict:
         if rates is not None:
             rows.append({"row": number, "method": source, "planned_in": planned, "replayed_in": replayed,
                          "loop": loop, **rates})
-    return {"plans": plans, "decomposition": rows, "infeasible": solved_elsewhere(results, evaluation)}
+    out = {"plans": plans, "decomposition": rows, "infeasible": solved_elsewhere(results, evaluation)}
+    if cfg is not None:
+        out["replay"] = replay_protocols(cfg, results, evaluation)
+    return out
 
 
 def statements(metrics: dict) -> list[str]:
@@ -157,6 +200,22 @@ def zermelo_parts(metrics: dict) -> list[tuple]:
         ("table", (["row", "planned in", "replayed in", "loop", "success %", "crash %", "out of bounds %",
                     "timeout %"], dec_rows)),
         ("list", statements(metrics)),
+        *replay_parts(metrics.get("replay") or {}),
+    ]
+
+
+def replay_parts(replay: dict) -> list[tuple]:
+    """The report parts comparing the two replay protocols of the open-loop plans; [] without them."""
+    if not replay:
+        return []
+    rows = [[method, f"{r['median_planned_steps']:.0f}", f"{r['hold']['success']:.1f}", f"{r['stop']['success']:.1f}",
+             f"{r['successes_after_t_final']} of {r['successes']}", f"{r['hold']['crash']:.1f}",
+             f"{r['stop']['crash']:.1f}", f"{r['stop']['timeout']:.1f}"] for method, r in replay.items()]
+    return [
+        ("heading", "Zermelo: the replay after the planned end time T_f"),
+        ("list", [f"**{name}**: {text}." for name, text in REPLAY_PROTOCOLS.items()]),
+        ("table", (["method", "median planned steps", "success % (hold)", "success % (stop)",
+                    "successes after T_f", "crash % (hold)", "crash % (stop)", "timeout % (stop)"], rows)),
     ]
 
 

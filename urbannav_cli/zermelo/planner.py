@@ -284,6 +284,11 @@ class ZermeloProblem:
         ro.plan_controls(np.asarray(params, np.float64), self.knots, self.weights, out.shape[0], out)
         return out
 
+    def planned_steps(self, params: np.ndarray) -> int:
+        """Env steps the plan ``params`` covers, ceil(T_f / dt): after them its replay holds the final
+        thrust with no turn (:func:`rollout.plan_controls`, whose count this is)."""
+        return int(ro.plan_controls(np.asarray(params, np.float64), self.knots, self.weights, 0, np.empty((0, 3))))
+
     def planned_path(self, params, model: Model, state0, target) -> np.ndarray:
         """Positions (n_planned + 1, 3) the plan predicts in ``model``."""
         path = np.full((self.max_steps + 1, 3), np.nan)
