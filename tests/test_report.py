@@ -73,9 +73,9 @@ def test_report_numbers_and_findings(tmp_path, results):
     assert "| lstm_s0 | 12,288 | 14.0 | 10.0 | 878 | 2048 | 0.9500 |" in md
     assert "61.3" in md and "86.7" in md  # the paper's numbers beside ours
     assert "45.0 ± 7.1" in md
-    # 40 and 50 % over two seeds (widened to the Wilson interval of 45 % over the 10 pairs) against 6/10
-    # (Wilson [31.3, 83.2]): the intervals overlap, so no ordering is claimed
-    assert "PPO+LSTM (45.0% [20.1, 72.6]) against open-loop Zermelo (60.0% [31.3, 83.2]): not resolved" in md
+    # 40 and 50 % over two seeds (the t interval over seeds and pairs: two seeds leave about one degree of
+    # freedom, so it is wide) against 6/10 (Wilson [31.3, 83.2]): the intervals overlap, no ordering is claimed
+    assert "PPO+LSTM (45.0% [8.2, 81.8]) against open-loop Zermelo (60.0% [31.3, 83.2]): not resolved" in md
     assert ("By mean success the paper's methods order Zermelo > PPO+LSTM; the paper's order is "
             "PPO+LSTM > Zermelo. Judged from the 95% intervals, the paper's claims read: PPO+LSTM above "
             "Zermelo: not resolved at this sample size.") in md

@@ -137,6 +137,26 @@ def test_paired_difference_covers_the_true_difference_about_as_often_as_stated()
     assert 0.88 <= covered / trials <= 0.995, covered / trials
 
 
+def test_three_seed_mean_interval_covers_as_stated_where_the_seed_bootstrap_does_not():
+    """Monte Carlo, 3 seeds of one method: mean_interval covers the expected success about 95 % of the
+    time; the percentile bootstrap over the 3 seeds (their range, at best) covers far less."""
+    rng = np.random.default_rng(2)
+    truth_pairs = rng.normal(1.0, 1.5, 200_000)
+    seed_effects = rng.normal(0.0, 0.6, (400, 1))
+    true = float(np.mean(1.0 / (1.0 + np.exp(-(truth_pairs[None, :2000] + seed_effects)))))
+    covered = bootstrap_covered = 0
+    trials = 300
+    for _ in range(trials):
+        x = _simulated(rng, 3, rng.normal(1.0, 1.5, 300), 0.0, seed_sd=0.6)
+        r = stats.mean_interval(x)
+        assert r["n_seeds"] == 3 and r["mean"] == pytest.approx(x.mean())
+        covered += r["low"] <= true <= r["high"]
+        _, lo, hi = stats.stratified_bootstrap_ci(x.mean(axis=1), n_boot=200, seed=0)
+        bootstrap_covered += lo <= true <= hi
+    assert 0.90 <= covered / trials <= 0.995, covered / trials
+    assert bootstrap_covered / trials < 0.85, bootstrap_covered / trials
+
+
 def test_paired_difference_rejects_mismatched_pairs():
     with pytest.raises(ValueError, match="same >= 2 pairs"):
         stats.paired_difference(np.zeros((2, 10)), np.zeros((2, 9)))

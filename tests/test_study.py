@@ -18,7 +18,6 @@ from urbannav_cli.cli import app
 from urbannav_cli.common.config import load_config
 from urbannav_cli.common.errors import UrbannavError
 from urbannav_cli.common.variants import resolve_variant, train_variants, variant_label, variant_names, variant_seeds
-from urbannav_cli.common.stats import wilson_interval
 from urbannav_cli.report import study as study_stats
 from urbannav_cli.report.study import SEEDS_AND_PAIRS, segment_crosses_boxes, verdict
 
@@ -30,6 +29,20 @@ RATES = {"flow-gtrxl": [90, 92, 94, 96, 98], "gtrxl": [89, 91, 93, 95, 97], "lst
          "flow-gtrxl-nce0": [60, 62, 64]}
 BASELINES = {"zermelo": 80, "straight": 30}
 NCE0 = {"arch": "flow-gtrxl", "label": "Flow-aware, λ = 0", "seeds": [0, 1, 2], "set": {"flow_gtrxl": {"aux_coef": 0.0}}}
+
+
+def seeds_and_pairs_interval(rates: list[int]) -> list[float]:
+    """The 95 % interval (points) of the mean success of seeds solving pairs i < r for r in ``rates``,
+    computed here from its definition: V = var(per-pair means) / N + var(per-seed means) / n,
+    t with the Welch–Satterthwaite degrees of freedom."""
+    from scipy import stats
+
+    x = np.array([nested(r) for r in rates], float)
+    parts = [(x.mean(axis=0).var(ddof=1) / N, N - 1), (x.mean(axis=1).var(ddof=1) / len(rates), len(rates) - 1)]
+    v = sum(p for p, _ in parts)
+    dof = v ** 2 / sum(p ** 2 / k for p, k in parts)
+    half = stats.t.ppf(0.975, dof) * np.sqrt(v)
+    return [100 * (x.mean() - half), 100 * (x.mean() + half)]
 
 
 def nested(k: int) -> np.ndarray:
@@ -76,10 +89,9 @@ def test_mean_sd_iqm_interval_and_worst_seed(study):
     s = study["study"]["rates"]["flow-gtrxl"]["success"]
     assert s["mean"] == pytest.approx(94.0) and s["sd"] == pytest.approx(np.std(RATES["flow-gtrxl"], ddof=1))
     assert s["iqm"] == pytest.approx(94.0)  # middle three of five seeds
-    assert 90.0 <= s["ci95_seeds"][0] < 94.0 < s["ci95_seeds"][1] <= 98.0
-    # widened to the Wilson interval of 94 % over the 100 pairs, which is wider than the seeds' spread
-    lo, hi = wilson_interval(94, 100)
-    assert s["ci95"] == pytest.approx([100 * lo, 100 * hi]) and s["interval"] == SEEDS_AND_PAIRS
+    # over seeds and pairs: the seeds' spread s²/5 plus the pairs' sampling, Welch–Satterthwaite t
+    assert s["ci95"] == pytest.approx(seeds_and_pairs_interval(RATES["flow-gtrxl"])) and s["interval"] == SEEDS_AND_PAIRS
+    assert s["ci95"][0] < 90.0 and s["ci95"][1] > 98.0  # wider than the five seeds' range
     assert s["worst"] == {"seed": 0, "value": 90.0}
     crash = study["study"]["rates"]["lstm"]["crash"]
     assert crash["mean"] == pytest.approx(46.0) and crash["worst"] == {"seed": 0, "value": 50.0}
@@ -91,9 +103,10 @@ def test_mean_sd_iqm_interval_and_worst_seed(study):
 def test_ranking_declares_ties_where_intervals_overlap(study):
     ranks = {r["method"]: r["rank"] for r in study["study"]["ranking"]}
     assert ranks["flow-gtrxl"] == ranks["gtrxl"] == 1  # 94 vs 93, overlapping
-    # over 100 pairs: 93 % [86.3, 96.6] and Zermelo's 80 % [71.1, 86.7] overlap, but 94 % [87.5, 97.2] lies
-    # wholly above Zermelo: rank 2 (ties do not chain); 62 % and 54 % overlap, below the three above them
-    assert ranks["zermelo"] == 2 and ranks["flow-gtrxl-nce0"] == ranks["lstm"] == 4 and ranks["straight"] == 6
+    # over seeds and pairs: 94 % [89.0, 99.0] and 93 % [87.7, 98.3] both lie wholly above Zermelo's 80 %
+    # [71.1, 86.7] (Wilson over its 100 episodes): rank 3; 62 % [52.2, 71.8] overlaps Zermelo and ties with it
+    # at rank 3, 54 % [44.0, 64.0] overlaps 62 % but lies below Zermelo: rank 4 (ties do not chain)
+    assert ranks["zermelo"] == ranks["flow-gtrxl-nce0"] == 3 and ranks["lstm"] == 4 and ranks["straight"] == 6
 
 
 def test_paper_ordering_verdicts(study):
@@ -147,10 +160,10 @@ def test_thrust_smoothness_scope_and_zero_shot_in_the_report(study):
     assert wind["flow-gtrxl"]["mean"] == pytest.approx(74.0) and wind["zermelo"]["mean"] == pytest.approx(70.0)
     change = study["study"]["zero_shot_change"]["wind"]
     flow = change["flow-gtrxl"]
-    # every seed loses exactly 20 points (a zero-width bootstrap over seeds), widened by the pairs' sampling:
-    # the normal interval of the mean per-pair change (pair i lost in the seeds with r - 20 <= i < r)
+    # every seed loses exactly 20 points (no spread between seeds), so only the pairs' sampling is left: the
+    # t interval (N - 1 degrees of freedom) of the mean per-pair change (pair i lost in the seeds with r - 20 <= i < r)
     per_pair = -np.mean([(np.arange(N) >= r - 20) & (np.arange(N) < r) for r in RATES["flow-gtrxl"]], axis=0)
-    half = 100 * 1.959964 * per_pair.std(ddof=1) / np.sqrt(N)
+    half = 100 * 1.984217 * per_pair.std(ddof=1) / np.sqrt(N)
     assert flow["mean"] == pytest.approx(-20.0) and flow["ci95"] == pytest.approx([-20.0 - half, -20.0 + half])
     assert change["flow-gtrxl"]["verdict"] == "lower" and change["flow-gtrxl"]["seeds_lower"] == 5
     assert change["zermelo"]["ci95"] is None and change["zermelo"]["p_value"] == pytest.approx(2 * 0.5 ** 10)

@@ -163,6 +163,20 @@ def paired_difference(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) ->
             "n_a": a.shape[0], "n_b": b.shape[0], "n_pairs": pairs}
 
 
+def mean_interval(a: np.ndarray, confidence: float = 0.95) -> dict:
+    """One method's mean outcome over seeds and pairs with the interval of :func:`paired_difference`
+    (the same variance model: the spread between its training runs, s² / n over the per-seed means,
+    plus the sampling of the pairs; Welch–Satterthwaite t), as its difference from a method that
+    scores 0 on every pair. ``a`` (n_seeds, P). Returns ``{"mean", "low", "high", "se", "dof",
+    "n_seeds", "n_pairs"}``; with 3 seeds the seed part has 2 degrees of freedom, so the interval is
+    honest about how little 3 training runs say (a percentile bootstrap over 3 seeds is the range of
+    the seeds, which covers about 75 %)."""
+    a = np.atleast_2d(np.asarray(a, np.float64))
+    d = paired_difference(a, np.zeros((1, a.shape[1])), confidence)
+    return {"mean": d["difference"], "low": d["low"], "high": d["high"], "se": d["se"], "dof": d["dof"],
+            "n_seeds": d["n_a"], "n_pairs": d["n_pairs"]}
+
+
 def difference_verdict(low: float, high: float, claimed: float | None = None) -> str:
     """A difference's verdict from its interval [low, high]: "A above B" (the interval lies above 0),
     "B above A" (below 0), else "not resolved"; with ``claimed`` (an effect size someone reports), a

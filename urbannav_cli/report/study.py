@@ -4,10 +4,13 @@ zero-shot conditions. Functions take the per-episode tables of :func:`metrics.re
 (``{method: {seed: columns}}``; a baseline has one table under seed ``None``) and return plain dicts;
 :func:`study_parts` turns them into report sections.
 
-Intervals: a method with several seeds gets the 95 % stratified-bootstrap interval of its mean rate
-over seeds (rliable style, :func:`urbannav_cli.common.stats.stratified_bootstrap_ci`, 2000
-replicates, bootstrap seed 0) and the interquartile mean over seeds; a deterministic baseline (one
-run) gets the Wilson 95 % interval over its episodes. Rates are % of the evaluation episodes.
+Intervals: a method with several seeds gets the 95 % interval of :func:`urbannav_cli.common.stats.mean_interval`
+over seeds and pairs (the spread between its training runs plus the sampling of the pairs,
+Welch–Satterthwaite t; the model of every paired difference here, its coverage checked by simulation
+in tests/test_stats.py), clipped to [0, 100]; beside it the interquartile mean over seeds with its
+stratified-bootstrap interval (rliable style, 2000 replicates, bootstrap seed 0). A deterministic
+baseline (one run) gets the Wilson 95 % interval over its episodes. Rates are % of the evaluation
+episodes.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import math
 import numpy as np
 
 from ..common.config import deep_merge
-from ..common.stats import (difference_verdict, holm, iqm, mcnemar, normal_quantile, paired_difference, rank_with_ties,
+from ..common.stats import (difference_verdict, holm, iqm, mcnemar, mean_interval, paired_difference, rank_with_ties,
                             stratified_bootstrap_ci, wilson_interval)
 from ..common.variants import resolve_variant, variant_names
 from .metrics import PAPER
@@ -33,8 +36,7 @@ def paper_difference(a: str, b: str) -> float | None:
 ALPHA = 0.05  # McNemar significance level per seed
 
 
-SEEDS_AND_PAIRS = "bootstrap over seeds, widened to the Wilson interval over the pairs"
-Z95 = normal_quantile(0.95)  # z of the two-sided 95 % normal interval (the one Wilson intervals use)
+SEEDS_AND_PAIRS = "t over seeds and pairs (common.stats.mean_interval)"
 
 
 def rate_summary(tables: dict, column: str) -> dict:
@@ -45,15 +47,11 @@ def rate_summary(tables: dict, column: str) -> dict:
     out = {"mean": float(rates.mean()), "sd": float(rates.std(ddof=1)) if len(rates) > 1 else math.nan,
            "n_seeds": len(rates), "per_seed": {str(s): float(r) for s, r in zip(seeds, rates)}}
     if len(rates) > 1:
-        _, lo, hi = stratified_bootstrap_ci(rates)
-        # the bootstrap over seeds sees the spread between training runs only: two seeds at 100 % give
-        # [100, 100]. The pairs are a sample too, so the interval is never narrower than the Wilson
-        # interval of the mean rate over the pairs (what a single run gets).
         n_pairs = min(len(tables[s][column]) for s in seeds)
-        w_lo, w_hi = wilson_interval(float(rates.mean()) / 100.0 * n_pairs, n_pairs)
+        m = mean_interval(np.array([np.asarray(tables[s][column][:n_pairs], float) for s in seeds]))
         iqm_point, iqm_lo, iqm_hi = stratified_bootstrap_ci(rates, statistic=iqm)
-        out.update(ci95=[min(lo, 100.0 * w_lo), max(hi, 100.0 * w_hi)], ci95_seeds=[lo, hi],
-                   interval=SEEDS_AND_PAIRS, iqm=iqm_point, iqm_ci95=[iqm_lo, iqm_hi])
+        out.update(ci95=[max(0.0, 100.0 * m["low"]), min(100.0, 100.0 * m["high"])], interval=SEEDS_AND_PAIRS,
+                   iqm=iqm_point, iqm_ci95=[iqm_lo, iqm_hi])
     else:
         values = np.asarray(tables[seeds[0]][column])
         lo, hi = wilson_interval(int(values.sum()), int(values.size))
@@ -264,12 +262,11 @@ def crossing_split(cfg: dict, tables: dict) -> dict | None:
 def zero_shot_change(nominal: dict, shifted: dict) -> dict:
     """How a condition moves one method's success, on the same pairs: per seed Δ = success in the
     condition − nominal success (points), their mean, and per seed an exact McNemar test of the two
-    outcome columns. With several seeds the 95 % interval is the stratified bootstrap of the mean Δ
-    over seeds, widened where narrower to the normal interval of the mean per-pair change over the
-    pairs (as :func:`rate_summary` widens to the pairs' Wilson interval), and the verdict reads it
-    ("lower" / "higher" when the interval excludes 0); a single
-    run (a baseline, or one seed) has no spread between runs to bootstrap, so its verdict is its
-    McNemar test at level :data:`ALPHA`. Otherwise "no change resolved"."""
+    outcome columns. With several seeds the 95 % interval is :func:`mean_interval` of the per-seed,
+    per-pair changes (paired by seed and by pair; the spread of the seeds' Δ plus the sampling of the
+    pairs), and the verdict reads it ("lower" / "higher" when the interval excludes 0); a single
+    run (a baseline, or one seed) has no spread between runs, so its verdict is its McNemar test at
+    level :data:`ALPHA`. Otherwise "no change resolved"."""
     seeds = sorted((s for s in nominal if s in shifted), key=lambda s: -1 if s is None else s)
     deltas = np.array([100.0 * (np.mean(shifted[s]["success"]) - np.mean(nominal[s]["success"])) for s in seeds])
     tests = [mcnemar(shifted[s]["success"], nominal[s]["success"]) for s in seeds]
@@ -278,14 +275,10 @@ def zero_shot_change(nominal: dict, shifted: dict) -> dict:
     out = {"mean": float(deltas.mean()), "n_seeds": len(seeds), "per_seed": {str(s): float(d) for s, d in zip(seeds, deltas)},
            "seeds_lower": lower, "seeds_higher": higher}
     if len(seeds) > 1:
-        _, lo, hi = stratified_bootstrap_ci(deltas)
-        # widened, as in rate_summary, by the pairs' sampling: a normal interval of the mean per-pair
-        # change (averaged over seeds) over the pairs
         n = min(len(nominal[s]["success"]) for s in seeds)
-        per_pair = np.mean([np.asarray(shifted[s]["success"][:n], float) - np.asarray(nominal[s]["success"][:n], float)
-                            for s in seeds], axis=0)
-        half = 100.0 * Z95 * float(per_pair.std(ddof=1)) / math.sqrt(n) if n > 1 else 0.0
-        lo, hi = min(lo, float(deltas.mean()) - half), max(hi, float(deltas.mean()) + half)
+        change = mean_interval(np.array([np.asarray(shifted[s]["success"][:n], float)
+                                         - np.asarray(nominal[s]["success"][:n], float) for s in seeds]))
+        lo, hi = 100.0 * change["low"], 100.0 * change["high"]
         out.update(ci95=[lo, hi], verdict="lower" if hi < 0 else "higher" if lo > 0 else "no change resolved")
     else:
         out.update(ci95=None, p_value=tests[0]["p_value"],
