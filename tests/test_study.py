@@ -274,3 +274,34 @@ def test_mcnemar_counts_use_holm_over_every_test_of_the_report():
     assert [t["p_holm"] for p in out for t in p["tests"]] == pytest.approx([0.06, 0.06, 0.003])
     assert (out[0]["a_better"], out[0]["no_difference"]) == (0, 1)  # 0.03 alone would have counted
     assert (out[1]["a_better"], out[1]["b_better"], out[1]["n_tests"]) == (0, 1, 3)
+
+
+def test_time_and_energy_are_compared_on_the_commonly_solved_pairs_only():
+    """A flies every pair 2 steps longer than B and spends 0.5 more; pair 0 is failed by one of A's seeds
+    and pair 1 by B, with absurd steps there, so only pairs 2.. enter."""
+    n, dt = 12, 0.25
+    steps_b = np.arange(n, dtype=float) + 10
+    success = np.ones(n)
+    a = {}
+    for seed in (0, 1, 2):
+        ok = success.copy()
+        if seed == 1:
+            ok[0] = 0
+        a[seed] = {"success": ok, "steps": np.where(ok > 0, steps_b + 2, 999.0), "energy": 1.0 + 0.1 * steps_b + 0.5}
+    ok_b = success.copy()
+    ok_b[1] = 0
+    b = {None: {"success": ok_b, "steps": np.where(ok_b > 0, steps_b, 999.0), "energy": 1.0 + 0.1 * steps_b}}
+    c = study_stats.common_pair_difference({"a": a, "b": b}, "a", "b", dt)
+    assert (c["n_common"], c["n_pairs"]) == (n - 2, n)
+    assert c["time"]["difference"] == pytest.approx(2 * dt) and c["time"]["low"] == pytest.approx(2 * dt)
+    assert c["energy"]["difference"] == pytest.approx(0.5) and c["energy"]["high"] == pytest.approx(0.5)
+    none = study_stats.common_pair_difference({"a": a, "b": {None: {**b[None], "success": np.zeros(n)}}}, "a", "b", dt)
+    assert none["n_common"] == 0 and none["time"] is None and none["energy"] is None
+
+
+def test_the_report_has_the_common_pair_table(study):
+    common = study["study"]["common_pairs"]
+    first = common[0]
+    a, b = first["a"], first["b"]
+    assert first["n_common"] == min(RATES.get(a, [BASELINES.get(a)]) + RATES.get(b, [BASELINES.get(b)]))
+    assert "Time and energy on the pairs both methods solve" in study["md"]

@@ -188,6 +188,26 @@ def success_difference(tables: dict, a: str, b: str, claimed: float | None = Non
     return {"a": a, "b": b, **d, "claimed": claimed, "verdict": judged}
 
 
+COMMON_PAIR_METRICS = {"time": "time to target (h/U∞)", "energy": "energy"}  # per episode: steps × env.dt, energy
+
+
+def common_pair_difference(tables: dict, a: str, b: str, dt: float) -> dict:
+    """Time to target and energy of ``a`` − ``b`` on the pairs that every run of both methods solves
+    (success saturates; these do not): per pair the mean over each method's seeds, the difference
+    with the 95 % interval of :func:`paired_difference` over seeds and those pairs. Time is steps ×
+    ``dt`` (h/U∞). ``{"a", "b", "n_common", "n_pairs", "time": {...}, "energy": {...}}``; a metric is
+    None where fewer than 2 pairs are common."""
+    def runs(m, column):
+        return np.stack([np.asarray(tables[m][s][column], np.float64) for s in sorted(tables[m], key=str)])
+
+    solved = np.concatenate([runs(a, "success"), runs(b, "success")]).min(axis=0) > 0
+    out = {"a": a, "b": b, "n_common": int(solved.sum()), "n_pairs": int(solved.size)}
+    for key, column, scale in (("time", "steps", dt), ("energy", "energy", 1.0)):
+        out[key] = (paired_difference(scale * runs(a, column)[:, solved], scale * runs(b, column)[:, solved])
+                    if solved.sum() >= 2 else None)
+    return out
+
+
 def difference_pairs(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
     """The differences the report gives intervals for: the paper's claims, the ablations against their
     reference (:func:`comparisons`), and every trained variant against open-loop Zermelo."""
@@ -298,6 +318,8 @@ def study_statistics(cfg: dict, tables: dict, evaluation: dict, zero_shot: dict 
            "paired": holm_corrected([paired_tests(tables, a, b) for a, b in comparisons(cfg, methods)]),
            "differences": [success_difference(tables, a, b, paper_difference(a, b))
                            for a, b in difference_pairs(cfg, methods)],
+           "common_pairs": [common_pair_difference(tables, a, b, float(cfg["env"]["dt"]))
+                            for a, b in difference_pairs(cfg, methods)],
            "crossing": crossing_split(cfg, tables),
            "seed_robustness": seed_robustness(tables, float(cfg["env"]["speed_max"])),
            "aggregate": {m: evaluation["methods"][m]["aggregate"] for m in methods}}
@@ -430,6 +452,21 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
                            "A above B / B above A: the interval excludes 0; a paper difference outside the interval "
                            "is named as excluded."),
                   ("table", (["A", "B", "A − B (points)", "95% interval", "Seeds A / B", "Paper's A − B", "Verdict"],
+                             rows))]
+    if stats.get("common_pairs"):
+        def cell(d):
+            if d is None:
+                return "–", "–"
+            return f"{d['difference']:+.3f}", f"[{d['low']:+.3f}, {d['high']:+.3f}] {difference_verdict(d['low'], d['high'])}"
+
+        rows = [[display[c["a"]], display[c["b"]], f"{c['n_common']} of {c['n_pairs']}", *cell(c["time"]),
+                 *cell(c["energy"])] for c in stats["common_pairs"]]
+        parts += [("heading", "Time and energy on the pairs both methods solve"),
+                  ("para", "On the pairs that every run of A and of B solves: A − B of the time to target "
+                           "(steps × Δt, in h/U∞) and of the energy, per pair the mean over each side's seeds, "
+                           "with the 95% interval over seeds and those pairs (as above). \"A above B\" here means "
+                           "that A takes longer or spends more."),
+                  ("table", (["A", "B", "Common pairs", "Δ time", "95% interval", "Δ energy", "95% interval"],
                              rows))]
     if stats.get("crossing"):
         cr = stats["crossing"]
