@@ -31,6 +31,7 @@ STAGES = [
     ("evaluate", "urbannav_cli.evaluate.cli"),
     ("influence", "urbannav_cli.evaluate.cli_influence"),
     ("report", "urbannav_cli.report.cli"),
+    ("regimes", "urbannav_cli.report.cli_regimes"),
     ("data", "urbannav_cli.data.cli"),
 ]
 
