@@ -13,6 +13,8 @@ from urbannav_cli.cli import app
 from urbannav_cli.common.config import load_config
 from urbannav_cli.common.errors import UrbannavError
 from urbannav_cli.env import kernels as K
+from urbannav_cli.env.episodes import make_flow
+from urbannav_cli.env.vector_env import UrbanFlowNavVec
 from urbannav_cli.evaluate.protocol import evaluate_method, evaluation_pairs
 from urbannav_cli.evaluate.runner import COLUMNS
 
@@ -79,6 +81,17 @@ def test_trajectories_are_saved_beside_the_table(setup):
         assert positions.shape == (3, setup["cfg"]["env"]["max_steps"] + 1, 3)
         for pos, n in zip(positions, steps):
             assert np.isfinite(pos[:n + 1]).all() and np.isnan(pos[n + 1:]).all()
+        # the wind speed met at every saved position: |u| of the flow there, NaN past the episode's end
+        wind = f["wind_speed"]
+        assert wind.shape == positions.shape[:2]
+        np.testing.assert_array_equal(np.isfinite(wind), np.isfinite(positions[..., 0]))
+        cfg, pairs = setup["cfg"], evaluation_pairs(setup["cfg"])
+        venv = UrbanFlowNavVec(N_PAIRS, cfg=cfg, flow=make_flow(cfg, None, split="test"), split="test",
+                               autoreset=False)
+        venv.reset(seed=0, options={k: pairs[k] for k in ("start", "target", "snapshot", "heading")})
+        np.testing.assert_allclose(wind[:, 0], np.linalg.norm(venv.batch.flow_now[:3], axis=1))  # at the start
+        assert 0.05 < float(np.nanmean(wind)) < 2.0  # of the order of U_inf in the analytic flow
+        assert all(np.nanstd(w) > 0 for w in wind)  # it changes along each flight
         # no index in this test: the slice is taken from the packaged analytic flow on its own grid
         assert f["slice_u"].shape == tuple(setup["cfg"]["env"]["analytic_grid_shape"][:2])
 

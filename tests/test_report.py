@@ -201,3 +201,31 @@ def test_table1_sets_failure_beside_failure_and_crash_beside_crash():
     assert zermelo[cols["Failure % (paper)¹"]] == "38.7" and zermelo[cols["Crash % (paper)¹"]] == "–"
     assert zermelo[cols["Failure % (ours)¹"]] == "13.8"
     assert flow[cols["Failure % (paper)¹"]] == "2.4" and flow[cols["Crash % (paper)¹"]] == "0.2"
+
+
+def test_paired_trajectories_colour_by_the_wind_and_report_height(tmp_path):
+    """Two methods' saved flights over the same pairs: the figure is drawn and the stated mean height and
+    wind speed are those of the saved flight points; files without wind speeds are refused."""
+    from urbannav_cli.common.config import load_config
+    from urbannav_cli.report.figures import plot_paired_trajectories
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "smoke.yaml")
+    rng = np.random.default_rng(0)
+    paths = {}
+    for m, height in (("flow-gtrxl", 0.4), ("flow-gtrxl-zeroflow", 1.2)):
+        pos = np.full((2, 6, 3), np.nan)
+        pos[:, :4] = np.stack([np.linspace(-1, 3, 4), np.full(4, height), np.zeros(4)], axis=1)
+        wind = np.where(np.isfinite(pos[..., 0]), 0.5 if height < 1 else 0.9, np.nan)
+        paths[m] = tmp_path / f"{m}.npz"
+        np.savez(paths[m], positions=pos, wind_speed=wind, start=pos[:, 0], target=pos[:, 3], outcome=np.ones(2, int),
+                 steps=np.full(2, 3), slice_u=rng.random((4, 3)).astype(np.float32), slice_z=np.float64(0),
+                 grid_origin=np.zeros(3), grid_spacing=np.ones(3), slice_snapshot=np.int64(0), method=m)
+    stats = plot_paired_trajectories(paths, cfg["domain"], tmp_path / "paired.png", {})
+    assert stats["flow-gtrxl"] == {"mean_height": pytest.approx(0.4), "mean_wind_speed": pytest.approx(0.5)}
+    assert stats["flow-gtrxl-zeroflow"]["mean_height"] == pytest.approx(1.2)
+    assert (tmp_path / "paired.png").stat().st_size > 10_000
+    data = dict(np.load(paths["flow-gtrxl"]))
+    del data["wind_speed"]
+    np.savez(paths["flow-gtrxl"], **data)
+    with pytest.raises(UrbannavError, match="trajectories without wind speeds"):
+        plot_paired_trajectories(paths, cfg["domain"], tmp_path / "paired2.png", {})

@@ -4,8 +4,9 @@
 
 - ``table``: dict of (N,) arrays, one entry per column of :data:`COLUMNS` (pair id, outcome, steps,
   energy, path length, return, the sum of every reward term, ...).
-- ``trajectories``: positions of the first ``n_trajectories`` episodes, NaN-padded
-  (k, max_steps + 1, 3), plus a streamwise-velocity slice for the report's pictures.
+- ``trajectories``: positions (k, max_steps + 1, 3) of the first ``n_trajectories`` episodes and the
+  wind speed |u| (U_inf) the UAV met at each (k, max_steps + 1), NaN-padded, plus a streamwise-velocity
+  slice for the report's pictures.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
     k = min(int(n_trajectories), n)
     positions = np.full((k, max_steps + 1, 3), np.nan)
     positions[:, 0] = pairs["start"][:k]
+    wind = np.full((k, max_steps + 1), np.nan)  # |u_flow| (U_inf) at each saved position
+    wind[:, 0] = np.linalg.norm(venv.batch.flow_now[:k], axis=1)
     term_sums = np.zeros((n, K.N_TERMS))
     last = {"d_target": np.linalg.norm(pairs["target"] - pairs["start"], axis=1)}
     controller.start(venv)
@@ -68,6 +71,7 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
         last["d_target"] = np.where(active, info["d_target"], last["d_target"])
         rows = np.flatnonzero(active[:k])
         positions[rows, step + 1] = venv.batch.state[rows, :3]
+        wind[rows, step + 1] = np.linalg.norm(venv.batch.flow_now[rows], axis=1)
         running = int(venv.batch.active.sum())
         if on_step is not None:
             on_step(running)
@@ -87,7 +91,7 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
         **{f"{key}_{axis}": np.asarray(pairs[key], np.float64)[:, a] for key in ("start", "target")
            for a, axis in enumerate("xyz")},
     }
-    trajectories = {"positions": positions, "start": pairs["start"][:k], "target": pairs["target"][:k],
+    trajectories = {"positions": positions, "wind_speed": wind, "start": pairs["start"][:k], "target": pairs["target"][:k],
                     "outcome": outcome[:k], "steps": totals["l"][:k], **streamwise_slice(flow, int(pairs["snapshot"][0]))}
     return table, trajectories
 

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 
 from ..common.atomic import atomic_dir
@@ -31,6 +32,29 @@ def zero_shot_tables(results: Path, cfg: dict) -> dict:
     root = results / "zeroshot"
     conditions = sorted(p.name for p in root.iterdir() if p.is_dir() and any(p.glob("*.csv"))) if root.is_dir() else []
     return {c: read_eval_tables(results, cfg, f"zeroshot/{c}")[1] for c in conditions}
+
+
+PAIRED = ("flow-gtrxl", "flow-gtrxl-zeroflow")  # the key comparison: the flow-aware agent and its flow-zeroed twin
+PAIRED_FIGURE = "trajectories_flow_vs_zeroed.png"
+
+
+def paired_trajectory_parts(cfg: dict, results: Path, out: Path, labels: dict) -> list[tuple]:
+    """The report section of :func:`figures.plot_paired_trajectories` for :data:`PAIRED` (seed 0 of
+    each), written into ``out``; [] unless both have trajectories with wind speeds."""
+    paths = {m: results / "eval" / f"{m}_s0_trajectories.npz" for m in PAIRED}
+    if not all(p.is_file() for p in paths.values()):
+        return []
+    with np.load(paths[PAIRED[0]]) as first, np.load(paths[PAIRED[1]]) as second:
+        if "wind_speed" not in first.files or "wind_speed" not in second.files:
+            return []
+    stats = figures.plot_paired_trajectories(paths, cfg["domain"], out / PAIRED_FIGURE, labels)
+    a, b = (stats[m] for m in PAIRED)
+    return [("heading", "Where the flow-aware agent and its flow-zeroed twin fly differently"),
+            ("para", f"The first {cfg['evaluate']['n_trajectories']} test pairs, seed 0 of each, every flight coloured "
+                     f"by the wind speed the UAV met. Over these flights: mean height {a['mean_height']:.2f} h against "
+                     f"{b['mean_height']:.2f} h, mean wind speed met {a['mean_wind_speed']:.2f} against "
+                     f"{b['mean_wind_speed']:.2f} U∞ (a handful of flights: a picture, not a statistic)."),
+            ("image", PAIRED_FIGURE)]
 
 
 def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = None) -> dict:
@@ -68,6 +92,10 @@ def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = N
     parts, influence, influence_figure = influence_section.add_section(parts, results, out, labels)
     if influence_figure:
         made["influence"] = influence_figure
+    paired = paired_trajectory_parts(cfg, results, out, labels)
+    if paired:
+        parts += paired
+        made["paired_trajectories"] = PAIRED_FIGURE
     (out / "report.md").write_text(document.render_markdown(parts))
     (out / "report.html").write_text(document.render_html(parts))
     metrics = {"profile": cfg.get("profile"), "n_pairs": cfg["evaluate"]["n_pairs"],

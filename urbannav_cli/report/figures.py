@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..common.errors import fail
 from .metrics import DISPLAY, read_trajectories
 
 VARIANT_COLORS = {"lstm": "tab:blue", "gtrxl": "tab:orange", "flow-gtrxl": "tab:green"}  # paper's Figure 1
@@ -136,6 +137,53 @@ def plot_trajectories(npz_path: Path, domain: dict, path: Path, title: str) -> N
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_paired_trajectories(npz_paths: dict[str, Path], domain: dict, path: Path, labels: dict) -> dict:
+    """The saved flights of two methods over the same pairs (``npz_paths``: method → trajectories file,
+    e.g. the flow-aware agent and its flow-zeroed twin, seed 0): one row per method, side view (x–y,
+    y the height) and top view (x–z), each flight coloured by the wind speed |u| / U∞ the UAV met
+    (one colour scale for all), buildings grey, starts blue, targets gold. Returns per method the mean
+    height (h) and mean wind speed (U∞) over its saved flight points."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import Normalize
+
+    plt = _pyplot()
+    data = {m: read_trajectories(p) for m, p in npz_paths.items()}
+    if any("wind_speed" not in d for d in data.values()):
+        fail(f"{', '.join(map(str, npz_paths.values()))}: trajectories without wind speeds (evaluated before "
+             "they were recorded); re-run `urbannav evaluate`")
+    top = max(float(np.nanmax(d["wind_speed"])) for d in data.values())
+    norm = Normalize(0.0, top)
+    fig, axes = plt.subplots(len(data), 2, figsize=(14, 3.6 * len(data)), squeeze=False)
+    stats = {}
+    for row, (method, d) in zip(axes, data.items()):
+        pos, speed = d["positions"], d["wind_speed"]
+        ok = np.isfinite(pos[..., 0])
+        stats[method] = {"mean_height": float(pos[..., 1][ok].mean()), "mean_wind_speed": float(speed[ok].mean())}
+        for ax, idx, names in ((row[0], (0, 1), ("x", "y")), (row[1], (0, 2), ("x", "z"))):
+            _buildings(ax, domain, idx)
+            for p, u, start, target in zip(pos, speed, d["start"], d["target"]):
+                keep = np.isfinite(p[:, 0])
+                pts = p[keep][:, list(idx)]
+                if len(pts) >= 2:
+                    segments = np.stack([pts[:-1], pts[1:]], axis=1)
+                    lines = LineCollection(segments, cmap="viridis", norm=norm, lw=2.0, zorder=4)
+                    lines.set_array(0.5 * (u[keep][:-1] + u[keep][1:]))
+                    ax.add_collection(lines)
+                ax.plot(start[idx[0]], start[idx[1]], "o", color="blue", ms=4, zorder=5)
+                ax.plot(target[idx[0]], target[idx[1]], "*", color="gold", mec="k", ms=10, zorder=5)
+            _frame(ax, domain, idx, names)
+        row[0].set_title(f"{labels.get(method, method)}: side view (mean height {stats[method]['mean_height']:.2f} h, "
+                         f"mean |u| met {stats[method]['mean_wind_speed']:.2f} U∞)", fontsize=9)
+        row[1].set_title(f"{labels.get(method, method)}: top view", fontsize=9)
+    mappable = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
+    fig.colorbar(mappable, ax=axes.ravel().tolist(), fraction=0.02, pad=0.01, label="wind speed met |u| / U∞")
+    fig.suptitle("The same test pairs (seed 0 of each): each flight coloured by the wind speed the UAV met; "
+                 "blue start, gold target", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return stats
 
 
 def plot_failure_maps(tables: dict, domain: dict, path: Path, labels: dict, methods: list[str]) -> None:
