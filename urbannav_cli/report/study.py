@@ -393,10 +393,11 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
     v_max = float(cfg["env"]["speed_max"])
     parts = [("heading", "The study: every method over its seeds, with intervals"),
              ("para", "Rates are % of the evaluation episodes. Mean ± s.d. over training seeds. For a method with "
-                      "several seeds the 95% CI is the stratified-bootstrap interval of the mean over seeds (the spread "
-                      "between training runs), widened where narrower to the Wilson interval of the mean rate over "
-                      "the pairs (their sampling: two seeds at 100% would otherwise give [100, 100]), and the "
-                      "IQM the interquartile mean over seeds (rliable style); a deterministic baseline has one run, "
+                      "several seeds the 95% CI is the t interval over seeds and pairs: its variance adds the spread "
+                      "between training runs (s²/n over the per-seed rates) and the sampling of the pairs, with "
+                      "Welch–Satterthwaite degrees of freedom (common.stats.mean_interval; 3 seeds leave about 2, so "
+                      "the interval is wide), clipped to [0, 100]; the IQM is the interquartile mean over seeds "
+                      "(rliable style); a deterministic baseline has one run, "
                       "its interval is the Wilson interval over its episodes; so is an agent's with one seed, and that "
                       "interval then covers the sampling of pairs only, not the spread between training runs. "
                       "Worst seed: the seed with the lowest "
@@ -498,9 +499,8 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
                 cells.append("–" if z is None else _change_text(z))
             rows.append(cells)
         parts += [("para", "The change each condition makes, on the same pairs: Δ = success in the condition − "
-                           "nominal success (points), the mean over seeds with its 95% stratified-bootstrap interval "
-                           "over seeds, widened where narrower to the normal interval of the mean per-pair change over "
-                           "the pairs; for a single run (a baseline) the exact McNemar test of its outcomes in the "
+                           "nominal success (points), the mean over seeds with its 95% interval over seeds and pairs "
+                           "(common.stats.mean_interval of the per-seed, per-pair changes); for a single run (a baseline) the exact McNemar test of its outcomes in the "
                            "two conditions instead. The verdict says lower or higher only where the interval "
                            f"excludes 0 (single run: McNemar p < {ALPHA}); the counts are the seeds whose own McNemar "
                            "test is significant, lower / higher."),
