@@ -500,7 +500,8 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
             rows.append(cells)
         parts += [("para", "The change each condition makes, on the same pairs: Δ = success in the condition − "
                            "nominal success (points), the mean over seeds with its 95% interval over seeds and pairs "
-                           "(common.stats.mean_interval of the per-seed, per-pair changes); for a single run (a baseline) the exact McNemar test of its outcomes in the "
+                           "(common.stats.mean_interval of the per-seed, per-pair changes); for a single run "
+                           "(a baseline) the exact McNemar test of its outcomes in the "
                            "two conditions instead. The verdict says lower or higher only where the interval "
                            f"excludes 0 (single run: McNemar p < {ALPHA}); the counts are the seeds whose own McNemar "
                            "test is significant, lower / higher."),
