@@ -102,3 +102,14 @@ def test_a_profile_without_results_is_a_one_line_error_and_writes_nothing(regime
     assert not out.exists() or not any(out.iterdir())
     result = CliRunner().invoke(app, ["regimes", str(tmp_path / "missing.yaml"), "--out", str(out)])
     assert isinstance(result.exception, UrbannavError) and "missing.yaml: no such profile file" in str(result.exception)
+
+
+def test_the_flattening_rule_reads_the_last_two_fifths_of_the_steps():
+    from urbannav_cli.report.regimes import flattening
+
+    steps = np.arange(1, 1001) * 1000.0
+    rising = np.where(steps > 800_000, 0.9, np.where(steps > 600_000, 0.8, 0.5))  # +10 points in the last fifth
+    flat = np.where(steps > 600_000, 0.95, 0.5)  # the same over the last two fifths
+    out = flattening({"mlp": {0: {"global_step": steps, "success": rising}, 1: {"global_step": steps, "success": flat}}})
+    assert out["mlp_s0"]["rise"] == pytest.approx(10.0) and not out["mlp_s0"]["flattened"]
+    assert out["mlp_s1"] == {"rise": pytest.approx(0.0), "flattened": True}

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..common.config import load_config
 from ..common.errors import fail
-from .metrics import display_names, read_eval_tables
+from .metrics import display_names, learning_logs, read_eval_tables
 from .study import common_pair_difference, paper_difference, rate_summary, success_difference
 
 # The verdicts every studied regime gives (issue 30): (A, B) on the same pairs.
@@ -74,6 +74,28 @@ def regime_summary(profile: str | Path) -> dict:
         out["flow_vs_zeroed_common"] = common_pair_difference(tables, "flow-gtrxl", "flow-gtrxl-zeroflow",
                                                               float(cfg["env"]["dt"]))
     out["transfer"] = transfer_summary(cfg, results, tables)
+    out["flattening"] = flattening(learning_logs(results)) if (results / "train").is_dir() else {}
+    return out
+
+
+FLAT_SHARE = 0.2  # the learning-curve rule compares the training success of the last fifth of the steps ...
+FLAT_POINTS = 1.0  # ... with the fifth before it: flattened when it rose by less than this (points)
+
+
+def flattening(logs: dict) -> dict:
+    """The budget rule of the regime study, fixed before its runs: a run's learning curve has flattened
+    when its training success over the episodes of the last :data:`FLAT_SHARE` of its env steps is less
+    than :data:`FLAT_POINTS` points above that of the share before it. ``logs``: :func:`learning_logs`.
+    ``{run: {"rise": points, "flattened": bool}}``."""
+    out = {}
+    for variant, seeds in logs.items():
+        for seed, log in seeds.items():
+            steps, success = np.asarray(log["global_step"], float), np.asarray(log["success"], float)
+            end = float(steps.max())
+            late = steps > end * (1 - FLAT_SHARE)
+            before = (steps > end * (1 - 2 * FLAT_SHARE)) & ~late
+            rise = 100.0 * (float(success[late].mean()) - float(success[before].mean()))
+            out[f"{variant}_s{seed}"] = {"rise": rise, "flattened": bool(rise < FLAT_POINTS)}
     return out
 
 
@@ -162,7 +184,19 @@ def markdown(regimes: list[dict], figure: str) -> str:
         lines.append(f"| {labels.get(m, m)} | " + " | ".join(cells) + " |")
     spread = ["| learned spread (points) | " + " | ".join(
         f"{r['learned_spread']:.1f}" if "learned_spread" in r else "–" for r in regimes) + " |"]
-    lines += spread + ["", "## Verdicts per regime", ""]
+    flat = ["| runs whose learning curve flattened | " + " | ".join(
+        f"{sum(v['flattened'] for v in r['flattening'].values())} of {len(r['flattening'])}" if r["flattening"] else "–"
+        for r in regimes) + " |"]
+    lines += spread + flat + ["", f"A run's learning curve has flattened when its training success over the last "
+                                  f"{FLAT_SHARE:.0%} of its steps rose by less than {FLAT_POINTS:g} point over the "
+                                  f"{FLAT_SHARE:.0%} before (the rule was fixed after the headwind runs and before "
+                                  "any tailwind run was looked at). Every run has the same budget, 1 M steps; "
+                                  "a run still rising is named here, not extended."]
+    late = [f"{r['regime']} {run} (+{v['rise']:.1f})" for r in regimes for run, v in r["flattening"].items()
+            if not v["flattened"]]
+    if late:
+        lines += ["", "Still rising at the end of the budget (points gained over the last fifth): " + ", ".join(late) + "."]
+    lines += ["", "## Verdicts per regime", ""]
     for r in regimes:
         if not r["differences"]:
             continue
