@@ -36,6 +36,9 @@ PAPER = "tailwind-v2 (paper)"
 REGIMES = {PAPER: ("config/config.yaml", "results/default"),
            **{name: (f"config/regimes/{name}.yaml", f"results/regimes/{name}")
               for name in ("tailwind-v1", "tailwind-v0p67", "headwind-v2", "headwind-v1p5")}}
+# The regime map's columns (`urbannav regimes`): the paper regime as a regime-study profile, then the others
+MAP_PROFILES = ["config/regimes/tailwind-v2.yaml",
+                *(f"config/regimes/{name}.yaml" for name in ("tailwind-v1", "tailwind-v0p67", "headwind-v2", "headwind-v1p5"))]
 METHODS = {"straight": "straight line", "zermelo": "Zermelo, open loop", "zermelo-start": "Zermelo, start snapshot",
            "zermelo-clairvoyant": "Zermelo, clairvoyant", "zermelo-mpc": "Zermelo, receding horizon"}
 FEASIBLE, OPEN_LOOP_HARD, STRAIGHT_HARD, FLOW_MATTERS = 90.0, 70.0, 30.0, 10.0
@@ -96,6 +99,10 @@ def write(rows: list[dict]) -> None:
         lines.append(f"| {row['regime']} | {row['speed_max']:g} | {row['max_steps']} | "
                      + " | ".join(cell(row, m) for m in METHODS)
                      + f" | {cell(row, 'changed_still')} | {cell(row, 'changed_time_mean')} | {verdict} |")
+    lines += ["", "The regimes that pass are studied in full (their profiles set the study's variants), the paper's "
+              "regime beside them under the same recipe (`config/regimes/tailwind-v2.yaml`); the results across "
+              "the regimes are the [regime map](regimes.md), made from the committed results by", "",
+              "```bash", f"urbannav regimes {' '.join(MAP_PROFILES)} --out results/regimes --readme README.md", "```"]
     (OUT / "README.md").write_text("\n".join(lines) + "\n")
 
 

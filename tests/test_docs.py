@@ -60,25 +60,15 @@ def test_local_links_of_the_docs_resolve(repo, page):
     assert not broken, broken
 
 
-README_RESULT_ROWS = {  # the README's results table: label → method of results/study/metrics.json
-    "PPO+LSTM": "lstm", "flow-aware PPO+GTrXL": "flow-gtrxl", "PPO+GTrXL": "gtrxl", "PPO+MLP (no memory)": "mlp",
-    "flow-aware, flow inputs zeroed": "flow-gtrxl-zeroflow", "Zermelo, receding horizon": "zermelo-mpc",
-    "Zermelo, open loop (the paper's protocol)": "zermelo", "straight line": "straight"}
-
-
-def test_readme_results_table_is_the_committed_study(repo):
-    """Every number of the README's results table is the committed study's (results/study/metrics.json)."""
+def test_readme_results_table_is_the_committed_regime_map(repo):
+    """The README's results table is what `urbannav regimes` renders from the committed
+    results/regimes/regimes.json, every number of it (report.regimes.readme_block)."""
     import json
 
-    rates = json.loads((repo / "results" / "study" / "metrics.json").read_text())["study"]["rates"]
-    section = (repo / "README.md").read_text().split("## Results", 1)[1].split("\n## ", 1)[0]
-    rows = [[c.strip() for c in line.strip("|").split("|")] for line in section.splitlines()
-            if line.startswith("| ") and not line.startswith("| method")]
-    assert {r[0] for r in rows} == set(README_RESULT_ROWS)
-    for label, seeds, success, interval, crash in rows:
-        rate = rates[README_RESULT_ROWS[label]]
-        lo, hi = rate["success"]["ci95"]
-        assert seeds == ("–" if rate["success"]["n_seeds"] == 1 else str(rate["success"]["n_seeds"])), label
-        assert success == f"{rate['success']['mean']:.1f}", label
-        assert interval == f"[{lo:.1f}, {hi:.1f}]", label
-        assert crash == f"{rate['crash']['mean']:.1f}", label
+    from urbannav_cli.report.regimes import README_BEGIN, README_END, readme_block
+
+    regimes = json.loads((repo / "results" / "regimes" / "regimes.json").read_text())
+    text = (repo / "README.md").read_text()
+    block = README_BEGIN + text.split(README_BEGIN, 1)[1].split(README_END, 1)[0] + README_END
+    assert block == readme_block(regimes)
+    assert text.index(README_BEGIN) < text.index("## Speed")  # in the results section

@@ -113,3 +113,22 @@ def test_the_flattening_rule_reads_the_last_two_fifths_of_the_steps():
     out = flattening({"mlp": {0: {"global_step": steps, "success": rising}, 1: {"global_step": steps, "success": flat}}})
     assert out["mlp_s0"]["rise"] == pytest.approx(10.0) and not out["mlp_s0"]["flattened"]
     assert out["mlp_s1"] == {"rise": pytest.approx(0.0), "flattened": True}
+
+
+def test_the_readme_block_is_rewritten_between_its_markers_only(regimes):
+    readme = regimes["dir"] / "README.md"
+    readme.write_text("# x\n\nbefore\n<!-- regimes:begin -->\nold\n<!-- regimes:end -->\nafter\n")
+    out = regimes["dir"] / "map"
+    result = CliRunner().invoke(app, ["regimes", str(regimes["tail"]), str(regimes["head"]), "--out", str(out),
+                                      "--readme", str(readme)])
+    assert result.exit_code == 0, result.output
+    text = readme.read_text()
+    assert text.startswith("# x\n\nbefore\n<!-- regimes:begin -->\n| method | tailwind V_max 2 | headwind V_max 1.5 |")
+    assert text.endswith("<!-- regimes:end -->\nafter\n") and "old" not in text
+    assert "| Flow-aware PPO+GTrXL | 99.0 [" in text
+    bare = regimes["dir"] / "BARE.md"
+    bare.write_text("no markers\n")
+    out2 = regimes["dir"] / "map2"
+    result = CliRunner().invoke(app, ["regimes", str(regimes["tail"]), "--out", str(out2), "--readme", str(bare)])
+    assert isinstance(result.exception, UrbannavError) and "no <!-- regimes:begin -->" in str(result.exception)
+    assert not out2.exists() and bare.read_text() == "no markers\n"

@@ -229,13 +229,53 @@ def markdown(regimes: list[dict], figure: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+README_BEGIN, README_END = "<!-- regimes:begin -->", "<!-- regimes:end -->"
+README_METHODS = ("flow-gtrxl", "flow-gtrxl-zeroflow", "flow-gtrxl-onboard", "gtrxl", "lstm", "mlp", "zermelo-mpc",
+                  "zermelo-clairvoyant", "zermelo", "straight")  # the README's rows, where a regime has them
+
+
+def readme_block(regimes: list[dict]) -> str:
+    """The README's results table (between :data:`README_BEGIN` and :data:`README_END`): success % with
+    its 95 % interval per method and regime, the learned spread, and the flow-aware − flow-zeroed verdict."""
+    labels = {m: lab for r in regimes for m, lab in r["labels"].items()}
+    lines = ["| method | " + " | ".join(f"{r['wind']} V_max {r['speed_max']:g}" for r in regimes) + " |",
+             "|---|" + "---|" * len(regimes)]
+    for m in README_METHODS:
+        if any(m in r["success"] for r in regimes):
+            lines.append(f"| {labels.get(m, m)} | " + " | ".join(
+                _interval(r["success"][m]) if m in r["success"] else "–" for r in regimes) + " |")
+    lines.append("| learned spread (points) | " + " | ".join(
+        f"{r['learned_spread']:.1f}" if "learned_spread" in r else "–" for r in regimes) + " |")
+    cells = []
+    for r in regimes:
+        d = next((d for d in r["differences"] if (d["a"], d["b"]) == ("flow-gtrxl", "flow-gtrxl-zeroflow")), None)
+        cells.append("–" if d is None else f"{d['difference']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}]: "
+                                           f"{d['verdict']}")
+    lines.append("| flow-aware − flow zeroed (points) | " + " | ".join(cells) + " |")
+    return "\n".join([README_BEGIN, *lines, README_END])
+
+
+def readme_parts(path: Path) -> tuple[str, str]:
+    """The text of ``path`` before and after its regime block; a one-line error without the markers."""
+    text = Path(path).read_text() if Path(path).is_file() else ""
+    if README_BEGIN not in text or README_END not in text:
+        fail(f"{path}: no {README_BEGIN} … {README_END} block to write the regime table into")
+    head, rest = text.split(README_BEGIN, 1)
+    return head, rest.split(README_END, 1)[1]
+
+
+def update_readme(path: Path, regimes: list[dict]) -> None:
+    """Replace the block between the regime markers of ``path`` with :func:`readme_block`."""
+    head, tail = readme_parts(path)
+    Path(path).write_text(head + readme_block(regimes) + tail)
+
+
 def write_regime_map(profiles: list[str | Path], out: Path) -> list[dict]:
     """Write ``out``/regime_map.png, regimes.json and regimes.md from the regimes ``profiles``; returns
     the regime summaries."""
     regimes = [regime_summary(p) for p in profiles]
     out.mkdir(parents=True, exist_ok=True)
     plot_regime_map(regimes, out / "regime_map.png")
-    keep = [{k: v for k, v in r.items() if k != "labels"} for r in regimes]
-    (out / "regimes.json").write_text(json.dumps(keep, indent=2, sort_keys=True, default=float) + "\n")
+    (out / "regimes.json").write_text(json.dumps(regimes, indent=2, sort_keys=True, default=float) + "\n")
     (out / "regimes.md").write_text(markdown(regimes, "regime_map.png"))
     return regimes
