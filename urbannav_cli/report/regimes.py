@@ -230,6 +230,7 @@ def markdown(regimes: list[dict], figure: str) -> str:
 
 
 README_BEGIN, README_END = "<!-- regimes:begin -->", "<!-- regimes:end -->"
+README_LABELS = {"zermelo": "Zermelo, open loop (the paper's protocol)"}
 README_METHODS = ("flow-gtrxl", "flow-gtrxl-zeroflow", "flow-gtrxl-onboard", "gtrxl", "lstm", "mlp", "zermelo-mpc",
                   "zermelo-clairvoyant", "zermelo", "straight")  # the README's rows, where a regime has them
 
@@ -237,7 +238,7 @@ README_METHODS = ("flow-gtrxl", "flow-gtrxl-zeroflow", "flow-gtrxl-onboard", "gt
 def readme_block(regimes: list[dict]) -> str:
     """The README's results table (between :data:`README_BEGIN` and :data:`README_END`): success % with
     its 95 % interval per method and regime, the learned spread, and the flow-aware − flow-zeroed verdict."""
-    labels = {m: lab for r in regimes for m, lab in r["labels"].items()}
+    labels = {**{m: lab for r in regimes for m, lab in r["labels"].items()}, **README_LABELS}
     lines = ["| method | " + " | ".join(f"{r['wind']} V_max {r['speed_max']:g}" for r in regimes) + " |",
              "|---|" + "---|" * len(regimes)]
     for m in README_METHODS:
