@@ -427,3 +427,22 @@ def test_mpi_that_did_not_start_is_an_error(tmp_path, var):
     assert errors == [f"error: MPI did not start: {var}=4 but mpi4py sees a world of 1 rank(s); build mpi4py "
                       "against the launcher's MPI (README: 'MPI on a cluster')"], proc.stderr
     assert not out.exists()
+
+
+@needs_snakemake
+def test_a_regime_condition_plans_the_trained_runs_only(tmp_path):
+    """The paper regime's profile flies its agents zero-shot in the other regimes: one table per trained
+    run and regime condition, no baseline there, each with the regime's profile as an input."""
+    work = _workdir(tmp_path)
+    proc = _run(work, "-n", "--forceall", "--cores", "2", "--configfile", "config/regimes/tailwind-v2.yaml")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    cfg = yaml.safe_load((work / "config" / "regimes" / "tailwind-v2.yaml").read_text())
+    runs = sum(len(v["seeds"]) for v in cfg["agents"]["variants"].values())
+    conditions = cfg["evaluate"]["zero_shot"]
+    assert _planned(proc.stdout).count("evaluate_zero_shot") == runs * len(conditions)
+    jobs = proc.stdout.split("rule evaluate_zero_shot:")[1:]
+    for job in jobs:
+        output = job.split("output: ")[1].split("\n")[0]
+        condition = output.split("/zeroshot/")[1].split("/")[0]
+        assert condition in conditions and "zermelo" not in output and "straight" not in output, output
+        assert cfg["evaluate"]["conditions"][condition]["regime"] in job.split("output: ")[0], job[:300]
