@@ -168,6 +168,12 @@ def test_thrust_smoothness_scope_and_zero_shot_in_the_report(study):
     assert change["flow-gtrxl"]["verdict"] == "lower" and change["flow-gtrxl"]["seeds_lower"] == 5
     assert change["zermelo"]["ci95"] is None and change["zermelo"]["p_value"] == pytest.approx(2 * 0.5 ** 10)
     assert change["zermelo"]["verdict"] == "lower"
+    # the zero-shot McNemar tests are in the report's one Holm family with the paired tests
+    n_tests = study["study"]["paired"][0]["n_tests"]
+    paired_tests = sum(len(p["tests"]) for p in study["study"]["paired"])
+    zero_shot_tests = sum(len(z["tests"]) for c in study["study"]["zero_shot_change"].values() for z in c.values())
+    assert n_tests == paired_tests + zero_shot_tests and change["zermelo"]["n_tests"] == n_tests
+    assert change["zermelo"]["p_holm"] >= change["zermelo"]["p_value"]
     md = study["md"]
     assert "Zero-shot: beyond the held-out snapshots" in md and "wind [95% CI]" in md
     assert "wind: Δ success, points" in md and f"-20.0 ([{-20 - half:+.1f}, {-20 + half:+.1f}]; seeds 5/0): lower" in md

@@ -217,15 +217,24 @@ def difference_pairs(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
     return pairs
 
 
-def holm_corrected(paired: list[dict]) -> list[dict]:
-    """The McNemar tests of every comparison of one report as one family: each test gets its Holm-adjusted
-    p-value (``p_holm``), and a comparison's counts of seeds where A (or B) is better use it at
-    :data:`ALPHA`; ``n_tests`` is the size of the family."""
-    tests = [t for p in paired for t in p["tests"]]
+def holm_corrected(paired: list[dict], changes: list[dict] = ()) -> list[dict]:
+    """Every McNemar test of one report as one family: those of each comparison (``paired``, from
+    :func:`paired_tests`) and those of each zero-shot change (``changes``, from :func:`zero_shot_change`).
+    Each test gets its Holm-adjusted p-value (``p_holm``); a comparison's counts of seeds where A (or B)
+    is better, a change's counts of seeds lower / higher and a single run's zero-shot verdict use it at
+    :data:`ALPHA`; ``n_tests`` is the size of the family. (A zero-shot change over several seeds is
+    judged by its interval, which is not adjusted.) Returns ``paired``."""
+    tests = [t for p in paired for t in p["tests"]] + [t for z in changes for t in z["tests"]]
     for t, adjusted in zip(tests, holm([t["p_value"] for t in tests])):
         t["p_holm"] = adjusted
     for p in paired:
         p.update(significance_counts(p["tests"], "p_holm"), n_tests=len(tests))
+    for z in changes:
+        counts = significance_counts(z["tests"], "p_holm")  # a: in the condition, b: nominal
+        z.update(seeds_higher=counts["a_better"], seeds_lower=counts["b_better"], n_tests=len(tests))
+        if z["ci95"] is None:
+            z["p_holm"] = z["tests"][0]["p_holm"]
+            z["verdict"] = "lower" if z["seeds_lower"] else "higher" if z["seeds_higher"] else "no change resolved"
     return paired
 
 
@@ -293,7 +302,7 @@ def zero_shot_change(nominal: dict, shifted: dict) -> dict:
     lower = sum(t["p_value"] < ALPHA and t["b_only"] > t["a_only"] for t in tests)
     higher = sum(t["p_value"] < ALPHA and t["a_only"] > t["b_only"] for t in tests)
     out = {"mean": float(deltas.mean()), "n_seeds": len(seeds), "per_seed": {str(s): float(d) for s, d in zip(seeds, deltas)},
-           "seeds_lower": lower, "seeds_higher": higher}
+           "seeds_lower": lower, "seeds_higher": higher, "tests": tests}
     if len(seeds) > 1:
         n = min(len(nominal[s]["success"]) for s in seeds)
         change = mean_interval(np.array([np.asarray(shifted[s]["success"][:n], float)
@@ -315,7 +324,7 @@ def study_statistics(cfg: dict, tables: dict, evaluation: dict, zero_shot: dict 
     claims = [{"better": a, "worse": b, "verdict": verdict(rates[a]["success"], rates[b]["success"])}
               for a, b in PAPER_CLAIMS if a in rates and b in rates]
     out = {"rates": rates, "ranking": [{"rank": r, "method": m} for r, m in ranking], "paper_claims": claims,
-           "paired": holm_corrected([paired_tests(tables, a, b) for a, b in comparisons(cfg, methods)]),
+           "paired": [paired_tests(tables, a, b) for a, b in comparisons(cfg, methods)],
            "differences": [success_difference(tables, a, b, paper_difference(a, b))
                            for a, b in difference_pairs(cfg, methods)],
            "common_pairs": [common_pair_difference(tables, a, b, float(cfg["env"]["dt"]))
@@ -327,6 +336,7 @@ def study_statistics(cfg: dict, tables: dict, evaluation: dict, zero_shot: dict 
         out["zero_shot"] = {c: {m: rate_summary(t[m], "success") for m in t} for c, t in zero_shot.items()}
         out["zero_shot_change"] = {c: {m: zero_shot_change(tables[m], t[m]) for m in t if m in tables}
                                    for c, t in zero_shot.items()}
+    holm_corrected(out["paired"], [z for c in out.get("zero_shot_change", {}).values() for z in c.values()])
     return out
 
 
@@ -368,7 +378,7 @@ def _condition_text(cfg: dict, name: str) -> str:
 def _change_text(z: dict) -> str:
     """One cell of the zero-shot change table (:func:`zero_shot_change`)."""
     if z["ci95"] is None:
-        spread = f"McNemar p = {z['p_value']:.2g}"
+        spread = f"McNemar p = {z['p_value']:.2g}" + (f", Holm {z['p_holm']:.2g}" if "p_holm" in z else "")
     else:
         spread = f"[{z['ci95'][0]:+.1f}, {z['ci95'][1]:+.1f}]; seeds {z['seeds_lower']}/{z['seeds_higher']}"
     return f"{z['mean']:+.1f} ({spread}): {z['verdict']}"
@@ -503,8 +513,9 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
                            "(common.stats.mean_interval of the per-seed, per-pair changes); for a single run "
                            "(a baseline) the exact McNemar test of its outcomes in the "
                            "two conditions instead. The verdict says lower or higher only where the interval "
-                           f"excludes 0 (single run: McNemar p < {ALPHA}); the counts are the seeds whose own McNemar "
-                           "test is significant, lower / higher."),
+                           f"excludes 0 (single run: its Holm-adjusted McNemar p < {ALPHA}); the counts are the seeds "
+                           "whose own McNemar test is significant after Holm's adjustment, lower / higher. These tests "
+                           "are in the report's one family with the paired tests above."),
                   ("table", (["Method"] + [f"{c}: Δ success, points" for c in conditions], rows))]
     if "failure_maps" in figures:
         parts += [("heading", "Failure maps"),
