@@ -175,8 +175,8 @@ def test_corrupt_index_arrays_give_one_line_errors(dataset, name):
     target.write_bytes(target.read_bytes()[: target.stat().st_size // 2])
     with pytest.raises(UrbannavError, match=rf"{name}: size \d+ bytes differs from .*index\.json"):
         FlowField.open(index, "all", cfg=cfg)
-    info = json.loads((index / "index.json").read_text())  # an index without the recorded hashes (older)
-    del info["index_files"]
+    info = json.loads((index / "index.json").read_text())  # an index without the recorded hashes (version 0)
+    del info["index_files"], info["format_version"]
     (index / "index.json").write_text(json.dumps(info))
     with pytest.raises(UrbannavError, match=rf"{name}: unreadable"):
         FlowField.open(index, "all", cfg=cfg)

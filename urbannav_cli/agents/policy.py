@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..blocks.index import INDEX_FILE
+from ..blocks.index import INDEX_FILE, read_index_info
 from ..common.config import section_hash
 from ..common.errors import fail
 from ..common.manifest import verify_inputs
@@ -27,13 +27,12 @@ def flow_source_id(index_dir: str | Path | None) -> str | None:
     block-file hashes, layout and time axis (the same for every split and every copy of one dataset)."""
     if index_dir is None:
         return None
-    path = Path(index_dir) / INDEX_FILE
+    info = read_index_info(index_dir)  # any version, in the current shape; a one-line error if unreadable
+    payload = {k: info[k] for k in ("block_files", "layout", "times")}
     try:
-        info = json.loads(path.read_text())
-        payload = {k: info[k] for k in ("block_files", "layout", "times")}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        fail(f"{path}: unreadable flow index ({type(exc).__name__}: {exc})")
-    payload["block_files"] = [f["sha256"] for f in payload["block_files"]]
+        payload["block_files"] = [f["sha256"] for f in payload["block_files"]]
+    except (KeyError, TypeError) as exc:
+        fail(f"{Path(index_dir) / INDEX_FILE}: unreadable flow index ({type(exc).__name__}: {exc})")
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 

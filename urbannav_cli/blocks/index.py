@@ -1,8 +1,9 @@
 """``index``: block bounds and centers, time axis, train/test split and a cKDTree over block centers.
 
-``<index_dir>/index.json`` holds the layout, the blocks directory (relative to the index), the
-time axis, the splits and the sha256 of every block file; ``blocks.npz`` the block tables of
-:meth:`BlockLayout.block_table`. The ``scipy.spatial.cKDTree`` over the block centers (one tree
+``<index_dir>/index.json`` holds its ``format_version`` (:data:`INDEX_VERSION`), the layout, the
+blocks directory (relative to the index), the time axis, the splits, the sha256 of every block file
+and of ``blocks.npz``, the block tables of :meth:`BlockLayout.block_table`. Indices of an older
+version are read through :func:`migrate`. The ``scipy.spatial.cKDTree`` over the block centers (one tree
 serves every snapshot: the layout is the same for all) is rebuilt from ``blocks.npz`` when the
 index is loaded (milliseconds even for the paper's 15 625 blocks): a pickled cKDTree differs
 between two pickles of the same tree, and an absolute path differs between checkouts, so the index
@@ -23,12 +24,19 @@ from scipy.spatial import cKDTree
 from ..common.atomic import atomic_dir
 from ..common.config import check_snapshot_count
 from ..common.errors import fail
+from ..common.formats import format_version
 from ..common.manifest import check_file, sha256_file
 from .layout import BlockLayout
 from .store import LAYOUT_FILE, read_layout
 
 INDEX_FILE = "index.json"
 INDEX_ARRAYS = ("blocks.npz",)  # hashed into index.json, checked before they are loaded
+# 1: format_version, index_files and compression always present, no absolute blocks_dir.
+# 0 (no format_version, the indices committed under data_manifest/ and built before): index_files
+# absent in the oldest, compression absent before it was recorded, and an absolute blocks_dir
+# beside blocks_dir_relative before the index was made location-free.
+INDEX_VERSION = 1
+INDEX_KEYS = ("blocks_dir_relative", "layout", "times", "splits", "block_files")  # in every version
 
 
 def split_ranges(cfg: dict, n_snapshots: int, source: str = "blocks") -> dict[str, list[int]]:
@@ -67,6 +75,7 @@ def build_index(cfg: dict, blocks_dir: Path, out_dir: Path) -> dict:
     blocks_abs = Path(blocks_dir).resolve()
     out_abs = Path(out_dir).resolve()
     info = {
+        "format_version": INDEX_VERSION,
         "blocks_dir_relative": os.path.relpath(blocks_abs, out_abs),
         "layout": {"shape": list(layout.shape), "origin": list(layout.origin), "spacing": list(layout.spacing),
                    "size": layout.size},
@@ -108,16 +117,25 @@ class BlockIndex:
         return float(self.times[1] - self.times[0]) if len(self.times) > 1 else 1.0
 
 
-def _locate_blocks(index_dir: Path, info: dict, blocks_dir: Path | None) -> Path:
-    if blocks_dir is not None:
-        return Path(blocks_dir)
-    rel = (index_dir / info["blocks_dir_relative"]).resolve()
-    # Indices written before the index was made location-free also hold the absolute path.
-    return rel if rel.is_dir() or "blocks_dir" not in info else Path(info["blocks_dir"])
+def migrate(info: dict, index_dir: Path) -> dict:
+    """The index content ``info`` read from ``index_dir`` (any version up to :data:`INDEX_VERSION`,
+    with the keys :data:`INDEX_KEYS`) in the shape of version :data:`INDEX_VERSION`. From version 0:
+    no ``index_files`` is an empty table (nothing recorded to check), no ``compression`` is None
+    (uncompressed), and an absolute ``blocks_dir`` is kept only where the relative path finds no
+    directory (the index was moved away from its blocks): ``blocks_dir_relative`` then points there."""
+    if info.get("format_version", 0) == INDEX_VERSION:
+        return info
+    out = {"format_version": INDEX_VERSION, **{k: v for k, v in info.items() if k not in ("format_version", "blocks_dir")}}
+    out["index_files"] = info.get("index_files") or {}
+    out["compression"] = info.get("compression")
+    if "blocks_dir" in info and not (index_dir / info["blocks_dir_relative"]).resolve().is_dir():
+        out["blocks_dir_relative"] = os.path.relpath(Path(info["blocks_dir"]), index_dir.resolve())
+    return out
 
 
-def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
-    """Load ``index_dir`` and check it against its blocks directory (hashes, files, layout)."""
+def read_index_info(index_dir: str | Path) -> dict:
+    """The content of ``index_dir``'s ``index.json`` in the current version's shape (:func:`migrate`);
+    a one-line error naming the file when it is absent, unreadable, not an index or of a newer version."""
     index_dir = Path(index_dir)
     path = index_dir / INDEX_FILE
     if not path.exists():
@@ -128,11 +146,19 @@ def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
             raise ValueError("not a JSON object")
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         fail(f"{path}: unreadable index ({exc})")
-    missing = [k for k in ("blocks_dir_relative", "layout", "times", "splits", "block_files")
-               if k not in info]
+    version = format_version(info, INDEX_VERSION, path, "block index")
+    missing = [k for k in INDEX_KEYS + (("index_files", "compression") if version >= 1 else ()) if k not in info]
     if missing:
         fail(f"{path}: not a urbannav index (missing {', '.join(missing)})")
-    for name, expected in (info.get("index_files") or {}).items():  # indices written before this check lack it
+    return migrate(info, index_dir)
+
+
+def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
+    """Load ``index_dir`` and check it against its blocks directory (hashes, files, layout)."""
+    index_dir = Path(index_dir)
+    path = index_dir / INDEX_FILE
+    info = read_index_info(index_dir)
+    for name, expected in info["index_files"].items():
         check_file(index_dir / name, expected, f"{path} (the index changed after it was written; rerun `urbannav index`)")
     try:
         with np.load(index_dir / "blocks.npz", allow_pickle=False) as arrays:
@@ -149,7 +175,7 @@ def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
     if not np.isfinite(block_float).all():
         fail(f"{index_dir / 'blocks.npz'}: non-finite block bounds or centres")
     tree = cKDTree(block_float[:, 6:9])
-    blocks = _locate_blocks(index_dir, info, blocks_dir)
+    blocks = Path(blocks_dir) if blocks_dir is not None else (index_dir / info["blocks_dir_relative"]).resolve()
     layout, meta = read_layout(blocks)
     recorded = {f["name"]: f["sha256"] for f in info["block_files"]}
     actual = {f["name"]: f["sha256"] for f in meta["files"]}
@@ -166,5 +192,5 @@ def load_index(index_dir: Path, blocks_dir: Path | None = None) -> BlockIndex:
             fail(f"{p}: block file missing")
         if p.stat().st_size != f["size"]:
             fail(f"{p}: size {p.stat().st_size} differs from the index's {f['size']} (blocks changed after indexing)")
-    return BlockIndex(index_dir, blocks, layout, info.get("compression"), block_int, block_float, tree,
+    return BlockIndex(index_dir, blocks, layout, info["compression"], block_int, block_float, tree,
                       np.asarray(info["times"], np.float64), info["splits"], info["block_files"])

@@ -1,0 +1,118 @@
+"""Format versions (urbannav_cli/common/formats.py): every checkpoint, block index, plans file and
+manifest record carries a ``format_version``; each type's ``migrate()`` reads every older version (a
+file without one is version 0: those committed today) in the current shape, with the same results;
+a version newer than the code is a one-line error naming the file and the version."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from urbannav_cli.common.errors import UrbannavError
+from flow_fixtures import build_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def one_line_error(info, path: Path, *words: str) -> str:
+    """The message of a raised :class:`UrbannavError`: one line naming ``path`` and every one of ``words``."""
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message, message
+    assert all(word in message for word in words), message
+    return message
+
+
+def test_format_version_reads_absent_as_0_and_refuses_newer_and_non_integers(tmp_path):
+    from urbannav_cli.common.formats import format_version
+
+    path = tmp_path / "x.json"
+    assert format_version({}, 2, path, "thing") == 0
+    assert format_version({"format_version": 2}, 2, path, "thing") == 2
+    with pytest.raises(UrbannavError) as info:
+        format_version({"format_version": 3}, 2, path, "thing")
+    one_line_error(info, path, "thing format_version 3 is newer", "(2)")
+    for bad in ("1", True, -1, 1.0, None):
+        with pytest.raises(UrbannavError) as info:
+            format_version({"format_version": bad}, 2, path, "thing")
+        one_line_error(info, path, "not a readable thing")
+
+
+# -- block indices ---------------------------------------------------------------------------------
+
+def _as_version_0(index: Path, blocks: Path | None = None, **changes) -> dict:
+    """Rewrite ``index``'s index.json as version 0 (no format_version, index_files, compression; an
+    absolute ``blocks_dir`` when ``blocks`` is given); ``changes`` replace keys."""
+    info = json.loads((index / "index.json").read_text())
+    old = {k: v for k, v in info.items() if k not in ("format_version", "index_files", "compression")}
+    if blocks is not None:
+        old["blocks_dir"] = str(blocks.resolve())
+    old.update(changes)
+    (index / "index.json").write_text(json.dumps(old, indent=1) + "\n")
+    return info
+
+
+def test_an_index_is_written_in_the_current_version(tmp_path, smoke_cfg):
+    from urbannav_cli.blocks.index import INDEX_VERSION, migrate
+
+    index = build_dataset(tmp_path, smoke_cfg, shape=(12, 7, 5), n_snap=12, size=3)
+    info = json.loads((index / "index.json").read_text())
+    assert next(iter(info)) == "format_version" and info["format_version"] == INDEX_VERSION
+    assert migrate(info, index) is info
+
+
+def test_a_version_0_index_loads_the_same_and_has_the_same_flow_source(tmp_path, smoke_cfg):
+    """A version-0 index, also one moved away from its blocks (found through its absolute path), loads
+    the same tables, blocks, splits and times, and ties a policy to the same flow (env hash)."""
+    from urbannav_cli.agents.policy import env_config_hash
+    from urbannav_cli.blocks.index import load_index
+
+    index = build_dataset(tmp_path, smoke_cfg, shape=(12, 7, 5), n_snap=12, size=3)
+    before = load_index(index)
+    hash_before = env_config_hash(smoke_cfg, index)
+    _as_version_0(index, tmp_path / "blocks")
+    for where in (index, tmp_path / "moved" / "index"):
+        if where != index:  # the same index moved: blocks_dir_relative (../blocks) now finds nothing
+            where.parent.mkdir()
+            shutil.move(index, where)
+        after = load_index(where)
+        assert after.blocks_dir.resolve() == before.blocks_dir.resolve()
+        assert after.compression == before.compression and after.splits == before.splits
+        assert np.array_equal(after.times, before.times) and after.block_files == before.block_files
+        assert np.array_equal(after.block_int, before.block_int)
+        assert np.array_equal(after.block_float, before.block_float)
+        assert env_config_hash(smoke_cfg, where) == hash_before
+
+
+def test_an_index_of_a_newer_version_or_a_current_one_missing_keys_is_refused(tmp_path, smoke_cfg):
+    from urbannav_cli.blocks.index import INDEX_VERSION, load_index
+
+    index = build_dataset(tmp_path, smoke_cfg, shape=(12, 7, 5), n_snap=12, size=3)
+    path = index / "index.json"
+    info = json.loads(path.read_text())
+    path.write_text(json.dumps({**info, "format_version": INDEX_VERSION + 1}))
+    with pytest.raises(UrbannavError) as raised:
+        load_index(index)
+    one_line_error(raised, path, f"format_version {INDEX_VERSION + 1} is newer")
+    path.write_text(json.dumps({k: v for k, v in info.items() if k != "index_files"}))
+    with pytest.raises(UrbannavError) as raised:
+        load_index(index)
+    one_line_error(raised, path, "missing index_files")
+
+
+def test_the_committed_version_0_index_gives_the_committed_checkpoints_env_hash():
+    from urbannav_cli.agents.checkpoint import load_checkpoint
+    from urbannav_cli.agents.policy import env_config_hash
+    from urbannav_cli.common.config import load_config
+
+    index, ckpt = REPO / "data" / "default" / "index", REPO / "results" / "default" / "train" / "lstm_s0" / "checkpoint.pt"
+    if not (index / "index.json").is_file() or not ckpt.is_file():
+        pytest.skip("no default dataset or checkpoint in this checkout")
+    if "format_version" in json.loads((index / "index.json").read_text()):
+        pytest.skip(f"{index} was rebuilt in the current version")
+    assert env_config_hash(load_config(REPO / "config" / "config.yaml"), index) == load_checkpoint(ckpt)["env_hash"]
+
+
