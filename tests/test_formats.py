@@ -116,3 +116,53 @@ def test_the_committed_version_0_index_gives_the_committed_checkpoints_env_hash(
     assert env_config_hash(load_config(REPO / "config" / "config.yaml"), index) == load_checkpoint(ckpt)["env_hash"]
 
 
+# -- Zermelo plans ---------------------------------------------------------------------------------
+
+def _plans(plans_dir: Path, **meta) -> Path:
+    from urbannav_cli.zermelo.plans import ARRAYS, write_plans
+
+    plans_dir.mkdir(parents=True)
+    arrays = {name: np.zeros(2) for name in ARRAYS}
+    write_plans(plans_dir, arrays, {"config_hash": "0" * 16, **meta})
+    return plans_dir
+
+
+def test_plans_are_written_in_the_current_version_and_version_0_reads_as_frozen_random(tmp_path):
+    from urbannav_cli.zermelo.plans import PLANS_VERSION, read_plans
+
+    plans = _plans(tmp_path / "plans", model="clairvoyant")
+    stored = json.loads((plans / "plans.json").read_text())
+    assert stored["format_version"] == PLANS_VERSION
+    assert read_plans(plans)[1] == stored
+    old = {k: v for k, v in stored.items() if k not in ("format_version", "model")}  # the first plans
+    (plans / "plans.json").write_text(json.dumps(old))
+    arrays, meta = read_plans(plans)
+    assert meta == {**old, "format_version": PLANS_VERSION, "model": "frozen-random"}
+    assert set(arrays) and all(np.array_equal(a, np.zeros(2)) for a in arrays.values())
+
+
+def test_plans_of_a_newer_version_are_one_line_naming_the_file(tmp_path):
+    from urbannav_cli.zermelo.plans import PLANS_VERSION, read_plans
+
+    plans = _plans(tmp_path / "plans", model="frozen-random")
+    stored = json.loads((plans / "plans.json").read_text())
+    (plans / "plans.json").write_text(json.dumps({**stored, "format_version": PLANS_VERSION + 1}))
+    with pytest.raises(UrbannavError) as info:
+        read_plans(plans)
+    one_line_error(info, plans / "plans.json", f"format_version {PLANS_VERSION + 1} is newer")
+
+
+def test_the_committed_version_0_plans_read_in_the_current_shape():
+    from urbannav_cli.zermelo.plans import PLANS_VERSION, read_plans
+
+    dirs = sorted(p.parent for p in (REPO / "results").glob("*/zermelo_plans*/plans.json"))
+    if not dirs:
+        pytest.skip("no committed plans in this checkout")
+    for plans in dirs:
+        stored = json.loads((plans / "plans.json").read_text())
+        arrays, meta = read_plans(plans)
+        assert meta == {**stored, "format_version": PLANS_VERSION}, plans  # version 0 recorded its model
+        with np.load(plans / "plans.npz", allow_pickle=False) as f:
+            assert all(np.array_equal(arrays[name], f[name]) for name in arrays), plans
+
+

@@ -126,8 +126,8 @@ def checked_plans(cfg: dict, plans_dir: Path | None, pairs: dict, model: str = "
         fail("--plans: required for the zermelo methods (the output of `urbannav zermelo`)")
     arrays, meta = read_plans(plans_dir)
     where = Path(plans_dir) / "plans.npz"
-    if meta.get("model", "frozen-random") != model:
-        fail(f"{where}: plans of model {meta.get('model')!r}, this method needs {model!r} "
+    if meta["model"] != model:  # read_plans gives the metadata of every version in the current shape
+        fail(f"{where}: plans of model {meta['model']!r}, this method needs {model!r} "
              f"(`urbannav zermelo --model {model}`)")
     if meta.get("config_hash") != plan_config_hash(cfg):
         fail(f"{where}: planned with zermelo/env/domain/snapshots config hash {meta.get('config_hash')}, "

@@ -8,7 +8,8 @@ Three planning models (``MODELS``), one plans directory each:
   time as the env does (:func:`.planner.unsteady_model`).
 
 ``PLANS_DIR/plans.npz`` holds one row per pair (arrays below) and ``PLANS_DIR/plans.json`` the
-metadata (model, config hash, pair seed, counts, timing, convergence statistics). A row's ``key``
+metadata (its ``format_version``, :data:`PLANS_VERSION`; model, config hash, pair seed, counts,
+timing, convergence statistics; an older version is read through :func:`migrate`). A row's ``key``
 is the sha256 of everything the plan depends on (model, pair, planning flow data, the
 zermelo/env/domain/snapshots config), so a re-run re-solves only the pairs whose key changed.
 Every row records SLSQP's convergence, its iterations, the final cost and ``model_outcome``: the
@@ -28,6 +29,7 @@ import numpy as np
 
 from ..common.config import section_hash
 from ..common.errors import fail
+from ..common.formats import format_version
 from ..common.manifest import sha256_file
 from ..flow.blockflow import require_dense
 from ..flow.dense import DenseFlow
@@ -37,6 +39,9 @@ PLAN_SECTIONS = ("zermelo", "env", "domain", "snapshots")
 ARRAYS = ("pair_id", "start", "target", "heading", "start_snapshot", "plan_snapshot", "params", "cost",
           "iterations", "converged", "feasible", "model_outcome", "start_kind", "seconds", "key")
 MODELS = ("frozen-random", "frozen-start", "clairvoyant")
+# 1: format_version in plans.json. 0 (no format_version: every plans directory committed under results/):
+# the same arrays and metadata, except that the first plans (before --model) recorded no model.
+PLANS_VERSION = 1
 RESULT_FIELDS = ("params", "cost", "iterations", "converged", "feasible", "model_outcome", "start_kind", "seconds")
 
 
@@ -90,8 +95,18 @@ def initial_states(pairs: dict) -> np.ndarray:
     return np.concatenate([pairs["start"], pairs["heading"]], axis=1).astype(np.float64)
 
 
+def migrate(meta: dict) -> dict:
+    """The metadata ``meta`` of a plans directory (any version up to :data:`PLANS_VERSION`) in the
+    shape of version :data:`PLANS_VERSION`: from version 0, plans that recorded no ``model`` were
+    planned in ``frozen-random``, the only model there was. The arrays are the same in every version."""
+    if meta.get("format_version", 0) == PLANS_VERSION:
+        return meta
+    return {**meta, "format_version": PLANS_VERSION, "model": meta.get("model", "frozen-random")}
+
+
 def read_plans(plans_dir: str | Path) -> tuple[dict, dict]:
-    """(arrays, metadata) of ``PLANS_DIR``; a one-line error naming the file when it is absent or bad."""
+    """(arrays, metadata) of ``PLANS_DIR``, the metadata in the current version's shape (:func:`migrate`);
+    a one-line error naming the file when it is absent or bad, or of a version newer than this code."""
     plans_dir = Path(plans_dir)
     npz, meta_path = plans_dir / "plans.npz", plans_dir / "plans.json"
     for path in (npz, meta_path):
@@ -102,6 +117,8 @@ def read_plans(plans_dir: str | Path) -> tuple[dict, dict]:
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         fail(f"{meta_path}: not a readable plans metadata file ({type(exc).__name__}); "
              "delete the plans directory and re-run `urbannav zermelo`")
+    if isinstance(meta, dict):
+        format_version(meta, PLANS_VERSION, meta_path, "Zermelo plans metadata")
     if not isinstance(meta, dict) or meta.get("plans_npz_sha256") != sha256_file(npz):
         fail(f"{npz}: its sha256 differs from the one recorded in {meta_path.name} (corrupted, or written "
              "by an older version); delete the plans directory and re-run `urbannav zermelo`")
@@ -117,14 +134,14 @@ def read_plans(plans_dir: str | Path) -> tuple[dict, dict]:
     if bad:
         fail(f"{npz}: inconsistent plans file (arrays {bad} do not have {n} rows); "
              "delete it and re-run `urbannav zermelo`")
-    return arrays, meta
+    return arrays, migrate(meta)
 
 
 def write_plans(plans_dir: Path, arrays: dict, meta: dict) -> None:
-    """``plans.npz`` and ``plans.json``; the metadata records the sha256 of the npz, so any changed
-    byte is refused on reading (:func:`read_plans`)."""
+    """``plans.npz`` and ``plans.json``, the metadata in version :data:`PLANS_VERSION`; it records the
+    sha256 of the npz, so any changed byte is refused on reading (:func:`read_plans`)."""
     np.savez(plans_dir / "plans.npz", **arrays)
-    meta = {**meta, "plans_npz_sha256": sha256_file(plans_dir / "plans.npz")}
+    meta = {**meta, "format_version": PLANS_VERSION, "plans_npz_sha256": sha256_file(plans_dir / "plans.npz")}
     (plans_dir / "plans.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
 
 
