@@ -166,3 +166,42 @@ def test_the_committed_version_0_plans_read_in_the_current_shape():
             assert all(np.array_equal(arrays[name], f[name]) for name in arrays), plans
 
 
+# -- manifest records ------------------------------------------------------------------------------
+
+def test_records_are_written_in_the_current_version_and_older_ones_read_as_stored(tmp_path):
+    from urbannav_cli.common.manifest import RECORD_VERSION, load_records, record_digest, write_record
+
+    out = tmp_path / "out.txt"
+    out.write_text("x")
+    cfg = {"profile": "p", "paths": {"manifest": str(tmp_path / "manifest")}}
+    path = write_record(cfg, "stage", {}, [], [out])
+    record = json.loads(path.read_text())
+    assert record["format_version"] == RECORD_VERSION and "record_version" not in record
+    for old in ({**record, "record_version": 2}, {**record, "record_version": 1}, dict(record)):
+        old.pop("format_version")
+        path.write_text(json.dumps(old))
+        loaded = load_records(path.parent)["stage"]
+        assert loaded == old and record_digest(loaded) == record_digest(old)  # cited by this digest
+
+
+@pytest.mark.parametrize("key", ["format_version", "record_version"])
+def test_a_record_of_a_newer_version_is_one_line_naming_the_file(tmp_path, key):
+    from urbannav_cli.common.manifest import RECORD_VERSION, load_records
+
+    path = tmp_path / "p" / "stage.json"
+    path.parent.mkdir()
+    path.write_text(json.dumps({key: RECORD_VERSION + 1, "outputs": []}))
+    with pytest.raises(UrbannavError) as info:
+        load_records(path.parent)
+    one_line_error(info, path, f"{key} {RECORD_VERSION + 1} is newer")
+
+
+def test_the_committed_records_load_as_stored():
+    from urbannav_cli.common.manifest import load_records
+
+    dirs = sorted(p for p in (REPO / "data_manifest").glob("*") if p.is_dir())
+    if not dirs:
+        pytest.skip("no committed records in this checkout")
+    for profile in dirs:
+        for stage, record in load_records(profile).items():
+            assert record == json.loads((profile / f"{stage}.json").read_text()), (profile, stage)

@@ -1,8 +1,9 @@
 """Data-versioning records, one per stage output (docs/architecture.md, "Data versioning").
 
-``data_manifest/<profile>/<stage>.json`` holds: the stage name, the resolved parameters, the
-package version and git commit, sha256 + size of every input and output file, the records of
-the inputs (found by hash among the profile's other records), and library versions.
+``data_manifest/<profile>/<stage>.json`` holds: its ``format_version`` (:data:`RECORD_VERSION`; older
+records are read through :func:`migrate`), the stage name, the resolved parameters, the package
+version and git commit, sha256 + size of every input and output file, the records of the inputs
+(found by hash among the profile's other records), and library versions.
 
 Paths in a record are relative to the **project root**, the directory that holds the manifest
 root (``data_manifest/..``), so the records read the same from any working directory; a file
@@ -25,9 +26,12 @@ from typing import Iterable
 from .. import __version__
 from .atomic import atomic_file
 from .errors import fail
+from .formats import format_version
 from .progress import console
 
-RECORD_VERSION = 2  # 2: paths relative to the project root (1: relative to the writer's working directory)
+# 3: the version under the name every artifact uses, format_version. Before (version 0 when neither is there):
+# record_version 2: paths relative to the project root; 1: relative to the writer's working directory.
+RECORD_VERSION = 3
 # Where the workflow writes each job's Snakemake benchmark (workflow/rules/common.smk's BENCH), relative to
 # the project root. Snakemake counts a benchmark among its job's outputs in its time-stamp test.
 BENCHMARK_DIR = "logs/{profile}/bench"
@@ -204,8 +208,28 @@ def cpu_description() -> dict:
             "math_paths": cpu_math_settings()}
 
 
+def record_format(record: dict, path: str | os.PathLike) -> int:
+    """The format version of the manifest record ``record`` read from ``path``: its ``format_version``,
+    else its ``record_version`` (the name before version 3), else 0; a one-line error naming the file
+    when it is newer than :data:`RECORD_VERSION`."""
+    key = "format_version" if "format_version" in record or "record_version" not in record else "record_version"
+    return format_version(record, RECORD_VERSION, path, "manifest record", key)
+
+
+def migrate(record: dict, path: str | os.PathLike) -> dict:
+    """The manifest record ``record`` read from ``path`` (any version up to :data:`RECORD_VERSION`) in
+    the current version's shape, which is every older version's in all the keys a reader uses
+    (stage, params, inputs, outputs, input_records): version 1 paths are relative to the working
+    directory of the writer, which was the project root for every record written, and read as the
+    later ones. The record is returned as stored, not a copy with its version key renamed: the
+    ``input_records`` of later records cite it by :func:`record_digest` of its stored content."""
+    record_format(record, path)
+    return record
+
+
 def load_records(profile_dir: Path) -> dict[str, dict]:
-    """All records of one profile, keyed by stage name; a corrupt record is a one-line error."""
+    """All records of one profile, keyed by stage name (:func:`migrate`); a corrupt record, or one of
+    a newer version, is a one-line error."""
     records = {}
     for path in sorted(Path(profile_dir).glob("*.json")):
         try:
@@ -214,7 +238,7 @@ def load_records(profile_dir: Path) -> dict[str, dict]:
                 raise ValueError("not a stage record (no outputs list)")
         except (OSError, UnicodeDecodeError, ValueError) as exc:
             fail(f"{path}: unreadable manifest record ({exc})")
-        records[path.stem] = rec
+        records[path.stem] = migrate(rec, path)
     return records
 
 
@@ -342,7 +366,7 @@ def write_record(cfg: dict, stage: str, params: dict, inputs: Iterable, outputs:
     path = record_file(profile_dir, stage, outputs, root)
     input_files = describe_files(inputs, root, known)
     record = {
-        "record_version": RECORD_VERSION,
+        "format_version": RECORD_VERSION,
         "stage": stage,
         "profile": profile,
         "params": params,
