@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from urbannav_cli.common.errors import UrbannavError
 from flow_fixtures import build_dataset
@@ -39,6 +40,73 @@ def test_format_version_reads_absent_as_0_and_refuses_newer_and_non_integers(tmp
         with pytest.raises(UrbannavError) as info:
             format_version({"format_version": bad}, 2, path, "thing")
         one_line_error(info, path, "not a readable thing")
+
+
+# -- checkpoints -----------------------------------------------------------------------------------
+
+def _current_lstm() -> dict:
+    """A checkpoint's content as ``train`` writes it now (the keys migrate reads)."""
+    from urbannav_cli.agents.policy import model_config
+    from urbannav_cli.common.config import load_config
+
+    cfg = load_config(REPO / "config" / "smoke.yaml")
+    return {"format_version": 2, "variant": "lstm-long", "arch": "lstm", "flow_input": "zero",
+            "model_cfg": model_config(cfg), "obs_dim": 53, "action_dim": 3}
+
+
+def test_checkpoint_migrate_fills_what_older_releases_left_out_and_keeps_current_ones():
+    from urbannav_cli.agents.checkpoint import LSTM_ENCODER_DIM_BEFORE_KEY, migrate
+    from urbannav_cli.agents.policy import build_agent
+
+    current = _current_lstm()
+    assert migrate(current) is current
+    agents = current["model_cfg"]["agents"]
+    old_agents = {**agents, "ppo": {k: v for k, v in agents["ppo"].items() if k != "thrust_init"},
+                  "lstm": {k: v for k, v in agents["lstm"].items() if k != "encoder_dim"},
+                  "flow_gtrxl": {k: v for k, v in agents["flow_gtrxl"].items() if k != "flow_input"}}
+    old = {k: v for k, v in current.items() if k not in ("arch", "flow_input")}
+    old = {**old, "variant": "lstm", "model_cfg": {**current["model_cfg"], "agents": old_agents}}
+    snapshot = json.dumps(old, sort_keys=True)
+    new = migrate(old)
+    assert json.dumps(old, sort_keys=True) == snapshot  # nothing changed in place
+    assert (new["arch"], new["flow_input"]) == ("lstm", "simulated")
+    assert new["model_cfg"]["agents"]["ppo"]["thrust_init"] == 0.0
+    assert new["model_cfg"]["agents"]["lstm"]["encoder_dim"] == LSTM_ENCODER_DIM_BEFORE_KEY
+    assert type(build_agent(new)).__name__ == "LSTMAgent"
+    assert migrate(new) is new  # the current shape
+
+
+@pytest.mark.parametrize("rel", ["results/study-thrust0/train/lstm_s0/checkpoint.pt",
+                                 "results/study-thrust0/train/mlp_s0/checkpoint.pt"])
+def test_committed_checkpoints_without_thrust_init_build_strictly_and_their_content_is_unchanged(rel):
+    """The committed checkpoints trained before agents.ppo.thrust_init (model_cfg without it): the
+    content as read stays as stored (tests/test_untrusted_files.py checks its digest), the migrated
+    one builds the network its weights fit."""
+    from urbannav_cli.agents.checkpoint import load_checkpoint
+    from urbannav_cli.agents.policy import build_agent, read_checkpoint
+
+    path = REPO / rel
+    if not path.is_file():
+        pytest.skip(f"{rel} not committed")
+    raw = load_checkpoint(path)
+    assert "thrust_init" not in raw["model_cfg"]["agents"]["ppo"]
+    saved = read_checkpoint(path)
+    assert saved["model_cfg"]["agents"]["ppo"]["thrust_init"] == 0.0 and "thrust_init" not in raw["model_cfg"]["agents"]["ppo"]
+    agent = build_agent(saved)
+    agent.load_state_dict(saved["agent"])  # strict: every tensor matches
+    assert torch.isfinite(agent.step({"main_obs": torch.zeros(2, saved["obs_dim"])}, agent.initial_state(2),
+                                     torch.ones(2, dtype=torch.bool))[0].mean).all()
+
+
+def test_a_checkpoint_of_a_newer_format_is_one_line_naming_it(tmp_path):
+    from urbannav_cli.agents.checkpoint import FORMAT_VERSION
+    from urbannav_cli.agents.policy import read_checkpoint
+
+    path = tmp_path / "c.pt"
+    torch.save({"format_version": FORMAT_VERSION + 1, "variant": "lstm"}, path)
+    with pytest.raises(UrbannavError) as info:
+        read_checkpoint(path)
+    one_line_error(info, path, f"format_version {FORMAT_VERSION + 1} is newer")
 
 
 # -- block indices ---------------------------------------------------------------------------------

@@ -11,10 +11,10 @@ import torch
 from typer.testing import CliRunner
 
 from urbannav_cli.agents import load_policy
-from urbannav_cli.agents.checkpoint import load_checkpoint
+from urbannav_cli.agents.checkpoint import load_checkpoint, migrate
 from urbannav_cli.agents.flow_input import FlowInputWrapper, cyclic_permutation
 from urbannav_cli.agents.networks import MLPAgent, make_agent
-from urbannav_cli.agents.policy import build_agent, checkpoint_arch, checkpoint_flow_input
+from urbannav_cli.agents.policy import build_agent
 from urbannav_cli.agents.standin import StandInNavVec
 from urbannav_cli.agents.train import train
 from urbannav_cli.agents.variants import resolve_variant, variant_label, variant_names, variant_seeds
@@ -122,7 +122,8 @@ def test_train_records_the_variant_and_its_policy_loads(cfg, tmp_path, variant):
     saved = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
     arch, agents = resolve_variant(run_cfg, variant)
     assert (saved["variant"], saved["arch"], saved["agents_cfg"]) == (variant, arch, agents)
-    assert saved["flow_input"] == agents["flow_gtrxl"]["flow_input"] == checkpoint_flow_input(saved)
+    assert saved["flow_input"] == agents["flow_gtrxl"]["flow_input"]
+    assert migrate(saved) is saved  # written in the current shape: nothing to migrate
     policy = load_policy(tmp_path / "run" / "checkpoint.pt", run_cfg)
     assert (policy.variant, policy.arch, policy.flow_input) == (variant, arch, saved["flow_input"])
     if variant not in ("mlp", "flow-gtrxl-shuffled"):
@@ -143,9 +144,9 @@ def test_train_records_the_variant_and_its_policy_loads(cfg, tmp_path, variant):
 @pytest.mark.parametrize("legacy", [False, True], ids=["as-committed", "pre-registry"])
 @pytest.mark.parametrize("name", ["lstm", "gtrxl", "flow-gtrxl"])
 def test_committed_default_checkpoints_still_build_and_act(name, legacy):
-    """results/default/train/*, as committed and in the format written before the variant registry
+    """results/default/train/*, as committed and in the shape written before the variant registry
     (no ``arch``, no ``flow_input``: the variant name is the arch, the flow input is the simulated
-    flow): the weights load into the network (strict) and it acts."""
+    flow; :func:`migrate` fills them in): the weights load into the network (strict) and it acts."""
     path = ROOT / "results" / "default" / "train" / f"{name}_s0" / "checkpoint.pt"
     if not path.exists():
         pytest.skip(f"{path} not committed")
@@ -153,7 +154,8 @@ def test_committed_default_checkpoints_still_build_and_act(name, legacy):
     assert saved["arch"] == name and saved["flow_input"] == "simulated"
     if legacy:
         saved = {k: v for k, v in saved.items() if k not in ("arch", "flow_input")}
-    assert checkpoint_arch(saved) == name and checkpoint_flow_input(saved) == "simulated"
+    saved = migrate(saved)
+    assert saved["arch"] == name and saved["flow_input"] == "simulated"
     agent = build_agent(saved)
     agent.load_state_dict(saved["agent"])  # strict: every tensor matches
     obs = {"main_obs": torch.zeros(2, saved["obs_dim"])}

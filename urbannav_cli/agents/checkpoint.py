@@ -9,6 +9,10 @@ reads with ``torch.load(weights_only=True)``, whose unpickler builds only those 
 other object, so loading a file someone sent runs no code from it. :func:`write_checkpoint` refuses to
 write anything else, so every checkpoint it writes loads that way.
 
+:func:`load_checkpoint` returns what the file holds. A checkpoint is used through :func:`migrate`
+(:func:`urbannav_cli.agents.policy.read_checkpoint`), which returns the content of any checkpoint
+of format 2, whichever release trained it, in the shape this code writes, so readers use plain keys.
+
 Checkpoints written before format 2 pickled numpy objects, which that loader refuses (as it refuses
 a crafted payload): such a file gets a one-line error saying how to convert it,
 :func:`convert_checkpoint` (``urbannav data convert-checkpoint``), which unpickles it, so only for
@@ -28,12 +32,17 @@ import numpy as np
 import torch
 
 from ..common.atomic import atomic_file
+from ..common.config import NEUTRAL_NEW_KEYS
 from ..common.errors import fail
+from ..common.variants import flow_input
 
 FORMAT_VERSION = 2  # 1 (never stored): the pickles before, numpy arrays as pickled numpy objects
 NDARRAY, NPSCALAR = "__ndarray__", "__npscalar__"
 CONVERT_COMMAND = "urbannav data convert-checkpoint"
 _SAFE_TORCH = (2, 6)  # torch.load(weights_only=True) could run code before 2.6 (CVE-2025-32434)
+# What agents.lstm.encoder_dim was before it was a config key (the defaults.yaml value then and now):
+# the LSTM checkpoints trained before it (results/default/train/lstm_s0 as first committed) were built with it.
+LSTM_ENCODER_DIM_BEFORE_KEY = 64
 
 
 class CheckpointContentError(TypeError):
@@ -183,6 +192,48 @@ def load_checkpoint(path: str | Path) -> dict:
                  f"({FORMAT_VERSION}); upgrade urbannav")
         fail(f"{path}: not an urbannav checkpoint (format_version {version!r}, expected {FORMAT_VERSION})")
     return decode(data)
+
+
+def _with_default(tree: dict, keys: tuple[str, ...], value) -> dict:
+    """``tree`` with ``value`` at the nested key path ``keys`` where that key is absent: a copy along the
+    path when it is added, ``tree`` itself when the key is there or a level above it is not a dict."""
+    head, *rest = keys
+    if not rest:
+        return tree if head in tree else {**tree, head: value}
+    sub = tree.get(head)
+    if not isinstance(sub, dict):
+        return tree
+    new = _with_default(sub, tuple(rest), value)
+    return tree if new is sub else {**tree, head: new}
+
+
+def migrate(content: dict) -> dict:
+    """The content of a format-2 checkpoint (:func:`load_checkpoint`) in the shape ``train`` writes now.
+
+    Format 2 spans several releases, told apart by the keys they wrote (the format only fixes the
+    encoding); what an older one lacks is filled with the value it was trained with:
+
+    - ``arch``: before the variant registry the variant name was the network family;
+    - ``flow_input``: before ``agents.flow_gtrxl.flow_input``, ``simulated`` (what they trained on);
+    - ``model_cfg.agents.lstm.encoder_dim``: :data:`LSTM_ENCODER_DIM_BEFORE_KEY`;
+    - ``model_cfg.agents.ppo.thrust_init``: its neutral value (:data:`urbannav_cli.common.config.NEUTRAL_NEW_KEYS`,
+      the mean head's initial bias, which the saved weights replace).
+
+    A checkpoint that has them all is returned as it is (the same object); nothing is changed in place.
+    Keys a checkpoint lacks and no older release left out stay absent (the caller names them)."""
+    out = content
+    if "arch" not in out and "variant" in out:
+        out = {**out, "arch": out["variant"]}
+    model_cfg = out.get("model_cfg")
+    if isinstance(model_cfg, dict) and isinstance(model_cfg.get("agents"), dict):
+        if "flow_input" not in out:
+            out = {**out, "flow_input": flow_input(model_cfg["agents"])}
+        model_cfg = _with_default(model_cfg, ("agents", "lstm", "encoder_dim"), LSTM_ENCODER_DIM_BEFORE_KEY)
+        thrust = ("agents", "ppo", "thrust_init")
+        model_cfg = _with_default(model_cfg, thrust, NEUTRAL_NEW_KEYS[thrust])
+        if model_cfg is not out["model_cfg"]:
+            out = {**out, "model_cfg": model_cfg}
+    return out
 
 
 def old_checkpoint(path: Path) -> dict | None:

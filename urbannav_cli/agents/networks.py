@@ -591,18 +591,16 @@ VARIANTS = ARCHS  # the older name of ARCHS (a variant of the registry names one
 
 def make_agent(variant: str, obs_dim: int, action_dim: int, cfg: dict) -> nn.Module:
     """Build the agent of network family ``variant`` (one of :data:`ARCHS`; a registry entry's
-    ``arch``) from the full config (``agents.*`` and ``env.*`` sections)."""
+    ``arch``) from the full config (``agents.*`` and ``env.*`` sections), or a checkpoint's
+    ``model_cfg`` in the current shape (:func:`urbannav_cli.agents.checkpoint.migrate`)."""
     agents = cfg["agents"]
     ppo = agents["ppo"]
     heads = {"log_std_init": float(ppo["log_std_init"]), "separate_critic": ppo["critic"] == "separate",
-             # fallback 0.0: checkpoints from before the key (an init only; their saved weights replace it)
-             "thrust_init": float(ppo.get("thrust_init", 0.0))}
+             "thrust_init": float(ppo["thrust_init"])}
     skip = bool(ppo["feedforward_skip"])
     if variant == "lstm":
-        # Fallback for old checkpoints only: model_cfg written before agents.lstm.encoder_dim was a
-        # config key (e.g. results/default/train/lstm_s0) was built with 64, the defaults.yaml value.
-        encoder_dim = int(agents["lstm"].get("encoder_dim", 64))
-        return LSTMAgent(obs_dim, action_dim, int(agents["lstm"]["hidden_size"]), encoder_dim, heads, skip)
+        return LSTMAgent(obs_dim, action_dim, int(agents["lstm"]["hidden_size"]), int(agents["lstm"]["encoder_dim"]),
+                         heads, skip)
     if variant == "gtrxl":
         return GTrXLAgent(obs_dim, action_dim, agents["gtrxl"], heads, skip)
     if variant == "mlp":

@@ -13,11 +13,10 @@ from ..blocks.index import INDEX_FILE, read_index_info
 from ..common.config import section_hash
 from ..common.errors import fail
 from ..common.manifest import verify_inputs
-from .checkpoint import load_checkpoint
+from .checkpoint import load_checkpoint, migrate
 from .networks import make_agent
 from .normalize import ObservationNormalizer, as_obs_dict
 from .ppo import obs_to_tensors
-from .variants import flow_input
 
 ENV_SECTIONS = ("env", "reward", "domain", "snapshots")
 
@@ -55,20 +54,10 @@ def model_config(cfg: dict) -> dict:
             "env": {k: cfg["env"][k] for k in ("flow_history", "flow_patch_channels")}}
 
 
-def checkpoint_arch(checkpoint: dict) -> str:
-    """The network family of a checkpoint: its ``arch``; checkpoints written before the variant
-    registry (results/default/train/*) have none, and there the variant name is the arch."""
-    return str(checkpoint.get("arch", checkpoint["variant"]))
-
-
-def checkpoint_flow_input(checkpoint: dict) -> str:
-    """``agents.flow_gtrxl.flow_input`` the checkpoint trained with (``simulated`` before the key existed)."""
-    return str(checkpoint.get("flow_input", flow_input(checkpoint["model_cfg"]["agents"])))
-
-
 def build_agent(checkpoint: dict) -> torch.nn.Module:
-    return make_agent(checkpoint_arch(checkpoint), checkpoint["obs_dim"], checkpoint["action_dim"],
-                      checkpoint["model_cfg"])
+    """The untrained network of a checkpoint in the current shape (:func:`read_checkpoint`, or
+    :func:`.checkpoint.migrate` of what :func:`.checkpoint.load_checkpoint` read)."""
+    return make_agent(checkpoint["arch"], checkpoint["obs_dim"], checkpoint["action_dim"], checkpoint["model_cfg"])
 
 
 class Policy:
@@ -103,15 +92,16 @@ class Policy:
 
 
 def read_checkpoint(path: str | Path, cfg: dict | None = None) -> dict:
-    """Load a checkpoint file without running code from it (:func:`.checkpoint.load_checkpoint`);
-    one-line error naming the file when it is missing, unreadable or in the old pickled format, or
-    (with ``cfg``) when it differs from the training stage's manifest record (size and sha256)."""
+    """Load a checkpoint file without running code from it (:func:`.checkpoint.load_checkpoint`), in
+    the current shape whichever release wrote it (:func:`.checkpoint.migrate`); one-line error naming
+    the file when it is missing, unreadable, in the old pickled format or of a newer format, or (with
+    ``cfg``) when it differs from the training stage's manifest record (size and sha256)."""
     path = Path(path)
     if not path.is_file():
         fail(f"{path}: checkpoint not found")
     if cfg is not None:
         verify_inputs(cfg, [path])
-    return load_checkpoint(path)
+    return migrate(load_checkpoint(path))
 
 
 def load_policy(checkpoint_path: str | Path, cfg: dict, index_dir: str | Path | None = None) -> Policy:
@@ -134,7 +124,7 @@ def load_policy(checkpoint_path: str | Path, cfg: dict, index_dir: str | Path | 
         normalizer = ObservationNormalizer(checkpoint["obs_dim"], True)
         normalizer.load_state_dict(checkpoint["normalizer"])
         action_scale = checkpoint["action_scale"]
+        arch, feed = str(checkpoint["arch"]), str(checkpoint["flow_input"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # a well-formed file with a damaged model
         fail(f"{checkpoint_path}: checkpoint model does not load ({type(exc).__name__}: {str(exc)[:200]})")
-    return Policy(agent, normalizer, action_scale, checkpoint["variant"], checkpoint_arch(checkpoint),
-                  checkpoint_flow_input(checkpoint))
+    return Policy(agent, normalizer, action_scale, checkpoint["variant"], arch, feed)
