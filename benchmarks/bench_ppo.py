@@ -29,6 +29,7 @@ configure_process()  # before torch: the CLI's settings (AVX2 math paths, workqu
 from urbannav_cli.agents.standin import StandInNavVec  # noqa: E402
 from urbannav_cli.agents.train import make_env, train  # noqa: E402
 from urbannav_cli.common.config import load_config  # noqa: E402
+from urbannav_cli.common.vocabulary import Outcome  # noqa: E402
 
 
 def success_recorder(successes: list[int]):
@@ -39,7 +40,7 @@ def success_recorder(successes: list[int]):
         def _on_step(self) -> bool:
             for done, info in zip(self.locals["dones"], self.locals["infos"]):
                 if done:
-                    successes.append(int(info["outcome"] == 1))
+                    successes.append(int(info["outcome"] == Outcome.SUCCESS))
             return True
 
     return Outcomes()

@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..common.vocabulary import ARCHS, Arch
 from . import memory as mem
 
 
@@ -585,8 +586,7 @@ class MLPAgent(nn.Module):
         return self._out(obs["main_obs"])
 
 
-ARCHS = ("lstm", "gtrxl", "flow-gtrxl", "mlp")  # network families (agents.variants.*.arch)
-VARIANTS = ARCHS  # the older name of ARCHS (a variant of the registry names one of these)
+VARIANTS = ARCHS  # the older name of ARCHS (common/vocabulary.py; a variant of the registry names one of these)
 
 
 def make_agent(variant: str, obs_dim: int, action_dim: int, cfg: dict) -> nn.Module:
@@ -598,16 +598,16 @@ def make_agent(variant: str, obs_dim: int, action_dim: int, cfg: dict) -> nn.Mod
              # fallback 0.0: checkpoints from before the key (an init only; their saved weights replace it)
              "thrust_init": float(ppo.get("thrust_init", 0.0))}
     skip = bool(ppo["feedforward_skip"])
-    if variant == "lstm":
+    if variant == Arch.LSTM:
         # Fallback for old checkpoints only: model_cfg written before agents.lstm.encoder_dim was a
         # config key (e.g. results/default/train/lstm_s0) was built with 64, the defaults.yaml value.
         encoder_dim = int(agents["lstm"].get("encoder_dim", 64))
         return LSTMAgent(obs_dim, action_dim, int(agents["lstm"]["hidden_size"]), encoder_dim, heads, skip)
-    if variant == "gtrxl":
+    if variant == Arch.GTRXL:
         return GTrXLAgent(obs_dim, action_dim, agents["gtrxl"], heads, skip)
-    if variant == "mlp":
+    if variant == Arch.MLP:
         return MLPAgent(obs_dim, action_dim, int(agents["mlp"]["encoder_dim"]), heads)
-    if variant == "flow-gtrxl":
+    if variant == Arch.FLOW_GTRXL:
         env = cfg["env"]
         return FlowGTrXLAgent(obs_dim, action_dim, agents["gtrxl"], int(env["flow_history"]),
                               int(env["flow_patch_channels"]), agents["flow_gtrxl"], heads, skip)

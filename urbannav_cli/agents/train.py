@@ -30,6 +30,7 @@ import torch
 
 from ..common.atomic import atomic_file
 from ..common.errors import fail
+from ..common.vocabulary import ENDED_OUTCOMES, RATE_COLUMNS, Arch, Outcome
 from .checkpoint import write_checkpoint
 from .flow_input import apply_flow_input, env_flow_obs
 from .networks import make_agent
@@ -38,10 +39,12 @@ from .ppo import PPO, PPOConfig, resolve_device
 from .variants import flow_input, variant_config
 
 PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", "return", "normalized_return",
-                    "success", "crash", "out_of_bounds", "timeout", "episode_length", "pg_loss", "v_loss",
+                    *RATE_COLUMNS, "episode_length", "pg_loss", "v_loss",
                     "entropy", "aux_loss", "approx_kl", "clipfrac", "explained_variance", "learning_rate",
                     "ent_coef", "flow_hit_rate"]
-EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", "success", "crash", "out_of_bounds"]
+# The terminal outcomes episodes.csv flags, one 0/1 column each (a timeout is a row with none of them).
+EPISODE_OUTCOMES = (Outcome.SUCCESS, Outcome.CRASH, Outcome.OUT_OF_BOUNDS)
+EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", *(o.word for o in EPISODE_OUTCOMES)]
 KEEP_CHECKPOINTS = 2
 # Keys of the agents section that say how a run executes, not what it computes: a resume may change them.
 RESUME_NEUTRAL_AGENT_KEYS = ("seeds", "torch_threads", "device")
@@ -55,7 +58,7 @@ def staging_dir(run_dir: str | Path) -> Path:
 
 def variant_obs_mode(arch: str) -> str:
     """The env observation mode of network family ``arch``: ``dict`` for flow-gtrxl, else ``flat``."""
-    return "dict" if arch == "flow-gtrxl" else "flat"
+    return "dict" if arch == Arch.FLOW_GTRXL else "flat"
 
 
 def make_env(cfg: dict, arch: str, index_dir: Path | None, num_envs: int):
@@ -93,8 +96,8 @@ class EpisodeStats:
 
     def summarize(self, episodes: list[dict]) -> dict:
         if not episodes:
-            return {k: float("nan") for k in ("return", "normalized_return", "success", "crash", "out_of_bounds",
-                                              "timeout", "episode_length")} | {"episodes": 0}
+            keys = ("return", "normalized_return", *RATE_COLUMNS, "episode_length")
+            return {k: float("nan") for k in keys} | {"episodes": 0}
         returns = np.array([e["return"] for e in episodes])
         outcome = np.array([e["outcome"] for e in episodes])
         self.min_return = min(self.min_return, float(returns.min()))
@@ -102,8 +105,7 @@ class EpisodeStats:
         span = self.max_return - self.min_return
         normalized = (returns - self.min_return) / span if span > 0 else np.zeros_like(returns)
         return {"episodes": len(episodes), "return": float(returns.mean()), "normalized_return": float(normalized.mean()),
-                "success": float(np.mean(outcome == 1)), "crash": float(np.mean(outcome == 2)),
-                "out_of_bounds": float(np.mean(outcome == 3)), "timeout": float(np.mean(outcome == 4)),
+                **{o.word: float(np.mean(outcome == int(o))) for o in ENDED_OUTCOMES},
                 "episode_length": float(np.mean([e["length"] for e in episodes]))}
 
 
@@ -283,9 +285,8 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
                    "sps": num_envs * num_steps / iteration_time, **stats.summarize(episodes), **losses,
                    **getattr(venv, "flow_stats", dict)()}  # flow_hit_rate: block pool only (else empty)
             progress_log.write([row])
-            episode_log.write([{"iteration": ppo.iteration, **e, "success": int(e["outcome"] == 1),
-                                "crash": int(e["outcome"] == 2), "out_of_bounds": int(e["outcome"] == 3)}
-                               for e in episodes])
+            episode_log.write([{"iteration": ppo.iteration, **e,
+                                **{o.word: int(e["outcome"] == int(o)) for o in EPISODE_OUTCOMES}} for e in episodes])
             if writer is not None:
                 for key in PROGRESS_COLUMNS[3:]:
                     if isinstance(row.get(key), float) and math.isfinite(row[key]):

@@ -3,7 +3,8 @@
 
 An entry is ``NAME: {arch, label[, seeds][, set]}``:
 
-- ``arch``: the network family, one of :data:`ARCHS` (:func:`urbannav_cli.agents.networks.make_agent`);
+- ``arch``: the network family, one of :data:`~urbannav_cli.common.vocabulary.ARCHS`
+  (:func:`urbannav_cli.agents.networks.make_agent`);
 - ``label``: the display name of the report and the figures;
 - ``seeds``: the seeds the workflow trains (default ``agents.seeds``);
 - ``set``: overrides deep-merged into the ``agents`` section for this variant only (e.g.
@@ -22,8 +23,7 @@ from __future__ import annotations
 
 from .config import _schema, deep_merge
 from .errors import fail
-
-ARCHS = ("lstm", "gtrxl", "flow-gtrxl", "mlp")
+from .vocabulary import Arch
 FLOW_INPUTS = ("simulated", "zero", "shuffle", "onboard")
 
 
@@ -94,7 +94,7 @@ def resolve_variant(cfg: dict, name: str) -> tuple[str, dict]:
     on an arch without flow inputs."""
     entry = _entry(cfg, name)
     arch, agents = str(entry["arch"]), merged_agents(cfg, name, entry)
-    if arch != "flow-gtrxl" and flow_input(agents) != "simulated":
+    if arch != Arch.FLOW_GTRXL and flow_input(agents) != "simulated":
         fail(f"agents.variants.{name}: flow_input {flow_input(agents)!r} needs arch flow-gtrxl (arch is {arch})")
     return arch, agents
 

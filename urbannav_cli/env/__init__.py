@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from .core import EPISODE_KEY, OUTCOME_NAMES
+from ..common.vocabulary import OUTCOME_NAMES
+from .core import EPISODE_KEY
 from .episodes import analytic_flow, make_flow, sample_pairs
 from .kernels import TERM_NAMES
 from .params import EnvSpec, env_spec

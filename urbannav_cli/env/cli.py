@@ -14,7 +14,7 @@ from ..common.config import load_config
 from ..common.errors import fail
 from ..common.manifest import write_record
 from ..common.progress import make_progress, summary
-from .core import OUTCOME_NAMES
+from ..common.vocabulary import OUTCOME_NAMES
 from .episodes import make_flow, sample_pairs
 from .uav_env import UrbanFlowNav
 from .vector_env import UrbanFlowNavVec

@@ -22,7 +22,6 @@ from .params import EnvSpec
 OBS_MODES = ("flat", "dict")
 FLOW_OBS_MODES = ("simulated", "onboard")  # what the dict observation's flow_obs/flow_patch hold
 MISS_RETRIES = 8  # a kernel that met a block not resident is rerun with the reach doubled, at most this often
-OUTCOME_NAMES = ("running", "success", "crash", "out_of_bounds", "timeout")
 # The info key of an ended episode's totals. Not "episode": gymnasium's RecordEpisodeStatistics
 # (single and vector) writes that key itself and refuses an env that already does.
 EPISODE_KEY = "episode_totals"

@@ -30,6 +30,7 @@ import math
 
 from numba import njit, prange
 
+from ..common.vocabulary import Outcome
 from ..flow.block_kernels import flow_sample
 
 NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
@@ -48,8 +49,9 @@ N_PARAMS = 31
 TERM_NAMES = ("r_trans", "r_obs", "r_free", "r_best", "r_step", "r_prox", "r_energy", "r_terminal")
 N_TERMS = len(TERM_NAMES)
 
-# outcome codes
-RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = 0, 1, 2, 3, 4
+# outcome codes: plain ints (numba freezes a module's globals as constants), from the one definition
+RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = (int(Outcome.RUNNING), int(Outcome.SUCCESS), int(Outcome.CRASH),
+                                                  int(Outcome.OUT_OF_BOUNDS), int(Outcome.TIMEOUT))
 N_PROPRIO = 8
 
 

@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..common.vocabulary import ENDED_OUTCOMES, OUTCOME_NAMES, RATE_COLUMNS
 from ..env import kernels as K
-from ..env.core import OUTCOME_NAMES
 from ..env.vector_env import UrbanFlowNavVec
 
-COLUMNS = ("pair_id", "outcome", "success", "crash", "out_of_bounds", "timeout", "steps", "energy",
-           "path_length", "return", *K.TERM_NAMES, "d_target_final", "start_snapshot", "thrust", "action_change",
+COLUMNS = ("pair_id", "outcome", *RATE_COLUMNS, "steps", "energy", "path_length", "return", *K.TERM_NAMES,
+           "d_target_final", "start_snapshot", "thrust", "action_change",
            "start_x", "start_y", "start_z", "target_x", "target_y", "target_z")
 # thrust: mean commanded V over the episode's steps (U_inf); action_change: mean over its steps t >= 1 of
 # the mean over (V, Δψ, Δϑ) of |a_t − a_{t−1}| / (its bound) (0: constant control; NaN for a 1-step episode)
@@ -81,8 +81,7 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
     outcome = totals["outcome"]
     table = {
         "pair_id": np.arange(n), "outcome": np.array([OUTCOME_NAMES[c] for c in outcome]),
-        "success": (outcome == K.SUCCESS).astype(int), "crash": (outcome == K.CRASH).astype(int),
-        "out_of_bounds": (outcome == K.OUT_OF_BOUNDS).astype(int), "timeout": (outcome == K.TIMEOUT).astype(int),
+        **{o.word: (outcome == int(o)).astype(int) for o in ENDED_OUTCOMES},
         "steps": totals["l"], "energy": totals["energy"], "path_length": totals["path_length"],
         "return": totals["r"], **{name: term_sums[:, t] for t, name in enumerate(K.TERM_NAMES)},
         "d_target_final": last["d_target"], "start_snapshot": np.asarray(pairs["snapshot"]),

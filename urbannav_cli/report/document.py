@@ -6,11 +6,12 @@ import html
 import math
 
 from ..common.manifest import BENCHMARK_DIR
+from ..common.vocabulary import PAPER_RANKING
 from .metrics import PAPER
 from .study import SINGLE_SEED, ci_text, verdict
 
-AGENTS = ("flow-gtrxl", "gtrxl", "lstm")
-PAPER_ORDER = ("flow-gtrxl", "gtrxl", "lstm", "zermelo")  # the paper's ranking by success rate
+AGENTS = PAPER_RANKING  # the paper's three agents (the variants named after their archs)
+PAPER_ORDER = (*PAPER_RANKING, "zermelo")  # the paper's ranking by success rate
 
 
 def fmt(stat: dict, digits: int = 1) -> str:

@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from ..common.errors import fail
+from ..common.vocabulary import OUTCOME_CODES, Outcome
 from .metrics import DISPLAY, read_trajectories
 
 VARIANT_COLORS = {"lstm": "tab:blue", "gtrxl": "tab:orange", "flow-gtrxl": "tab:green"}  # paper's Figure 1
 EXTRA_COLORS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray", "black")
-OUTCOME_COLORS = {1: "limegreen", 2: "red", 3: "orange", 4: "gray", 0: "white"}
-OUTCOME_NAMES = {"success": 1, "crash": 2, "out_of_bounds": 3, "timeout": 4}
+OUTCOME_COLORS = {Outcome.SUCCESS: "limegreen", Outcome.CRASH: "red", Outcome.OUT_OF_BOUNDS: "orange",
+                  Outcome.TIMEOUT: "gray", Outcome.RUNNING: "white"}
 
 
 def _pyplot():
@@ -197,16 +198,17 @@ def plot_failure_maps(tables: dict, domain: dict, path: Path, labels: dict, meth
     for ax, method in zip(axes.ravel(), methods):
         seeds = tables[method]
         table = seeds[sorted(seeds, key=lambda s: -1 if s is None else s)[0]]
-        code = np.array([OUTCOME_NAMES.get(str(o), 0) for o in table["outcome"]])
+        code = np.array([OUTCOME_CODES.get(str(o), int(Outcome.RUNNING)) for o in table["outcome"]])
         _buildings(ax, domain, (0, 2))
-        for c in (1, 4, 3, 2):  # successes first, so failures are drawn on top
+        # successes first, so failures are drawn on top
+        for c in (Outcome.SUCCESS, Outcome.TIMEOUT, Outcome.OUT_OF_BOUNDS, Outcome.CRASH):
             sel = code == c
             color = OUTCOME_COLORS[c]
             ax.scatter(table["start_x"][sel], table["start_z"][sel], s=6, color=color, marker="o",
-                       alpha=0.35 if c == 1 else 0.9, lw=0)
+                       alpha=0.35 if c == Outcome.SUCCESS else 0.9, lw=0)
             ax.scatter(table["target_x"][sel], table["target_z"][sel], s=10, color=color, marker="x",
-                       alpha=0.35 if c == 1 else 0.9, lw=0.8)
-        fails = int(np.sum(code != 1))
+                       alpha=0.35 if c == Outcome.SUCCESS else 0.9, lw=0.8)
+        fails = int(np.sum(code != Outcome.SUCCESS))
         ax.set_title(f"{labels.get(method, method)}: {fails} of {len(code)} failed", fontsize=9)
         _frame(ax, domain, (0, 2), ("x", "z"))
     for ax in axes.ravel()[n:]:

@@ -17,6 +17,7 @@ import numpy as np
 from ..common.config import defaults
 from ..common.errors import fail
 from ..common.variants import variant_label, variant_names
+from ..common.vocabulary import RATE_COLUMNS
 
 BASELINE_DISPLAY = {"zermelo": "Zermelo", "zermelo-start": "Zermelo, planned in the start snapshot",
                     "zermelo-clairvoyant": "Zermelo, clairvoyant", "zermelo-mpc": "Zermelo, receding horizon",
@@ -37,13 +38,10 @@ METHOD_ORDER = tuple(DISPLAY)
 # (None); its agents' crash rates count crashes only, as ours do.
 PAPER = {"zermelo": {"success": 61.3, "crash": None}, "flow-gtrxl": {"success": 97.6, "crash": 0.2},
          "gtrxl": {"success": 95.7, "crash": 0.4}, "lstm": {"success": 86.7, "crash": 0.5}}
-METRICS = ("success", "crash", "out_of_bounds", "timeout", "steps_to_target", "energy", "path_length",
-           "normalised_return", "thrust", "action_change")
+METRICS = (*RATE_COLUMNS, "steps_to_target", "energy", "path_length", "normalised_return", "thrust", "action_change")
 OPTIONAL_COLUMNS = ("thrust", "action_change")  # written by evaluate since the study; NaN for older tables
-RATE_COLUMNS = ("success", "crash", "out_of_bounds", "timeout")
 TABLE_NAME = re.compile(r"^(?P<method>[a-z][a-z0-9-]*?)(?:_s(?P<seed>\d+))?$")
-EVAL_COLUMNS = ("outcome", "success", "crash", "out_of_bounds", "timeout", "steps", "energy", "path_length",
-                "return")
+EVAL_COLUMNS = ("outcome", *RATE_COLUMNS, "steps", "energy", "path_length", "return")
 
 
 TEXT_COLUMNS = ("outcome",)  # required columns that hold words; every other required column is numeric

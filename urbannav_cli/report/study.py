@@ -23,11 +23,11 @@ from ..common.config import deep_merge
 from ..common.stats import (difference_verdict, holm, iqm, mcnemar, mean_interval, paired_difference, rank_with_ties,
                             stratified_bootstrap_ci, wilson_interval)
 from ..common.variants import resolve_variant, variant_names
+from ..common.vocabulary import FAILURE_COLUMNS, MEMORY_ARCHS
 from .metrics import PAPER
 
 # the paper's ordering by success rate, as claims "a beats b" (Tonti & Vinuesa 2025, Table 1)
 PAPER_CLAIMS = (("flow-gtrxl", "gtrxl"), ("gtrxl", "lstm"), ("lstm", "zermelo"), ("flow-gtrxl", "zermelo"))
-MEMORY_VARIANTS = ("lstm", "gtrxl", "flow-gtrxl")
 
 
 def paper_difference(a: str, b: str) -> float | None:
@@ -85,7 +85,7 @@ def seed_robustness(tables: dict, v_max: float) -> dict:
                       if "thrust" in t else math.nan)
             if abs(success[seed] - median) > SEED_TOLERANCE:
                 off.append({"seed": seed, "success": success[seed], "thrust": thrust,
-                            **{c: 100.0 * float(np.mean(t[c])) for c in ("crash", "out_of_bounds", "timeout")}})
+                            **{c: 100.0 * float(np.mean(t[c])) for c in FAILURE_COLUMNS}})
             else:
                 thrust_within.append(thrust)
         out[method] = {"n_seeds": len(seeds), "median": median, "off": off,
@@ -231,13 +231,14 @@ def holm_corrected(paired: list[dict]) -> list[dict]:
 
 def comparisons(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
     """The pairs tested: the paper's claims, each variant against the memory variant of its
-    architecture (ablations), the memoryless MLP against every memory variant."""
+    architecture (ablations), the memoryless MLP against every memory variant (the variants named
+    after the :data:`~urbannav_cli.common.vocabulary.MEMORY_ARCHS`)."""
     pairs = [c for c in PAPER_CLAIMS if c[0] in methods and c[1] in methods]
     for v in variant_names(cfg):
-        if v not in methods or v in MEMORY_VARIANTS:
+        if v not in methods or v in MEMORY_ARCHS:
             continue
         arch, _ = resolve_variant(cfg, v)
-        refs = [arch] if arch in MEMORY_VARIANTS else list(MEMORY_VARIANTS)
+        refs = [arch] if arch in MEMORY_ARCHS else list(MEMORY_ARCHS)
         pairs += [(r, v) for r in refs if r in methods]
     return pairs
 

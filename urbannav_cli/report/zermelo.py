@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..common.vocabulary import ENDED_OUTCOMES, RATE_COLUMNS
 from ..zermelo.plans import read_plans
 from .metrics import read_csv
 
@@ -27,7 +28,6 @@ PLAN_DIRS = {"frozen-random": "zermelo_plans", "frozen-start": "zermelo_plans_st
              "clairvoyant": "zermelo_plans_clairvoyant"}
 MODEL_TEXT = {"frozen-random": "one random frozen snapshot (paper)", "frozen-start": "the start snapshot (frozen)",
               "clairvoyant": "the time-varying flow (clairvoyant)"}
-OUTCOMES = ("success", "crash", "out_of_bounds", "timeout")  # codes 1..4 of urbannav_cli.env.kernels
 ROWS = (
     ("1", "own model", "frozen random snapshot", "that same frozen snapshot (planner's model)", "open loop"),
     ("2", "zermelo", "frozen random snapshot (paper)", "time-varying flow (env)", "open loop"),
@@ -52,7 +52,7 @@ def plan_statistics(results: Path) -> dict:
             "converged_and_feasible": 100.0 * float((conv & feas).mean()),
             "mean_iterations": float(arrays["iterations"].mean()),
             "median_seconds": float(np.median(arrays["seconds"])),
-            "own_model": {o: 100.0 * float(np.mean(codes == c + 1)) for c, o in enumerate(OUTCOMES)},
+            "own_model": {o.word: 100.0 * float(np.mean(codes == int(o))) for o in ENDED_OUTCOMES},
         }
     return out
 
@@ -110,8 +110,8 @@ def replay_protocols(cfg: dict, results: Path, evaluation: dict) -> dict:
         late = np.array([int(s) > planned[int(p)] for p, s in zip(table["pair_id"], table["steps"])])
         hold = np.asarray(table["outcome"]).astype(str)
         stop = np.where(late, "timeout", hold)
-        out[method] = {"hold": {o: 100.0 * float(np.mean(hold == o)) for o in OUTCOMES},
-                       "stop": {o: 100.0 * float(np.mean(stop == o)) for o in OUTCOMES},
+        out[method] = {"hold": {o: 100.0 * float(np.mean(hold == o)) for o in RATE_COLUMNS},
+                       "stop": {o: 100.0 * float(np.mean(stop == o)) for o in RATE_COLUMNS},
                        "successes_after_t_final": int(np.sum(late & (hold == "success"))),
                        "successes": int(np.sum(hold == "success")), "episodes": int(hold.size),
                        "median_planned_steps": float(np.median(list(planned.values())))}
@@ -131,7 +131,7 @@ def zermelo_metrics(results: Path, evaluation: dict, cfg: dict | None = None) ->
             rates = plans.get("frozen-random", {}).get("own_model")
         elif source in methods:
             a = methods[source]["aggregate"]
-            rates = {o: a[o]["mean"] for o in OUTCOMES}
+            rates = {o: a[o]["mean"] for o in RATE_COLUMNS}
         else:
             rates = None
         if rates is not None:
@@ -183,7 +183,7 @@ def zermelo_parts(metrics: dict) -> list[tuple]:
     plan_rows = [[MODEL_TEXT[m], str(p["plans"]), f"{p['converged']:.1f}", f"{p['feasible']:.1f}",
                   f"{p['converged_and_feasible']:.1f}", f"{p['mean_iterations']:.1f}", f"{p['median_seconds']:.3f}"]
                  for m, p in metrics["plans"].items()]
-    dec_rows = [[r["row"], r["planned_in"], r["replayed_in"], r["loop"]] + [f"{r[o]:.1f}" for o in OUTCOMES]
+    dec_rows = [[r["row"], r["planned_in"], r["replayed_in"], r["loop"]] + [f"{r[o]:.1f}" for o in RATE_COLUMNS]
                 for r in metrics["decomposition"]]
     return [
         ("heading", "Zermelo: convergence of the plans"),
