@@ -29,6 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from ..common.errors import fail
+from ..common.sizes import dense_split_mb, fits_dense
 from . import block_kernels as bk
 from .dense import DenseFlow, with_recipe
 from .dense_cache import cache_key, mapped_split
@@ -57,7 +58,7 @@ def row_reach(reach, n: int) -> np.ndarray:
 def dense_megabytes(field: FlowField) -> float:
     """MB (2**20 bytes) of the split as one float32 (T, nx, ny, nz, 3) array."""
     first, stop = field.snapshot_range
-    return (stop - first) * math.prod(field.index.layout.shape) * 3 * 4 / 2 ** 20
+    return dense_split_mb(stop - first, field.index.layout.shape)
 
 
 class SnapshotArray:
@@ -341,11 +342,11 @@ class BlockFlow:
 
 
 def open_flow(index_dir, split: str, cfg: dict, copies: int = 1):
-    """The split's flow: a :class:`DenseFlow` when ``copies`` of it fit ``flow.dense_max_mb``, else a
-    :class:`BlockFlow` on a pool of ``flow.pool_mb``."""
+    """The split's flow: a :class:`DenseFlow` when ``copies`` of it fit ``flow.dense_max_mb``
+    (:func:`~urbannav_cli.common.sizes.fits_dense`), else a :class:`BlockFlow` on a pool of ``flow.pool_mb``."""
     limit = float(cfg["flow"]["dense_max_mb"])
     field = FlowField.open(index_dir, split=split, cfg=cfg, cache=False)
-    if copies * dense_megabytes(field) <= limit:
+    if fits_dense(cfg, dense_megabytes(field), copies):
         try:
             flow = field.dense()
         finally:

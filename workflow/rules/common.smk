@@ -1,5 +1,4 @@
 # Shared settings: the resolved profile (defaults ← profile YAML), validated against the schema.
-import math
 import os
 
 import yaml
@@ -10,7 +9,9 @@ from urbannav_cli.common.config import (FLOW_ENV_SECTIONS, defaults, deep_merge,
 from urbannav_cli.common.config import validate as validate_config
 from urbannav_cli.common.manifest import BENCHMARK_DIR, dataset_profile, manifest_root
 from urbannav_cli.common.variants import resolve_variant, train_variants, variant_seeds
-from urbannav_cli.evaluate import INFLUENCE_DENSE_COPIES
+from urbannav_cli.resources import RULES as RESOURCE_RULES
+from urbannav_cli.resources import convert_mb_per_rank, convert_ranks, resources_for, train_gpus
+from urbannav_cli.resources import train_priority as _train_priority
 
 # The profile files of this run (every --configfile, in order), else config/config.yaml.
 PROFILE_FILES = list(workflow.overwrite_configfiles) or ["config/config.yaml"]
@@ -34,7 +35,7 @@ RUN_NAMES = [f"{v}_s{s}" for v, s in RUNS]
 VARIANT_PATTERN = "|".join(sorted(VARIANTS, key=len, reverse=True))  # longest first: flow-gtrxl-nce0 before flow-gtrxl
 USER_CASE = CFG["paths"].get("case")  # a user's Nek5000 series: skips `simulate`
 CASE = USER_CASE if USER_CASE else f"{DATA}/case/urban.nek5000"
-CONVERT_RANKS = max(1, int(CFG["grid"]["mpi_ranks"]))  # ranks of the MPI `convert` job
+CONVERT_RANKS = convert_ranks(CFG)  # ranks of the MPI `convert` job
 ENV_YAML = "../envs/urbannav.yaml"
 
 
@@ -125,17 +126,9 @@ TRAIN_THREADS = min(THREADS, int(CFG["agents"]["torch_threads"]))
 # Zermelo models waited for the flow-aware training's last minutes with one core idle.
 ANALYSIS_THREADS = max(1, THREADS // 2)
 
-# Archs from the longest training to the shortest (1 M steps, 2 threads alone, results/default of Dec 21:
-# flow-gtrxl 1075 s, gtrxl 360 s, lstm 315 s; the study's mlp runs trained faster than its lstm runs).
-# The longest trainings start first (longest-processing-time scheduling), so on 2 cores the flow-aware
-# run does not wait behind the short ones.
-TRAIN_LONGEST_FIRST = ("flow-gtrxl", "gtrxl", "lstm", "mlp")
-
-
 def train_priority(wildcards):
-    """Snakemake priority of one training job: longer trainings first (see TRAIN_LONGEST_FIRST)."""
-    arch, _ = resolve_variant(CFG, wildcards.variant)
-    return len(TRAIN_LONGEST_FIRST) - TRAIN_LONGEST_FIRST.index(arch)
+    """Snakemake priority of one training job: longer trainings first (urbannav_cli.resources.train_priority)."""
+    return _train_priority(CFG, wildcards.variant)
 
 
 # The grid as a Snakemake temp() output (grid.temporary, e.g. the paper-local profile): deleted once
@@ -150,63 +143,11 @@ def grid_output(path):
 
 
 # ---------------------------------------------------------------------------------- resources
-# Per-job memory (MB) and runtime (minutes), scaled with the profile's sizes so that the same rules
-# ask a cluster for sensible amounts at the default, paper-local and paper scales. Locally only
-# mem_mb and the thread counts take effect (and only with --resources); the slurm profile turns them
-# into sbatch options. Sources of the constants are given where they are set.
-MIB = 2**20
-GRID_POINTS = math.prod(CFG["grid"]["shape"])
-GRID_SNAPSHOT_MB = GRID_POINTS * 13 / MIB  # float32 (u, v, w) + uint8 solid per point (grid/io.py)
-
-
-def _split_count(name):
-    lo, hi = CFG["snapshots"][name]
-    return hi - lo
-
-
-def _block_snapshot_mb():
-    """One snapshot of the blocks: n_blocks padded blocks of float32 (u, v, w) (blocks/layout.py)."""
-    from urbannav_cli.blocks.layout import BlockLayout
-
-    layout = BlockLayout(tuple(CFG["grid"]["shape"]), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), int(CFG["blocks"]["size"]))
-    return layout.n_blocks * layout.block_points**3 * 12 / MIB
-
-
-BLOCK_SNAPSHOT_MB = _block_snapshot_mb()
-# Convert, per rank: peak RSS 1.46 GB on a 250^3 grid (15.6 M points, 1 rank, the plan and two
-# output buffers; benchmarks/bench_convert.py --paper-local, /usr/bin/time) -> ~100 B per point
-# over ~0.5 GB of imports; 1.5x margin. Time: 0.18 us per point and snapshot on one loaded core
-# here (same run), asked for with a 3x margin, plus the plan build.
-CONVERT_MB_PER_RANK = int(1.5 * (512 + GRID_POINTS * 100 / MIB))
-CONVERT_MINUTES = 15 + math.ceil(CFG["snapshots"]["count"] * GRID_POINTS * 0.55e-6 / CONVERT_RANKS / 60)
-
-
-def _flow_mb(split, copies=1):
-    """Memory of the flow a train/evaluate/zermelo job holds for ``split``: the dense split (every
-    snapshot of it on the grid, float32 (u, v, w)) ``copies`` times, or the block pool (flow.pool_mb)
-    once those exceed flow.dense_max_mb where the config has that key (the block-pool flow source of
-    issue 14; make_flow's rule). On the pool, a consumer of several copies (the influence diagnostic)
-    holds steady variants of one snapshot's blocks instead: at most 4 of them at once (the time mean
-    being summed in float64 from one snapshot read, then the mean and one variant)."""
-    dense = _split_count(split) * GRID_POINTS * 12 / MIB
-    limit = CFG["flow"].get("dense_max_mb")  # absent: every consumer loads the dense split
-    if limit is not None and copies * dense > limit:
-        return int(CFG["flow"]["pool_mb"] + (4 * BLOCK_SNAPSHOT_MB if copies > 1 else 0))
-    return int(copies * dense)
-
-
-TRAIN_MB = int(1.3 * (3000 + _flow_mb("train")))  # + torch, the rollout buffers and the env batch
-EVAL_MB = int(1.3 * (2000 + _flow_mb("test")))
-INFLUENCE_MB = int(1.3 * (2000 + _flow_mb("test", copies=INFLUENCE_DENSE_COPIES)))
-# Training time: at >= 500 steps/s (the default profile's slowest variant, flow-gtrxl, made 1 M steps
-# in 888 s = 1.1 k steps/s on 2 shared cores: results/default/report.md), plus start-up.
-TRAIN_MINUTES = 30 + math.ceil(CFG["agents"]["ppo"]["total_timesteps"] / 500 / 60)
-# Evaluation and planning time: per pair, a few times the default profile's measured figures
-# (1000 pairs: zermelo 74-182 s, evaluate 5-66 s on 2 shared cores).
-EVAL_MINUTES = 20 + math.ceil(CFG["evaluate"]["n_pairs"] * 0.5 / 60)
-ZERMELO_MINUTES = 30 + math.ceil(CFG["evaluate"]["n_pairs"] * 1.0 / 60)
-# A GPU for the PPO updates when agents.device asks for one (auto runs on whatever the node has).
-TRAIN_GPUS = 1 if CFG["agents"]["device"] == "cuda" else 0
+# Per-job memory (MB) and runtime (minutes), scaled with the profile's sizes: urbannav_cli/resources.py
+# (resources_for), which the rules read as RESOURCES[rule].mem_mb and RESOURCES[rule].runtime.
+RESOURCES = {rule: resources_for(CFG, rule) for rule in RESOURCE_RULES}
+CONVERT_MB_PER_RANK = convert_mb_per_rank(CFG)  # the slurm profile's mem_mb_per_cpu (one CPU per rank)
+TRAIN_GPUS = train_gpus(CFG)  # 1 when agents.device is cuda
 
 
 # ---- zero-shot evaluation (workflow/rules/study.smk; REALISATION*, REGIME_FILES, ZERMELO_PLANS are defined there and in

@@ -23,8 +23,8 @@ rule zermelo:
         f"{BENCH}/zermelo.tsv"
     threads: ANALYSIS_THREADS
     resources:
-        mem_mb=EVAL_MB,
-        runtime=ZERMELO_MINUTES,
+        mem_mb=RESOURCES["zermelo"].mem_mb,
+        runtime=RESOURCES["zermelo"].runtime,
     conda:
         ENV_YAML
     shell:
@@ -50,8 +50,8 @@ rule zermelo_model:
         f"{BENCH}/zermelo_{{model}}.tsv"
     threads: ANALYSIS_THREADS
     resources:
-        mem_mb=EVAL_MB,
-        runtime=ZERMELO_MINUTES,
+        mem_mb=RESOURCES["zermelo_model"].mem_mb,
+        runtime=RESOURCES["zermelo_model"].runtime,
     conda:
         ENV_YAML
     shell:
@@ -77,8 +77,8 @@ rule evaluate_agent:
         f"{BENCH}/evaluate_{{variant}}_s{{seed}}.tsv"
     threads: ANALYSIS_THREADS
     resources:
-        mem_mb=EVAL_MB,
-        runtime=EVAL_MINUTES,
+        mem_mb=RESOURCES["evaluate_agent"].mem_mb,
+        runtime=RESOURCES["evaluate_agent"].runtime,
     conda:
         ENV_YAML
     shell:
@@ -103,8 +103,8 @@ rule evaluate_zermelo:
         f"{BENCH}/evaluate_{{method}}.tsv"
     threads: ANALYSIS_THREADS
     resources:
-        mem_mb=EVAL_MB,
-        runtime=EVAL_MINUTES,
+        mem_mb=RESOURCES["evaluate_zermelo"].mem_mb,
+        runtime=RESOURCES["evaluate_zermelo"].runtime,
     conda:
         ENV_YAML
     shell:
@@ -126,8 +126,8 @@ rule evaluate_straight:
         f"{BENCH}/evaluate_straight.tsv"
     threads: ANALYSIS_THREADS
     resources:
-        mem_mb=EVAL_MB,
-        runtime=EVAL_MINUTES,
+        mem_mb=RESOURCES["evaluate_straight"].mem_mb,
+        runtime=RESOURCES["evaluate_straight"].runtime,
     conda:
         ENV_YAML
     shell:
@@ -155,8 +155,8 @@ rule influence_agent:
         f"{BENCH}/influence_{{variant}}_s{{seed}}.tsv"
     threads: ANALYSIS_THREADS
     resources:
-        mem_mb=INFLUENCE_MB,
-        runtime=EVAL_MINUTES * (1 + len(CFG["influence"]["agent_flows"])),
+        mem_mb=RESOURCES["influence_agent"].mem_mb,
+        runtime=RESOURCES["influence_agent"].runtime,
     conda:
         ENV_YAML
     shell:
@@ -183,8 +183,8 @@ rule influence:
         f"{BENCH}/influence.tsv"
     threads: ANALYSIS_THREADS
     resources:
-        mem_mb=INFLUENCE_MB,
-        runtime=EVAL_MINUTES * 4,  # the straight line in the real flow and three variants
+        mem_mb=RESOURCES["influence"].mem_mb,
+        runtime=RESOURCES["influence"].runtime,
     conda:
         ENV_YAML
     shell:
@@ -221,8 +221,8 @@ rule report:
         f"{BENCH}/report.tsv"
     threads: 1
     resources:
-        mem_mb=2000,
-        runtime=20,
+        mem_mb=RESOURCES["report"].mem_mb,
+        runtime=RESOURCES["report"].runtime,
     conda:
         ENV_YAML
     shell:

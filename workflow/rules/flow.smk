@@ -15,8 +15,8 @@ if not USER_CASE:
             f"{BENCH}/simulate.tsv"
         threads: THREADS
         resources:
-            mem_mb=4000,
-            runtime=60,
+            mem_mb=RESOURCES["simulate"].mem_mb,
+            runtime=RESOURCES["simulate"].runtime,
         conda:
             ENV_YAML
         shell:
@@ -42,9 +42,9 @@ rule convert:
         f"{BENCH}/convert.tsv"
     threads: CONVERT_RANKS  # local scheduling: one core per rank
     resources:
-        mem_mb=CONVERT_RANKS * CONVERT_MB_PER_RANK,
+        mem_mb=RESOURCES["convert"].mem_mb,
         mem_mb_per_cpu=CONVERT_MB_PER_RANK,  # one CPU per rank (the slurm profile's cpus_per_task)
-        runtime=CONVERT_MINUTES,
+        runtime=RESOURCES["convert"].runtime,
         tasks=CONVERT_RANKS,
         mpi="mpiexec",
     conda:
@@ -68,9 +68,8 @@ rule decompose:
         f"{BENCH}/decompose.tsv"
     threads: 1
     resources:
-        # one grid snapshot in, its blocks out (one buffer), imports; writes at >= 20 MB/s
-        mem_mb=int(1.5 * (1000 + GRID_SNAPSHOT_MB + BLOCK_SNAPSHOT_MB)),
-        runtime=15 + math.ceil(CFG["snapshots"]["count"] * (GRID_SNAPSHOT_MB + BLOCK_SNAPSHOT_MB) / 20 / 60),
+        mem_mb=RESOURCES["decompose"].mem_mb,
+        runtime=RESOURCES["decompose"].runtime,
     conda:
         ENV_YAML
     shell:
@@ -91,8 +90,8 @@ rule index:
         f"{BENCH}/index.tsv"
     threads: 1
     resources:
-        mem_mb=2000,  # block bounds and centres, the KD-tree: kB per block
-        runtime=15 + math.ceil(CFG["snapshots"]["count"] * BLOCK_SNAPSHOT_MB / 200 / 60),  # block files are hashed
+        mem_mb=RESOURCES["index"].mem_mb,
+        runtime=RESOURCES["index"].runtime,
     conda:
         ENV_YAML
     shell:

@@ -42,8 +42,8 @@ rule evaluate_zero_shot:
         f"{BENCH}/zeroshot_{{condition}}_{{method}}.tsv"
     threads: ANALYSIS_THREADS
     resources:
-        mem_mb=4000,
-        runtime=60,
+        mem_mb=RESOURCES["evaluate_zero_shot"].mem_mb,
+        runtime=RESOURCES["evaluate_zero_shot"].runtime,
     conda:
         ENV_YAML
     shell:

@@ -19,8 +19,8 @@ rule train:
     threads: TRAIN_THREADS
     priority: train_priority
     resources:
-        mem_mb=TRAIN_MB,
-        runtime=TRAIN_MINUTES,
+        mem_mb=RESOURCES["train"].mem_mb,
+        runtime=RESOURCES["train"].runtime,
         gpu=TRAIN_GPUS,  # 1 when agents.device is cuda: the slurm plugin asks for --gpus=1
     conda:
         ENV_YAML
