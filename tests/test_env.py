@@ -831,3 +831,19 @@ def test_dict_observation_flow_history_and_heading_aligned_patch(cfg):
         obs, _, _, _, info = env.step(np.array([1.0, 0.0, 0.0], np.float32))
         seen.append(info["flow_next"])
         np.testing.assert_allclose(obs["flow_obs"][-len(seen):], np.array(seen), atol=1e-6)  # newest last
+
+
+def test_env_spec_checks_what_the_schema_cannot(cfg):
+    """The schema types and bounds every env and reward key; env_spec refuses what it lets through
+    (an infinite or NaN number, a box out of order or outside the domain), naming the key."""
+    for section, key, value in (("env", "dt", math.inf), ("reward", "sigma", math.nan)):
+        bad = deep_merge(cfg, {section: {key: value}})
+        load_config(overrides={section: {key: value}})  # the schema accepts it
+        with pytest.raises(UrbannavError, match=f"{section}.{key}: expected a finite number"):
+            uenv.env_spec(bad)
+    box = [list(reversed(b)) for b in cfg["env"]["start_box"]]
+    with pytest.raises(UrbannavError, match="env.start_box: expected"):
+        uenv.env_spec(deep_merge(cfg, {"env": {"start_box": box}}))
+    spec = uenv.env_spec(cfg)
+    assert spec.params[K.P_SUBSTEPS] == cfg["env"]["substeps"] and spec.max_steps == cfg["env"]["max_steps"]
+    assert spec.params[K.P_PITCH_MAX] == cfg["env"]["pitch_max"] and spec.patch_channels == cfg["env"]["flow_patch_channels"]

@@ -108,9 +108,25 @@ def _error_key(err) -> str:
 def validate(cfg: dict, source: str = "config") -> None:
     """Validate ``cfg`` against the schema, then :func:`check_cross_fields`; one-line error
     ``"<source>: <dotted.key>: <what is wrong>"`` for the first problem."""
+    _refuse_first(_schema(), cfg, source)
+    check_cross_fields(cfg, source)
+
+
+def validate_sections(cfg: dict, sections: tuple[str, ...], source: str = "config") -> None:
+    """Validate only the ``sections`` of ``cfg`` against their part of the schema, with :func:`validate`'s
+    one-line error: for code handed a config dict that need not have come through :func:`load_config`
+    (``env_spec`` checks the ``env`` and ``reward`` sections it reads)."""
+    schema = _schema()
+    part = {"type": "object", "properties": {s: schema["properties"][s] for s in sections},
+            "definitions": schema["definitions"]}
+    _refuse_first(part, {s: cfg[s] for s in sections}, source)
+
+
+def _refuse_first(schema: dict, instance: dict, source: str) -> None:
+    """Fail with the first error (in key order) of ``instance`` against ``schema``, if any."""
     import jsonschema
 
-    errors = sorted(jsonschema.Draft202012Validator(_schema()).iter_errors(cfg),
+    errors = sorted(jsonschema.Draft202012Validator(schema).iter_errors(instance),
                     key=lambda e: [str(p) for p in e.absolute_path])
     if errors:
         err = errors[0]
@@ -118,7 +134,6 @@ def validate(cfg: dict, source: str = "config") -> None:
         if err.validator == "additionalProperties":
             fail(f"{source}: {key}: unknown key (check the spelling against urbannav_cli/common/defaults.yaml)")
         fail(f"{source}: {key}: {err.message}")
-    check_cross_fields(cfg, source)
 
 
 def check_cross_fields(cfg: dict, source: str = "config") -> None:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..common.config import load_config
+from ..common.config import load_config, validate_sections
 from ..common.errors import fail
 from . import kernels as K
 
@@ -59,11 +59,13 @@ class EnvSpec:
         return float(self.params[K.P_TURN_MAX])
 
 
-def _positive(section: dict, key: str, where: str) -> float:
-    value = section.get(key)
-    if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        fail(f"{where}.{key}: expected a positive number, got {value!r}")
-    return float(value)
+def _finite(section: dict, key: str, where: str) -> float:
+    """``section[key]`` as a float, refused unless finite: the schema has checked its type and range (the
+    integer keys are read as they are), but a JSON Schema number lets ``.inf`` and ``.nan`` through."""
+    value = float(section[key])
+    if not math.isfinite(value):
+        fail(f"{where}.{key}: expected a finite number, got {section[key]!r}")
+    return value
 
 
 def _box(value, where: str, lower, upper) -> np.ndarray:
@@ -76,9 +78,14 @@ def _box(value, where: str, lower, upper) -> np.ndarray:
 
 
 def env_spec(cfg: dict | None = None) -> EnvSpec:
-    """Build the :class:`EnvSpec` of ``cfg`` (``None``: the packaged defaults); bad values → UrbannavError."""
+    """Build the :class:`EnvSpec` of ``cfg`` (``None``: the packaged defaults); bad values → UrbannavError.
+
+    The ``env`` and ``reward`` sections are checked against the config schema (types and ranges, the
+    one place they are stated: ``cfg`` may be a dict that did not come through ``load_config``); here
+    only what the schema cannot say: finite numbers, boxes ordered and inside the domain."""
     if cfg is None:
         cfg = load_config()
+    validate_sections(cfg, ("env", "reward"))
     env = cfg["env"]
     reward = cfg["reward"]
     dom = cfg["domain"]
@@ -87,37 +94,30 @@ def env_spec(cfg: dict | None = None) -> EnvSpec:
     buildings = np.array([[b[0][0], b[0][1], b[1][0], b[1][1], b[2][0], b[2][1]] for b in dom["buildings"]],
                          np.float64).reshape(-1, 6)
     p = np.zeros(K.N_PARAMS, np.float64)
-    p[K.P_DT] = _positive(env, "dt", "env")
-    p[K.P_SUBSTEPS] = int(_positive(env, "substeps", "env"))
-    p[K.P_TARGET_RADIUS] = _positive(env, "target_radius", "env")
-    p[K.P_SPEED_MAX] = _positive(env, "speed_max", "env")
-    p[K.P_TURN_MAX] = _positive(env, "turn_max", "env")
+    p[K.P_DT] = _finite(env, "dt", "env")
+    p[K.P_SUBSTEPS] = int(env["substeps"])
+    p[K.P_TARGET_RADIUS] = _finite(env, "target_radius", "env")
+    p[K.P_SPEED_MAX] = _finite(env, "speed_max", "env")
+    p[K.P_TURN_MAX] = _finite(env, "turn_max", "env")
     p[K.P_XLO:K.P_ZLO + 1] = lower
     p[K.P_XHI:K.P_ZHI + 1] = upper
-    p[K.P_RAY_MAX] = _positive(env, "ray_max_distance", "env")
-    p[K.P_MAX_STEPS] = int(_positive(env, "max_steps", "env"))
-    p[K.P_PATCH_SPACING] = _positive(env, "flow_patch_spacing", "env")
-    p[K.P_FLOW_CLIP] = _positive(env, "flow_obs_clip", "env")
-    p[K.P_PITCH_MAX] = _positive(env, "pitch_max", "env")
-    if p[K.P_PITCH_MAX] > 0.5 * math.pi:
-        fail(f"env.pitch_max: expected at most pi/2, got {env['pitch_max']!r}")
+    p[K.P_RAY_MAX] = _finite(env, "ray_max_distance", "env")
+    p[K.P_MAX_STEPS] = int(env["max_steps"])
+    p[K.P_PATCH_SPACING] = _finite(env, "flow_patch_spacing", "env")
+    p[K.P_FLOW_CLIP] = _finite(env, "flow_obs_clip", "env")
+    p[K.P_PITCH_MAX] = _finite(env, "pitch_max", "env")
     for key, slot in REWARD_KEYS.items():
-        value = reward.get(key)
-        if not isinstance(value, (int, float)) or not math.isfinite(value):
-            fail(f"reward.{key}: expected a finite number, got {value!r}")
-        p[slot] = float(value)
-    n_elev = int(_positive(env, "rays_elevation", "env"))
-    n_azim = int(_positive(env, "rays_azimuth", "env"))
+        p[slot] = _finite(reward, key, "reward")
+    n_elev = int(env["rays_elevation"])
+    n_azim = int(env["rays_azimuth"])
     elevations = np.linspace(-0.5 * np.pi, 0.5 * np.pi, n_elev) if n_elev > 1 else np.zeros(1)
     azimuths = (np.arange(n_azim) - (n_azim - 1) / 2.0) * (2.0 * np.pi / n_azim)
-    channels = int(_positive(env, "flow_patch_channels", "env"))
-    if channels > 3:
-        fail(f"env.flow_patch_channels: at most 3 (u, v, w), got {channels}")
+    channels = int(env["flow_patch_channels"])
     return EnvSpec(
         params=p, buildings=buildings, lower=lower, upper=upper, elevations=elevations, azimuths=azimuths,
         start_box=_box(env["start_box"], "env.start_box", lower, upper),
         target_box=_box(env["target_box"], "env.target_box", lower, upper),
         start_pitch_max=float(env["start_pitch_max"]), max_steps=int(p[K.P_MAX_STEPS]),
-        flow_history=int(_positive(env, "flow_history", "env")), patch_channels=channels,
-        patch_size=int(_positive(env, "flow_patch_size", "env")),
+        flow_history=int(env["flow_history"]), patch_channels=channels,
+        patch_size=int(env["flow_patch_size"]),
     )

@@ -74,8 +74,9 @@ class UrbanFlowNav(gym.Env):
     ``r_trans = σ (d_{t-1} − d_t)``; ``r_obs = −ξ exp(−β d_min)``, d_min the shortest ray (h);
     ``r_free = R_free`` if the forward ray is unobstructed within the sensor range; ``r_best =
     −c (|Δψ*| + |Δϑ*|)`` when it is not, (Δψ*, Δϑ*) the offset of the free ray closest to the heading
-    (the longest ray if none is free); ``r_step = −r_step``; ``r_prox = −0.2 ‖u_g‖`` when d_t ≤ 1;
-    ``r_energy = −0.2 ‖u_g − u_flow(x_t)‖`` (= −0.2 |V|). ``r_terminal``: +target_bonus on success,
+    (the longest ray if none is free); ``r_step = −r_step``; ``r_prox = −prox_coef ‖u_g‖`` when
+    d_t ≤ prox_radius; ``r_energy = −energy_coef ‖u_g − u_flow(x_t)‖`` (= −energy_coef |V|); the paper's
+    0.2, 1 and 0.2 are the defaults. ``r_terminal``: +target_bonus on success,
     collision_penalty on a crash, out_of_bounds_penalty on leaving the domain, plus near_target_bonus
     at any episode end with |d_t − R_target| < near_target_band.
 
@@ -92,8 +93,9 @@ class UrbanFlowNav(gym.Env):
 
     ## Episode End
     Terminated: success (‖x − x_target‖ ≤ R_target), crash (inside a building or y ≤ 0), out of
-    bounds. Truncated: ``env.max_steps`` (100) steps. ``info["outcome"]``: 0 running, 1 success,
-    2 crash, 3 out_of_bounds, 4 timeout. At the end ``info["episode_totals"]`` holds r (return), l (length),
+    bounds. Truncated: ``env.max_steps`` steps (100 by default). ``info["outcome"]``: an
+    :class:`~urbannav_cli.common.vocabulary.Outcome` code, 0 running, 1 success, 2 crash, 3 out_of_bounds,
+    4 timeout. At the end ``info["episode_totals"]`` holds r (return), l (length),
     outcome, energy (∫‖u_g − u_flow‖dt) and path_length of the episode (``info["episode"]`` is left to
     gymnasium's ``RecordEpisodeStatistics`` wrapper, which refuses an env that writes it).
 
