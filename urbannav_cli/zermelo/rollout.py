@@ -231,6 +231,54 @@ def plan_costs_batch(params, knots, states, targets, grid, origin, spacing, buil
 
 
 @njit(inline="always", **NUMBA)
+def _knot_span(knots, s, n):
+    """The knot span of s in (0, 1): the largest ``span`` in [3, n - 1] with knots[span] <= s."""
+    span = 3
+    while span < n - 1 and knots[span + 1] <= s:
+        span += 1
+    return span
+
+
+@njit(inline="always", **NUMBA)
+def _basis_raise_degree(knots, s, span, d, prev, cur):
+    """Cox-de Boor: the degree-``d`` basis values of indices span-d .. span into ``cur`` from the degree
+    d-1 values of indices span-(d-1) .. span in ``prev``, then copied back into ``prev``."""
+    for r in range(d + 1):
+        idx = span - d + r
+        val = 0.0
+        if r > 0:
+            den = knots[idx + d] - knots[idx]
+            if den > 0.0:
+                val += (s - knots[idx]) / den * prev[r - 1]
+        if r < d:
+            den = knots[idx + d + 1] - knots[idx + 1]
+            if den > 0.0:
+                val += (knots[idx + d + 1] - s) / den * prev[r]
+        cur[r] = val
+    for r in range(d + 1):
+        prev[r] = cur[r]
+
+
+@njit(inline="always", **NUMBA)
+def _basis_and_derivative(knots, span, cubic, deg2, basis, dbasis):
+    """The cubic basis values ``cubic`` into ``basis`` and their s-derivatives, from the degree-2 values
+    ``deg2`` of indices span-2 .. span, into ``dbasis``."""
+    for r in range(4):
+        idx = span - 3 + r
+        basis[r] = cubic[r]
+        dv = 0.0
+        if r > 0:  # N_{idx,2} is deg2[r - 1]
+            den = knots[idx + 3] - knots[idx]
+            if den > 0.0:
+                dv += 3.0 * deg2[r - 1] / den
+        if r < 3:  # N_{idx+1,2} is deg2[r]
+            den = knots[idx + 4] - knots[idx + 1]
+            if den > 0.0:
+                dv -= 3.0 * deg2[r] / den
+        dbasis[r] = dv
+
+
+@njit(inline="always", **NUMBA)
 def bspline_basis(knots, s, basis, dbasis, work):
     """The 4 nonzero cubic basis functions at s and their s-derivatives into ``basis``/``dbasis`` (4,)
     (``work``: scratch (3, 4)).
@@ -248,43 +296,16 @@ def bspline_basis(knots, s, basis, dbasis, work):
     if s >= 1.0:
         basis[3] = 1.0
         return n - 4
-    span = 3
-    while span < n - 1 and knots[span + 1] <= s:
-        span += 1
+    span = _knot_span(knots, s, n)
     prev, cur, deg2 = work[0], work[1], work[2]  # prev: degree d-1 values of indices span-(d-1) .. span
     prev[:] = 0.0
     prev[0] = 1.0
     for d in range(1, 4):
-        for r in range(d + 1):
-            idx = span - d + r
-            val = 0.0
-            if r > 0:
-                den = knots[idx + d] - knots[idx]
-                if den > 0.0:
-                    val += (s - knots[idx]) / den * prev[r - 1]
-            if r < d:
-                den = knots[idx + d + 1] - knots[idx + 1]
-                if den > 0.0:
-                    val += (knots[idx + d + 1] - s) / den * prev[r]
-            cur[r] = val
-        for r in range(d + 1):
-            prev[r] = cur[r]
+        _basis_raise_degree(knots, s, span, d, prev, cur)
         if d == 2:
             for r in range(3):
                 deg2[r] = cur[r]
-    for r in range(4):
-        idx = span - 3 + r
-        basis[r] = prev[r]
-        dv = 0.0
-        if r > 0:  # N_{idx,2} is deg2[r - 1]
-            den = knots[idx + 3] - knots[idx]
-            if den > 0.0:
-                dv += 3.0 * deg2[r - 1] / den
-        if r < 3:  # N_{idx+1,2} is deg2[r]
-            den = knots[idx + 4] - knots[idx + 1]
-            if den > 0.0:
-                dv -= 3.0 * deg2[r] / den
-        dbasis[r] = dv
+    _basis_and_derivative(knots, span, prev, deg2, basis, dbasis)
     return span - 3
 
 
@@ -498,6 +519,125 @@ def _rates_tangent(q, dq, thrust, dthrust, yaw_rate, dyaw, pitch_rate, dpitch, t
         dk[4, p] = dpitch[p]
 
 
+@njit(inline="always", **NUMBA)
+def _step_timing(kstep, dt, t_final, t_max):
+    """Step ``kstep`` of :func:`rollout`: (last, step length, spline parameter s of its midpoint,
+    ds/d params[it_f]). The last step is shortened to end at T_f; s is clipped at 1 (derivative 0)."""
+    last = t_final - kstep * dt < dt
+    step = t_final - kstep * dt if last else dt
+    s = (kstep + 0.5) * dt / t_final
+    ds_dp = 0.0  # ds/d params[it_f]
+    if s >= 1.0:
+        s = 1.0
+    else:
+        ds_dp = -(kstep + 0.5) * dt / (t_final * t_final) * t_max
+    return last, step, s, ds_dp
+
+
+@njit(inline="always", **NUMBA)
+def _spline_controls(params, knots, n, s, basis, dbasis, work):
+    """The yaw, pitch and thrust splines of ``params`` at s and their s-derivatives (basis into
+    ``basis``/``dbasis``): (first control point, vy, vp, vt, dvy, dvp, dvt)."""
+    first = bspline_basis(knots, s, basis, dbasis, work)
+    vy = 0.0
+    vp = 0.0
+    vt = 0.0
+    dvy = 0.0
+    dvp = 0.0
+    dvt = 0.0
+    for r in range(4):
+        vy += basis[r] * params[first + r]
+        vp += basis[r] * params[n + first + r]
+        vt += basis[r] * params[2 * n + first + r]
+        dvy += dbasis[r] * params[first + r]
+        dvp += dbasis[r] * params[n + first + r]
+        dvt += dbasis[r] * params[2 * n + first + r]
+    return first, vy, vp, vt, dvy, dvp, dvt
+
+
+@njit(inline="always", **NUMBA)
+def _control_tangents(na, first, basis, dvy, dvp, dvt, ds_dp, turn_scale, speed_max, last, t_max, substeps,
+                      dyaw, dpitch, dthrust, dh):
+    """Tangents of the step's held controls and substep length over the first ``na`` variables
+    (internal order: T_f, then per control point yaw, pitch, thrust) into ``dyaw``, ``dpitch``,
+    ``dthrust`` and ``dh``."""
+    for p in range(na):
+        dyaw[p] = 0.0
+        dpitch[p] = 0.0
+        dthrust[p] = 0.0
+        dh[p] = 0.0
+    for r in range(4):
+        cp = 1 + 3 * (first + r)
+        dyaw[cp] = basis[r] * turn_scale
+        dpitch[cp + 1] = basis[r] * turn_scale
+        dthrust[cp + 2] = basis[r] * speed_max
+    dyaw[0] = dvy * ds_dp * turn_scale
+    dpitch[0] = dvp * ds_dp * turn_scale
+    dthrust[0] = dvt * ds_dp * speed_max
+    if last:
+        dh[0] = t_max / substeps
+
+
+@njit(inline="always", **NUMBA)
+def _effort_tangent(na, ry, rp, rt, yaw_rate, pitch_rate, thrust, dyaw, dpitch, dthrust, effort, h, substeps,
+                    dh, dcost):
+    """dcost[:na] += the tangent of the held control's effort over the step (substeps * h * effort)."""
+    for p in range(na):
+        deff = ry * yaw_rate * dyaw[p] + rp * pitch_rate * dpitch[p] + rt * thrust * dthrust[p]
+        dcost[p] += substeps * (dh[p] * effort + h * deff)
+
+
+@njit(inline="always", **NUMBA)
+def _stage_point(stage, c, sub, h, s_now, ds_now, ks, dks, dh, na, q, dq, dtt):
+    """The state ``q`` at which RK4 stage ``stage`` (node c) evaluates the rates, its tangent ``dq`` and
+    the tangent ``dtt`` of the stage's flow time, over the first ``na`` variables."""
+    for a in range(5):
+        q[a] = s_now[a] if stage == 0 else s_now[a] + c * h * ks[stage - 1, a]
+    for p in range(na):
+        dtt[p] = (sub + c) * dh[p]
+        for a in range(5):
+            if stage == 0:
+                dq[a, p] = ds_now[a, p]
+            else:
+                dq[a, p] = ds_now[a, p] + c * (h * dks[stage - 1, a, p] + dh[p] * ks[stage - 1, a])
+
+
+@njit(inline="always", **NUMBA)
+def _rk4_update(h, pitch_max, s_now, ds_now, ks, dks, dh, na):
+    """Advance ``s_now`` one RK4 substep from the stage rates ``ks``, clip the pitch, and advance its
+    tangent ``ds_now`` over the first ``na`` variables (a clipped pitch has zero tangent)."""
+    for a in range(5):
+        s_now[a] += h / 6.0 * (ks[0, a] + 2.0 * ks[1, a] + 2.0 * ks[2, a] + ks[3, a])
+    clipped = s_now[4] < -pitch_max or s_now[4] > pitch_max
+    s_now[4] = min(max(s_now[4], -pitch_max), pitch_max)
+    for p in range(na):
+        for a in range(5):
+            incr = ks[0, a] + 2.0 * ks[1, a] + 2.0 * ks[2, a] + ks[3, a]
+            dincr = dks[0, a, p] + 2.0 * dks[1, a, p] + 2.0 * dks[2, a, p] + dks[3, a, p]
+            ds_now[a, p] += (dh[p] * incr + h * dincr) / 6.0
+        if clipped:
+            ds_now[4, p] = 0.0
+
+
+@njit(inline="always", **NUMBA)
+def _running_cost_tangent(na, g3, ds_now, dh, h, c0, c1, dc0, dcost):
+    """dcost[:na] += the tangent of the substep's trapezoid on φ_obs (running cost c0 → c1, gradient
+    ``g3`` at the new point); ``dc0`` becomes the new point's running-cost tangent."""
+    for p in range(na):
+        dc1 = g3[0] * ds_now[0, p] + g3[1] * ds_now[1, p] + g3[2] * ds_now[2, p]
+        dcost[p] += 0.5 * dh[p] * (c0 + c1) + 0.5 * h * (dc0[p] + dc1)
+        dc0[p] = dc1
+
+
+@njit(inline="always", **NUMBA)
+def _write_gradient(n, n_par, it_f, kappa, ex, ey, ez, dcost, ds_now, grad):
+    """dJ/dparams into ``grad``: the accumulated ``dcost`` plus the terminal miss term, mapped from the
+    internal order (T_f, cp 0 yaw/pitch/thrust, cp 1 ...) to the params order."""
+    for p in range(n_par):
+        dest = it_f if p == 0 else ((p - 1) % 3) * n + (p - 1) // 3
+        grad[dest] = dcost[p] + 2.0 * kappa * (ex * ds_now[0, p] + ey * ds_now[1, p] + ez * ds_now[2, p])
+
+
 @njit(**NUMBA)
 def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spacing, buildings, lower, upper,
             weights, want_grad, grad, path):
@@ -556,28 +696,8 @@ def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spaci
     half = (0.0, 0.5, 0.5, 1.0)
     na = 0  # tangents propagated this step (0: no gradient)
     for kstep in range(planned):
-        last = t_final - kstep * dt < dt
-        step = t_final - kstep * dt if last else dt
-        s = (kstep + 0.5) * dt / t_final
-        ds_dp = 0.0  # ds/d params[it_f]
-        if s >= 1.0:
-            s = 1.0
-        else:
-            ds_dp = -(kstep + 0.5) * dt / (t_final * t_final) * t_max
-        first = bspline_basis(knots, s, basis, dbasis, work)
-        vy = 0.0
-        vp = 0.0
-        vt = 0.0
-        dvy = 0.0
-        dvp = 0.0
-        dvt = 0.0
-        for r in range(4):
-            vy += basis[r] * params[first + r]
-            vp += basis[r] * params[n + first + r]
-            vt += basis[r] * params[2 * n + first + r]
-            dvy += dbasis[r] * params[first + r]
-            dvp += dbasis[r] * params[n + first + r]
-            dvt += dbasis[r] * params[2 * n + first + r]
+        last, step, s, ds_dp = _step_timing(kstep, dt, t_final, t_max)
+        first, vy, vp, vt, dvy, dvp, dvt = _spline_controls(params, knots, n, s, basis, dbasis, work)
         yaw_rate = vy * turn_scale
         pitch_rate = vp * turn_scale
         thrust = vt * speed_max
@@ -585,67 +705,30 @@ def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spaci
         h = step / substeps
         if want_grad:
             na = max(na, 1 + 3 * (first + 4))
-            for p in range(na):
-                dyaw[p] = 0.0
-                dpitch[p] = 0.0
-                dthrust[p] = 0.0
-                dh[p] = 0.0
-            for r in range(4):
-                cp = 1 + 3 * (first + r)
-                dyaw[cp] = basis[r] * turn_scale
-                dpitch[cp + 1] = basis[r] * turn_scale
-                dthrust[cp + 2] = basis[r] * speed_max
-            dyaw[0] = dvy * ds_dp * turn_scale
-            dpitch[0] = dvp * ds_dp * turn_scale
-            dthrust[0] = dvt * ds_dp * speed_max
-            if last:
-                dh[0] = t_max / substeps
+            _control_tangents(na, first, basis, dvy, dvp, dvt, ds_dp, turn_scale, speed_max, last, t_max,
+                              substeps, dyaw, dpitch, dthrust, dh)
             # the held control's effort over the step: step * effort
-            for p in range(na):
-                deff = ry * yaw_rate * dyaw[p] + rp * pitch_rate * dpitch[p] + rt * thrust * dthrust[p]
-                dcost[p] += substeps * (dh[p] * effort + h * deff)
+            _effort_tangent(na, ry, rp, rt, yaw_rate, pitch_rate, thrust, dyaw, dpitch, dthrust, effort, h,
+                            substeps, dh, dcost)
         t_step = t_start + kstep * dt
         for sub in range(substeps):
             t_sub = t_step + sub * h
             for stage in range(4):
                 c = half[stage]
-                for a in range(5):
-                    q[a] = s_now[a] if stage == 0 else s_now[a] + c * h * ks[stage - 1, a]
-                for p in range(na):
-                    dtt[p] = (sub + c) * dh[p]
-                    for a in range(5):
-                        if stage == 0:
-                            dq[a, p] = ds_now[a, p]
-                        else:
-                            dq[a, p] = ds_now[a, p] + c * (h * dks[stage - 1, a, p] + dh[p] * ks[stage - 1, a])
+                _stage_point(stage, c, sub, h, s_now, ds_now, ks, dks, dh, na, q, dq, dtt)
                 _rates_tangent(q, dq, thrust, dthrust, yaw_rate, dyaw, pitch_rate, dpitch, t_sub + c * h, dtt,
                                data, t0, dts, origin, spacing, jac, tmp, ks[stage], dks[stage], na)
-            for a in range(5):
-                s_now[a] += h / 6.0 * (ks[0, a] + 2.0 * ks[1, a] + 2.0 * ks[2, a] + ks[3, a])
-            clipped = s_now[4] < -pitch_max or s_now[4] > pitch_max
-            s_now[4] = min(max(s_now[4], -pitch_max), pitch_max)
-            for p in range(na):
-                for a in range(5):
-                    incr = ks[0, a] + 2.0 * ks[1, a] + 2.0 * ks[2, a] + ks[3, a]
-                    dincr = dks[0, a, p] + 2.0 * dks[1, a, p] + 2.0 * dks[2, a, p] + dks[3, a, p]
-                    ds_now[a, p] += (dh[p] * incr + h * dincr) / 6.0
-                if clipped:
-                    ds_now[4, p] = 0.0
+            _rk4_update(h, pitch_max, s_now, ds_now, ks, dks, dh, na)
             c1 = running_cost_gradient(s_now[0], s_now[1], s_now[2], buildings, lower, upper, weights, g3, gb)
             cost += 0.5 * h * (c0 + c1) + h * effort
-            for p in range(na):
-                dc1 = g3[0] * ds_now[0, p] + g3[1] * ds_now[1, p] + g3[2] * ds_now[2, p]
-                dcost[p] += 0.5 * dh[p] * (c0 + c1) + 0.5 * h * (dc0[p] + dc1)
-                dc0[p] = dc1
+            _running_cost_tangent(na, g3, ds_now, dh, h, c0, c1, dc0, dcost)
             c0 = c1
         path[kstep + 1, 0], path[kstep + 1, 1], path[kstep + 1, 2] = s_now[0], s_now[1], s_now[2]
     ex, ey, ez = s_now[0] - target[0], s_now[1] - target[1], s_now[2] - target[2]
     kappa = weights[W_KAPPA]
     cost += kappa * (ex * ex + ey * ey + ez * ez)
     if want_grad:
-        for p in range(n_par):  # internal order (T_f, cp 0 yaw/pitch/thrust, cp 1 ...) → params order
-            dest = it_f if p == 0 else ((p - 1) % 3) * n + (p - 1) // 3
-            grad[dest] = dcost[p] + 2.0 * kappa * (ex * ds_now[0, p] + ey * ds_now[1, p] + ez * ds_now[2, p])
+        _write_gradient(n, n_par, it_f, kappa, ex, ey, ez, dcost, ds_now, grad)
     return cost
 
 
