@@ -136,6 +136,61 @@ def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, 
     return u, v, w, True
 
 
+@njit(inline="always", **NUMBA_OPTS)
+def _space_weights(linear, sx, sy, sz):
+    """Per-axis stencil weights (points -1, 0, 1, 2) of the fractions (sx, sy, sz): linear or Catmull-Rom."""
+    if linear:
+        return linear_weights(sx), linear_weights(sy), linear_weights(sz)
+    return catmull_rom_weights(sx), catmull_rom_weights(sy), catmull_rom_weights(sz)
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _layout_candidates(fp, ip, axis_bounds, x, y, z):
+    """Containing-block candidates of a clamped query on the regular layout, per axis.
+
+    Returns (ax0, ax1, nax, ay0, ay1, nay, az0, az1, naz): along each axis the (at most 2) block
+    indices whose owned closed interval contains the coordinate, ascending, and how many there are.
+    """
+    B = ip[6]
+    fx = (x - fp[0]) / fp[3]
+    fy = (y - fp[1]) / fp[4]
+    fz = (z - fp[2]) / fp[5]
+    ax0, ax1, nax = _axis_candidates(fx, x, 0, B, ip[3], axis_bounds)
+    ay0, ay1, nay = _axis_candidates(fy, y, 1, B, ip[4], axis_bounds)
+    az0, az1, naz = _axis_candidates(fz, z, 2, B, ip[5], axis_bounds)
+    return ax0, ax1, nax, ay0, ay1, nay, az0, az1, naz
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _layout_block(m, ip, ax0, ax1, ay0, ay1, nay, az0, az1, naz):
+    """Block id of the ``m``-th combination of the per-axis candidates (x slowest): ascending block ids."""
+    ia = m // (nay * naz)
+    ib = (m // naz) % nay
+    ic = m % naz
+    bx = ax0 if ia == 0 else ax1
+    by = ay0 if ib == 0 else ay1
+    bz = az0 if ic == 0 else az1
+    return (bx * ip[4] + by) * ip[5] + bz
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _tree_candidate_contains(b, nb_total, block_float, x, y, z):
+    """Whether KD-tree neighbour ``b`` is a block id (not -1 padding) whose owned box contains (x, y, z)."""
+    if b < 0 or b >= nb_total:
+        return False
+    return (block_float[b, 0] <= x <= block_float[b, 3] and block_float[b, 1] <= y <= block_float[b, 4]
+            and block_float[b, 2] <= z <= block_float[b, 5])
+
+
+@njit(inline="always", **NUMBA_OPTS)
+def _write_keys(keys, base, nb_total, b, s0, s1, s2, s3):
+    """Write the 4 needed (snapshot * nb + block) keys of block ``b`` to ``keys[base:base + 4]``."""
+    keys[base] = s0 * nb_total + b
+    keys[base + 1] = s1 * nb_total + b
+    keys[base + 2] = s2 * nb_total + b
+    keys[base + 3] = s3 * nb_total + b
+
+
 @njit(**NUMBA_OPTS)
 def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                    cand, nearest, use_tree, x, y, z, t, keys):
@@ -146,19 +201,12 @@ def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis
     visited in ascending id order on both paths, so both give identical numbers. If ``keys`` has
     room (MAX_KEYS) the needed (snapshot * nb + block) keys are written to it instead of evaluating.
     """
-    nx, ny, nz, B = ip[0], ip[1], ip[2], ip[6]
+    nx, ny, nz = ip[0], ip[1], ip[2]
     linear = ip[8] != 0
     i, sx = _cell(x, fp[0], fp[3], nx)
     j, sy = _cell(y, fp[1], fp[4], ny)
     k, sz = _cell(z, fp[2], fp[5], nz)
-    if linear:
-        wx = linear_weights(sx)
-        wy = linear_weights(sy)
-        wz = linear_weights(sz)
-    else:
-        wx = catmull_rom_weights(sx)
-        wy = catmull_rom_weights(sy)
-        wz = catmull_rom_weights(sz)
+    wx, wy, wz = _space_weights(linear, sx, sy, sz)
     ix = stencil_indices(i, nx)
     iy = stencil_indices(j, ny)
     iz = stencil_indices(k, nz)
@@ -175,12 +223,7 @@ def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis
     if use_tree:
         n_iter = cand.shape[0]
     else:
-        fx = (x - fp[0]) / fp[3]
-        fy = (y - fp[1]) / fp[4]
-        fz = (z - fp[2]) / fp[5]
-        ax0, ax1, nax = _axis_candidates(fx, x, 0, B, ip[3], axis_bounds)
-        ay0, ay1, nay = _axis_candidates(fy, y, 1, B, ip[4], axis_bounds)
-        az0, az1, naz = _axis_candidates(fz, z, 2, B, ip[5], axis_bounds)
+        ax0, ax1, nax, ay0, ay1, nay, az0, az1, naz = _layout_candidates(fp, ip, axis_bounds, x, y, z)
         n_iter = nax * nay * naz
     fallback = False
     m = 0
@@ -189,31 +232,15 @@ def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis
             b = nearest
         elif use_tree:
             b = cand[m]
-            if b < 0 or b >= nb_total:
-                m += 1
-                if m == n_iter and n_found == 0:
-                    fallback = True
-                continue
-            if not (block_float[b, 0] <= x <= block_float[b, 3] and block_float[b, 1] <= y <= block_float[b, 4]
-                    and block_float[b, 2] <= z <= block_float[b, 5]):
+            if not _tree_candidate_contains(b, nb_total, block_float, x, y, z):
                 m += 1
                 if m == n_iter and n_found == 0:
                     fallback = True
                 continue
         else:
-            ia = m // (nay * naz)
-            ib = (m // naz) % nay
-            ic = m % naz
-            bx = ax0 if ia == 0 else ax1
-            by = ay0 if ib == 0 else ay1
-            bz = az0 if ic == 0 else az1
-            b = (bx * ip[4] + by) * ip[5] + bz
+            b = _layout_block(m, ip, ax0, ax1, ay0, ay1, nay, az0, az1, naz)
         if collect:
-            base = n_found * 4
-            keys[base] = s0 * nb_total + b
-            keys[base + 1] = s1 * nb_total + b
-            keys[base + 2] = s2 * nb_total + b
-            keys[base + 3] = s3 * nb_total + b
+            _write_keys(keys, n_found * 4, nb_total, b, s0, s1, s2, s3)
             ok = True
             u = v = w = 0.0
         else:
