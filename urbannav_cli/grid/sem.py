@@ -468,6 +468,59 @@ def _build_schedule(element, ref, shape, nel, nodes, inv_denom):
     return boxes, offsets, wx, wy, wz, points
 
 
+@nb.njit(inline="always", fastmath=True, error_model="numpy", nogil=True, cache=True)
+def _max_box_extents(boxes):
+    """The largest y and z extents (py, pz) over the boxes (at least 1): the scratch sizes of
+    :func:`_evaluate_boxes`."""
+    pym = 1
+    pzm = 1
+    for b in range(boxes.shape[0]):
+        pym = max(pym, boxes[b, 5])
+        pzm = max(pzm, boxes[b, 6])
+    return pym, pzm
+
+
+@nb.njit(inline="always", fastmath=True, error_model="numpy", nogil=True, cache=True)
+def _contract_zy(field, e, c, py, pz, oy, oz, wy, wz, A, B):
+    """The z then y contractions of component ``c`` of element ``e`` (see :func:`_evaluate_boxes`):
+    A[c, iz, j, i] = Σ_k wz[iz, k] f[c, k, j, i], then B[c, iz, iy, i] = Σ_j wy[iy, j] A[c, iz, j, i]."""
+    n = field.shape[2]
+    nn = n * n
+    for iz in range(pz):
+        w = wz[oz + iz, 0]
+        for t in range(nn):
+            A[c, iz, t] = w * field[e, c, 0, t]
+        for k in range(1, n):
+            w = wz[oz + iz, k]
+            for t in range(nn):
+                A[c, iz, t] += w * field[e, c, k, t]
+        for iy in range(py):
+            w = wy[oy + iy, 0]
+            for i in range(n):
+                B[c, iz, iy, i] = w * A[c, iz, i]
+            for j in range(1, n):
+                w = wy[oy + iy, j]
+                for i in range(n):
+                    B[c, iz, iy, i] += w * A[c, iz, j * n + i]
+
+
+@nb.njit(inline="always", fastmath=True, error_model="numpy", nogil=True, cache=True)
+def _contract_x(B, wx, ox, i0, j0, k0, px, py, pz, ny, nz, out):
+    """The x contraction out[ix, iy, iz, c] = Σ_i wx[ix, i] B[c, iz, iy, i] of one box into its rows
+    of ``out`` (the box's corner grid point is (i0, j0, k0) of a grid with ny, nz points)."""
+    ncomp = B.shape[0]
+    n = B.shape[3]
+    for ix in range(px):
+        for iy in range(py):
+            row = ((i0 + ix) * ny + j0 + iy) * nz + k0
+            for iz in range(pz):
+                for c in range(ncomp):
+                    acc = np.float32(0.0)
+                    for i in range(n):
+                        acc += wx[ox + ix, i] * B[c, iz, iy, i]
+                    out[row + iz, c] = acc
+
+
 @nb.njit(parallel=True, fastmath=True, error_model="numpy", nogil=True, cache=True)
 def _evaluate_boxes(field, boxes, offsets, wx, wy, wz, shape, out):
     """Sum factorisation over the box elements; ``field`` (nel, ncomp, n, n*n) float32, out (npts, ncomp).
@@ -481,11 +534,7 @@ def _evaluate_boxes(field, boxes, offsets, wx, wy, wz, shape, out):
     nn = n * n
     ny, nz = shape[1], shape[2]
     nbox = boxes.shape[0]
-    pym = 1
-    pzm = 1
-    for b in range(nbox):
-        pym = max(pym, boxes[b, 5])
-        pzm = max(pzm, boxes[b, 6])
+    pym, pzm = _max_box_extents(boxes)
     nchunks = (nbox + BOX_CHUNK - 1) // BOX_CHUNK
     for chunk in nb.prange(nchunks):
         A = np.empty((ncomp, pzm, nn), np.float32)
@@ -496,31 +545,8 @@ def _evaluate_boxes(field, boxes, offsets, wx, wy, wz, shape, out):
             px, py, pz = boxes[b, 4], boxes[b, 5], boxes[b, 6]
             ox, oy, oz = offsets[b, 0], offsets[b, 1], offsets[b, 2]
             for c in range(ncomp):
-                for iz in range(pz):
-                    w = wz[oz + iz, 0]
-                    for t in range(nn):
-                        A[c, iz, t] = w * field[e, c, 0, t]
-                    for k in range(1, n):
-                        w = wz[oz + iz, k]
-                        for t in range(nn):
-                            A[c, iz, t] += w * field[e, c, k, t]
-                    for iy in range(py):
-                        w = wy[oy + iy, 0]
-                        for i in range(n):
-                            B[c, iz, iy, i] = w * A[c, iz, i]
-                        for j in range(1, n):
-                            w = wy[oy + iy, j]
-                            for i in range(n):
-                                B[c, iz, iy, i] += w * A[c, iz, j * n + i]
-            for ix in range(px):
-                for iy in range(py):
-                    row = ((i0 + ix) * ny + j0 + iy) * nz + k0
-                    for iz in range(pz):
-                        for c in range(ncomp):
-                            acc = np.float32(0.0)
-                            for i in range(n):
-                                acc += wx[ox + ix, i] * B[c, iz, iy, i]
-                            out[row + iz, c] = acc
+                _contract_zy(field, e, c, py, pz, oy, oz, wy, wz, A, B)
+            _contract_x(B, wx, ox, i0, j0, k0, px, py, pz, ny, nz, out)
 
 
 @nb.njit(parallel=True, fastmath=True, error_model="numpy", nogil=True, cache=True)
