@@ -220,18 +220,7 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     iterations = max(1, total // (num_envs * num_steps))
     env_hash = env_config_hash(cfg, index_dir)  # the flow source too: a policy is tied to the wind it learnt
 
-    checkpoint_path = latest_checkpoint(run_dir) if resume else None
-    if resume and checkpoint_path is None:
-        fail(f"{run_dir / 'checkpoints'}: --resume given but no checkpoint found")
-    saved = read_checkpoint(checkpoint_path) if checkpoint_path else None
-    if saved is not None:
-        for key, value in (("variant", variant), ("env_hash", env_hash), ("seed", seed)):
-            if saved.get(key) != value:
-                fail(f"{checkpoint_path}: checkpoint has {key}={saved.get(key)!r}, this run has {value!r}")
-        changed = _changed_agent_settings(saved, cfg["agents"], total)
-        if changed:
-            fail(f"{checkpoint_path}: checkpoint was trained with other settings ({', '.join(changed)}); "
-                 f"restore them, or remove the checkpoints to start over")
+    checkpoint_path, saved = _resume_checkpoint(run_dir, resume, variant, env_hash, seed, cfg["agents"], total)
 
     torch.manual_seed(seed)  # network initialisation (the forked global RNG); the PPO core has its own generator
     venv = env_factory(cfg, arch, num_envs) if env_factory else make_env(cfg, arch, index_dir, num_envs)
@@ -287,9 +276,7 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
                                 "crash": int(e["outcome"] == 2), "out_of_bounds": int(e["outcome"] == 3)}
                                for e in episodes])
             if writer is not None:
-                for key in PROGRESS_COLUMNS[3:]:
-                    if isinstance(row.get(key), float) and math.isfinite(row[key]):
-                        writer.add_scalar(f"train/{key}", row[key], ppo.global_step)
+                _log_scalars(writer, row, ppo.global_step)
             recent = (recent + episodes)[-200:]
             if ppo.iteration % checkpoint_every == 0 or ppo.iteration == iterations:
                 save_checkpoint(run_dir, ppo, venv, stats, meta, wall_before + time.perf_counter() - start)
@@ -312,6 +299,33 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
             f"({ppo.global_step / max(wall, 1e-9):.0f} SPS overall), success over last {len(recent)} episodes "
             f"{window['success']:.3f}, crash {window['crash']:.3f} → {(final_dir or run_dir) / 'checkpoint.pt'}")
     return {**row, "final_success": window["success"], "final_crash": window["crash"], "wall": wall}
+
+
+def _resume_checkpoint(run_dir: Path, resume: bool, variant: str, env_hash: str, seed: int, agents: dict,
+                       total: int) -> tuple[Path | None, dict | None]:
+    """(path, contents) of the checkpoint a ``resume`` continues from ((None, None) without ``resume``).
+
+    Fails when ``resume`` finds no checkpoint, or one of another variant, env, seed or agents settings."""
+    checkpoint_path = latest_checkpoint(run_dir) if resume else None
+    if resume and checkpoint_path is None:
+        fail(f"{run_dir / 'checkpoints'}: --resume given but no checkpoint found")
+    saved = read_checkpoint(checkpoint_path) if checkpoint_path else None
+    if saved is not None:
+        for key, value in (("variant", variant), ("env_hash", env_hash), ("seed", seed)):
+            if saved.get(key) != value:
+                fail(f"{checkpoint_path}: checkpoint has {key}={saved.get(key)!r}, this run has {value!r}")
+        changed = _changed_agent_settings(saved, agents, total)
+        if changed:
+            fail(f"{checkpoint_path}: checkpoint was trained with other settings ({', '.join(changed)}); "
+                 f"restore them, or remove the checkpoints to start over")
+    return checkpoint_path, saved
+
+
+def _log_scalars(writer, row: dict, global_step: int) -> None:
+    """Write the finite float columns of a progress ``row`` to TensorBoard as ``train/<column>``."""
+    for key in PROGRESS_COLUMNS[3:]:
+        if isinstance(row.get(key), float) and math.isfinite(row[key]):
+            writer.add_scalar(f"train/{key}", row[key], global_step)
 
 
 def _changed_agent_settings(saved: dict, agents: dict, total: int) -> list[str]:

@@ -115,17 +115,7 @@ def _parse_int(tokens, i, path, what):
 def read_header(path) -> NekHeader:
     """Parse and validate the header, endian tag and file size of a ``#std`` file."""
     path = Path(path)
-    if not path.is_file():
-        fail(f"{path}: Nek5000 field file not found")
-    size = path.stat().st_size
-    with open(path, "rb") as f:
-        head = f.read(HEADER_BYTES + TAG_BYTES)
-    if not head.startswith(MAGIC):
-        kind = "legacy .fld format" if re.search(r"\.fld\d*$", path.name) or _looks_legacy(head) \
-            else "not a Nek5000 #std file"
-        fail(f"{path}: {kind} (no '#std' header); only #std field files are supported")
-    if len(head) < HEADER_BYTES + TAG_BYTES:
-        fail(f"{path}: truncated at byte {size}, expected at least {HEADER_BYTES + TAG_BYTES} (header)")
+    head, size = _read_head(path)
     try:
         text = head[:HEADER_BYTES].decode("ascii")
     except UnicodeDecodeError:
@@ -143,6 +133,39 @@ def read_header(path) -> NekHeader:
     fid = _parse_int(tokens, 9, path, "fid")
     nfiles = _parse_int(tokens, 10, path, "nfiles")
     rdcode = tokens[11] if len(tokens) > 11 else ""
+    _check_dimensions(path, wdsz, lx1, ly1, lz1, nel, nelgt)
+    try:
+        fields = field_components(rdcode, 2 if lz1 == 1 else 3)
+    except ValueError as exc:
+        fail(f"{path}: bad #std header: {exc}")
+    if not fields:
+        fail(f"{path}: bad #std header: empty rdcode")
+    big = _big_endian(path, head[HEADER_BYTES:HEADER_BYTES + TAG_BYTES])
+    hdr = NekHeader(path, wdsz, lx1, ly1, lz1, nel, nelgt, time, istep, fid, nfiles, rdcode, big, fields, size)
+    _check_size(hdr)
+    return hdr
+
+
+def _read_head(path: Path) -> tuple[bytes, int]:
+    """The header and endian tag bytes of ``path`` and its size in bytes; fails on a missing file, one
+    without the ``#std`` magic (naming the legacy ``.fld`` format when it looks like one) or a
+    truncated header."""
+    if not path.is_file():
+        fail(f"{path}: Nek5000 field file not found")
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(HEADER_BYTES + TAG_BYTES)
+    if not head.startswith(MAGIC):
+        kind = "legacy .fld format" if re.search(r"\.fld\d*$", path.name) or _looks_legacy(head) \
+            else "not a Nek5000 #std file"
+        fail(f"{path}: {kind} (no '#std' header); only #std field files are supported")
+    if len(head) < HEADER_BYTES + TAG_BYTES:
+        fail(f"{path}: truncated at byte {size}, expected at least {HEADER_BYTES + TAG_BYTES} (header)")
+    return head, size
+
+
+def _check_dimensions(path: Path, wdsz: int, lx1: int, ly1: int, lz1: int, nel: int, nelgt: int) -> None:
+    """Fail unless the header's word size, polynomial order and element counts are consistent."""
     if wdsz not in (4, 8):
         fail(f"{path}: bad #std header: wdsz {wdsz}, expected 4 or 8")
     if min(lx1, ly1, lz1) < 1 or nel < 1 or nelgt < nel:
@@ -150,31 +173,30 @@ def read_header(path) -> NekHeader:
     if ly1 != lx1 or lz1 not in (1, lx1):  # Nek5000/Neko: lx1 = ly1, and lz1 = lx1 (3D) or 1 (2D)
         fail(f"{path}: bad #std header: inconsistent polynomial order lx1/ly1/lz1 = {lx1}/{ly1}/{lz1} "
              f"(expected ly1 = lx1 and lz1 = lx1 or 1)")
-    try:
-        fields = field_components(rdcode, 2 if lz1 == 1 else 3)
-    except ValueError as exc:
-        fail(f"{path}: bad #std header: {exc}")
-    if not fields:
-        fail(f"{path}: bad #std header: empty rdcode")
-    tag = head[HEADER_BYTES:HEADER_BYTES + TAG_BYTES]
+
+
+def _big_endian(path: Path, tag: bytes) -> bool:
+    """Whether the 4-byte endian ``tag`` (float32 6.54321) is big-endian; fails if it is neither."""
     if np.frombuffer(tag, "<f4")[0] == ENDIAN_TAG:
-        big = False
-    elif np.frombuffer(tag, ">f4")[0] == ENDIAN_TAG:
-        big = True
-    else:
-        fail(f"{path}: endian tag not found (bytes 132-135 are {tag.hex()}, expected float32 6.54321)")
-    hdr = NekHeader(path, wdsz, lx1, ly1, lz1, nel, nelgt, time, istep, fid, nfiles, rdcode, big, fields, size)
+        return False
+    if np.frombuffer(tag, ">f4")[0] == ENDIAN_TAG:
+        return True
+    fail(f"{path}: endian tag not found (bytes 132-135 are {tag.hex()}, expected float32 6.54321)")
+
+
+def _check_size(hdr: NekHeader) -> None:
+    """Fail unless the file's size is what its header implies, with or without min/max metadata."""
+    path, size, lx1, ly1, lz1 = hdr.path, hdr.size, hdr.lx1, hdr.ly1, hdr.lz1
     if size < hdr.data_end:
-        fail(f"{path}: truncated at byte {size}, expected {hdr.data_end} for {nel} elements of '{rdcode}'")
+        fail(f"{path}: truncated at byte {size}, expected {hdr.data_end} for {hdr.nel} elements of '{hdr.rdcode}'")
     if size not in (hdr.data_end, hdr.data_end + hdr.metadata_bytes):
         if size < hdr.data_end + hdr.metadata_bytes:
             fail(f"{path}: truncated at byte {size}, expected {hdr.data_end + hdr.metadata_bytes} "
                  f"(min/max metadata cut short)")
         # a header that understates the data (e.g. lx1 edited 6 -> 5) would silently misread every element
         fail(f"{path}: file size {size} bytes disagrees with its header (lx1/ly1/lz1 = {lx1}/{ly1}/{lz1}, "
-             f"nel = {nel}, wdsz = {wdsz}, rdcode '{rdcode}' imply {hdr.data_end} bytes, or "
+             f"nel = {hdr.nel}, wdsz = {hdr.wdsz}, rdcode '{hdr.rdcode}' imply {hdr.data_end} bytes, or "
              f"{hdr.data_end + hdr.metadata_bytes} with min/max metadata)")
-    return hdr
 
 
 def _looks_legacy(head: bytes) -> bool:

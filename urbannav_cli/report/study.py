@@ -388,6 +388,42 @@ def study_table(stats: dict, display: dict, v_max: float) -> tuple[list[str], li
     return header, rows
 
 
+def _zero_shot_parts(stats: dict, display: dict, cfg: dict) -> list[tuple]:
+    """The zero-shot sections: each method's success in each condition, then the change each condition makes."""
+    parts: list[tuple] = []
+    conditions = list(stats["zero_shot"])
+    header = ["Method", "nominal success % [95% CI]"] + [f"{c} [95% CI]" for c in conditions]
+    rows = []
+    for m, r in stats["rates"].items():
+        cells = [display[m], f"{_pm(r['success'])} {ci_text(r['success'])}"]
+        for c in conditions:
+            z = stats["zero_shot"][c].get(m)
+            cells.append("–" if z is None else f"{_pm(z)} {ci_text(z)}")
+        rows.append(cells)
+    parts += [("heading", "Zero-shot: beyond the held-out snapshots"),
+              ("para", "The same pairs, no retraining and no re-planning (Zermelo replays its plans; its receding-"
+                       "horizon version re-plans in the flow it flies). Conditions (evaluate.conditions): "
+                       + "; ".join(f"{c}: {_condition_text(cfg, c)}" for c in conditions) + "."),
+              ("table", (header, rows))]
+    changes = stats.get("zero_shot_change", {})
+    rows = []
+    for m in stats["rates"]:
+        cells = [display[m]]
+        for c in conditions:
+            z = changes.get(c, {}).get(m)
+            cells.append("–" if z is None else _change_text(z))
+        rows.append(cells)
+    parts += [("para", "The change each condition makes, on the same pairs: Δ = success in the condition − "
+                       "nominal success (points), the mean over seeds with its 95% interval over seeds and pairs "
+                       "(common.stats.mean_interval of the per-seed, per-pair changes); for a single run "
+                       "(a baseline) the exact McNemar test of its outcomes in the "
+                       "two conditions instead. The verdict says lower or higher only where the interval "
+                       f"excludes 0 (single run: McNemar p < {ALPHA}); the counts are the seeds whose own McNemar "
+                       "test is significant, lower / higher."),
+              ("table", (["Method"] + [f"{c}: Δ success, points" for c in conditions], rows))]
+    return parts
+
+
 def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tuple]:
     """The study's report sections ((kind, payload) as in :mod:`document`)."""
     v_max = float(cfg["env"]["speed_max"])
@@ -476,36 +512,7 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
                   ("table", (["Method", f"Blocked pairs (n = {cr['n_crossing']}) %",
                               f"Clear pairs (n = {cr['n_clear']}) %"], rows))]
     if stats.get("zero_shot"):
-        conditions = list(stats["zero_shot"])
-        header = ["Method", "nominal success % [95% CI]"] + [f"{c} [95% CI]" for c in conditions]
-        rows = []
-        for m, r in stats["rates"].items():
-            cells = [display[m], f"{_pm(r['success'])} {ci_text(r['success'])}"]
-            for c in conditions:
-                z = stats["zero_shot"][c].get(m)
-                cells.append("–" if z is None else f"{_pm(z)} {ci_text(z)}")
-            rows.append(cells)
-        parts += [("heading", "Zero-shot: beyond the held-out snapshots"),
-                  ("para", "The same pairs, no retraining and no re-planning (Zermelo replays its plans; its receding-"
-                           "horizon version re-plans in the flow it flies). Conditions (evaluate.conditions): "
-                           + "; ".join(f"{c}: {_condition_text(cfg, c)}" for c in conditions) + "."),
-                  ("table", (header, rows))]
-        changes = stats.get("zero_shot_change", {})
-        rows = []
-        for m in stats["rates"]:
-            cells = [display[m]]
-            for c in conditions:
-                z = changes.get(c, {}).get(m)
-                cells.append("–" if z is None else _change_text(z))
-            rows.append(cells)
-        parts += [("para", "The change each condition makes, on the same pairs: Δ = success in the condition − "
-                           "nominal success (points), the mean over seeds with its 95% interval over seeds and pairs "
-                           "(common.stats.mean_interval of the per-seed, per-pair changes); for a single run "
-                           "(a baseline) the exact McNemar test of its outcomes in the "
-                           "two conditions instead. The verdict says lower or higher only where the interval "
-                           f"excludes 0 (single run: McNemar p < {ALPHA}); the counts are the seeds whose own McNemar "
-                           "test is significant, lower / higher."),
-                  ("table", (["Method"] + [f"{c}: Δ success, points" for c in conditions], rows))]
+        parts += _zero_shot_parts(stats, display, cfg)
     if "failure_maps" in figures:
         parts += [("heading", "Failure maps"),
                   ("para", "Top view (x–z, h) of each pair's start (circle) and target (cross), coloured by the "
