@@ -45,7 +45,7 @@ def clean_stale(path: str | os.PathLike) -> list[Path]:
     run (any output's: a killed run may have been writing another file of the folder), and
     unattributed temporaries of ``path`` itself from older versions; returns what was removed."""
     path = Path(path)
-    removed = []
+    removed: list[Path] = []
     prefix = f".{path.name}.tmp-"
     if not path.parent.is_dir():
         return removed

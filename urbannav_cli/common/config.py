@@ -20,15 +20,17 @@ import hashlib
 import json
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import yaml
 
 from .errors import UrbannavError, fail
 
 SCHEMA_PATH = Path(__file__).resolve().parent / "config.schema.yaml"
+_SafeLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's parser where PyYAML was built with it
 
 
-class UniqueKeyLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
+class UniqueKeyLoader(_SafeLoader):
     """A ``yaml.SafeLoader`` that refuses a mapping with the same key twice (PyYAML keeps the last).
     On libyaml's C parser where PyYAML has it (``CSafeLoader``: the same documents, ~3× less CPU to
     parse the defaults, the schema and a profile at every command's start), else the Python one."""

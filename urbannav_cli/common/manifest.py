@@ -178,7 +178,7 @@ def library_versions() -> dict:
     """Versions of the libraries that shape the numbers. An imported module reports its own
     ``__version__``; one the stage never imported is read from its installed metadata (the same
     string), so a stage that does not need torch does not pay seconds to import it here."""
-    versions = {"python": platform.python_version()}
+    versions: dict[str, str | None] = {"python": platform.python_version()}
     for mod in ("numpy", "numba", "torch", "h5py", "scipy"):
         try:
             versions[mod] = sys.modules[mod].__version__ if mod in sys.modules else metadata.version(mod)

@@ -40,6 +40,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+from typing import Any
 
 WORKQUEUE = "workqueue"
 THREADING_LAYER = WORKQUEUE
@@ -73,10 +74,11 @@ def prefer_threading_layer() -> str | None:
 
     if getattr(parallel, "_is_initialized", False):  # threads already launched: the layer is fixed
         return numba.threading_layer()
-    if numba.config.THREADING_LAYER not in ("default", "", None):
-        return numba.config.THREADING_LAYER
+    config: Any = numba.config  # its settings are module globals made from the environment at import
+    if config.THREADING_LAYER not in ("default", "", None):
+        return config.THREADING_LAYER
     os.environ["NUMBA_THREADING_LAYER"] = THREADING_LAYER  # a config reload reads it again
-    numba.config.THREADING_LAYER = THREADING_LAYER
+    config.THREADING_LAYER = THREADING_LAYER
     return THREADING_LAYER
 
 
@@ -98,7 +100,8 @@ def numba_threads(threads: int | None):
     import numba
 
     before = numba.get_num_threads()
-    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    config: Any = numba.config  # its settings are module globals made from the environment at import
+    numba.set_num_threads(max(1, min(int(threads), config.NUMBA_NUM_THREADS)))
     try:
         yield
     finally:

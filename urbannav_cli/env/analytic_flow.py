@@ -150,13 +150,18 @@ def _computed(key: str) -> DenseFlow:
     return flow._replace(first_snapshot=spec["range"][0], dt=float(spec["dt"]))
 
 
+def _crc32(data: np.ndarray) -> int:
+    """CRC-32 of a C-contiguous array's bytes (``data.data``: its buffer)."""
+    return zlib.crc32(data.data)
+
+
 def analytic_dense_flow(key: str) -> DenseFlow:
     """The analytic flow of ``key`` (a JSON object: snapshot ``range`` and ``dt``, grid ``shape``, box
     ``lower`` and ``upper``, ``buildings``; ``episodes.analytic_flow`` writes it) as a read-only DenseFlow,
     computed once per process; it pickles as :func:`shared_analytic_flow` of ``key`` and its data's CRC-32."""
     if key not in _FLOWS:
         flow = _computed(key)
-        _FLOWS[key] = with_recipe(flow, shared_analytic_flow, key, zlib.crc32(flow.data))
+        _FLOWS[key] = with_recipe(flow, shared_analytic_flow, key, _crc32(flow.data))
         while len(_FLOWS) > _KEPT:
             _FLOWS.pop(next(iter(_FLOWS)))
     return _FLOWS[key]
@@ -174,9 +179,9 @@ def shared_analytic_flow(key: str, crc: int) -> DenseFlow:
 
     def compute(out: np.ndarray) -> None:
         data = _computed(key).data
-        if zlib.crc32(data) != crc:
+        if _crc32(data) != crc:
             fail(f"unpickling the analytic flow: computed here it has other bits than the pickled one (CRC-32 "
-                 f"{zlib.crc32(data):08x}, pickled {crc:08x}); numpy's math paths differ between the two processes "
+                 f"{_crc32(data):08x}, pickled {crc:08x}); numpy's math paths differ between the two processes "
                  "(urbannav_cli.common.runtime.portable_numpy_math)")
         out[...] = data
 

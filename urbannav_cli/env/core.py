@@ -13,7 +13,7 @@ from gymnasium import spaces
 
 from ..common.errors import fail
 from ..common.runtime import prefer_threading_layer
-from ..flow.blockflow import AHEAD_FACTOR
+from ..flow.blockflow import AHEAD_FACTOR, BlockFlow
 from ..flow.dense import DenseFlow
 from . import kernels as K
 from .episodes import sample_episode
@@ -139,7 +139,7 @@ class BatchCore:
     sets the ``P_FLOW_OBS`` slot of this core's copy of the params.
     """
 
-    def __init__(self, n: int, spec: EnvSpec, flow: DenseFlow, obs_mode: str, parallel: bool = False,
+    def __init__(self, n: int, spec: EnvSpec, flow: DenseFlow | BlockFlow, obs_mode: str, parallel: bool = False,
                  flow_obs: str = "simulated"):
         if flow_obs not in FLOW_OBS_MODES:
             fail(f"flow_obs: expected one of {', '.join(FLOW_OBS_MODES)}, got {flow_obs!r}")
@@ -157,7 +157,7 @@ class BatchCore:
         self.flow = flow
         self.obs_mode = obs_mode
         self.with_flow = obs_mode == "dict"
-        self.blocks = flow if hasattr(flow, "kernel_source") else None  # a BlockFlow: the block pool
+        self.blocks = flow if isinstance(flow, BlockFlow) else None  # the block pool
         self._patch_kernel = K.patch_batch if parallel else K.patch_batch_serial
         # The block pool samples the flow patch in a second phase of each step, around where the UAVs
         # ended it (`step`), so no one residency set spans both the flight and the patch around its end.
@@ -240,7 +240,7 @@ class BatchCore:
         return self._checked(episode)
 
     def _checked(self, ep: dict) -> dict:
-        out = {}
+        out: dict = {}  # arrays, and the snapshot (int)
         for key, shape in (("start", (3,)), ("target", (3,)), ("heading", (2,))):
             value = np.asarray(ep[key], np.float64)
             if value.shape != shape or not np.all(np.isfinite(value)):
@@ -353,6 +353,7 @@ class BatchCore:
         """Make the blocks of the active UAVs' flight over this step under ``actions`` resident
         (:func:`flight_box`: first the box the flow now at each UAV predicts, then, after the state was
         restored, the box of the flow bound, doubled per further retry); returns the pre-step state."""
+        assert self.blocks is not None  # the block pool's step
         if saved is None:
             saved = {name: getattr(self, name).copy() for name in STATE_FIELDS}
         else:
@@ -383,6 +384,7 @@ class BatchCore:
     def _write_patches(self) -> None:
         """The step's second phase: the flow patches of the active UAVs at their new state and time, on
         the blocks within the patch's reach (doubled per retry)."""
+        assert self.blocks is not None  # the block pool's step
         rows = np.flatnonzero(self.active)
         for attempt in range(MISS_RETRIES):
             self.blocks.prepare(rows, self.state, self.time, self._patch_reach * 2 ** attempt, 0.0)
@@ -400,6 +402,7 @@ class BatchCore:
         return True
 
     def _unresolved(self) -> None:
+        assert self.blocks is not None  # only the block pool misses
         fail(f"{self.blocks.field.index.blocks_dir}: the env's flow queries still miss blocks after "
              f"{MISS_RETRIES} larger prefetches (position or time outside the grid?)")
 
@@ -417,7 +420,7 @@ class BatchCore:
     def step_info(self) -> dict:
         """Per-env arrays of this step (:data:`INFO_KEYS`): every reward term, outcome, energy, path_length,
         flow_next, d_target, and the running episode's snapshot, start, target and heading."""
-        info = {name: self.terms[:, k].copy() for k, name in enumerate(K.TERM_NAMES)}  # the STEP_KEYS
+        info: dict[str, np.ndarray] = {name: self.terms[:, k].copy() for k, name in enumerate(K.TERM_NAMES)}  # the STEP_KEYS
         info.update(outcome=self.outcome.copy(), energy=self.energy.copy(), path_length=self.path.copy(),
                     flow_next=self.flow_now.copy(), d_target=self.d_target.copy())
         info.update(self.episode_values())

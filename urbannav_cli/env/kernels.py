@@ -27,12 +27,13 @@ on a digest of the file and of every package module it imports (docs/architectur
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from numba import njit, prange
 
 from ..flow.block_kernels import flow_sample
 
-NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
+NUMBA_OPTS: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy")
 
 # slots of the params vector
 P_DT, P_SUBSTEPS, P_TARGET_RADIUS, P_SPEED_MAX, P_TURN_MAX = 0, 1, 2, 3, 4

@@ -46,7 +46,7 @@ def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: n
     z_uav = trajectory[-1, 2] if len(trajectory) else 0.0
     plane = grid.slice(normal="z", origin=(0.0, 0.0, slice_z(flow, z_uav - SLICE_BEHIND)))
 
-    plotter = pv.Plotter(off_screen=True, window_size=WINDOW_SIZE)
+    plotter = pv.Plotter(off_screen=True, window_size=list(WINDOW_SIZE))
     if plane.n_points:  # never empty inside the grid (slice_z); a degenerate grid still renders the rest
         plotter.add_mesh(plane, scalars="u", cmap="coolwarm", clim=(-0.5, 1.2), opacity=0.7,
                          scalar_bar_args={"title": "u / U_inf"})
@@ -62,6 +62,7 @@ def render_rgb(spec: EnvSpec, flow: DenseFlow, trajectory: np.ndarray, target: n
     plotter.camera_position = [(1.5, 4.5, 9.0), (1.5, 0.8, 0.0), (0.0, 1.0, 0.0)]
     image = plotter.screenshot(return_img=True)
     plotter.close()
+    assert image is not None  # return_img=True: the picture
     return np.asarray(image[..., :3], dtype=np.uint8)
 
 

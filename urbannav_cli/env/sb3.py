@@ -37,7 +37,7 @@ from ..common.errors import fail
 from .vector_env import UrbanFlowNavVec
 
 
-def _row(obs, i: int):
+def _row(obs, i: int | np.integer):
     """Env ``i``'s entry of a batched observation (array or dict of arrays), as its own copy."""
     if isinstance(obs, dict):
         return {k: np.array(v[i]) for k, v in obs.items()}
@@ -93,8 +93,8 @@ class UrbanFlowNavSB3(VecEnv):
 
     # ---- the VecEnv interface -------------------------------------------------------------------
     def reset(self):
-        seeds = None if all(s is None for s in self._seeds) else self._seeds
-        if seeds is not None and any(s is None for s in seeds):
+        seeds = [s for s in self._seeds if s is not None] or None
+        if seeds is not None and len(seeds) < len(self._seeds):
             fail("UrbanFlowNavSB3.reset: seed either every env or none")
         options = None
         if any(self._options):
@@ -102,7 +102,8 @@ class UrbanFlowNavSB3(VecEnv):
             if any(set(o) != keys for o in self._options):
                 fail("UrbanFlowNavSB3.reset: every env's options must have the same keys")
             options = {k: np.stack([np.asarray(o[k]) for o in self._options]) for k in keys}
-        obs, info = self.venv.reset(seed=seeds, options=options)
+        # one seed per env: gymnasium's vector envs take a list, though VectorEnv.reset annotates an int
+        obs, info = self.venv.reset(seed=seeds, options=options)  # type: ignore[arg-type]
         self._returns[:], self._lengths[:] = 0, 0
         self.reset_infos = per_env_infos(info, self.num_envs)
         self._reset_seeds()

@@ -165,7 +165,7 @@ class UrbanFlowNavVec(VectorEnv):
             if self._rngs is None:
                 self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
             return
-        seeds = [seed + i for i in range(self.num_envs)] if np.isscalar(seed) else list(seed)
+        seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
         if len(seeds) != self.num_envs:
             fail(f"reset seed: expected {self.num_envs} seeds, got {len(seeds)}")
         self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
@@ -174,7 +174,9 @@ class UrbanFlowNavVec(VectorEnv):
         """Start new episodes in ``rows``; returns their reset info (arrays (N, ...), 0 and mask False
         outside ``rows``)."""
         core = self._core
-        episodes = [core.draw_episode(self._rngs[i], options, i) for i in rows]
+        rngs = self._rngs
+        assert rngs is not None  # reset seeds them first (_seed)
+        episodes = [core.draw_episode(rngs[i], options, i) for i in rows]
         core.start_episodes(rows, episodes)
         self._pending[rows] = False
         if self._path is not None:
@@ -244,8 +246,10 @@ class UrbanFlowNavVec(VectorEnv):
     # ---- rendering --------------------------------------------------------------------------------
     def _record_positions(self, rows: np.ndarray) -> None:
         """Append the UAVs ``rows``' positions after a step to their rendered trajectories."""
-        at = np.minimum(self._path_len[rows], self._path.shape[1] - 1)
-        self._path[rows, at] = self._core.state[rows, :3]
+        path = self._path
+        assert path is not None  # render_mode set
+        at = np.minimum(self._path_len[rows], path.shape[1] - 1)
+        path[rows, at] = self._core.state[rows, :3]
         self._path_len[rows] = at + 1
 
     def render(self):
@@ -259,8 +263,9 @@ class UrbanFlowNavVec(VectorEnv):
         (each takes 0.3-0.7 s on a CPU renderer). None when ``render_mode`` is None."""
         if self.render_mode != "rgb_array":
             return None
-        core = self._core
-        return Frames([(self.nav_spec, self.flow, self._path[i, :self._path_len[i]].copy(), core.target[i].copy(),
+        core, path = self._core, self._path
+        assert path is not None  # render_mode set
+        return Frames([(self.nav_spec, self.flow, path[i, :self._path_len[i]].copy(), core.target[i].copy(),
                         float(core.time[i])) for i in range(self.num_envs)])
 
     # ---- checkpoint state -------------------------------------------------------------------------

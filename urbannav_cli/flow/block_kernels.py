@@ -464,7 +464,8 @@ def flow_sample(data, fg, x, y, z, t):
     raise NotImplementedError("flow_sample is called from numba kernels only")
 
 
-@overload(flow_sample, jit_options=dict(cache=True))
+# numba passes jit_options on to jit, which takes cache; the stub of overload leaves cache out
+@overload(flow_sample, jit_options=dict(cache=True))  # type: ignore[typeddict-unknown-key]
 def _flow_sample_impl(data, fg, x, y, z, t):
     if isinstance(data, types.Array):
         def dense_impl(data, fg, x, y, z, t):

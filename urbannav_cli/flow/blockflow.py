@@ -24,7 +24,7 @@ split, and is mapped from a file shared by every process that unpickles it (``de
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -114,7 +114,7 @@ class BlockFlow:
         self._seen = np.zeros(n_keys, np.int64)
         self._missing = np.empty(n_keys, np.int64)
         self._executor: ThreadPoolExecutor | None = None
-        self._inflight = None
+        self._inflight: Future[None] | None = None  # the prefetch being read on the executor
         # largest flow speed |u| and largest |u|, |v|, |w| (U_inf) at the points of the blocks read so far
         self.flow_peak = np.zeros(4)
         self.counts = {"needed": 0, "hits": 0, "stall_loads": 0, "prefetch_loads": 0, "prepares": 0, "step_retries": 0}

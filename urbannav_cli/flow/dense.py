@@ -47,7 +47,7 @@ class DenseFlow(_DenseFields):
     def __deepcopy__(self, memo):
         import copy
 
-        return DenseFlow(*copy.deepcopy(tuple(self), memo))  # new arrays: no recipe
+        return DenseFlow._make(copy.deepcopy(tuple(self), memo))  # new arrays: no recipe
 
     @property
     def n_times(self) -> int:
@@ -79,10 +79,10 @@ def with_recipe(flow: DenseFlow, rebuild, *args) -> DenseFlow:
     """``flow`` marked as made by ``rebuild(*args)`` (a module-level function, pickled by name, that
     returns the same flow with its recipe, and checks that it has the same bits): it pickles as that call
     from now on. The flow's arrays are made read-only; a new flow (the same arrays) is returned."""
-    arrays = [np.asarray(flow.data), np.array(flow.origin, np.float64), np.array(flow.spacing, np.float64)]
-    for a in arrays:
+    data, origin, spacing = np.asarray(flow.data), np.array(flow.origin, np.float64), np.array(flow.spacing, np.float64)
+    for a in (data, origin, spacing):
         a.setflags(write=False)
-    marked = DenseFlow(*arrays, float(flow.t0), float(flow.dt), int(flow.first_snapshot))
+    marked = DenseFlow(data, origin, spacing, float(flow.t0), float(flow.dt), int(flow.first_snapshot))
     marked.__dict__["_recipe"] = (rebuild, tuple(args))
     return marked
 

@@ -66,10 +66,11 @@ def mapped_split(key: str, shape: tuple, assemble) -> np.ndarray:
                     assemble(out)
                     out.flush()
                     del out
-                    record = {"size": tmp.stat().st_size, "sha256": sha256_file(tmp)}
+                    sha256 = sha256_file(tmp)
+                    record = {"size": tmp.stat().st_size, "sha256": sha256}
                 with atomic_file(path.with_suffix(".json")) as tmp:
                     tmp.write_text(json.dumps(record))
-                VerifiedFiles(folder).remember(path, record["sha256"])
+                VerifiedFiles(folder).remember(path, sha256)
             data = np.load(path, mmap_mode="r", allow_pickle=False)
     except OSError:
         data = np.empty(tuple(shape), np.float32)

@@ -18,6 +18,8 @@ These functions are ``@njit`` and may be called from other numba code (the batch
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit, prange
 from llvmlite import ir
@@ -25,7 +27,7 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
-NUMBA_OPTS = dict(cache=True, fastmath=False, error_model="numpy")
+NUMBA_OPTS: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy")
 UIDX = np.uintp  # unsigned array indices: numba skips the negative-index wraparound test on every load
 SORT_MIN = 4096  # batches at least this large are evaluated in locality order (see locality_order)
 PARALLEL_MIN = SORT_MIN  # smaller batches run serially
@@ -93,7 +95,8 @@ def flat_view(a):
     return np.ascontiguousarray(a).reshape(-1)
 
 
-@overload(flat_view, inline="always", jit_options=dict(cache=True))
+# numba passes jit_options on to jit, which takes cache; the stub of overload leaves cache out
+@overload(flat_view, inline="always", jit_options=dict(cache=True))  # type: ignore[typeddict-unknown-key]
 def _flat_view_impl(a):
     if a.layout == "C":
         return lambda a: a.reshape(a.size)
@@ -181,11 +184,14 @@ def stencil_sum(flat, time_offsets, wt, ix, iy, iz, wx, wy, wz, stride_x, stride
     sx, sy, three = UIDX(stride_x), UIDX(stride_y), UIDX(3)
     z0 = iz[0] * three
     col_offsets, col_weights = _columns(ix, iy, wx, wy, sx, sy, z0)
+    # columns_madd is an intrinsic: numba supplies its typing context, so the stub's signature (and its
+    # return type, for a call from Python) does not describe this call
+    acc: tuple[float, ...]
     if iz[3] == iz[0] + UIDX(3):  # no z clamping: contiguous columns, vector loads
-        acc = columns_madd(flat, col_offsets, col_weights, time_offsets, wt, None)
+        acc = columns_madd(flat, col_offsets, col_weights, time_offsets, wt, None)  # type: ignore[call-arg]
     else:
         z_offsets = (UIDX(0), iz[1] * three - z0, iz[2] * three - z0, iz[3] * three - z0)
-        acc = columns_madd(flat, col_offsets, col_weights, time_offsets, wt, z_offsets)
+        acc = columns_madd(flat, col_offsets, col_weights, time_offsets, wt, z_offsets)  # type: ignore[call-arg]
     return (
         wz[0] * acc[0] + wz[1] * acc[3] + wz[2] * acc[6] + wz[3] * acc[9],
         wz[0] * acc[1] + wz[1] * acc[4] + wz[2] * acc[7] + wz[3] * acc[10],

@@ -29,7 +29,7 @@ class BlockPool:
         if n_slots < min(MIN_SLOTS, n_snap * nb):
             fail(f"flow.pool_mb={pool_mb}: too small, the pool needs at least "
                  f"{MIN_SLOTS * block_bytes / 2 ** 20:.2f} MB ({MIN_SLOTS} blocks of {block_bytes} bytes)")
-        self.reader = reader
+        self.reader: BlockFileReader | None = reader  # None: a resident pool (never reads)
         self.first_snapshot = first_snapshot
         self.times = times
         self.n_blocks = nb
@@ -122,6 +122,8 @@ class BlockPool:
         Safe on a second thread (no numba thread pool). A missing, unreadable or changed block file or
         a non-finite value is a one-line error naming the file, block and snapshot; the slots are then
         released."""
+        reader = self.reader
+        assert reader is not None, "a resident BlockPool holds every block: nothing is read"
         nb = self.n_blocks
         snaps, blocks = np.divmod(keys, nb)
         cuts = np.flatnonzero(np.diff(snaps)) + 1  # keys are sorted: one run per snapshot file
@@ -131,7 +133,7 @@ class BlockPool:
             snapshot = self.first_snapshot + s
             where = f"block {int(blocks[lo])} of snapshot {snapshot} (t={self.times[s]:g})"
             try:
-                rows = self.reader.read_raw(snapshot, blocks[lo:hi], self.pool, slots[lo:hi])
+                rows = reader.read_raw(snapshot, blocks[lo:hi], self.pool, slots[lo:hi])
             except UrbannavError as exc:
                 self.slot_key[slots] = -1
                 fail(f"{exc}; needed for {where}")
@@ -140,7 +142,7 @@ class BlockPool:
             bad = scan_rows(rows, np.ascontiguousarray(slots[lo:hi], np.int64), peak)
             if bad >= 0:
                 self.slot_key[slots] = -1
-                path = block_file(self.reader.blocks_dir, snapshot)
+                path = block_file(reader.blocks_dir, snapshot)
                 fail(f"{path}: block {int(blocks[lo + bad])} of snapshot {snapshot} has non-finite velocity "
                      f"at t={self.times[s]:g}")
         return peak
