@@ -123,7 +123,8 @@ def test_the_readme_block_is_rewritten_between_its_markers_only(regimes):
                                       "--readme", str(readme)])
     assert result.exit_code == 0, result.output
     text = readme.read_text()
-    assert text.startswith("# x\n\nbefore\n<!-- regimes:begin -->\n| method | tailwind V_max 2 | headwind V_max 1.5 |")
+    header = "| method | tail: tailwind, V_max 2 | head: headwind, V_max 1.5 |"
+    assert text.startswith("# x\n\nbefore\n<!-- regimes:begin -->\n" + header)
     assert text.endswith("<!-- regimes:end -->\nafter\n") and "old" not in text
     assert "| Flow-aware PPO+GTrXL | 99.0 [" in text
     bare = regimes["dir"] / "BARE.md"

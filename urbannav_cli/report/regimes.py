@@ -49,7 +49,8 @@ def regime_name(profile: str | Path, cfg: dict) -> str:
 
 def regime_summary(profile: str | Path) -> dict:
     """One regime's numbers (JSON-ready): its env, per method the success summary, the key differences,
-    the learned variants' spread and, for the flow-aware agent against its zeroed twin, time and energy
+    the spread of the regime study's six learned variants (:data:`README_METHODS`) and, for the
+    flow-aware agent against its zeroed twin, time and energy
     on the pairs both solve. Refuses a profile whose results directory holds no evaluation tables."""
     cfg = load_config(profile)
     results = Path(cfg["paths"]["results"])
@@ -67,8 +68,9 @@ def regime_summary(profile: str | Path) -> dict:
     if OPEN_LOOP in tables:
         out["differences"] += [success_difference(tables, m, OPEN_LOOP, paper_difference(m, OPEN_LOOP))
                                for m in learned]
-    if learned:
-        means = [out["success"][m]["mean"] for m in learned]
+    core = [m for m in learned if m in README_METHODS]  # the regime study's six variants
+    if core:
+        means = [out["success"][m]["mean"] for m in core]
         out["learned_spread"] = float(max(means) - min(means))
     if "flow-gtrxl" in tables and "flow-gtrxl-zeroflow" in tables:
         out["flow_vs_zeroed_common"] = common_pair_difference(tables, "flow-gtrxl", "flow-gtrxl-zeroflow",
@@ -119,7 +121,7 @@ def plot_regime_map(regimes: list[dict], path: Path) -> None:
     from .figures import VARIANT_COLORS, _pyplot
 
     plt = _pyplot()
-    methods = list(dict.fromkeys(m for r in regimes for m in r["success"]))
+    methods = [m for m in dict.fromkeys(m for r in regimes for m in r["success"]) if m in MAP_METHODS]
     labels = {m: lab for r in regimes for m, lab in r["labels"].items()}
     spare = iter(SPARE_COLORS * 4)
     colors = {m: MAP_COLORS.get(m) or VARIANT_COLORS.get(m) or next(spare) for m in methods}
@@ -128,15 +130,21 @@ def plot_regime_map(regimes: list[dict], path: Path) -> None:
     for ax, wind in zip(axes, ("tailwind", "headwind")):
         here = sorted((r for r in regimes if r["wind"] == wind), key=lambda r: r["speed_max"])
         for i, method in enumerate(methods):
-            pts = [(r["speed_max"], r["success"][method]) for r in here if method in r["success"]]
-            if not pts:
-                continue
-            x = np.array([p[0] for p in pts]) * (1.0 + 0.005 * (i - (len(methods) - 1) / 2))  # bars side by side
-            y = np.array([p[1]["mean"] for p in pts])
-            err = np.array([[p[1]["mean"] - p[1]["ci95"][0], p[1]["ci95"][1] - p[1]["mean"]] for p in pts]).T
+            # lines join neighbouring regimes only: a regime without this method breaks its line
+            runs: list[list] = [[]]
+            for r in here:
+                if method in r["success"]:
+                    runs[-1].append((r["speed_max"], r["success"][method]))
+                elif runs[-1]:
+                    runs.append([])
             dashed = method in BASELINE_LINES
-            ax.errorbar(x, y, yerr=err, fmt="s--" if dashed else "o-", ms=4, lw=1.2, capsize=2,
-                        color=colors[method], label=labels.get(method, method), alpha=0.85 if dashed else 1.0)
+            for k, pts in enumerate(p for p in runs if p):
+                x = np.array([p[0] for p in pts]) * (1.0 + 0.005 * (i - (len(methods) - 1) / 2))  # bars side by side
+                y = np.array([p[1]["mean"] for p in pts])
+                err = np.array([[p[1]["mean"] - p[1]["ci95"][0], p[1]["ci95"][1] - p[1]["mean"]] for p in pts]).T
+                ax.errorbar(x, y, yerr=err, fmt="s--" if dashed else "o-", ms=4, lw=1.2, capsize=2,
+                            color=colors[method], label=labels.get(method, method) if k == 0 else None,
+                            alpha=0.85 if dashed else 1.0)
         if wind == "tailwind":
             ax.axvline(PAPER_SPEED, color="0.7", lw=0.8, ls=":")
             ax.text(PAPER_SPEED, 2.0, " paper regime", color="0.4", fontsize=8, rotation=90, va="bottom")
@@ -233,13 +241,15 @@ README_BEGIN, README_END = "<!-- regimes:begin -->", "<!-- regimes:end -->"
 README_LABELS = {"zermelo": "Zermelo, open loop (the paper's protocol)"}
 README_METHODS = ("flow-gtrxl", "flow-gtrxl-zeroflow", "flow-gtrxl-onboard", "gtrxl", "lstm", "mlp", "zermelo-mpc",
                   "zermelo-clairvoyant", "zermelo", "straight")  # the README's rows, where a regime has them
+# the regime study's variants and the baselines: what the map draws (a profile's further ablations are in its table)
+MAP_METHODS = (*README_METHODS, "zermelo-start")
 
 
 def readme_block(regimes: list[dict]) -> str:
     """The README's results table (between :data:`README_BEGIN` and :data:`README_END`): success % with
     its 95 % interval per method and regime, the learned spread, and the flow-aware − flow-zeroed verdict."""
     labels = {**{m: lab for r in regimes for m, lab in r["labels"].items()}, **README_LABELS}
-    lines = ["| method | " + " | ".join(f"{r['wind']} V_max {r['speed_max']:g}" for r in regimes) + " |",
+    lines = ["| method | " + " | ".join(f"{r['regime']}: {r['wind']}, V_max {r['speed_max']:g}" for r in regimes) + " |",
              "|---|" + "---|" * len(regimes)]
     for m in README_METHODS:
         if any(m in r["success"] for r in regimes):
