@@ -30,6 +30,7 @@ import torch
 
 from ..common.atomic import atomic_file
 from ..common.errors import fail
+from ..common.vocabulary import ENDED_OUTCOMES, RATE_COLUMNS, Arch, Outcome
 from .checkpoint import write_checkpoint
 from .flow_input import apply_flow_input, env_flow_obs
 from .networks import make_agent
@@ -38,10 +39,12 @@ from .ppo import PPO, PPOConfig, resolve_device
 from .variants import flow_input, variant_config
 
 PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", "return", "normalized_return",
-                    "success", "crash", "out_of_bounds", "timeout", "episode_length", "pg_loss", "v_loss",
+                    *RATE_COLUMNS, "episode_length", "pg_loss", "v_loss",
                     "entropy", "aux_loss", "approx_kl", "clipfrac", "explained_variance", "learning_rate",
                     "ent_coef", "flow_hit_rate"]
-EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", "success", "crash", "out_of_bounds"]
+# The terminal outcomes episodes.csv flags, one 0/1 column each (a timeout is a row with none of them).
+EPISODE_OUTCOMES = (Outcome.SUCCESS, Outcome.CRASH, Outcome.OUT_OF_BOUNDS)
+EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", *(o.word for o in EPISODE_OUTCOMES)]
 KEEP_CHECKPOINTS = 2
 # Keys of the agents section that say how a run executes, not what it computes: a resume may change them.
 RESUME_NEUTRAL_AGENT_KEYS = ("seeds", "torch_threads", "device")
@@ -55,7 +58,7 @@ def staging_dir(run_dir: str | Path) -> Path:
 
 def variant_obs_mode(arch: str) -> str:
     """The env observation mode of network family ``arch``: ``dict`` for flow-gtrxl, else ``flat``."""
-    return "dict" if arch == "flow-gtrxl" else "flat"
+    return "dict" if arch == Arch.FLOW_GTRXL else "flat"
 
 
 def make_env(cfg: dict, arch: str, index_dir: Path | None, num_envs: int):
@@ -93,8 +96,8 @@ class EpisodeStats:
 
     def summarize(self, episodes: list[dict]) -> dict:
         if not episodes:
-            return {k: float("nan") for k in ("return", "normalized_return", "success", "crash", "out_of_bounds",
-                                              "timeout", "episode_length")} | {"episodes": 0}
+            keys = ("return", "normalized_return", *RATE_COLUMNS, "episode_length")
+            return {k: float("nan") for k in keys} | {"episodes": 0}
         returns = np.array([e["return"] for e in episodes])
         outcome = np.array([e["outcome"] for e in episodes])
         self.min_return = min(self.min_return, float(returns.min()))
@@ -102,8 +105,7 @@ class EpisodeStats:
         span = self.max_return - self.min_return
         normalized = (returns - self.min_return) / span if span > 0 else np.zeros_like(returns)
         return {"episodes": len(episodes), "return": float(returns.mean()), "normalized_return": float(normalized.mean()),
-                "success": float(np.mean(outcome == 1)), "crash": float(np.mean(outcome == 2)),
-                "out_of_bounds": float(np.mean(outcome == 3)), "timeout": float(np.mean(outcome == 4)),
+                **{o.word: float(np.mean(outcome == int(o))) for o in ENDED_OUTCOMES},
                 "episode_length": float(np.mean([e["length"] for e in episodes]))}
 
 
@@ -220,18 +222,7 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     iterations = max(1, total // (num_envs * num_steps))
     env_hash = env_config_hash(cfg, index_dir)  # the flow source too: a policy is tied to the wind it learnt
 
-    checkpoint_path = latest_checkpoint(run_dir) if resume else None
-    if resume and checkpoint_path is None:
-        fail(f"{run_dir / 'checkpoints'}: --resume given but no checkpoint found")
-    saved = read_checkpoint(checkpoint_path) if checkpoint_path else None
-    if saved is not None:
-        for key, value in (("variant", variant), ("env_hash", env_hash), ("seed", seed)):
-            if saved.get(key) != value:
-                fail(f"{checkpoint_path}: checkpoint has {key}={saved.get(key)!r}, this run has {value!r}")
-        changed = _changed_agent_settings(saved, cfg["agents"], total)
-        if changed:
-            fail(f"{checkpoint_path}: checkpoint was trained with other settings ({', '.join(changed)}); "
-                 f"restore them, or remove the checkpoints to start over")
+    checkpoint_path, saved = _resume_checkpoint(run_dir, resume, variant, env_hash, seed, cfg["agents"], total)
 
     torch.manual_seed(seed)  # network initialisation (the forked global RNG); the PPO core has its own generator
     venv = env_factory(cfg, arch, num_envs) if env_factory else make_env(cfg, arch, index_dir, num_envs)
@@ -283,13 +274,10 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
                    "sps": num_envs * num_steps / iteration_time, **stats.summarize(episodes), **losses,
                    **getattr(venv, "flow_stats", dict)()}  # flow_hit_rate: block pool only (else empty)
             progress_log.write([row])
-            episode_log.write([{"iteration": ppo.iteration, **e, "success": int(e["outcome"] == 1),
-                                "crash": int(e["outcome"] == 2), "out_of_bounds": int(e["outcome"] == 3)}
-                               for e in episodes])
+            episode_log.write([{"iteration": ppo.iteration, **e,
+                                **{o.word: int(e["outcome"] == int(o)) for o in EPISODE_OUTCOMES}} for e in episodes])
             if writer is not None:
-                for key in PROGRESS_COLUMNS[3:]:
-                    if isinstance(row.get(key), float) and math.isfinite(row[key]):
-                        writer.add_scalar(f"train/{key}", row[key], ppo.global_step)
+                _log_scalars(writer, row, ppo.global_step)
             recent = (recent + episodes)[-200:]
             if ppo.iteration % checkpoint_every == 0 or ppo.iteration == iterations:
                 save_checkpoint(run_dir, ppo, venv, stats, meta, wall_before + time.perf_counter() - start)
@@ -312,6 +300,33 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
             f"({ppo.global_step / max(wall, 1e-9):.0f} SPS overall), success over last {len(recent)} episodes "
             f"{window['success']:.3f}, crash {window['crash']:.3f} → {(final_dir or run_dir) / 'checkpoint.pt'}")
     return {**row, "final_success": window["success"], "final_crash": window["crash"], "wall": wall}
+
+
+def _resume_checkpoint(run_dir: Path, resume: bool, variant: str, env_hash: str, seed: int, agents: dict,
+                       total: int) -> tuple[Path | None, dict | None]:
+    """(path, contents) of the checkpoint a ``resume`` continues from ((None, None) without ``resume``).
+
+    Fails when ``resume`` finds no checkpoint, or one of another variant, env, seed or agents settings."""
+    checkpoint_path = latest_checkpoint(run_dir) if resume else None
+    if resume and checkpoint_path is None:
+        fail(f"{run_dir / 'checkpoints'}: --resume given but no checkpoint found")
+    saved = read_checkpoint(checkpoint_path) if checkpoint_path else None
+    if saved is not None:
+        for key, value in (("variant", variant), ("env_hash", env_hash), ("seed", seed)):
+            if saved.get(key) != value:
+                fail(f"{checkpoint_path}: checkpoint has {key}={saved.get(key)!r}, this run has {value!r}")
+        changed = _changed_agent_settings(saved, agents, total)
+        if changed:
+            fail(f"{checkpoint_path}: checkpoint was trained with other settings ({', '.join(changed)}); "
+                 f"restore them, or remove the checkpoints to start over")
+    return checkpoint_path, saved
+
+
+def _log_scalars(writer, row: dict, global_step: int) -> None:
+    """Write the finite float columns of a progress ``row`` to TensorBoard as ``train/<column>``."""
+    for key in PROGRESS_COLUMNS[3:]:
+        if isinstance(row.get(key), float) and math.isfinite(row[key]):
+            writer.add_scalar(f"train/{key}", row[key], global_step)
 
 
 def _changed_agent_settings(saved: dict, agents: dict, total: int) -> list[str]:

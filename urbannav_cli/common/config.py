@@ -20,15 +20,17 @@ import hashlib
 import json
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import yaml
 
 from .errors import UrbannavError, fail
 
 SCHEMA_PATH = Path(__file__).resolve().parent / "config.schema.yaml"
+_SafeLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's parser where PyYAML was built with it
 
 
-class UniqueKeyLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
+class UniqueKeyLoader(_SafeLoader):
     """A ``yaml.SafeLoader`` that refuses a mapping with the same key twice (PyYAML keeps the last).
     On libyaml's C parser where PyYAML has it (``CSafeLoader``: the same documents, ~3× less CPU to
     parse the defaults, the schema and a profile at every command's start), else the Python one."""
@@ -108,9 +110,25 @@ def _error_key(err) -> str:
 def validate(cfg: dict, source: str = "config") -> None:
     """Validate ``cfg`` against the schema, then :func:`check_cross_fields`; one-line error
     ``"<source>: <dotted.key>: <what is wrong>"`` for the first problem."""
+    _refuse_first(_schema(), cfg, source)
+    check_cross_fields(cfg, source)
+
+
+def validate_sections(cfg: dict, sections: tuple[str, ...], source: str = "config") -> None:
+    """Validate only the ``sections`` of ``cfg`` against their part of the schema, with :func:`validate`'s
+    one-line error: for code handed a config dict that need not have come through :func:`load_config`
+    (``env_spec`` checks the ``env`` and ``reward`` sections it reads)."""
+    schema = _schema()
+    part = {"type": "object", "properties": {s: schema["properties"][s] for s in sections},
+            "definitions": schema["definitions"]}
+    _refuse_first(part, {s: cfg[s] for s in sections}, source)
+
+
+def _refuse_first(schema: dict, instance: dict, source: str) -> None:
+    """Fail with the first error (in key order) of ``instance`` against ``schema``, if any."""
     import jsonschema
 
-    errors = sorted(jsonschema.Draft202012Validator(_schema()).iter_errors(cfg),
+    errors = sorted(jsonschema.Draft202012Validator(schema).iter_errors(instance),
                     key=lambda e: [str(p) for p in e.absolute_path])
     if errors:
         err = errors[0]
@@ -118,7 +136,6 @@ def validate(cfg: dict, source: str = "config") -> None:
         if err.validator == "additionalProperties":
             fail(f"{source}: {key}: unknown key (check the spelling against urbannav_cli/common/defaults.yaml)")
         fail(f"{source}: {key}: {err.message}")
-    check_cross_fields(cfg, source)
 
 
 def check_cross_fields(cfg: dict, source: str = "config") -> None:

@@ -23,11 +23,11 @@ from ..common.config import deep_merge
 from ..common.stats import (difference_verdict, holm, iqm, mcnemar, mean_interval, paired_difference, rank_with_ties,
                             stratified_bootstrap_ci, wilson_interval)
 from ..common.variants import resolve_variant, variant_names
+from ..common.vocabulary import FAILURE_COLUMNS, MEMORY_ARCHS
 from .metrics import PAPER
 
 # the paper's ordering by success rate, as claims "a beats b" (Tonti & Vinuesa 2025, Table 1)
 PAPER_CLAIMS = (("flow-gtrxl", "gtrxl"), ("gtrxl", "lstm"), ("lstm", "zermelo"), ("flow-gtrxl", "zermelo"))
-MEMORY_VARIANTS = ("lstm", "gtrxl", "flow-gtrxl")
 
 
 def paper_difference(a: str, b: str) -> float | None:
@@ -85,7 +85,7 @@ def seed_robustness(tables: dict, v_max: float) -> dict:
                       if "thrust" in t else math.nan)
             if abs(success[seed] - median) > SEED_TOLERANCE:
                 off.append({"seed": seed, "success": success[seed], "thrust": thrust,
-                            **{c: 100.0 * float(np.mean(t[c])) for c in ("crash", "out_of_bounds", "timeout")}})
+                            **{c: 100.0 * float(np.mean(t[c])) for c in FAILURE_COLUMNS}})
             else:
                 thrust_within.append(thrust)
         out[method] = {"n_seeds": len(seeds), "median": median, "off": off,
@@ -240,13 +240,14 @@ def holm_corrected(paired: list[dict], changes: list[dict] = ()) -> list[dict]:
 
 def comparisons(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
     """The pairs tested: the paper's claims, each variant against the memory variant of its
-    architecture (ablations), the memoryless MLP against every memory variant."""
+    architecture (ablations), the memoryless MLP against every memory variant (the variants named
+    after the :data:`~urbannav_cli.common.vocabulary.MEMORY_ARCHS`)."""
     pairs = [c for c in PAPER_CLAIMS if c[0] in methods and c[1] in methods]
     for v in variant_names(cfg):
-        if v not in methods or v in MEMORY_VARIANTS:
+        if v not in methods or v in MEMORY_ARCHS:
             continue
         arch, _ = resolve_variant(cfg, v)
-        refs = [arch] if arch in MEMORY_VARIANTS else list(MEMORY_VARIANTS)
+        refs = [arch] if arch in MEMORY_ARCHS else list(MEMORY_ARCHS)
         pairs += [(r, v) for r in refs if r in methods]
     return pairs
 
@@ -398,6 +399,43 @@ def study_table(stats: dict, display: dict, v_max: float) -> tuple[list[str], li
     return header, rows
 
 
+def _zero_shot_parts(stats: dict, display: dict, cfg: dict) -> list[tuple]:
+    """The zero-shot sections: each method's success in each condition, then the change each condition makes."""
+    parts: list[tuple] = []
+    conditions = list(stats["zero_shot"])
+    header = ["Method", "nominal success % [95% CI]"] + [f"{c} [95% CI]" for c in conditions]
+    rows = []
+    for m, r in stats["rates"].items():
+        cells = [display[m], f"{_pm(r['success'])} {ci_text(r['success'])}"]
+        for c in conditions:
+            z = stats["zero_shot"][c].get(m)
+            cells.append("–" if z is None else f"{_pm(z)} {ci_text(z)}")
+        rows.append(cells)
+    parts += [("heading", "Zero-shot: beyond the held-out snapshots"),
+              ("para", "The same pairs, no retraining and no re-planning (Zermelo replays its plans; its receding-"
+                       "horizon version re-plans in the flow it flies). Conditions (evaluate.conditions): "
+                       + "; ".join(f"{c}: {_condition_text(cfg, c)}" for c in conditions) + "."),
+              ("table", (header, rows))]
+    changes = stats.get("zero_shot_change", {})
+    rows = []
+    for m in stats["rates"]:
+        cells = [display[m]]
+        for c in conditions:
+            z = changes.get(c, {}).get(m)
+            cells.append("–" if z is None else _change_text(z))
+        rows.append(cells)
+    parts += [("para", "The change each condition makes, on the same pairs: Δ = success in the condition − "
+                       "nominal success (points), the mean over seeds with its 95% interval over seeds and pairs "
+                       "(common.stats.mean_interval of the per-seed, per-pair changes); for a single run "
+                       "(a baseline) the exact McNemar test of its outcomes in the "
+                       "two conditions instead. The verdict says lower or higher only where the interval "
+                       f"excludes 0 (single run: its Holm-adjusted McNemar p < {ALPHA}); the counts are the seeds "
+                       "whose own McNemar test is significant after Holm's adjustment, lower / higher. These tests "
+                       "are in the report's one family with the paired tests above."),
+              ("table", (["Method"] + [f"{c}: Δ success, points" for c in conditions], rows))]
+    return parts
+
+
 def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tuple]:
     """The study's report sections ((kind, payload) as in :mod:`document`)."""
     v_max = float(cfg["env"]["speed_max"])
@@ -486,37 +524,7 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
                   ("table", (["Method", f"Blocked pairs (n = {cr['n_crossing']}) %",
                               f"Clear pairs (n = {cr['n_clear']}) %"], rows))]
     if stats.get("zero_shot"):
-        conditions = list(stats["zero_shot"])
-        header = ["Method", "nominal success % [95% CI]"] + [f"{c} [95% CI]" for c in conditions]
-        rows = []
-        for m, r in stats["rates"].items():
-            cells = [display[m], f"{_pm(r['success'])} {ci_text(r['success'])}"]
-            for c in conditions:
-                z = stats["zero_shot"][c].get(m)
-                cells.append("–" if z is None else f"{_pm(z)} {ci_text(z)}")
-            rows.append(cells)
-        parts += [("heading", "Zero-shot: beyond the held-out snapshots"),
-                  ("para", "The same pairs, no retraining and no re-planning (Zermelo replays its plans; its receding-"
-                           "horizon version re-plans in the flow it flies). Conditions (evaluate.conditions): "
-                           + "; ".join(f"{c}: {_condition_text(cfg, c)}" for c in conditions) + "."),
-                  ("table", (header, rows))]
-        changes = stats.get("zero_shot_change", {})
-        rows = []
-        for m in stats["rates"]:
-            cells = [display[m]]
-            for c in conditions:
-                z = changes.get(c, {}).get(m)
-                cells.append("–" if z is None else _change_text(z))
-            rows.append(cells)
-        parts += [("para", "The change each condition makes, on the same pairs: Δ = success in the condition − "
-                           "nominal success (points), the mean over seeds with its 95% interval over seeds and pairs "
-                           "(common.stats.mean_interval of the per-seed, per-pair changes); for a single run "
-                           "(a baseline) the exact McNemar test of its outcomes in the "
-                           "two conditions instead. The verdict says lower or higher only where the interval "
-                           f"excludes 0 (single run: its Holm-adjusted McNemar p < {ALPHA}); the counts are the seeds "
-                           "whose own McNemar test is significant after Holm's adjustment, lower / higher. These tests "
-                           "are in the report's one family with the paired tests above."),
-                  ("table", (["Method"] + [f"{c}: Δ success, points" for c in conditions], rows))]
+        parts += _zero_shot_parts(stats, display, cfg)
     if "failure_maps" in figures:
         parts += [("heading", "Failure maps"),
                   ("para", "Top view (x–z, h) of each pair's start (circle) and target (cross), coloured by the "
