@@ -36,10 +36,8 @@ PAPER = "tailwind-v2 (paper)"
 REGIMES = {PAPER: ("config/config.yaml", "results/default"),
            **{name: (f"config/regimes/{name}.yaml", f"results/regimes/{name}")
               for name in ("tailwind-v1", "tailwind-v0p67", "headwind-v2", "headwind-v1p5")}}
-# The regime map's columns (`urbannav regimes`): the paper regime's committed study (the previous recipe;
-# config/regimes/tailwind-v2.yaml, the same regime under the default recipe, takes its place once its runs are
-# evaluated), then the other regimes
-MAP_PROFILES = ["config/study.yaml",
+# The regime map's columns (`urbannav regimes`): the paper regime as a regime-study profile, then the others
+MAP_PROFILES = ["config/regimes/tailwind-v2.yaml",
                 *(f"config/regimes/{name}.yaml" for name in ("tailwind-v1", "tailwind-v0p67", "headwind-v2", "headwind-v1p5"))]
 METHODS = {"straight": "straight line", "zermelo": "Zermelo, open loop", "zermelo-start": "Zermelo, start snapshot",
            "zermelo-clairvoyant": "Zermelo, clairvoyant", "zermelo-mpc": "Zermelo, receding horizon"}
@@ -102,8 +100,7 @@ def write(rows: list[dict]) -> None:
                      + " | ".join(cell(row, m) for m in METHODS)
                      + f" | {cell(row, 'changed_still')} | {cell(row, 'changed_time_mean')} | {verdict} |")
     lines += ["", "The regimes that pass are studied in full (their profiles set the study's variants), and the paper's "
-              "regime beside them under the same recipe (`config/regimes/tailwind-v2.yaml`; until its runs are "
-              "evaluated, the map's paper column is the committed study of the previous recipe). The results across "
+              "regime beside them under the same recipe (`config/regimes/tailwind-v2.yaml`). The results across "
               "the regimes are the [regime map](regimes.md), made from the committed results by", "",
               "```bash", f"urbannav regimes {' '.join(MAP_PROFILES)} --out results/regimes --readme README.md", "```"]
     (OUT / "README.md").write_text("\n".join(lines) + "\n")
