@@ -399,6 +399,11 @@ def study_table(stats: dict, display: dict, v_max: float) -> tuple[list[str], li
     return header, rows
 
 
+def _table_section(heading: str, text: str, header: list[str], rows: list[list[str]]) -> list[tuple]:
+    """One report section: its heading, the paragraph that says how to read it, and its table."""
+    return [("heading", heading), ("para", text), ("table", (header, rows))]
+
+
 def _zero_shot_parts(stats: dict, display: dict, cfg: dict) -> list[tuple]:
     """The zero-shot sections: each method's success in each condition, then the change each condition makes."""
     parts: list[tuple] = []
@@ -492,16 +497,16 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
         rows = [[display[d["a"]], display[d["b"]], f"{d['difference']:+.2f}", f"[{d['low']:+.2f}, {d['high']:+.2f}]",
                  f"{d['n_a']} / {d['n_b']}", "–" if d["claimed"] is None else f"{d['claimed']:+.1f}", d["verdict"]]
                 for d in stats["differences"]]
-        parts += [("heading", "Differences in success on the same pairs, with intervals over seeds and pairs"),
-                  ("para", "Success of A − B in points, over the same test pairs. The 95% interval is D ± t·se, where "
-                           "se² adds each side's spread between training seeds (s²/n over its per-seed rates; none "
-                           "for a one-run baseline) and the sampling of the pairs (the variance of the per-pair "
-                           "differences / pairs), with Welch–Satterthwaite degrees of freedom: a normal-theory "
-                           "interval, near nominal in simulation, slightly wide (common.stats.paired_difference). "
-                           "A above B / B above A: the interval excludes 0; a paper difference outside the interval "
-                           "is named as excluded."),
-                  ("table", (["A", "B", "A − B (points)", "95% interval", "Seeds A / B", "Paper's A − B", "Verdict"],
-                             rows))]
+        parts += _table_section(
+            "Differences in success on the same pairs, with intervals over seeds and pairs",
+            "Success of A − B in points, over the same test pairs. The 95% interval is D ± t·se, where "
+            "se² adds each side's spread between training seeds (s²/n over its per-seed rates; none "
+            "for a one-run baseline) and the sampling of the pairs (the variance of the per-pair "
+            "differences / pairs), with Welch–Satterthwaite degrees of freedom: a normal-theory "
+            "interval, near nominal in simulation, slightly wide (common.stats.paired_difference). "
+            "A above B / B above A: the interval excludes 0; a paper difference outside the interval "
+            "is named as excluded.",
+            ["A", "B", "A − B (points)", "95% interval", "Seeds A / B", "Paper's A − B", "Verdict"], rows)
     if stats.get("common_pairs"):
         def cell(d):
             if d is None:
@@ -510,13 +515,13 @@ def study_parts(stats: dict, display: dict, cfg: dict, figures: dict) -> list[tu
 
         rows = [[display[c["a"]], display[c["b"]], f"{c['n_common']} of {c['n_pairs']}", *cell(c["time"]),
                  *cell(c["energy"])] for c in stats["common_pairs"]]
-        parts += [("heading", "Time and energy on the pairs both methods solve"),
-                  ("para", "On the pairs that every run of A and of B solves: A − B of the time to target "
-                           "(steps × Δt, in h/U∞) and of the energy, per pair the mean over each side's seeds, "
-                           "with the 95% interval over seeds and those pairs (as above). \"A above B\" here means "
-                           "that A takes longer or spends more."),
-                  ("table", (["A", "B", "Common pairs", "Δ time", "95% interval", "Δ energy", "95% interval"],
-                             rows))]
+        parts += _table_section(
+            "Time and energy on the pairs both methods solve",
+            "On the pairs that every run of A and of B solves: A − B of the time to target "
+            "(steps × Δt, in h/U∞) and of the energy, per pair the mean over each side's seeds, "
+            "with the 95% interval over seeds and those pairs (as above). \"A above B\" here means "
+            "that A takes longer or spends more.",
+            ["A", "B", "Common pairs", "Δ time", "95% interval", "Δ energy", "95% interval"], rows)
     if stats.get("crossing"):
         cr = stats["crossing"]
         rows = [[display[m], f"{v['crossing']:.1f}", f"{v['clear']:.1f}"] for m, v in cr["methods"].items()]
