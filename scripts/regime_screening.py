@@ -29,6 +29,7 @@ import pandas as pd
 
 from urbannav_cli.common.config import load_config
 from urbannav_cli.common.stats import wilson_interval
+from urbannav_cli.report.regimes import wind_direction
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "regimes"
@@ -59,7 +60,7 @@ def screen(name: str, config: str, results: str) -> dict | None:
         return None
     env = load_config(ROOT / config)["env"]
     row = {"regime": name, "speed_max": env["speed_max"], "max_steps": env["max_steps"],
-           "wind": "headwind" if env["start_box"][0][0] > env["target_box"][0][1] else "tailwind"}
+           "wind": wind_direction(env)}
     for method in METHODS:
         table = pd.read_csv(root / "eval" / f"{method}.csv")
         row[method], row[f"{method}_lo"], row[f"{method}_hi"] = rate(int(table.success.sum()), len(table))
