@@ -18,7 +18,7 @@ from urbannav_cli.agents.networks import ContrastiveFlowLoss, info_nce, lstm_seg
 from urbannav_cli.agents.policy import env_config_hash
 from urbannav_cli.agents.ppo import PPO, gaussian_logprob_entropy
 from urbannav_cli.agents.standin import StandInNavVec
-from urbannav_cli.agents.train import staging_dir, train
+from urbannav_cli.agents.train import schedule_depends_on_budget, staging_dir, train
 from urbannav_cli.common.config import deep_merge, load_config
 from urbannav_cli.common.errors import UrbannavError
 from train_hooks import Interrupt, stop_after
@@ -275,6 +275,38 @@ def test_a_staged_run_killed_and_run_again_resumes_by_itself_and_matches_the_uni
         torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
 
 
+@pytest.mark.parametrize("how", ["cli-override", "config"])
+def test_a_finished_run_extended_to_a_larger_budget_matches_a_run_trained_with_it_from_the_start(cfg, tmp_path,
+                                                                                                  how):
+    """Without a budget-dependent schedule (constant learning rate, constant entropy coefficient, the
+    default recipe), a finished run resumed with a larger budget, given as ``--total-timesteps`` or
+    in the config, continues to the curve, episodes and weights of the longer run; the budget in its
+    checkpoint is then the new one."""
+    short = deep_merge(easy_cfg(cfg, 2), {"agents": {"ppo": {"num_envs": 4, "num_steps": 16,
+                                                             "total_timesteps": 4 * 16 * 2, "checkpoint_every": 2}}})
+    long = deep_merge(short, {"agents": {"ppo": {"total_timesteps": 4 * 16 * 4}}})
+    assert not schedule_depends_on_budget(long["agents"]["ppo"])
+    factory = standin_factory(max_steps=12)
+    train(long, "gtrxl", 1, tmp_path / "long", env_factory=factory, show_progress=False)
+    train(short, "gtrxl", 1, tmp_path / "grown", env_factory=factory, show_progress=False)
+    assert len(read_csv(tmp_path / "grown" / "progress.csv")) == 2
+    if how == "cli-override":
+        train(short, "gtrxl", 1, tmp_path / "grown", resume=True, total_timesteps=4 * 16 * 4, env_factory=factory,
+              show_progress=False)
+    else:
+        train(long, "gtrxl", 1, tmp_path / "grown", resume=True, env_factory=factory, show_progress=False)
+    volatile = {"wall_time", "sps"}
+    a, b = read_csv(tmp_path / "long" / "progress.csv"), read_csv(tmp_path / "grown" / "progress.csv")
+    assert len(a) == len(b) == 4
+    assert [{k: v for k, v in r.items() if k not in volatile} for r in a] == \
+        [{k: v for k, v in r.items() if k not in volatile} for r in b]
+    assert read_csv(tmp_path / "long" / "episodes.csv") == read_csv(tmp_path / "grown" / "episodes.csv")
+    long_ckpt, grown_ckpt = (load_checkpoint(tmp_path / name / "checkpoint.pt") for name in ("long", "grown"))
+    for name in long_ckpt["agent"]:
+        torch.testing.assert_close(long_ckpt["agent"][name], grown_ckpt["agent"][name], atol=0, rtol=0)
+    assert grown_ckpt["total_timesteps"] == 4 * 16 * 4
+
+
 def test_a_staged_run_refuses_ambiguous_or_changed_runs(cfg, tmp_path):
     """A finished run is never overwritten or mixed with a partial one; a partial run trained with
     other settings is not continued with these (each a one-line error naming the folder); one killed
@@ -290,9 +322,12 @@ def test_a_staged_run_refuses_ambiguous_or_changed_runs(cfg, tmp_path):
     with pytest.raises(UrbannavError, match=r"iter_000002\.pt: checkpoint was trained with other settings "
                                             r"\(agents\.ppo\.learning_rate\)"):
         train(other, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out))
-    with pytest.raises(UrbannavError, match=r"total timesteps 192 → 256"):
+    annealed = deep_merge(run_cfg, {"agents": {"ppo": {"anneal_lr": True}}})
+    with pytest.raises(UrbannavError, match=r"agents\.ppo\.anneal_lr"):
+        train(annealed, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out))
+    with pytest.raises(UrbannavError, match=r"total timesteps 192 → 128: a budget can grow on resume, not shrink"):
         train(run_cfg, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out),
-              total_timesteps=256)
+              total_timesteps=128)
     threads = deep_merge(run_cfg, {"agents": {"torch_threads": 2}})  # how it runs, not what: resumes
     train(threads, "lstm", 0, out, env_factory=factory, show_progress=False, staging=staging_dir(out))
     assert (out / "checkpoint.pt").is_file() and not staging_dir(out).exists()

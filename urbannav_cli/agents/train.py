@@ -329,14 +329,29 @@ def _log_scalars(writer, row: dict, global_step: int) -> None:
             writer.add_scalar(f"train/{key}", row[key], global_step)
 
 
+def schedule_depends_on_budget(ppo: dict) -> bool:
+    """Whether an ``agents.ppo`` section's schedules read the budget: a learning rate annealed to 0 at
+    ``total_timesteps``, or an entropy coefficient moving from ``ent_coef`` to ``ent_coef_final``.
+    Without either, iteration k computes the same update whatever the budget, so a run resumed with a
+    larger budget continues bit for bit as a run trained with that budget from the start."""
+    return bool(ppo.get("anneal_lr")) or ppo.get("ent_coef") != ppo.get("ent_coef_final")
+
+
 def _changed_agent_settings(saved: dict, agents: dict, total: int) -> list[str]:
     """The settings a checkpoint was trained with that this run changes: keys of the agents section
     (dotted; :data:`RESUME_NEUTRAL_AGENT_KEYS` aside) and ``total_timesteps`` (checkpoints that
-    predate these fields are not compared on them)."""
+    predate these fields are not compared on them). A larger budget is no change when neither the
+    checkpoint's schedules nor this run's depend on it (:func:`schedule_depends_on_budget`): that
+    resume extends the run."""
     changed = []
-    if "total_timesteps" in saved and int(saved["total_timesteps"]) != total:
-        changed.append(f"total timesteps {saved['total_timesteps']} → {total}")
     old = saved.get("agents_cfg")
+    old_ppo = old.get("ppo", {}) if isinstance(old, dict) else {}
+    extends = ("total_timesteps" in saved and total > int(saved["total_timesteps"]) and isinstance(old, dict)
+               and not schedule_depends_on_budget(old_ppo) and not schedule_depends_on_budget(agents["ppo"]))
+    if "total_timesteps" in saved and int(saved["total_timesteps"]) != total and not extends:
+        why = ("a budget can grow on resume, not shrink" if total < int(saved["total_timesteps"]) else
+               "agents.ppo.anneal_lr or ent_coef → ent_coef_final makes the schedule depend on the budget")
+        changed.append(f"total timesteps {saved['total_timesteps']} → {total}: {why}")
     if isinstance(old, dict):
         def leaves(tree: dict, prefix: str = "agents") -> dict:
             out = {}
@@ -346,6 +361,9 @@ def _changed_agent_settings(saved: dict, agents: dict, total: int) -> list[str]:
                 out.update(leaves(value, f"{prefix}.{key}") if isinstance(value, dict) else {f"{prefix}.{key}": value})
             return out
         before, after = leaves(old), leaves(agents)
+        if extends:  # the budget was compared above
+            before.pop("agents.ppo.total_timesteps", None)
+            after.pop("agents.ppo.total_timesteps", None)
         changed += sorted(key for key in before.keys() | after.keys() if before.get(key) != after.get(key))
     return changed
 
