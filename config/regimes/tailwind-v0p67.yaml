@@ -11,9 +11,17 @@ env:
   speed_max: 0.67
   max_steps: 231
 # Chosen by the screening (results/regimes/README.md, Dec 24 2026): the regime study trains here, under the
-# default recipe, 1 M steps per run: the variants of issue 30 with 3 seeds, 5 for the key comparison
-# (flow-aware against its flow-zeroed twin).
+# default recipe: the variants of issue 30 with 3 seeds, 5 for the key comparison (flow-aware against its
+# flow-zeroed twin).
+# Budget: 2 M steps per run, the same for every row. The budget rule (fixed after the 1 M runs' learning
+# curves were counted, before any longer run): a regime's budget doubles when more than half of its runs
+# are still rising at the end of it (the learning-curve rule of `urbannav regimes`); here 19 of the 22
+# 1 M runs were. The default recipe has no schedule that reads the budget (constant learning rate and
+# entropy coefficient), so each 1 M run was continued with `urbannav train --resume` (moved to its
+# staging folder, .<name>.partial, for Snakemake), which equals a 2 M run from the start bit for bit.
 agents:
+  ppo:
+    total_timesteps: 2000000
   variants:
     mlp: {arch: mlp, label: "PPO+MLP (no memory)", seeds: [0, 1, 2]}
     lstm: {seeds: [0, 1, 2]}
