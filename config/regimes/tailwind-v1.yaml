@@ -11,9 +11,14 @@ env:
   speed_max: 1.0
   max_steps: 155
 # Chosen by the screening (results/regimes/README.md, Dec 24 2026): the regime study trains here, under the
-# default recipe, 1 M steps per run: the variants of issue 30 with 3 seeds, 5 for the key comparison
-# (flow-aware against its flow-zeroed twin).
+# default recipe: the variants of issue 30 with 3 seeds, 5 for the key comparison (flow-aware against
+# its flow-zeroed twin).
+# Budget: 2 M steps per run, by the budget rule of `urbannav regimes` (a regime's budget doubles when more
+# than half of its runs still rise at its end): 21 of the 22 1 M runs did. Each 1 M run was continued by
+# resume, as in tailwind-v0p67.yaml, which equals a 2 M run from the start bit for bit.
 agents:
+  ppo:
+    total_timesteps: 2000000
   variants:
     mlp: {arch: mlp, label: "PPO+MLP (no memory)", seeds: [0, 1, 2]}
     lstm: {seeds: [0, 1, 2]}
