@@ -133,3 +133,13 @@ def test_the_readme_block_is_rewritten_between_its_markers_only(regimes):
     result = CliRunner().invoke(app, ["regimes", str(regimes["tail"]), "--out", str(out2), "--readme", str(bare)])
     assert isinstance(result.exception, UrbannavError) and "no <!-- regimes:begin -->" in str(result.exception)
     assert not out2.exists() and bare.read_text() == "no markers\n"
+
+
+def test_the_budget_rule_doubles_a_budget_when_more_than_half_of_the_runs_still_rise():
+    from urbannav_cli.report.regimes import budget_short
+
+    def runs(rising: int, flat: int) -> dict:
+        return {**{f"r{i}": {"rise": 5.0, "flattened": False} for i in range(rising)},
+                **{f"f{i}": {"rise": 0.0, "flattened": True} for i in range(flat)}}
+    assert budget_short(runs(12, 10)) and budget_short(runs(19, 3))
+    assert not budget_short(runs(11, 11)) and not budget_short(runs(5, 17)) and not budget_short({})

@@ -61,6 +61,7 @@ def regime_summary(profile: str | Path) -> dict:
     learned = [m for m in tables if set(tables[m]) != {None}]
     out = {"regime": regime_name(profile, cfg), "profile": str(profile), "results": str(results),
            "speed_max": float(cfg["env"]["speed_max"]), "max_steps": int(cfg["env"]["max_steps"]),
+           "budget": int(cfg["agents"]["ppo"]["total_timesteps"]),
            "wind": wind_direction(cfg["env"]), "labels": {m: labels.get(m, m) for m in tables},
            "success": {m: rate_summary(tables[m], "success") for m in tables}, "learned": learned}
     out["differences"] = [success_difference(tables, a, b, paper_difference(a, b))
@@ -82,6 +83,14 @@ def regime_summary(profile: str | Path) -> dict:
 
 FLAT_SHARE = 0.2  # the learning-curve rule compares the training success of the last fifth of the steps ...
 FLAT_POINTS = 1.0  # ... with the fifth before it: flattened when it rose by less than this (points)
+RISING_SHARE = 0.5  # the budget rule: a regime's budget doubles when more than this share of its runs still rise
+
+
+def budget_short(flat: dict) -> bool:
+    """The budget rule of the regime study (fixed after the 1 M runs' learning curves were counted and
+    before any longer run): a regime's budget is too short, and doubles, when more than
+    :data:`RISING_SHARE` of its runs have not flattened at its end. ``flat``: :func:`flattening`."""
+    return bool(flat) and sum(not v["flattened"] for v in flat.values()) > RISING_SHARE * len(flat)
 
 
 def flattening(logs: dict) -> dict:
@@ -195,11 +204,17 @@ def markdown(regimes: list[dict], figure: str) -> str:
     flat = ["| runs whose learning curve flattened | " + " | ".join(
         f"{sum(v['flattened'] for v in r['flattening'].values())} of {len(r['flattening'])}" if r["flattening"] else "–"
         for r in regimes) + " |"]
-    lines += spread + flat + ["", f"A run's learning curve has flattened when its training success over the last "
-                                  f"{FLAT_SHARE:.0%} of its steps rose by less than {FLAT_POINTS:g} point over the "
-                                  f"{FLAT_SHARE:.0%} before (the rule was fixed after the headwind runs and before "
-                                  "any tailwind run was looked at). Every run has the same budget, 1 M steps; "
-                                  "a run still rising is named here, not extended."]
+    budget = ["| training budget per run (env steps) | " + " | ".join(
+        f"{r['budget'] / 1e6:g} M" + (" (too short by the budget rule)" if budget_short(r["flattening"]) else "")
+        for r in regimes) + " |"]
+    lines += spread + flat + budget + [
+        "", f"A run's learning curve has flattened when its training success over the last {FLAT_SHARE:.0%} of its "
+            f"steps rose by less than {FLAT_POINTS:g} point over the {FLAT_SHARE:.0%} before (the rule was fixed "
+            "after the headwind runs and before any tailwind run was looked at). Every run of a regime has the "
+            "same budget. The budget rule: a regime's budget doubles when more than half of its runs are still "
+            "rising at its end (fixed after the 1 M runs' curves were counted, before any longer run); the default "
+            "recipe has no schedule that reads the budget, so a run is extended by `urbannav train --resume` and "
+            "equals a run trained with the longer budget from the start."]
     late = [f"{r['regime']} {run} (+{v['rise']:.1f})" for r in regimes for run, v in r["flattening"].items()
             if not v["flattened"]]
     if late:
