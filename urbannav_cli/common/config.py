@@ -18,6 +18,7 @@ import copy
 import functools
 import hashlib
 import json
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -146,7 +147,8 @@ def check_cross_fields(cfg: dict, source: str = "config") -> None:
     - ``agents.ppo.num_envs`` is a multiple of ``agents.ppo.num_minibatches`` (every minibatch
       holds the same number of whole env sequences);
     - ``agents.gtrxl.attention_dim`` is a multiple of ``agents.gtrxl.attention_num_heads``;
-    - every ``agents.variants`` entry's ``set``, merged into ``agents``, is a valid ``agents`` section.
+    - every ``agents.variants`` entry's ``set``, merged into ``agents``, is a valid ``agents`` section;
+    - ``env.airspace`` (:func:`check_airspace`).
     """
     snaps = cfg["snapshots"]
     count = int(snaps["count"])
@@ -167,12 +169,36 @@ def check_cross_fields(cfg: dict, source: str = "config") -> None:
     if gtrxl["attention_dim"] % gtrxl["attention_num_heads"]:
         fail(f"{source}: agents.gtrxl.attention_num_heads: {gtrxl['attention_num_heads']} does not divide "
              f"agents.gtrxl.attention_dim = {gtrxl['attention_dim']}")
+    check_airspace(cfg["env"], source)
     from .variants import check_variants  # here: variants imports this module
 
     try:
         check_variants(cfg)
     except UrbannavError as exc:
         fail(f"{source}: {exc}")
+
+
+# Starts are drawn at least env.airspace.separation s apart: spheres of diameter s around them are
+# disjoint and lie in the start box widened by s/2 on every side. A config is refused unless the N
+# spheres fill at most this fraction of that box (random sequential addition jams near 0.38 in 3D),
+# so the draws (env.airspace.START_DRAWS per UAV) find room; the buildings are not counted.
+START_PACKING_MAX = 0.2
+
+
+def check_airspace(env: dict, source: str = "config") -> None:
+    """The ``env.airspace`` rules the schema cannot state: ``neighbours`` ≤ ``n_uavs`` − 1, and ``n_uavs``
+    starts ``separation`` apart fit the start box (:data:`START_PACKING_MAX`)."""
+    air = env["airspace"]
+    n, sep, k = int(air["n_uavs"]), float(air["separation"]), int(air["neighbours"])
+    if k > n - 1:
+        fail(f"{source}: env.airspace.neighbours: {k} is more than the {n - 1} other UAVs of an airspace of "
+             f"env.airspace.n_uavs = {n}")
+    sides = [float(hi) - float(lo) + sep for lo, hi in env["start_box"]]
+    room = START_PACKING_MAX * sides[0] * sides[1] * sides[2]
+    most = int(room / (math.pi / 6.0 * sep ** 3))
+    if n > max(most, 1):
+        fail(f"{source}: env.airspace.n_uavs: {n} UAVs cannot start env.airspace.separation = {sep:g} apart in "
+             f"env.start_box (at most {max(most, 1)}: their spheres may fill {START_PACKING_MAX:g} of the box)")
 
 
 def check_snapshot_count(cfg: dict, available: int, source: str) -> None:
@@ -204,18 +230,30 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
 # it existed. A rerun key (the workflow's `settings` parameters) leaves such a key out while it holds
 # that value, so a profile that pins it there (config/study-thrust0.yaml) reruns none of the runs made
 # before the key existed, and any other value (the default thrust_init is 0.5) reruns what reads it.
-NEUTRAL_NEW_KEYS = {("agents", "ppo", "thrust_init"): 0.0}
+# A mapping as the neutral value is matched by its entries: env.airspace is neutral whenever it flies
+# one UAV with no neighbour observation, whatever its separation and conflict keys (they act on none).
+# The HASH_NEUTRAL_KEYS among them leave every number of the env as it was: section_hash leaves them
+# out too, so the policies, plans and evaluations made before such a key existed keep their hashes.
+HASH_NEUTRAL_KEYS: dict[tuple[str, ...], Any] = {("env", "airspace"): {"n_uavs": 1, "neighbours": 0}}
+NEUTRAL_NEW_KEYS: dict[tuple[str, ...], Any] = {("agents", "ppo", "thrust_init"): 0.0, **HASH_NEUTRAL_KEYS}
 
 
-def without_neutral_new_keys(tree: dict, prefix: tuple[str, ...] = ()) -> dict:
-    """A copy of the config subtree ``tree`` (found at key path ``prefix``) without the
-    :data:`NEUTRAL_NEW_KEYS` that hold their neutral value."""
+def _is_neutral(value, neutral) -> bool:
+    if isinstance(neutral, dict):
+        return isinstance(value, dict) and all(value.get(k) == v for k, v in neutral.items())
+    return value == neutral
+
+
+def without_neutral_new_keys(tree: dict, prefix: tuple[str, ...] = (), keys: dict | None = None) -> dict:
+    """A copy of the config subtree ``tree`` (found at key path ``prefix``) without the ``keys``
+    (default :data:`NEUTRAL_NEW_KEYS`) that hold their neutral value."""
+    keys = NEUTRAL_NEW_KEYS if keys is None else keys
     out = {}
     for key, value in tree.items():
         path = prefix + (key,)
-        if path in NEUTRAL_NEW_KEYS and value == NEUTRAL_NEW_KEYS[path]:
+        if path in keys and _is_neutral(value, keys[path]):
             continue
-        out[key] = without_neutral_new_keys(value, path) if isinstance(value, dict) else value
+        out[key] = without_neutral_new_keys(value, path, keys) if isinstance(value, dict) else value
     return out
 
 
@@ -223,6 +261,9 @@ FLOW_ENV_SECTIONS = ("domain", "snapshots", "flow", "env", "reward")  # what a s
 
 
 def section_hash(cfg: dict, *sections: str) -> str:
-    """A short stable sha256 of the given config sections (used to tie checkpoints to env configs)."""
-    payload = json.dumps({s: cfg.get(s) for s in sections}, sort_keys=True, default=str)
+    """A short stable sha256 of the given config sections (used to tie checkpoints to env configs),
+    without the :data:`HASH_NEUTRAL_KEYS` that hold their neutral value."""
+    payload = json.dumps({s: without_neutral_new_keys(cfg[s], (s,), HASH_NEUTRAL_KEYS)
+                          if isinstance(cfg.get(s), dict) else cfg.get(s) for s in sections},
+                         sort_keys=True, default=str)
     return hashlib.sha256(payload.encode()).hexdigest()[:16]

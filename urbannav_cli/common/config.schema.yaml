@@ -108,6 +108,15 @@ properties:
       analytic_grid_shape: {type: array, minItems: 3, maxItems: 3, items: {type: integer, minimum: 4}}
       start_box: {type: array, minItems: 3, maxItems: 3, items: {type: array, minItems: 2, maxItems: 2, items: {type: number}}}
       target_box: {type: array, minItems: 3, maxItems: 3, items: {type: array, minItems: 2, maxItems: 2, items: {type: number}}}
+      airspace:
+        type: object
+        additionalProperties: false
+        properties:
+          n_uavs: {type: integer, minimum: 1}
+          separation: {type: number, exclusiveMinimum: 0}
+          on_conflict: {enum: [end, penalty]}
+          conflict_penalty: {type: number}
+          neighbours: {type: integer, minimum: 0}
   reward:
     type: object
     additionalProperties: false

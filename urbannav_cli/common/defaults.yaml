@@ -80,6 +80,13 @@ env:                          # UrbanFlowNav (urbannav_cli/env); lengths h, spee
   flow_obs_clip: 5.0          # flow_obs / flow_patch values are clipped to ±this (the Box bounds)
   start_box: [[-1.8, -0.6], [0.1, 1.5], [-0.8, 0.8]]   # start sampled uniformly here (before B1)
   target_box: [[2.2, 4.6], [0.1, 1.5], [-0.8, 0.8]]    # target sampled uniformly here (after B2)
+  airspace:                   # several UAVs sharing one flow (docs/multi.md); n_uavs 1: every UAV flies alone, as before
+    n_uavs: 1                 # N UAVs per airspace: they start on one snapshot, fly at the same times and see each other
+    separation: 0.2           # two UAVs closer than this are in conflict; the rays see every other UAV as a sphere of this radius
+    on_conflict: end          # end: a conflict ends both episodes (outcome 5, conflict; terminated), r_conflict once |
+                              # penalty: r_conflict every step in conflict, the UAVs fly on
+    conflict_penalty: -50.0   # r_conflict: the reward of a conflict (end) or of each step in conflict (penalty)
+    neighbours: 0             # k ≤ N − 1: the k nearest UAVs' relative position and velocity in the observation; 0: none
 
 reward:                       # the paper's "Reward function"; per-step terms unless marked terminal
   sigma: 10.0                 # σ: r_trans = σ (d_{t-1} − d_t)

@@ -46,6 +46,7 @@ class Outcome(IntEnum):
     CRASH = 2  # inside a building or at the ground (terminated)
     OUT_OF_BOUNDS = 3  # left the domain (terminated)
     TIMEOUT = 4  # env.max_steps steps (truncated)
+    CONFLICT = 5  # within env.airspace.separation of another UAV of its airspace (terminated; on_conflict: end)
 
     @property
     def word(self) -> str:
@@ -53,14 +54,19 @@ class Outcome(IntEnum):
         return self.name.lower()
 
 
-# The outcome words indexed by code: ("running", "success", "crash", "out_of_bounds", "timeout").
+# The outcome words indexed by code: ("running", "success", "crash", "out_of_bounds", "timeout", "conflict").
 OUTCOME_NAMES: tuple[str, ...] = tuple(o.word for o in Outcome)
 # The code of each outcome word (the inverse of OUTCOME_NAMES).
 OUTCOME_CODES: dict[str, int] = {o.word: int(o) for o in Outcome}
-# The outcomes an episode ends with, in code order.
-ENDED_OUTCOMES: tuple[Outcome, ...] = tuple(o for o in Outcome if o is not Outcome.RUNNING)
+# The outcomes only a shared airspace has (env.airspace.n_uavs > 1): a UAV alone never ends so.
+AIRSPACE_OUTCOMES: tuple[Outcome, ...] = (Outcome.CONFLICT,)
+# The outcomes an episode of one UAV alone ends with, in code order.
+ENDED_OUTCOMES: tuple[Outcome, ...] = tuple(o for o in Outcome if o is not Outcome.RUNNING and o not in AIRSPACE_OUTCOMES)
 # Their words: the 0/1 columns of an evaluation table and the rate columns of the report (%):
-# ("success", "crash", "out_of_bounds", "timeout").
+# ("success", "crash", "out_of_bounds", "timeout"). A table of shared-airspace episodes adds
+# AIRSPACE_RATE_COLUMNS (the conflict column).
 RATE_COLUMNS: tuple[str, ...] = tuple(o.word for o in ENDED_OUTCOMES)
-# The failures among them: ("crash", "out_of_bounds", "timeout").
+# The rate columns of shared-airspace episodes: ("success", "crash", "out_of_bounds", "timeout", "conflict").
+AIRSPACE_RATE_COLUMNS: tuple[str, ...] = RATE_COLUMNS + tuple(o.word for o in AIRSPACE_OUTCOMES)
+# The failures of one UAV alone: ("crash", "out_of_bounds", "timeout").
 FAILURE_COLUMNS: tuple[str, ...] = tuple(o.word for o in ENDED_OUTCOMES if o is not Outcome.SUCCESS)

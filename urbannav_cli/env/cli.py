@@ -14,7 +14,7 @@ from ..common.config import load_config
 from ..common.errors import fail
 from ..common.manifest import write_record
 from ..common.progress import make_progress, summary
-from ..common.vocabulary import OUTCOME_NAMES
+from ..common.vocabulary import ENDED_OUTCOMES
 from .episodes import make_flow, sample_pairs
 from .uav_env import UrbanFlowNav
 from .vector_env import UrbanFlowNavVec
@@ -53,7 +53,7 @@ def command(
             if not venv.batch.active.any():
                 break
     totals = venv.batch.episode_totals()
-    rates = {name: float(np.mean(totals["outcome"] == code)) for code, name in enumerate(OUTCOME_NAMES) if code}
+    rates = {o.word: float(np.mean(totals["outcome"] == int(o))) for o in ENDED_OUTCOMES}
     outputs = []
     if render is not None:
         env = UrbanFlowNav(cfg, flow=flow, split=split, render_mode="rgb_array")
