@@ -11,6 +11,7 @@ import yaml
 
 from urbannav_cli.env import kernels as K
 from urbannav_cli.evaluate.runner import COLUMNS
+from urbannav_cli.flow.dense import from_function
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -58,3 +59,14 @@ def plan_and_evaluate(cfg_path: Path, plans: Path, methods: tuple[str, ...]) -> 
                                      "--plans", str(plans), "--out", str(tables[method])])
         assert result.exit_code == 0, result.output
     return tables
+
+
+def uniform_flow(cfg, velocity, split="train"):
+    """A DenseFlow of constant ``velocity`` (U_inf) over ``cfg``'s domain, on the split's snapshots."""
+    lo, hi = cfg["snapshots"][split]
+    u, v, w = velocity
+    dom = cfg["domain"]
+    flow = from_function(lambda x, y, z, t: (np.full_like(x, u), np.full_like(x, v), np.full_like(x, w)),
+                         [dom["x"][0], dom["y"][0], dom["z"][0]], [dom["x"][1], dom["y"][1], dom["z"][1]],
+                         (8, 6, 5), np.arange(lo, hi) * cfg["snapshots"]["dt"])
+    return flow._replace(first_snapshot=lo)

@@ -17,21 +17,12 @@ from urbannav_cli.env import kernels as K
 from urbannav_cli.env.analytic_flow import analytic_velocity
 from urbannav_cli.flow.dense import from_function
 
+from helpers import uniform_flow
+
 
 @pytest.fixture(scope="module")
 def cfg(repo):
     return load_config(repo / "config" / "smoke.yaml")
-
-
-def uniform_flow(cfg, velocity, split="train"):
-    """A DenseFlow of constant ``velocity`` over the domain, on the split's snapshots."""
-    lo, hi = cfg["snapshots"][split]
-    u, v, w = velocity
-    dom = cfg["domain"]
-    flow = from_function(lambda x, y, z, t: (np.full_like(x, u), np.full_like(x, v), np.full_like(x, w)),
-                         [dom["x"][0], dom["y"][0], dom["z"][0]], [dom["x"][1], dom["y"][1], dom["z"][1]],
-                         (8, 6, 5), np.arange(lo, hi) * cfg["snapshots"]["dt"])
-    return flow._replace(first_snapshot=lo)
 
 
 def fixed(start, heading=(0.0, 0.0), target=(4.0, 2.5, 0.9), snapshot=0):

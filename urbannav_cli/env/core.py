@@ -15,6 +15,7 @@ from ..common.errors import fail
 from ..common.runtime import prefer_threading_layer
 from ..flow.blockflow import AHEAD_FACTOR, BlockFlow
 from ..flow.dense import DenseFlow
+from . import airspace as A
 from . import kernels as K
 from .episodes import sample_episode
 from .params import EnvSpec
@@ -105,6 +106,7 @@ def observation_space(spec: EnvSpec, obs_mode: str) -> spaces.Space:
     low = -np.ones(spec.obs_dim, np.float32)
     low[4] = 0.0
     low[K.N_PROPRIO:] = 0.0
+    low[K.N_PROPRIO + spec.n_rays:] = A.neighbour_low(spec)
     main = spaces.Box(low, np.ones(spec.obs_dim, np.float32), dtype=np.float32)
     if obs_mode == "flat":
         return main
@@ -150,6 +152,7 @@ class BatchCore:
         if parallel:
             prefer_threading_layer()
         self.n = int(n)
+        self.parallel = parallel
         self._step_kernel = K.step_batch if parallel else K.step_batch_serial
         self._reset_kernel = K.reset_batch if parallel else K.reset_batch_serial
         self.spec = spec
@@ -204,11 +207,18 @@ class BatchCore:
         self._actions = np.zeros((n, 3))
         self._act_low = np.array([-s.speed_max, -s.turn_max, -s.turn_max])
         self._act_high = -self._act_low
+        # the shared airspace (env/airspace.py) with n_uavs > 1, else None: its arrays and info keys
+        self.airspace = spec.airspace if spec.airspace.shared else None
+        self.state_fields: tuple[str, ...] = STATE_FIELDS
+        self.info_keys: tuple[str, ...] = INFO_KEYS
+        if self.airspace is not None:
+            A.attach(self)
+            self.state_fields, self.info_keys = STATE_FIELDS + A.STATE_FIELDS, INFO_KEYS + A.INFO_KEYS
 
     # ---- checkpoint state -----------------------------------------------------------------------
     def get_state(self) -> dict:
-        """Copies of the :data:`STATE_FIELDS` arrays (the episode state; never the flow)."""
-        return {name: getattr(self, name).copy() for name in STATE_FIELDS}
+        """Copies of the :data:`STATE_FIELDS` arrays, and the airspace's (the episode state; never the flow)."""
+        return {name: getattr(self, name).copy() for name in self.state_fields}
 
     def set_state(self, state: dict) -> None:
         """Copy :meth:`get_state`'s arrays back in place; a missing field or another shape or dtype is refused
@@ -217,14 +227,14 @@ class BatchCore:
         for name in LATER_STATE_FIELDS:
             if name not in state:
                 state[name] = np.full_like(getattr(self, name), np.nan)
-        for name in STATE_FIELDS:
+        for name in self.state_fields:
             if name not in state:
                 fail(f"env state: missing array {name!r}")
             current, value = getattr(self, name), np.asarray(state[name])
             if value.shape != current.shape or value.dtype != current.dtype:
                 fail(f"env state: {name} is {value.dtype}{list(value.shape)}, this env needs "
                      f"{current.dtype}{list(current.shape)}")
-        for name in STATE_FIELDS:
+        for name in self.state_fields:
             getattr(self, name)[...] = state[name]
 
     # ---- episodes -------------------------------------------------------------------------------
@@ -285,6 +295,7 @@ class BatchCore:
         else:
             self._unresolved()
         self.ground_velocity[rows] = self.flow_now[rows]  # at rest relative to the air: u_g = u_flow
+        A.after_reset(self, rows)
 
     # ---- stepping -------------------------------------------------------------------------------
     def checked_actions(self, actions) -> np.ndarray:
@@ -307,6 +318,7 @@ class BatchCore:
         one: the kernel flies the UAVs and writes everything but the patch, on the blocks within their
         travel; then the patches are sampled on the blocks around where the UAVs are now."""
         a = self.checked_actions(actions)
+        before = A.before_step(self)
         saved = None
         for attempt in range(MISS_RETRIES):
             if self.blocks is not None:
@@ -322,6 +334,7 @@ class BatchCore:
             self._unresolved()
         if self._patch_later:
             self._write_patches()
+        A.after_step(self, before)
 
     # ---- pickling -------------------------------------------------------------------------------
     def __getstate__(self) -> dict:
@@ -423,6 +436,7 @@ class BatchCore:
         info.update(outcome=self.outcome.copy(), energy=self.energy.copy(), path_length=self.path.copy(),
                     flow_next=self.flow_now.copy(), d_target=self.d_target.copy())
         info.update(self.episode_values())
+        A.step_info(self, info)
         return info
 
     def reset_info(self) -> dict:
@@ -441,5 +455,7 @@ class BatchCore:
 
     def episode_totals(self) -> dict:
         """Per-env totals of the current episode: r (return), l (length), outcome, energy, path_length."""
-        return {"r": self.ep_totals[:, 0].copy(), "l": self.steps.copy(), "outcome": self.outcome.copy(),
-                "energy": self.ep_totals[:, 1].copy(), "path_length": self.ep_totals[:, 2].copy()}
+        totals = {"r": self.ep_totals[:, 0].copy(), "l": self.steps.copy(), "outcome": self.outcome.copy(),
+                  "energy": self.ep_totals[:, 1].copy(), "path_length": self.ep_totals[:, 2].copy()}
+        A.episode_totals(self, totals)
+        return totals

@@ -130,6 +130,20 @@ def ray_distance(px, py, pz, dx, dy, dz, buildings, p):
 
 
 @njit(inline="always", **NUMBA_OPTS)
+def pick_direction(dist, ray_max, azimuth, elevation, any_free, best_cost, best_len, best_dpsi, best_dth):
+    """One ray (distance ``dist`` h at offset (``azimuth``, ``elevation``)) into :func:`sense`'s choice of
+    the best direction: the free ray nearest the heading, else the longest. Returns the updated
+    (any_free, best_cost, best_len, best_dpsi, best_dth)."""
+    cost = abs(azimuth) + abs(elevation)
+    if dist >= ray_max:
+        if not any_free or cost < best_cost:
+            return True, cost, best_len, azimuth, elevation
+    elif not any_free and dist > best_len:
+        return any_free, best_cost, dist, azimuth, elevation
+    return any_free, best_cost, best_len, best_dpsi, best_dth
+
+
+@njit(inline="always", **NUMBA_OPTS)
 def sense(px, py, pz, psi, theta, buildings, p, elevations, azimuths, rays_out):
     """Cast the ray fan (elevation-major) into ``rays_out`` (distances / ray_max in [0, 1]).
 
@@ -151,17 +165,8 @@ def sense(px, py, pz, psi, theta, buildings, p, elevations, azimuths, rays_out):
             dist = ray_distance(px, py, pz, ex, ey, ez, buildings, p)
             rays_out[i * na + j] = dist / ray_max
             d_min = min(d_min, dist)
-            cost = abs(azimuths[j]) + abs(elevations[i])
-            if dist >= ray_max:
-                if not any_free or cost < best_cost:
-                    any_free = True
-                    best_cost = cost
-                    best_dpsi = azimuths[j]
-                    best_dth = elevations[i]
-            elif not any_free and dist > best_len:
-                best_len = dist
-                best_dpsi = azimuths[j]
-                best_dth = elevations[i]
+            any_free, best_cost, best_len, best_dpsi, best_dth = pick_direction(
+                dist, ray_max, azimuths[j], elevations[i], any_free, best_cost, best_len, best_dpsi, best_dth)
     ex, ey, ez = heading_vector(psi, theta)
     forward = ray_distance(px, py, pz, ex, ey, ez, buildings, p)
     return d_min, forward >= ray_max, best_dpsi, best_dth

@@ -7,8 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..common.config import load_config, validate_sections
+from ..common.config import check_airspace, load_config, validate_sections
 from ..common.errors import fail
+from . import airspace_kernels as AK
 from . import kernels as K
 
 REWARD_KEYS = {  # config key → params slot
@@ -18,6 +19,25 @@ REWARD_KEYS = {  # config key → params slot
     "collision_penalty": K.P_COLLISION, "out_of_bounds_penalty": K.P_OOB,
     "near_target_bonus": K.P_NEAR_BONUS, "near_target_band": K.P_NEAR_BAND,
 }
+
+
+NEIGHBOUR_FEATURES = AK.NEIGHBOUR_FEATURES  # per neighbour in the observation: present, relative position and velocity
+
+
+@dataclass(frozen=True)
+class AirspaceSpec:
+    """``env.airspace``: N UAVs in one flow (docs/multi.md); one UAV (``n_uavs`` 1) is the env as it was."""
+
+    n_uavs: int
+    separation: float  # h: conflict radius, and the radius of the spheres the rays see
+    on_conflict: str  # "end" | "penalty"
+    conflict_penalty: float  # r_conflict
+    neighbours: int  # k nearest UAVs in the observation
+
+    @property
+    def shared(self) -> bool:
+        """True when UAVs share an airspace (n_uavs > 1)."""
+        return self.n_uavs > 1
 
 
 @dataclass(frozen=True)
@@ -37,6 +57,7 @@ class EnvSpec:
     flow_history: int  # L
     patch_channels: int  # C
     patch_size: int  # P
+    airspace: AirspaceSpec
 
     @property
     def n_rays(self) -> int:
@@ -44,7 +65,8 @@ class EnvSpec:
 
     @property
     def obs_dim(self) -> int:
-        return K.N_PROPRIO + self.n_rays
+        """8 proprioceptive values, the rays, then :data:`NEIGHBOUR_FEATURES` per observed neighbour."""
+        return K.N_PROPRIO + self.n_rays + NEIGHBOUR_FEATURES * self.airspace.neighbours
 
     @property
     def speed_max(self) -> float:
@@ -113,11 +135,17 @@ def env_spec(cfg: dict | None = None) -> EnvSpec:
     elevations = np.linspace(-0.5 * np.pi, 0.5 * np.pi, n_elev) if n_elev > 1 else np.zeros(1)
     azimuths = (np.arange(n_azim) - (n_azim - 1) / 2.0) * (2.0 * np.pi / n_azim)
     channels = int(env["flow_patch_channels"])
+    check_airspace(env, "config")
+    air = env["airspace"]
+    airspace = AirspaceSpec(n_uavs=int(air["n_uavs"]), separation=_finite(air, "separation", "env.airspace"),
+                            on_conflict=str(air["on_conflict"]),
+                            conflict_penalty=_finite(air, "conflict_penalty", "env.airspace"),
+                            neighbours=int(air["neighbours"]))
     return EnvSpec(
         params=p, buildings=buildings, lower=lower, upper=upper, elevations=elevations, azimuths=azimuths,
         start_box=_box(env["start_box"], "env.start_box", lower, upper),
         target_box=_box(env["target_box"], "env.target_box", lower, upper),
         start_pitch_max=float(env["start_pitch_max"]), max_steps=int(p[K.P_MAX_STEPS]),
         flow_history=int(env["flow_history"]), patch_channels=channels,
-        patch_size=int(env["flow_patch_size"]),
+        patch_size=int(env["flow_patch_size"]), airspace=airspace,
     )

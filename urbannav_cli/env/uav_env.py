@@ -126,6 +126,9 @@ class UrbanFlowNav(gym.Env):
                  render_mode: str | None = None, index_dir=None):
         self.cfg = load_config() if cfg is None else cfg
         self.nav_spec = env_spec(self.cfg)
+        if self.nav_spec.airspace.shared:
+            fail(f"env.airspace.n_uavs: UrbanFlowNav flies one UAV, the config has {self.nav_spec.airspace.n_uavs}; "
+                 "use urbannav_cli.env.multi.UrbanAirspace or UrbanFlowNavVec")
         self.flow = make_flow(self.cfg, index_dir, split) if flow is None else flow
         self.split = split
         self.obs_mode = obs_mode

@@ -9,8 +9,10 @@ from gymnasium.vector.utils import batch_space
 
 from ..common.config import load_config
 from ..common.errors import fail
+from . import airspace as A
+from . import airspace_kernels as AK
 from . import kernels as K
-from .core import EPISODE_KEY, INFO_KEYS, BatchCore, action_space, episode_info, generator_from_state, observation_space
+from .core import EPISODE_KEY, BatchCore, action_space, episode_info, generator_from_state, observation_space
 from .episodes import make_flow
 from .params import env_spec
 from .render import RENDER_FPS, Frames
@@ -176,7 +178,10 @@ class UrbanFlowNavVec(VectorEnv):
         core = self._core
         rngs = self._rngs
         assert rngs is not None  # reset seeds them first (_seed)
-        episodes = [core.draw_episode(rngs[i], options, i) for i in rows]
+        if core.airspace is None:
+            episodes = [core.draw_episode(rngs[i], options, i) for i in rows]
+        else:
+            episodes = A.draw_episodes(core, rngs, rows, options)
         core.start_episodes(rows, episodes)
         self._pending[rows] = False
         if self._path is not None:
@@ -185,7 +190,7 @@ class UrbanFlowNavVec(VectorEnv):
         mask = np.zeros(self.num_envs, np.bool_)
         mask[rows] = True
         info = core.reset_info()
-        for key in INFO_KEYS:
+        for key in core.info_keys:
             info[key][~mask] = 0  # 0 outside ``rows``, as SyncVectorEnv batches infos
             info["_" + key] = mask.copy()
         return info
@@ -200,8 +205,10 @@ class UrbanFlowNavVec(VectorEnv):
                 fail(f"reset options {key}: expected {self.num_envs} rows, got {len(np.asarray(options[key]))}")
         mask = options.pop("reset_mask", None)
         mask = self._all if mask is None else np.asarray(mask, np.bool_).reshape(self.num_envs)
+        if self._core.airspace is not None:
+            A.check_whole(self._core.airspace.n_uavs, mask, "reset options reset_mask")
         info = self._start(np.flatnonzero(mask), options)
-        if self.autoreset_mode == AutoresetMode.DISABLED:
+        if self.autoreset_mode == AutoresetMode.DISABLED or self._core.airspace is not None:
             info["active"] = self._core.active.copy()  # as at every step (there: the envs stepped)
         self._core.prefetch_next()
         return self._observation(), info
@@ -212,33 +219,35 @@ class UrbanFlowNavVec(VectorEnv):
         stepped = core.active.copy()
         core.step(actions)
         code = core.outcome
-        terminated = stepped & ((code == K.SUCCESS) | (code == K.CRASH) | (code == K.OUT_OF_BOUNDS))
+        terminated = stepped & ((code == K.SUCCESS) | (code == K.CRASH) | (code == K.OUT_OF_BOUNDS)
+                                | (code == AK.CONFLICT))
         truncated = stepped & (code == K.TIMEOUT)
         done = terminated | truncated
         rewards = core.reward.copy()
         if self._path is not None:
             self._record_positions(np.flatnonzero(stepped))
         info = core.step_info()
-        for key in INFO_KEYS:
+        for key in core.info_keys:
             info["_" + key] = stepped.copy()
         ended = np.flatnonzero(done)
         if ended.size:
             info[EPISODE_KEY], info["_" + EPISODE_KEY] = episode_info(core.episode_totals(), done), done.copy()
             if mode == AutoresetMode.SAME_STEP:
                 info["final_obs"], info["_final_obs"] = self._observation(), done.copy()
-                info["final_info"] = {k: info[k].copy() for k in INFO_KEYS}
+                info["final_info"] = {k: info[k].copy() for k in core.info_keys}
                 info["_final_info"] = done.copy()
             core.active[ended] = False
-            if mode == AutoresetMode.SAME_STEP:
-                self._start(ended, None)
+            restart = A.finished(core, ended)  # ended, or the rows of the airspaces now all ended
+            if mode == AutoresetMode.SAME_STEP and restart.size:
+                self._start(restart, None)
             elif mode == AutoresetMode.NEXT_STEP:
-                self._pending[ended] = True
+                self._pending[restart] = True
         if resetting is not None and resetting.size:
             reset_info = self._start(resetting, None)
-            for key in INFO_KEYS:  # not stepped: the new episode's reset info (as SyncVectorEnv)
+            for key in core.info_keys:  # not stepped: the new episode's reset info (as SyncVectorEnv)
                 info[key][resetting] = reset_info[key][resetting]
                 info["_" + key][resetting] = True
-        if mode == AutoresetMode.DISABLED:
+        if mode == AutoresetMode.DISABLED or core.airspace is not None:
             info["active"] = stepped
         core.prefetch_next()  # the next step's blocks, read while the caller's policy runs
         return self._observation(), rewards, terminated, truncated, info
