@@ -80,6 +80,16 @@ class UrbanFlowNav(gym.Env):
     collision_penalty on a crash, out_of_bounds_penalty on leaving the domain, plus near_target_bonus
     at any episode end with |d_t − R_target| < near_target_band.
 
+    Shared airspace (``env.airspace``, docs/multi.md; :class:`~urbannav_cli.env.UrbanFlowNavVec` and
+    :class:`~urbannav_cli.env.multi.UrbanAirspace` only, this class flies ``n_uavs`` = 1):
+    ``r_conflict`` = ``env.airspace.conflict_penalty`` in a step in which the UAV came within
+    ``env.airspace.separation`` (h) of another UAV of its airspace (closest approach over the step);
+    ``env.airspace.on_conflict`` ``end`` also ends the episode (outcome 5, conflict), ``penalty`` flies
+    on. The rays then also stop at spheres of radius ``separation`` around the other UAVs (so r_obs,
+    r_free and r_best see them), and ``env.airspace.neighbours`` = k appends 7 values per nearest
+    neighbour (present, relative position / ray_max, relative ground velocity / 2 V_max) to the
+    observation.
+
     ## Starting State
     Start uniform in ``env.start_box`` (before B1), target uniform in ``env.target_box`` (after B2),
     both at least 0.05 h clear of the buildings; yaw uniform in [-π, π), pitch uniform in
@@ -95,7 +105,7 @@ class UrbanFlowNav(gym.Env):
     Terminated: success (‖x − x_target‖ ≤ R_target), crash (inside a building or y ≤ 0), out of
     bounds. Truncated: ``env.max_steps`` steps (100 by default). ``info["outcome"]``: an
     :class:`~urbannav_cli.common.vocabulary.Outcome` code, 0 running, 1 success, 2 crash, 3 out_of_bounds,
-    4 timeout. At the end ``info["episode_totals"]`` holds r (return), l (length),
+    4 timeout (5 conflict: only in a shared airspace). At the end ``info["episode_totals"]`` holds r (return), l (length),
     outcome, energy (∫‖u_g − u_flow‖dt) and path_length of the episode (``info["episode"]`` is left to
     gymnasium's ``RecordEpisodeStatistics`` wrapper, which refuses an env that writes it).
 

@@ -121,6 +121,18 @@ class UrbanFlowNavVec(VectorEnv):
 
     ``get_state()`` / ``set_state(state)``: the episode state (positions, clocks, running totals, the
     per-env RNGs, pending NEXT_STEP resets) as plain arrays and dicts, never the flow (checkpoints).
+
+    Shared airspace (``env.airspace.n_uavs`` = n > 1, docs/multi.md): ``num_envs`` is a multiple of n,
+    rows ``a·n`` .. ``a·n + n − 1`` are airspace a, whose UAVs start together on one snapshot (starts
+    at least ``env.airspace.separation`` h apart), see each other in their rays (spheres of that
+    radius) and, with ``env.airspace.neighbours`` = k, the k nearest in their observation. A step in
+    which two UAVs come within the separation charges each ``r_conflict`` =
+    ``env.airspace.conflict_penalty``; with ``on_conflict: end`` both episodes end (outcome 5,
+    conflict, terminated), with ``penalty`` they fly on. A UAV whose episode ended idles (reward 0, not
+    terminated or truncated again, ``info["active"]`` False) until every UAV of its airspace has ended;
+    the autoreset (and a ``reset_mask``) then restarts the whole airspace. Extra info keys:
+    ``r_conflict`` (N,), ``conflict`` (N,) bool, ``active`` (N,) bool; ``episode_totals`` adds
+    ``conflicts`` (steps in conflict). With n = 1 (the default) none of this applies.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
