@@ -41,11 +41,16 @@ class ObservationNormalizer:
         self.enabled = enabled
         self.rms = RunningMeanStd((dim,))
 
-    def __call__(self, obs: dict[str, np.ndarray], update: bool = False) -> dict[str, np.ndarray]:
+    def __call__(self, obs: dict[str, np.ndarray], update: bool = False,
+                 rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """``obs`` with ``main_obs`` normalised (float32); ``update`` first merges its rows (those
+        where the bool mask ``rows`` (N,) holds, every row when None) into the running statistics."""
         out = {k: np.asarray(v, np.float32) for k, v in obs.items()}
         if self.enabled:
-            if update:
+            if update and rows is None:
                 self.rms.update(out["main_obs"])
+            elif update and rows.any():
+                self.rms.update(out["main_obs"][rows])
             out["main_obs"] = self.rms.normalize(out["main_obs"])
         return out
 
@@ -65,11 +70,18 @@ class RewardScaler:
         self.rms = RunningMeanStd(())
         self.discounted = np.zeros(num_envs, np.float64)
 
-    def __call__(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
+    def __call__(self, reward: np.ndarray, done: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """``reward`` (N,) scaled (float32). ``rows``: bool mask (N,) of the envs that made a transition
+        (None: every env); the others' discounted returns are neither advanced nor counted."""
         if not self.enabled:
             return reward.astype(np.float32)
-        self.discounted = self.discounted * self.gamma + reward
-        self.rms.update(self.discounted)
+        if rows is None:
+            self.discounted = self.discounted * self.gamma + reward
+            self.rms.update(self.discounted)
+        else:
+            self.discounted = np.where(rows, self.discounted * self.gamma + reward, self.discounted)
+            if rows.any():
+                self.rms.update(self.discounted[rows])
         self.discounted[done] = 0.0
         return (reward / np.sqrt(self.rms.var + 1e-8)).astype(np.float32)
 

@@ -5,6 +5,14 @@ One iteration = a rollout of ``num_steps`` steps in ``num_envs`` envs, GAE, then
 minibatch carries its envs' recurrent state at rollout start and, for the transformers, the
 memory entries the rollout wrote, so the update recomputes the rollout's log-probs and values.
 
+Idle rows (a shared airspace, ``env.airspace.n_uavs`` > 1, docs/multi.md): a UAV whose episode ended
+waits, idle, until its airspace restarts. The env says which rows the next step flies
+(``info["flying"]``); a row that is not flown in a step is no transition: it is left out of the
+observation and reward statistics, the losses, the advantage normalisation and the episode lengths,
+its recurrent state is held at the episode start, and GAE never bootstraps across it (its steps start
+an episode each). Without idle rows (one UAV an airspace) none of this runs and the arithmetic is the
+one of the plain core, bit for bit.
+
 Losses: clipped surrogate, (optionally clipped) value loss, entropy bonus, plus the agent's
 auxiliary loss when it has one (flow-aware variant: λ·InfoNCE). Gradient-norm clipping, linear
 learning-rate and entropy-coefficient schedules, advantage normalisation, optional observation
@@ -131,6 +139,26 @@ class Rollout:
     start_state: tuple
     advantages: torch.Tensor | None = None
     returns: torch.Tensor | None = None
+    valid: torch.Tensor | None = None  # (T, N) bool: the row was flown at step t; None: every row was
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Mean of ``x`` over the entries where ``mask`` (same shape, bool) holds; ``x.mean()`` when
+    ``mask`` is None; 0 when it holds nowhere."""
+    if mask is None:
+        return x.mean()
+    return (x * mask).sum() / mask.sum().clamp(min=1)
+
+
+def normalized_advantages(advantages: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Advantages shifted and scaled to zero mean and unit std (unbiased) over the entries where
+    ``mask`` holds (every entry when None); the others are left as they are (they enter no loss)."""
+    if mask is None:
+        return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    chosen = advantages[mask]
+    if chosen.numel() < 2:
+        return advantages
+    return torch.where(mask, (advantages - chosen.mean()) / (chosen.std() + 1e-8), advantages)
 
 
 def compute_gae(rewards: torch.Tensor, values: torch.Tensor, episode_starts: torch.Tensor, next_value: torch.Tensor,
@@ -228,6 +256,7 @@ class PPO:
         self.np_random = np.random.default_rng(seed)
         self.next_obs = obs
         self.next_start = torch.ones(self.num_envs, dtype=torch.bool)
+        self.next_flying: np.ndarray | None = None  # (N,) bool: the rows the next step flies; None: every row
         self.state = agent.initial_state(self.num_envs)
         self.episode_return = np.zeros(self.num_envs)
         self.episode_length = np.zeros(self.num_envs, np.int64)
@@ -253,10 +282,11 @@ class PPO:
         """Run ``num_steps`` steps in every env; returns the rollout and the finished episodes.
 
         Observations are normalised straight into preallocated (T, N, ...) buffers that the
-        network reads without a copy. Unless ``bootstrap_truncation`` is false, a truncated
-        episode (time limit) is bootstrapped: its last reward gets ``γ V(final_obs)``, the value of
-        the obs the env reported before the autoreset (``info["final_obs"]``), computed with the
-        episode's own recurrent state.
+        network reads without a copy. Rows the env does not fly in a step (idle rows of a shared
+        airspace, see the module docstring) are marked in ``rollout.valid``. Unless
+        ``bootstrap_truncation`` is false, a truncated episode (time limit) is bootstrapped: its last
+        reward gets ``γ V(final_obs)``, the value of the obs the env reported before the autoreset
+        (``info["final_obs"]``), computed with the episode's own recurrent state.
         """
         agent, steps, n = self.agent, self.num_steps, self.num_envs
         gamma = self.cfg.gamma
@@ -268,10 +298,14 @@ class PPO:
         actions, logprobs, values = torch.empty_like(noise), torch.empty((steps, n)), torch.empty((steps, n))
         records, targets = [], []
         episodes = []
+        valid = None if self.next_flying is None else torch.ones((steps, n), dtype=torch.bool)
         log_std = agent.heads.log_std
         std = log_std.exp()
         for t in range(steps):
-            normalized = self.normalizer(self.next_obs, update=True)
+            flying = self.next_flying
+            if flying is not None and valid is not None:
+                valid[t] = torch.from_numpy(flying)
+            normalized = self.normalizer(self.next_obs, update=True, rows=flying)
             obs = {}
             for k, buffer in obs_buffers.items():
                 buffer[t] = normalized[k]
@@ -283,7 +317,7 @@ class PPO:
             next_obs, reward, terminated, truncated, info = self.venv.step(self.env_action(action))
             reward = np.asarray(reward, np.float64)
             done = np.logical_or(terminated, truncated)
-            rewards[t] = self.reward_scaler(reward, done)
+            rewards[t] = self.reward_scaler(reward, done, rows=flying)
             if self.cfg.bootstrap_truncation and np.any(truncated) and "final_obs" in info:
                 rows = np.flatnonzero(truncated)
                 rewards[t, rows] += gamma * self._final_values(info["final_obs"], rows)
@@ -292,14 +326,21 @@ class PPO:
             if out.flow_pred is not None:
                 targets.append(torch.as_tensor(np.asarray(info["flow_next"], np.float32)))
             self.global_step += n
-            episodes.extend(self._track_episodes(reward, done, info))
+            episodes.extend(self._track_episodes(reward, done, info, flying))
             self.next_obs = as_obs_dict(next_obs)
+            if "flying" in info:  # a shared airspace: some rows may idle in the next step
+                if valid is None:
+                    valid = torch.ones((steps, n), dtype=torch.bool)
+                flown = np.ones(n, bool) if flying is None else flying
+                self.next_flying = np.array(info["flying"], bool)
+                # an idle row, and a row its airspace restarted, start an episode at their next obs
+                done = np.logical_or(done, ~(flown & self.next_flying))
             self.next_start = torch.from_numpy(np.array(done, bool))
         rollout = Rollout(
             obs={k: torch.from_numpy(v) for k, v in obs_buffers.items()}, episode_starts=starts, actions=actions,
             logprobs=logprobs, values=values, rewards=torch.from_numpy(rewards),
             records=torch.stack(records) if records else None,
-            flow_targets=torch.stack(targets) if targets else None, start_state=start_state)
+            flow_targets=torch.stack(targets) if targets else None, start_state=start_state, valid=valid)
         next_obs = obs_to_tensors(self.normalizer(self.next_obs))
         next_value = agent.step(next_obs, self.state, self.next_start)[0].value
         rollout.advantages, rollout.returns = compute_gae(
@@ -316,9 +357,12 @@ class PPO:
         out = self.agent.step(obs, state, torch.zeros(len(rows), dtype=torch.bool))[0]
         return out.value.numpy()
 
-    def _track_episodes(self, reward: np.ndarray, done: np.ndarray, info: dict) -> list[dict]:
+    def _track_episodes(self, reward: np.ndarray, done: np.ndarray, info: dict,
+                        flying: np.ndarray | None = None) -> list[dict]:
+        """The episodes that ended in this step (``flying``: the rows flown, None: every row; an idle
+        row's step is no episode step)."""
         self.episode_return += reward
-        self.episode_length += 1
+        self.episode_length += 1 if flying is None else flying
         finished = []
         if done.any():
             outcome = np.asarray(info.get("outcome", np.zeros(self.num_envs)), np.int64)
@@ -342,26 +386,30 @@ class PPO:
         log_ratio = logprob - rollout.logprobs[:, env_index]
         ratio = log_ratio.exp()
         advantages = rollout.advantages[:, env_index]
+        mask = None if rollout.valid is None else rollout.valid[:, env_index]  # the transitions (idle rows out)
         if cfg.norm_adv:
-            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+            advantages = normalized_advantages(advantages, mask)
         clip = cfg.clip_coef
-        pg_loss = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip, 1 + clip)).mean()
+        pg_loss = masked_mean(torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip, 1 + clip)), mask)
         returns, old_values = rollout.returns[:, env_index], rollout.values[:, env_index]
         if cfg.clip_vloss:
             clipped = old_values + (out.value - old_values).clamp(-clip, clip)
-            v_loss = 0.5 * torch.max((out.value - returns) ** 2, (clipped - returns) ** 2).mean()
+            v_loss = 0.5 * masked_mean(torch.max((out.value - returns) ** 2, (clipped - returns) ** 2), mask)
         else:
-            v_loss = 0.5 * ((out.value - returns) ** 2).mean()
-        entropy_loss = entropy.mean()
+            v_loss = 0.5 * masked_mean((out.value - returns) ** 2, mask)
+        entropy_loss = masked_mean(entropy, mask)
         loss = pg_loss - ent_coef * entropy_loss + cfg.vf_coef * v_loss
         aux_loss = torch.zeros((), device=loss.device)
         if out.flow_pred is not None:
-            aux_loss = agent.auxiliary_loss(out.flow_pred, rollout.flow_targets[:, env_index])
+            predicted, target = out.flow_pred, rollout.flow_targets[:, env_index]
+            if mask is not None:
+                predicted, target = predicted[mask], target[mask]
+            aux_loss = agent.auxiliary_loss(predicted, target)
             loss = loss + agent.aux_coef * aux_loss
         with torch.no_grad():
             stats = {"pg_loss": pg_loss.item(), "v_loss": v_loss.item(), "entropy": entropy_loss.item(),
-                     "aux_loss": aux_loss.item(), "approx_kl": ((ratio - 1) - log_ratio).mean().item(),
-                     "clipfrac": ((ratio - 1.0).abs() > clip).float().mean().item()}
+                     "aux_loss": aux_loss.item(), "approx_kl": masked_mean((ratio - 1) - log_ratio, mask).item(),
+                     "clipfrac": masked_mean(((ratio - 1.0).abs() > clip).float(), mask).item()}
         return loss, stats
 
     def update(self, rollout: Rollout) -> dict:
@@ -387,7 +435,10 @@ class PPO:
         if self.learner is not self.agent:
             self.agent.load_state_dict(self.learner.state_dict())  # the rollouts act with the CPU copy
         result = {k: float(np.mean([s[k] for s in all_stats])) for k in all_stats[0]}
-        result["explained_variance"] = explained_variance(rollout.values.numpy().ravel(), rollout.returns.numpy().ravel())
+        values, returns = rollout.values.numpy(), rollout.returns.numpy()
+        if rollout.valid is not None:  # the transitions only
+            values, returns = values[rollout.valid.numpy()], returns[rollout.valid.numpy()]
+        result["explained_variance"] = explained_variance(values.ravel(), returns.ravel())
         result["learning_rate"], result["ent_coef"] = lr, ent_coef
         return result
 
@@ -408,7 +459,8 @@ class PPO:
                 "generator": self.generator.get_state(), "np_random": self.np_random.bit_generator.state,
                 "next_obs": self.next_obs, "next_start": self.next_start, "state": self.state,
                 "episode_return": self.episode_return, "episode_length": self.episode_length,
-                "iteration": self.iteration, "global_step": self.global_step}
+                "iteration": self.iteration, "global_step": self.global_step,
+                **({} if self.next_flying is None else {"next_flying": self.next_flying.copy()})}
 
     def load_state_dict(self, state: dict) -> None:
         self.agent.load_state_dict(state["agent"])
@@ -422,3 +474,5 @@ class PPO:
         self.next_obs, self.next_start, self.state = state["next_obs"], state["next_start"], state["state"]
         self.episode_return, self.episode_length = state["episode_return"].copy(), state["episode_length"].copy()
         self.iteration, self.global_step = int(state["iteration"]), int(state["global_step"])
+        flying = state.get("next_flying")
+        self.next_flying = None if flying is None else np.array(flying, bool)

@@ -4,8 +4,10 @@ Run directory layout (checkpoints in the format of :mod:`.checkpoint`, which loa
 - ``checkpoint.pt``: final policy (variant name, arch, the variant's merged ``agents`` section, model
   config, flow input, obs-normalisation stats, env-config hash);
 - ``checkpoints/iter_NNNNNN.pt``: periodic full trainer state (``--resume`` continues from the last);
-- ``progress.csv``: one row per iteration (:data:`PROGRESS_COLUMNS`);
-- ``episodes.csv``: one row per finished episode (:data:`EPISODE_COLUMNS`);
+- ``progress.csv``: one row per iteration (:data:`PROGRESS_COLUMNS`; a shared airspace,
+  ``env.airspace.n_uavs`` > 1, adds the ``conflict`` rate after the other rates: :func:`progress_columns`);
+- ``episodes.csv``: one row per finished episode (:data:`EPISODE_COLUMNS`, a shared airspace adds the
+  ``conflict`` flag: :func:`episode_columns`); a UAV-episode of an airspace is a row like any other;
 - ``tb/``: TensorBoard events when tensorboard is importable.
 
 The CLI trains in the hidden sibling ``.<name>.partial`` of ``<out>`` (:func:`staging_dir`) and
@@ -30,7 +32,7 @@ import torch
 
 from ..common.atomic import atomic_file
 from ..common.errors import fail
-from ..common.vocabulary import ENDED_OUTCOMES, RATE_COLUMNS, Arch, Outcome
+from ..common.vocabulary import AIRSPACE_OUTCOMES, ENDED_OUTCOMES, RATE_COLUMNS, Arch, Outcome
 from .checkpoint import write_checkpoint
 from .flow_input import apply_flow_input, env_flow_obs
 from .networks import make_agent
@@ -45,6 +47,36 @@ PROGRESS_COLUMNS = ["iteration", "global_step", "wall_time", "sps", "episodes", 
 # The terminal outcomes episodes.csv flags, one 0/1 column each (a timeout is a row with none of them).
 EPISODE_OUTCOMES = (Outcome.SUCCESS, Outcome.CRASH, Outcome.OUT_OF_BOUNDS)
 EPISODE_COLUMNS = ["iteration", "global_step", "return", "length", "outcome", *(o.word for o in EPISODE_OUTCOMES)]
+
+
+def shared_airspace(cfg: dict) -> bool:
+    """Whether ``cfg`` flies several UAVs an airspace (``env.airspace.n_uavs`` > 1)."""
+    return int(cfg["env"]["airspace"]["n_uavs"]) > 1
+
+
+def rate_outcomes(airspace: bool) -> tuple[Outcome, ...]:
+    """The outcomes whose rates a run logs: :data:`ENDED_OUTCOMES`, and the conflict in a shared airspace."""
+    return ENDED_OUTCOMES + (AIRSPACE_OUTCOMES if airspace else ())
+
+
+def progress_columns(airspace: bool) -> list[str]:
+    """The ``progress.csv`` header: :data:`PROGRESS_COLUMNS`, with ``conflict`` after the rates in a shared airspace."""
+    if not airspace:
+        return PROGRESS_COLUMNS
+    at = PROGRESS_COLUMNS.index(RATE_COLUMNS[-1]) + 1
+    return [*PROGRESS_COLUMNS[:at], *(o.word for o in AIRSPACE_OUTCOMES), *PROGRESS_COLUMNS[at:]]
+
+
+def episode_outcomes(airspace: bool) -> tuple[Outcome, ...]:
+    """The outcomes ``episodes.csv`` flags: :data:`EPISODE_OUTCOMES`, and the conflict in a shared airspace."""
+    return EPISODE_OUTCOMES + (AIRSPACE_OUTCOMES if airspace else ())
+
+
+def episode_columns(airspace: bool) -> list[str]:
+    """The ``episodes.csv`` header: :data:`EPISODE_COLUMNS`, with the ``conflict`` flag in a shared airspace."""
+    return EPISODE_COLUMNS + ([o.word for o in AIRSPACE_OUTCOMES] if airspace else [])
+
+
 KEEP_CHECKPOINTS = 2
 # Keys of the agents section that say how a run executes, not what it computes: a resume may change them.
 RESUME_NEUTRAL_AGENT_KEYS = ("seeds", "torch_threads", "device")
@@ -89,14 +121,16 @@ def restore_env(venv, snapshot: dict, path: Path) -> None:
 
 class EpisodeStats:
     """Per-iteration episode aggregates; the normalised return uses the run's running min/max return
-    (the paper's ``(R - min R_all) / (max R_all - min R_all)``)."""
+    (the paper's ``(R - min R_all) / (max R_all - min R_all)``). ``outcomes``: those whose rates are
+    reported (:func:`rate_outcomes`)."""
 
-    def __init__(self):
+    def __init__(self, outcomes: tuple[Outcome, ...] = ENDED_OUTCOMES):
         self.min_return, self.max_return = math.inf, -math.inf
+        self.outcomes = outcomes
 
     def summarize(self, episodes: list[dict]) -> dict:
         if not episodes:
-            keys = ("return", "normalized_return", *RATE_COLUMNS, "episode_length")
+            keys = ("return", "normalized_return", *(o.word for o in self.outcomes), "episode_length")
             return {k: float("nan") for k in keys} | {"episodes": 0}
         returns = np.array([e["return"] for e in episodes])
         outcome = np.array([e["outcome"] for e in episodes])
@@ -105,7 +139,7 @@ class EpisodeStats:
         span = self.max_return - self.min_return
         normalized = (returns - self.min_return) / span if span > 0 else np.zeros_like(returns)
         return {"episodes": len(episodes), "return": float(returns.mean()), "normalized_return": float(normalized.mean()),
-                **{o.word: float(np.mean(outcome == int(o))) for o in ENDED_OUTCOMES},
+                **{o.word: float(np.mean(outcome == int(o))) for o in self.outcomes},
                 "episode_length": float(np.mean([e["length"] for e in episodes]))}
 
 
@@ -233,7 +267,8 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     action_scale = np.asarray(venv.single_action_space.high, np.float32)
     agent = make_agent(arch, obs_dim, action_dim, cfg)
     ppo = PPO(agent, venv, ppo_cfg, seed, action_scale, iterations, device=device)
-    stats = EpisodeStats()
+    airspace = shared_airspace(cfg)
+    stats = EpisodeStats(rate_outcomes(airspace))
     wall_before = 0.0
     if saved is not None:
         ppo.load_state_dict(saved["ppo"])
@@ -246,8 +281,9 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "checkpoints").mkdir(exist_ok=True)
     keep = ppo.iteration if saved is not None else None
-    progress_log = CsvLog(run_dir / "progress.csv", PROGRESS_COLUMNS, keep)
-    episode_log = CsvLog(run_dir / "episodes.csv", EPISODE_COLUMNS, keep)
+    progress_log = CsvLog(run_dir / "progress.csv", progress_columns(airspace), keep)
+    episode_log = CsvLog(run_dir / "episodes.csv", episode_columns(airspace), keep)
+    flagged = episode_outcomes(airspace)
     writer = _tensorboard(run_dir)
     meta = {"variant": variant, "arch": arch, "agents_cfg": cfg["agents"], "flow_input": feed, "seed": seed,
             "total_timesteps": total,
@@ -275,9 +311,9 @@ def _train(cfg: dict, variant: str, seed: int, run_dir: str | Path, index_dir: s
                    **getattr(venv, "flow_stats", dict)()}  # flow_hit_rate: block pool only (else empty)
             progress_log.write([row])
             episode_log.write([{"iteration": ppo.iteration, **e,
-                                **{o.word: int(e["outcome"] == int(o)) for o in EPISODE_OUTCOMES}} for e in episodes])
+                                **{o.word: int(e["outcome"] == int(o)) for o in flagged}} for e in episodes])
             if writer is not None:
-                _log_scalars(writer, row, ppo.global_step)
+                _log_scalars(writer, row, ppo.global_step, progress_log.columns)
             recent = (recent + episodes)[-200:]
             if ppo.iteration % checkpoint_every == 0 or ppo.iteration == iterations:
                 save_checkpoint(run_dir, ppo, venv, stats, meta, wall_before + time.perf_counter() - start)
@@ -322,9 +358,9 @@ def _resume_checkpoint(run_dir: Path, resume: bool, variant: str, env_hash: str,
     return checkpoint_path, saved
 
 
-def _log_scalars(writer, row: dict, global_step: int) -> None:
-    """Write the finite float columns of a progress ``row`` to TensorBoard as ``train/<column>``."""
-    for key in PROGRESS_COLUMNS[3:]:
+def _log_scalars(writer, row: dict, global_step: int, columns: list[str]) -> None:
+    """Write the finite float ``columns`` (the progress header) of a progress ``row`` to TensorBoard as ``train/<column>``."""
+    for key in columns[3:]:
         if isinstance(row.get(key), float) and math.isfinite(row[key]):
             writer.add_scalar(f"train/{key}", row[key], global_step)
 

@@ -131,7 +131,9 @@ class UrbanFlowNavVec(VectorEnv):
     conflict, terminated), with ``penalty`` they fly on. A UAV whose episode ended idles (reward 0, not
     terminated or truncated again, ``info["active"]`` False) until every UAV of its airspace has ended;
     the autoreset (and a ``reset_mask``) then restarts the whole airspace. Extra info keys:
-    ``r_conflict`` (N,), ``conflict`` (N,) bool, ``active`` (N,) bool; ``episode_totals`` adds
+    ``r_conflict`` (N,), ``conflict`` (N,) bool, ``active`` (N,) bool (the rows this step flew), ``flying``
+    (N,) bool (the rows in an episode after the step, restarted airspaces included: those the next step
+    flies; what the PPO core masks idle rows by); ``episode_totals`` adds
     ``conflicts`` (steps in conflict). With n = 1 (the default) none of this applies.
     """
 
@@ -261,6 +263,8 @@ class UrbanFlowNavVec(VectorEnv):
                 info["_" + key][resetting] = True
         if mode == AutoresetMode.DISABLED or core.airspace is not None:
             info["active"] = stepped
+        if core.airspace is not None:
+            info["flying"] = core.active.copy()  # in an episode after the step: the rows the next step flies
         core.prefetch_next()  # the next step's blocks, read while the caller's policy runs
         return self._observation(), rewards, terminated, truncated, info
 
