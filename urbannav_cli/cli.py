@@ -29,6 +29,7 @@ STAGES = [
     ("train", "urbannav_cli.agents.cli"),
     ("zermelo", "urbannav_cli.zermelo.cli"),
     ("evaluate", "urbannav_cli.evaluate.cli"),
+    ("evaluate-airspace", "urbannav_cli.evaluate.cli_airspace"),
     ("influence", "urbannav_cli.evaluate.cli_influence"),
     ("report", "urbannav_cli.report.cli"),
     ("regimes", "urbannav_cli.report.cli_regimes"),

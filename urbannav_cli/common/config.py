@@ -148,7 +148,8 @@ def check_cross_fields(cfg: dict, source: str = "config") -> None:
       holds the same number of whole env sequences);
     - ``agents.gtrxl.attention_dim`` is a multiple of ``agents.gtrxl.attention_num_heads``;
     - every ``agents.variants`` entry's ``set``, merged into ``agents``, is a valid ``agents`` section;
-    - ``env.airspace`` (:func:`check_airspace`).
+    - ``env.airspace`` (:func:`check_airspace`), and each N of ``evaluate.airspace.n_uavs_list`` as
+      its ``n_uavs``.
     """
     snaps = cfg["snapshots"]
     count = int(snaps["count"])
@@ -170,6 +171,12 @@ def check_cross_fields(cfg: dict, source: str = "config") -> None:
         fail(f"{source}: agents.gtrxl.attention_num_heads: {gtrxl['attention_num_heads']} does not divide "
              f"agents.gtrxl.attention_dim = {gtrxl['attention_dim']}")
     check_airspace(cfg["env"], source)
+    for n in cfg["evaluate"].get("airspace", {}).get("n_uavs_list", []):  # each set's airspaces must fit too
+        try:
+            check_airspace({**cfg["env"], "airspace": {**cfg["env"]["airspace"], "n_uavs": n, "neighbours": 0}},
+                           source)
+        except UrbannavError as exc:
+            fail(f"{source}: evaluate.airspace.n_uavs_list: N = {n}: {str(exc).split(': ', 1)[-1]}")
     from .variants import check_variants  # here: variants imports this module
 
     try:
@@ -234,7 +241,11 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
 # one UAV with no neighbour observation, whatever its separation and conflict keys (they act on none).
 # The HASH_NEUTRAL_KEYS among them leave every number of the env as it was: section_hash leaves them
 # out too, so the policies, plans and evaluations made before such a key existed keep their hashes.
-HASH_NEUTRAL_KEYS: dict[tuple[str, ...], Any] = {("env", "airspace"): {"n_uavs": 1, "neighbours": 0}}
+# evaluate.airspace (the evaluation against N) is read by `urbannav evaluate-airspace` and
+# `zermelo --airspace` only: at its defaults it leaves the evaluate hash of every other stage as it was.
+HASH_NEUTRAL_KEYS: dict[tuple[str, ...], Any] = {("env", "airspace"): {"n_uavs": 1, "neighbours": 0},
+                                                 ("evaluate", "airspace"): {"n_uavs_list": [1, 2, 4, 8],
+                                                                            "n_airspaces": 100}}
 NEUTRAL_NEW_KEYS: dict[tuple[str, ...], Any] = {("agents", "ppo", "thrust_init"): 0.0, **HASH_NEUTRAL_KEYS}
 
 

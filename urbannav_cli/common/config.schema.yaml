@@ -258,6 +258,15 @@ properties:
             regime: {type: string, minLength: 1, description: "a profile YAML whose env section the agents fly"}
       zero_shot: {type: array, items: {type: string}}
       realisation_seed: {type: [integer, "null"], minimum: 0}
+      airspace:
+        type: object
+        additionalProperties: false
+        required: [n_uavs_list, n_airspaces]
+        properties:
+          n_uavs_list: {type: array, minItems: 1, uniqueItems: true, items: {type: integer, minimum: 1},
+                        description: "UAVs of one airspace, a set per N"}
+          n_airspaces: {type: integer, minimum: 1, description: "airspaces per set"}
+          alone_runs: {type: [string, "null"], minLength: 1, description: "train folder of runs made alone"}
   influence:
     type: object
     additionalProperties: false

@@ -197,6 +197,10 @@ evaluate:
     # profile's env section (V_max, boxes, max_steps) zero-shot, in the same flow and reward
   zero_shot: []               # the conditions the workflow evaluates every method in (names of evaluate.conditions)
   realisation_seed: null      # int: the workflow also simulates {paths.data}-seed<N> with simulate.seed N and evaluates every method there
+  airspace:                   # evaluation against N (`urbannav evaluate-airspace`, docs/multi.md): fixed sets drawn on the test split
+    n_uavs_list: [1, 2, 4, 8] # N: UAVs of one airspace, a set per N (each N must fit env.start_box at env.airspace.separation)
+    n_airspaces: 100          # airspaces per set: N x this UAV-episodes (seed evaluate.seed; N = 1 is the first pairs of the single-UAV protocol)
+    alone_runs: null          # a train folder of runs made alone in this env (another profile's), flown zero-shot by the workflow
 
 influence:                    # flow-influence diagnostic (urbannav influence; urbannav_cli/evaluate/influence.py)
   uniform_wind: [1.0, 0.0, 0.0]   # U_inf (u, v, w): the "uniform wind" flow variant; the inlet free stream U_inf = 1 along +x

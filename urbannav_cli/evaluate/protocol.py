@@ -181,7 +181,13 @@ def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path 
         return PolicyController(policy), policy.obs_mode, extra
     if method == "straight":
         return StraightController(env["speed_max"], env["turn_max"]), "flat", {}
-    plans = checked_plans(cfg, plans_dir, pairs, ZERMELO_PLAN_MODEL[method])
+    return zermelo_controller(cfg, method, flow, checked_plans(cfg, plans_dir, pairs, ZERMELO_PLAN_MODEL[method]),
+                              plans_dir)
+
+
+def zermelo_controller(cfg: dict, method: str, flow, plans: dict, plans_dir: Path | None):
+    """(controller, obs_mode, extra manifest params) of Zermelo method ``method`` flying the rows of
+    ``plans`` (checked against the flown pairs: :func:`checked_plans`), one plan per env row."""
     problem = ZermeloProblem.from_config(cfg)
     extra = {"plans": str(plans_dir), "plan_model": ZERMELO_PLAN_MODEL[method],
              "plan_snapshots": np.unique(plans["plan_snapshot"]).tolist()}

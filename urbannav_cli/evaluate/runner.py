@@ -7,6 +7,11 @@
 - ``trajectories``: positions (k, max_steps + 1, 3) of the first ``n_trajectories`` episodes and the
   wind speed |u| (U_inf) the UAV met at each (k, max_steps + 1), NaN-padded, plus a streamwise-velocity
   slice for the report's pictures.
+
+In a shared airspace (``cfg["env"]["airspace"]["n_uavs"]`` = N > 1, pairs in airspaces of N
+consecutive rows) the table adds the ``conflict`` flag and ``conflicts`` (steps in conflict)
+(:data:`AIRSPACE_COLUMNS`), and the trajectories ``conflict`` (k, max_steps + 1) bool, the steps
+ending in conflict.
 """
 
 from __future__ import annotations
@@ -16,13 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..common.vocabulary import ENDED_OUTCOMES, OUTCOME_NAMES, RATE_COLUMNS
+from ..common.vocabulary import AIRSPACE_OUTCOMES, AIRSPACE_RATE_COLUMNS, ENDED_OUTCOMES, OUTCOME_NAMES, RATE_COLUMNS
 from ..env import kernels as K
 from ..env.vector_env import UrbanFlowNavVec
 
 COLUMNS = ("pair_id", "outcome", *RATE_COLUMNS, "steps", "energy", "path_length", "return", *K.TERM_NAMES,
            "d_target_final", "start_snapshot", "thrust", "action_change",
            "start_x", "start_y", "start_z", "target_x", "target_y", "target_z")
+# The table of a shared airspace: the conflict flag after the other rates, the steps in conflict after it.
+AIRSPACE_COLUMNS = ("pair_id", "outcome", *AIRSPACE_RATE_COLUMNS, "conflicts",
+                    *COLUMNS[COLUMNS.index(RATE_COLUMNS[-1]) + 1:])
 # thrust: mean commanded V over the episode's steps (U_inf); action_change: mean over its steps t >= 1 of
 # the mean over (V, Δψ, Δϑ) of |a_t − a_{t−1}| / (its bound) (0: constant control; NaN for a 1-step episode)
 
@@ -36,6 +44,7 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
     the env builds the onboard history; zero/shuffle wrap the env (shuffle seeded by ``evaluate.seed``);
     None or ``simulated``: the env's simulated flow inputs (every controller without a policy)."""
     n = len(pairs["start"])
+    shared = int(cfg["env"]["airspace"]["n_uavs"]) > 1
     if flow_input in (None, "simulated"):
         venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False,
                                sensor_noise=sensor_noise)
@@ -54,6 +63,7 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
     positions[:, 0] = pairs["start"][:k]
     wind = np.full((k, max_steps + 1), np.nan)  # |u_flow| (U_inf) at each saved position
     wind[:, 0] = np.linalg.norm(venv.batch.flow_now[:k], axis=1)
+    conflict = np.zeros((k, max_steps + 1), bool)  # the steps ending in conflict (a shared airspace)
     term_sums = np.zeros((n, K.N_TERMS))
     last = {"d_target": np.linalg.norm(pairs["target"] - pairs["start"], axis=1)}
     controller.start(venv)
@@ -72,6 +82,8 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
         rows = np.flatnonzero(active[:k])
         positions[rows, step + 1] = venv.batch.state[rows, :3]
         wind[rows, step + 1] = np.linalg.norm(venv.batch.flow_now[rows], axis=1)
+        if shared:
+            conflict[rows, step + 1] = info["conflict"][rows]
         running = int(venv.batch.active.sum())
         if on_step is not None:
             on_step(running)
@@ -81,7 +93,7 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
     outcome = totals["outcome"]
     table = {
         "pair_id": np.arange(n), "outcome": np.array([OUTCOME_NAMES[c] for c in outcome]),
-        **{o.word: (outcome == int(o)).astype(int) for o in ENDED_OUTCOMES},
+        **{o.word: (outcome == int(o)).astype(int) for o in ENDED_OUTCOMES + (AIRSPACE_OUTCOMES if shared else ())},
         "steps": totals["l"], "energy": totals["energy"], "path_length": totals["path_length"],
         "return": totals["r"], **{name: term_sums[:, t] for t, name in enumerate(K.TERM_NAMES)},
         "d_target_final": last["d_target"], "start_snapshot": np.asarray(pairs["snapshot"]),
@@ -92,6 +104,9 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
     }
     trajectories = {"positions": positions, "wind_speed": wind, "start": pairs["start"][:k], "target": pairs["target"][:k],
                     "outcome": outcome[:k], "steps": totals["l"][:k], **streamwise_slice(flow, int(pairs["snapshot"][0]))}
+    if shared:
+        table["conflicts"] = totals["conflicts"]
+        trajectories["conflict"] = conflict
     return table, trajectories
 
 
@@ -104,15 +119,16 @@ def streamwise_slice(flow, snapshot: int) -> dict:
             "slice_snapshot": snapshot}
 
 
-def write_table(path: Path, table: dict) -> None:
-    """CSV with a header of :data:`COLUMNS`, one row per episode (floats with 6 significant digits)."""
+def write_table(path: Path, table: dict, columns: tuple[str, ...] = COLUMNS) -> None:
+    """CSV with a header of ``columns`` (:data:`COLUMNS`, the episodes of UAVs alone), one row per
+    episode (floats with 6 significant digits)."""
     n = len(table["pair_id"])
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(COLUMNS)
+        writer.writerow(columns)
         for i in range(n):
             row = []
-            for col in COLUMNS:
+            for col in columns:
                 v = table[col][i]
                 row.append(f"{v:.6g}" if isinstance(v, (float, np.floating)) else v)
             writer.writerow(row)

@@ -16,6 +16,7 @@ from ..common.config import FLOW_ENV_SECTIONS, load_config, section_hash
 from ..common.errors import fail
 from ..common.manifest import verify_inputs, write_record
 from ..common.progress import summary
+from . import airspace as airspace_report
 from . import document, figures
 from . import influence as influence_section
 from . import study
@@ -58,7 +59,10 @@ def paired_trajectory_parts(cfg: dict, results: Path, out: Path, labels: dict) -
 
 
 def build_report(cfg: dict, results: Path, out: Path, bench_dir: Path | None = None) -> dict:
-    """Write the report files into ``out`` (an existing directory); returns the metrics dict."""
+    """Write the report files into ``out`` (an existing directory); returns the metrics dict. A
+    shared-airspace profile gets its own report (:func:`urbannav_cli.report.airspace.build_airspace_report`)."""
+    if airspace_report.shared_airspace(cfg):
+        return airspace_report.build_airspace_report(cfg, results, out)
     window = int(cfg["report"]["moving_average"])
     labels = display_names(cfg)
     evaluation = evaluation_metrics(results, cfg)
@@ -122,6 +126,8 @@ def command(
         fail(f"{results}: results directory not found")
     tic = time.perf_counter()
     zero_shot_dirs = sorted(p for p in (results / "zeroshot").glob("*") if p.is_dir())
+    if airspace_report.shared_airspace(cfg):
+        zero_shot_dirs.append(results / "airspace")
     verify_inputs(cfg, [results / "eval", *zero_shot_dirs, *finished_training_logs(results), *progress_logs(results)])
     out.mkdir(parents=True, exist_ok=True)
     staging = out / ".report-staging"

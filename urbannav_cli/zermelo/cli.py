@@ -24,11 +24,21 @@ def command(
     n_pairs: Optional[int] = typer.Option(None, "--n-pairs", help="Pairs to plan (default: evaluate.n_pairs)."),
     model: str = typer.Option("frozen-random", "--model",
                               help="Planning model: " + ", ".join(MODELS) + " (frozen-random is the paper's)."),
+    airspace: bool = typer.Option(False, "--airspace", help="Plan every UAV-episode of the evaluate.airspace sets, "
+                                                            "each UAV alone (for `urbannav evaluate-airspace`)."),
 ) -> None:
     """B-spline controls minimising J (multi-start SLSQP, exact gradients), trilinear in space, in one
     random frozen test snapshot per pair (default), the start snapshot, or the time-varying flow."""
     cfg = load_config(config)
-    n = int(cfg["evaluate"]["n_pairs"] if n_pairs is None else n_pairs)
+    pairs = None
+    if airspace:  # the sets of the evaluation against N, planned under the profile flown by one UAV alone
+        from ..evaluate.airspace import all_sets, alone_config
+
+        if n_pairs is not None:
+            fail("--n-pairs: not with --airspace (the evaluate.airspace sets fix the pairs)")
+        cfg = alone_config(cfg)
+        pairs = all_sets(cfg)[0]
+    n = int(len(pairs["start"]) if pairs is not None else cfg["evaluate"]["n_pairs"] if n_pairs is None else n_pairs)
     if n < 1:
         fail(f"--n-pairs {n}: expected a positive number of pairs")
     if model not in MODELS:
@@ -37,7 +47,8 @@ def command(
     # the whole run holds the write lock of ``out`` (a second zermelo into it is refused at once);
     # the old plans stay readable as the cache until the new folder replaces them
     with atomic_dir(out) as tmp:
-        pairs = sample_pairs(cfg, n, int(cfg["evaluate"]["seed"]), split="test")
+        if pairs is None:
+            pairs = sample_pairs(cfg, n, int(cfg["evaluate"]["seed"]), split="test")
         flow = make_flow(cfg, index, split="test")
         cache = previous_plans(out)
         with make_progress() as progress:
@@ -48,11 +59,11 @@ def command(
                 "zermelo": cfg["zermelo"], "flow_first_snapshot": int(flow.first_snapshot),
                 "flow_n_snapshots": int(flow.n_times), **{k: v for k, v in stats.items() if k != "wall_s_per_plan"}}
         write_plans(tmp, arrays, meta)
-    write_record(cfg, "zermelo" if model == "frozen-random" else f"zermelo-{model}",
-                 params={"n_pairs": n, "model": model, "evaluate_seed": int(cfg["evaluate"]["seed"]),
-                                         "zermelo": cfg["zermelo"],
-                                         "settings": section_hash(cfg, *FLOW_ENV_SECTIONS, "zermelo", "evaluate"),
-                                         **stats},
+    stage = ("zermelo" if model == "frozen-random" else f"zermelo-{model}") + ("-airspace" if airspace else "")
+    sets = {"airspace": cfg["evaluate"]["airspace"]} if airspace else {}
+    write_record(cfg, stage, params={"n_pairs": n, "model": model, **sets, "evaluate_seed": int(cfg["evaluate"]["seed"]),
+                                     "zermelo": cfg["zermelo"],
+                                     "settings": section_hash(cfg, *FLOW_ENV_SECTIONS, "zermelo", "evaluate"), **stats},
                  inputs=[index] if index is not None else [], outputs=[out])  # the config: "settings"
     summary("zermelo", f"{n} {model} plans ({stats['cached']} cached, {stats['solved']} solved, "
                        f"{stats['wall_s_per_plan']:.3f} s wall per solved plan, median "

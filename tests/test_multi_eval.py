@@ -1,0 +1,173 @@
+"""The evaluation against N (docs/multi.md, "Evaluation against N"): the fixed N-UAV sets, agents
+trained alone (zero-shot) and together, the Zermelo plans made alone and flown together, the
+report section, and the one-line errors of the evaluate.airspace keys. Analytic flow, smoke sizes."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from urbannav_cli.cli import app
+from urbannav_cli.common.config import deep_merge, load_config
+from urbannav_cli.common.errors import UrbannavError
+from urbannav_cli.env.episodes import sample_pairs
+from urbannav_cli.evaluate.airspace import airspace_sets, alone_config, evaluate_airspace
+from urbannav_cli.evaluate.protocol import evaluate_method
+
+REPO = Path(__file__).resolve().parents[1]
+SETS = {"n_uavs_list": [1, 2, 4], "n_airspaces": 3}
+TINY = {"ppo": {"num_envs": 4, "num_steps": 8, "total_timesteps": 64, "num_minibatches": 2, "checkpoint_every": 1}}
+
+
+def profile(tmp: Path, n_uavs: int = 2, neighbours: int = 0) -> dict:
+    """The smoke profile flying airspaces of ``n_uavs``, its manifest in ``tmp``."""
+    return {**yaml.safe_load((REPO / "config" / "smoke.yaml").read_text()),
+            "profile": "smoke-multi", "env": {"airspace": {"n_uavs": n_uavs, "separation": 0.3, "neighbours": neighbours}},
+            "evaluate": {"n_pairs": 3, "n_trajectories": 2, "airspace": SETS}}
+
+
+def write_profile(tmp: Path, name: str, content: dict) -> Path:
+    content = deep_merge(content, {"paths": {"manifest": str(tmp / "manifest"), "results": str(tmp / "results")}})
+    path = tmp / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(content))
+    return path
+
+
+def invoke(args: list):
+    result = CliRunner().invoke(app, [str(a) for a in args])
+    return result
+
+
+def read(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def cfg(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("multi")
+    return load_config(write_profile(tmp, "multi", profile(tmp)))
+
+
+def test_the_one_uav_set_is_the_single_uav_protocols_first_pairs(cfg):
+    one, pairs = airspace_sets(cfg, 1, 3, 12345), sample_pairs(cfg, 3, 12345)
+    for key in pairs:
+        np.testing.assert_array_equal(one[key], pairs[key])
+
+
+def test_the_sets_keep_the_starts_apart_on_one_snapshot(cfg):
+    sets = airspace_sets(cfg, 4, 3, 12345)
+    start = sets["start"].reshape(3, 4, 3)
+    gaps = np.linalg.norm(start[:, :, None] - start[:, None], axis=-1)[:, ~np.eye(4, dtype=bool)]
+    assert gaps.min() >= 0.3
+    assert (sets["snapshot"].reshape(3, 4) == sets["snapshot"].reshape(3, 4)[:, :1]).all()
+
+
+@pytest.fixture(scope="module")
+def straight(cfg):
+    return evaluate_airspace(cfg, "straight")
+
+
+def test_the_straight_line_alone_is_the_single_uav_evaluation_and_together_it_conflicts(cfg, straight):
+    table, trajectories, extra = straight
+    assert extra["skipped_n_uavs"] == [] and sorted(set(table["n_uavs"])) == [1, 2, 4]
+    single = evaluate_method(alone_config(cfg), "straight")[0]
+    one = table["n_uavs"] == 1
+    for key in ("outcome", "steps", "return", "energy"):
+        np.testing.assert_array_equal(table[key][one], single[key])
+    four = table["n_uavs"] == 4
+    assert (table["uav"][four] == np.tile(np.arange(4), 3)).all()
+    assert table["conflict"][one].sum() == 0
+    assert table["conflict"][four].sum() >= 2  # a conflict ends two episodes
+    flagged = (table["outcome"] == "conflict").astype(int)
+    np.testing.assert_array_equal(flagged, table["conflict"])
+    assert trajectories["positions_n4"].shape[0] == 4 and trajectories["conflict_n4"].any()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, cfg):
+    """lstm trained alone (the profile with one UAV) and together with one neighbour observed (two steps each)."""
+    from urbannav_cli.agents.train import train
+
+    tmp = tmp_path_factory.mktemp("runs")
+    alone = deep_merge(alone_config(cfg), {"agents": TINY})
+    together = deep_merge(load_config(write_profile(tmp, "together", profile(tmp, 2, 1))), {"agents": TINY})
+    train(alone, "lstm", 0, tmp / "alone", show_progress=False)
+    train(together, "lstm", 0, tmp / "together", show_progress=False)
+    return tmp, together
+
+
+def test_an_agent_trained_alone_flies_every_n_zero_shot_and_is_refused_as_trained_together(cfg, runs):
+    tmp, _ = runs
+    table, _, extra = evaluate_airspace(cfg, "lstm", checkpoint=tmp / "alone" / "checkpoint.pt", alone=True)
+    assert sorted(set(table["n_uavs"])) == [1, 2, 4] and extra["alone"]
+    with pytest.raises(UrbannavError, match="config hash"):
+        evaluate_airspace(cfg, "lstm", checkpoint=tmp / "alone" / "checkpoint.pt")
+
+
+def test_an_agent_observing_a_neighbour_is_flown_where_it_has_one(runs):
+    tmp, together = runs
+    table, _, extra = evaluate_airspace(together, "lstm", checkpoint=tmp / "together" / "checkpoint.pt")
+    assert extra["skipped_n_uavs"] == [1] and sorted(set(table["n_uavs"])) == [2, 4]
+
+
+def test_zermelo_plans_made_alone_fly_together_and_other_plans_are_refused(tmp_path, cfg):
+    config = write_profile(tmp_path, "multi", profile(tmp_path))
+    plans, single = tmp_path / "plans", tmp_path / "single"
+    assert invoke(["zermelo", "--config", config, "--airspace", "--out", plans]).exit_code == 0
+    out = tmp_path / "airspace" / "zermelo.csv"
+    result = invoke(["evaluate-airspace", "--config", config, "--method", "zermelo", "--plans", plans, "--out", out])
+    assert result.exit_code == 0, result.output
+    rows = read(out)
+    assert len(rows) == 3 * (1 + 2 + 4) and {r["n_uavs"] for r in rows} == {"1", "2", "4"}
+    assert invoke(["zermelo", "--config", config, "--n-pairs", "3", "--out", single]).exit_code == 0
+    result = invoke(["evaluate-airspace", "--config", config, "--method", "zermelo", "--plans", single,
+                     "--out", tmp_path / "other.csv"])
+    assert isinstance(result.exception, UrbannavError) and "plans.npz" in str(result.exception)
+
+
+def test_the_report_section_has_the_table_against_n_and_the_picture(tmp_path, cfg, straight, runs):
+    from urbannav_cli.evaluate.airspace import TABLE_COLUMNS
+    from urbannav_cli.evaluate.runner import write_table
+    from urbannav_cli.report.airspace import build_airspace_report
+
+    tmp, _ = runs
+    results = tmp_path / "results"
+    (results / "airspace" / "alone").mkdir(parents=True)
+    write_table(results / "airspace" / "straight.csv", straight[0], TABLE_COLUMNS)
+    np.savez(results / "airspace" / "straight_trajectories.npz", **straight[1])
+    for seed in (0, 1):  # the same run twice: two "seeds" with no spread between them
+        table, traj, _ = evaluate_airspace(cfg, "lstm", checkpoint=tmp / "alone" / "checkpoint.pt", alone=True)
+        write_table(results / "airspace" / "alone" / f"lstm_s{seed}.csv", table, TABLE_COLUMNS)
+    metrics = build_airspace_report(cfg, results, tmp_path)
+    text = (tmp_path / "report.md").read_text()
+    assert "| Method | N = 1 | N = 2 | N = 4 |" in text and "trained alone, zero-shot (2 seeds)" in text
+    row = metrics["airspace"]["rows"]["baseline/straight"]["rates"]["conflict"][4]
+    assert row["mean"] == pytest.approx(100 * straight[0]["conflict"][straight[0]["n_uavs"] == 4].mean())
+    assert row["low"] <= row["mean"] <= row["high"]
+    assert (tmp_path / "airspace_trajectories.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"n_uavs_list": [0, 2]}, "evaluate.airspace.n_uavs_list"),
+    ({"n_uavs_list": []}, "evaluate.airspace.n_uavs_list"),
+    ({"n_uavs_list": [2, 2]}, "evaluate.airspace.n_uavs_list"),
+    ({"n_uavs_list": [1, "four"]}, "evaluate.airspace.n_uavs_list"),
+    ({"n_uavs_list": [1, 100000]}, "evaluate.airspace.n_uavs_list"),
+    ({"n_airspaces": 0}, "evaluate.airspace.n_airspaces"),
+    ({"n_airspaces": 2.5}, "evaluate.airspace.n_airspaces"),
+    ({"n_pairs": 1}, "evaluate.airspace.n_pairs"),
+])
+def test_bad_evaluate_airspace_keys_are_one_line_errors_naming_the_key(tmp_path, change, key):
+    config = write_profile(tmp_path, "bad", deep_merge(profile(tmp_path), {"evaluate": {"airspace": change}}))
+    out = tmp_path / "out.csv"
+    result = invoke(["evaluate-airspace", "--config", config, "--method", "straight", "--out", out])
+    assert isinstance(result.exception, UrbannavError), result.output
+    message = str(result.exception)
+    assert "\n" not in message and key in message, message
+    assert not out.exists()

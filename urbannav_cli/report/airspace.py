@@ -1,0 +1,274 @@
+"""The report of a shared-airspace profile (``env.airspace.n_uavs`` > 1, docs/multi.md): the rates
+against N with 95 % intervals over seeds, agents trained together against agents trained alone and
+flown together (zero-shot), the baselines flown together, and a 3D picture of one airspace.
+
+Tables read (``urbannav evaluate-airspace``, one row per UAV-episode, :data:`urbannav_cli.evaluate.airspace.TABLE_COLUMNS`):
+``<results>/airspace/together/<variant>_s<seed>.csv`` (trained under the profile),
+``<results>/airspace/alone/<variant>_s<seed>.csv`` (trained alone, ``--alone``) and
+``<results>/airspace/<baseline>.csv`` (``zermelo``, ``straight``). Rates are in % of UAV-episodes;
+an agent's interval is :func:`urbannav_cli.common.stats.mean_interval` over its seeds and the
+UAV-episodes (as the regime study's), a baseline's (one run) Wilson's over the UAV-episodes.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..common.errors import fail
+from ..common.stats import mean_interval, wilson_interval
+from ..common.vocabulary import AIRSPACE_RATE_COLUMNS, OUTCOME_NAMES
+from .figures import EXTRA_COLORS, _pyplot
+
+GROUPS = ("together", "alone")  # trained under the profile; trained alone, flown zero-shot
+GROUP_WORDS = {"together": "trained together", "alone": "trained alone, zero-shot"}
+BASELINE_WORDS = {"zermelo": "Zermelo, plans made alone", "straight": "straight line"}
+RUN_NAME = re.compile(r"^(?P<method>.+)_s(?P<seed>\d+)$")
+FIGURE = "airspace_trajectories.png"
+FIGURE_N = 4  # the picture's airspace size
+UAV_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", *EXTRA_COLORS)
+
+
+def read_table(path: Path) -> dict[str, np.ndarray]:
+    """The columns of an airspace table: ``n_uavs``, the rate columns (0/1 ints), ``outcome`` (words)."""
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError as exc:
+        fail(f"{path}: unreadable airspace table ({exc})")
+    need = ("n_uavs", "outcome", *AIRSPACE_RATE_COLUMNS)
+    if not rows or any(c not in rows[0] for c in need):
+        fail(f"{path}: not an airspace table (expected the columns {', '.join(need)})")
+    out = {c: np.array([int(r[c]) for r in rows]) for c in ("n_uavs", *AIRSPACE_RATE_COLUMNS)}
+    out["outcome"] = np.array([r["outcome"] for r in rows])
+    return out
+
+
+def read_tables(results: Path) -> dict[tuple[str, str], dict[int, dict]]:
+    """``{(group, method): {seed: table}}`` (a baseline: group ``baseline``, seed 0) under ``results/airspace``."""
+    root = results / "airspace"
+    found: dict[tuple[str, str], dict[int, dict]] = {}
+    for group in GROUPS:
+        for path in sorted((root / group).glob("*.csv")):
+            match = RUN_NAME.match(path.stem)
+            if match:
+                found.setdefault((group, match["method"]), {})[int(match["seed"])] = read_table(path)
+    for name in BASELINE_WORDS:
+        if (root / f"{name}.csv").is_file():
+            found[("baseline", name)] = {0: read_table(root / f"{name}.csv")}
+    return found
+
+
+def rate_interval(seeds: dict[int, dict], n_uavs: int, rate: str) -> dict | None:
+    """The mean rate (%) at ``n_uavs`` with its 95 % interval (``mean``, ``low``, ``high``, ``n_seeds``,
+    ``n_episodes``); None when no run flew that N. Runs over the same sets (equal episode counts)."""
+    rows = [t[rate][t["n_uavs"] == n_uavs] for _, t in sorted(seeds.items())]
+    rows = [r for r in rows if r.size]
+    if not rows:
+        return None
+    if len({r.size for r in rows}) > 1:
+        fail(f"rate {rate} at N = {n_uavs}: the runs flew sets of different sizes ({sorted({r.size for r in rows})})")
+    a = 100.0 * np.stack(rows).astype(np.float64)
+    if len(rows) == 1:
+        low, high = wilson_interval(int(rows[0].sum()), rows[0].size)
+        return {"mean": float(a.mean()), "low": 100 * low, "high": 100 * high, "n_seeds": 1, "n_episodes": a.shape[1]}
+    s = mean_interval(a)
+    return {"mean": s["mean"], "low": s["low"], "high": s["high"], "n_seeds": len(rows), "n_episodes": a.shape[1]}
+
+
+def airspace_metrics(tables: dict) -> dict:
+    """``{"<group>/<method>": {"group", "method", "seeds", "rates": {rate: {N: interval}}}}`` and the N flown."""
+    ns = sorted({int(n) for seeds in tables.values() for t in seeds.values() for n in np.unique(t["n_uavs"])})
+    rows = {}
+    for (group, method), seeds in tables.items():
+        rates = {rate: {n: rate_interval(seeds, n, rate) for n in ns} for rate in AIRSPACE_RATE_COLUMNS}
+        rows[f"{group}/{method}"] = {"group": group, "method": method, "seeds": sorted(seeds), "rates": rates}
+    return {"n_uavs": ns, "rows": rows}
+
+
+def _cell(stat: dict | None) -> str:
+    return "–" if stat is None else f"{stat['mean']:.1f} [{stat['low']:.1f}, {stat['high']:.1f}]"
+
+
+def row_label(row: dict, labels: dict) -> str:
+    if row["group"] == "baseline":
+        return BASELINE_WORDS[row["method"]]
+    return f"{labels.get(row['method'], row['method'])}, {GROUP_WORDS[row['group']]} ({len(row['seeds'])} seeds)"
+
+
+def rate_table(metrics: dict, rate: str, labels: dict) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of one rate (%) against N: a row per method and training group."""
+    header = ["Method", *(f"N = {n}" for n in metrics["n_uavs"])]
+    rows = [[row_label(r, labels), *(_cell(r["rates"][rate][n]) for n in metrics["n_uavs"])]
+            for r in metrics["rows"].values()]
+    return header, rows
+
+
+def breakdown_table(metrics: dict, n_uavs: int, labels: dict) -> tuple[list[str], list[list[str]]]:
+    """Every rate (%) at one N: success, crash, out of bounds, timeout, conflict."""
+    header = ["Method", *(c.replace("_", " ") + " %" for c in AIRSPACE_RATE_COLUMNS)]
+    rows = [[row_label(r, labels), *(_cell(r["rates"][c].get(n_uavs)) for c in AIRSPACE_RATE_COLUMNS)]
+            for r in metrics["rows"].values()]
+    return header, rows
+
+
+def figure_source(results: Path) -> tuple[str, Path] | None:
+    """(label, trajectories file) of the picture: the first trained-together run (flow-aware first),
+    else the first zero-shot run, else the Zermelo baseline; None without one that flew N = 4."""
+    root = results / "airspace"
+    candidates = []
+    for group in GROUPS:
+        runs = sorted((root / group).glob("*_trajectories.npz"), key=lambda p: (not p.name.startswith("flow-"), p.name))
+        candidates += [(f"{p.name[:-len('_trajectories.npz')]}, {GROUP_WORDS[group]}", p) for p in runs]
+    candidates += [(BASELINE_WORDS[b], root / f"{b}_trajectories.npz") for b in BASELINE_WORDS]
+    for label, path in candidates:
+        if path.is_file():
+            with np.load(path, allow_pickle=False) as f:
+                if f"positions_n{FIGURE_N}" in f.files:
+                    return label, path
+    return None
+
+
+def _boxes(ax, domain: dict) -> None:
+    """The buildings as grey boxes; plot axes (x, z, y): streamwise, spanwise, height."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    for b in np.asarray(domain["buildings"], float).reshape(-1, 3, 2):
+        (x0, x1), (y0, y1), (z0, z1) = b
+        corners = np.array([[x, z, y] for x in (x0, x1) for z in (z0, z1) for y in (y0, y1)])
+        faces = [[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]]
+        ax.add_collection3d(Poly3DCollection([corners[f] for f in faces], facecolor="0.6", edgecolor="0.35",
+                                             alpha=0.35, linewidths=0.5))
+
+
+def plot_airspace(path_npz: Path, domain: dict, out: Path, title: str, n_uavs: int = FIGURE_N) -> dict:
+    """3D trajectories of the first airspace of the N = ``n_uavs`` set: one colour per UAV (its
+    outcome in the legend), start (circle), target (star), the positions where a step ended in
+    conflict (red crosses), the buildings. Axes in h: x streamwise, z spanwise, y height.
+    Returns the picture's facts (outcomes, conflict steps)."""
+    plt = _pyplot()
+    from matplotlib.lines import Line2D
+
+    with np.load(path_npz, allow_pickle=False) as f:
+        data = {k: f[f"{k}_n{n_uavs}"] for k in ("positions", "conflict", "start", "target", "outcome")}
+    fig = plt.figure(figsize=(9.5, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    _boxes(ax, domain)
+    handles = []
+    marked = 0
+    for i, (pos, hit, start, target, outcome) in enumerate(zip(data["positions"], data["conflict"], data["start"],
+                                                                data["target"], data["outcome"])):
+        color = UAV_COLORS[i % len(UAV_COLORS)]
+        pts = np.isfinite(pos[:, 0])
+        ax.plot(pos[pts, 0], pos[pts, 2], pos[pts, 1], color=color, lw=1.8)
+        ax.scatter(*start[[0, 2, 1]], color=color, marker="o", s=30, depthshade=False)
+        ax.scatter(*target[[0, 2, 1]], color=color, marker="*", s=120, edgecolor="k", depthshade=False)
+        where = hit & pts
+        if where.any():
+            marked += int(where.sum())
+            ax.scatter(pos[where, 0], pos[where, 2], pos[where, 1], color="red", marker="x", s=70, linewidths=2,
+                       depthshade=False)
+        word = OUTCOME_NAMES[int(outcome)].replace("_", " ")
+        handles.append(Line2D([], [], color=color, lw=1.8, label=f"UAV {i}: {word}"))
+    handles += [Line2D([], [], color="k", marker="o", ls="", label="start"),
+                Line2D([], [], color="k", marker="*", ms=11, ls="", label="target"),
+                Line2D([], [], color="red", marker="x", ms=9, mew=2, ls="", label="conflict (step end)"),
+                Line2D([], [], color="0.6", lw=6, alpha=0.5, label="buildings")]
+    ax.set_xlim(*domain["x"])
+    ax.set_ylim(*domain["z"])
+    ax.set_zlim(*domain["y"])
+    spans = [domain[k][1] - domain[k][0] for k in ("x", "z", "y")]
+    ax.set_box_aspect(spans)
+    from matplotlib.ticker import MaxNLocator
+
+    ax.yaxis.set_major_locator(MaxNLocator(nbins=3))  # the narrow spanwise axis
+    ax.set_xlabel("x / h (streamwise)", labelpad=8)
+    ax.set_ylabel("z / h (spanwise)", labelpad=10)
+    ax.set_zlabel("y / h (height)", labelpad=6)
+    ax.view_init(elev=24, azim=-62)
+    fig.legend(handles=handles, loc="center right", fontsize=9, frameon=False)
+    fig.suptitle(f"{title}: one airspace of {n_uavs} UAVs, test split")
+    fig.subplots_adjust(left=0.0, right=0.78, top=0.95, bottom=0.02)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return {"outcomes": [OUTCOME_NAMES[int(o)] for o in data["outcome"]], "conflict_steps": marked}
+
+
+def airspace_parts(cfg: dict, results: Path, out: Path, labels: dict) -> tuple[list[tuple], dict]:
+    """The report section (document parts) and its metrics; the picture is written into ``out``."""
+    tables = read_tables(results)
+    if not tables:
+        return [], {}
+    metrics = airspace_metrics(tables)
+    air = cfg["env"]["airspace"]
+    parts: list[tuple] = [
+        ("heading", "Several UAVs in one airspace"),
+        ("para", f"Each N of {metrics['n_uavs']} flies the same fixed set of "
+                 f"{cfg['evaluate']['airspace']['n_airspaces']} airspaces of N UAVs on the test split "
+                 f"(evaluate.airspace, seed {cfg['evaluate']['seed']}); separation {air['separation']:g} h, a "
+                 f"conflict {'ends both episodes' if air['on_conflict'] == 'end' else 'costs a penalty each step'}. "
+                 "Rates in % of UAV-episodes: mean over training seeds with the 95 % interval over seeds and "
+                 "UAV-episodes (`common.stats.mean_interval`; Wilson over the UAV-episodes for a one-run "
+                 "baseline). Trained together: under this profile; trained alone: one UAV an airspace, flown "
+                 "with the others zero-shot (they see them in their rays only); Zermelo: plans made for each UAV "
+                 "alone, flown together. – : not flown at that N (an agent observing k neighbours needs N ≥ k + 1)."),
+    ]
+    for rate, title in (("success", "Success % against N"), ("conflict", "Conflict % against N"),
+                        ("crash", "Building crash % against N")):
+        parts += [("para", f"**{title}**"), ("table", rate_table(metrics, rate, labels))]
+    for n in metrics["n_uavs"]:
+        if n == FIGURE_N or n == max(metrics["n_uavs"]):
+            parts += [("para", f"**Every outcome at N = {n}**"), ("table", breakdown_table(metrics, n, labels))]
+    source = figure_source(results)
+    if source is not None:
+        facts = plot_airspace(source[1], cfg["domain"], out / FIGURE, source[0])
+        metrics["figure"] = {"file": FIGURE, "source": source[0], **facts}
+        parts += [("para", f"One airspace of {FIGURE_N} UAVs ({source[0]}): outcomes "
+                           f"{', '.join(facts['outcomes'])}; {facts['conflict_steps']} step ends in conflict marked."),
+                  ("image", FIGURE)]
+    return parts, metrics
+
+
+def shared_airspace(cfg: dict) -> bool:
+    """Whether ``cfg`` is a shared-airspace profile (``env.airspace.n_uavs`` > 1): its report is this one."""
+    return int(cfg["env"]["airspace"]["n_uavs"]) > 1
+
+
+def build_airspace_report(cfg: dict, results: Path, out: Path) -> dict:
+    """report.md, report.html, metrics.json, learning_curves.png (the runs trained together) and
+    :data:`FIGURE` of a shared-airspace profile, written into ``out``; returns the metrics."""
+    import json
+
+    from . import document, figures
+    from .metrics import display_names, learning_curves, learning_logs
+
+    labels = display_names(cfg)
+    window = int(cfg["report"]["moving_average"])
+    air = cfg["env"]["airspace"]
+    parts: list[tuple] = [("title", f"urbannav report: {cfg.get('profile')}"),
+                          ("para", f"Profile `{cfg.get('profile')}`: training airspaces of {air['n_uavs']} UAVs, "
+                                   f"{air['neighbours']} neighbours observed, V_max {cfg['env']['speed_max']:g} U∞, "
+                                   f"dataset `{cfg['paths']['data']}` (docs/multi.md).")]
+    made = []
+    curves = learning_curves(learning_logs(results), window)
+    if curves:
+        figures.plot_learning_curves(curves, out / "learning_curves.png", window, labels)
+        made.append("learning_curves.png")
+        parts += [("heading", "Learning curves (trained together)"),
+                  ("para", f"{window}-episode moving averages over the UAV-episodes of training, mean over seeds "
+                           "with the min–max band."), ("image", "learning_curves.png")]
+    section, metrics = airspace_parts(cfg, results, out, labels)
+    if not section:
+        fail(f"{results / 'airspace'}: no airspace tables (urbannav evaluate-airspace) to report")
+    parts += section
+    if "figure" in metrics:
+        made.append(FIGURE)
+    (out / "report.md").write_text(document.render_markdown(parts))
+    (out / "report.html").write_text(document.render_html(parts))
+    result = {"profile": cfg.get("profile"), "airspace": metrics, "figures": made, "methods": list(metrics["rows"]),
+              "constants": {s: cfg.get(s) for s in ("env", "reward", "evaluate")}}
+    (out / "metrics.json").write_text(json.dumps(result, indent=2, sort_keys=True, default=float) + "\n")
+    return result
