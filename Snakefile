@@ -4,6 +4,7 @@
 #   snakemake --cores 2                                   # default profile (config/config.yaml)
 #   snakemake --cores 2 --configfile config/smoke.yaml    # smoke profile (CI, minutes)
 #   snakemake --cores 2 --configfile config/study.yaml    # the study: seeds, ablations, zero-shot (hours)
+#   snakemake --cores 2 --configfile config/multi.yaml    # several UAVs in one airspace (docs/multi.md)
 #   snakemake --profile workflow/profiles/slurm --configfile config/paper.yaml   # cluster
 
 from snakemake.utils import min_version, validate
@@ -18,6 +19,8 @@ include: "workflow/rules/flow.smk"
 include: "workflow/rules/train.smk"
 include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/study.smk"
+if MULTI:
+    include: "workflow/rules/multi.smk"
 
 report: "workflow/report/workflow.rst"
 

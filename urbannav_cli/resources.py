@@ -86,6 +86,18 @@ def _zermelo(cfg: dict) -> Resources:
     return Resources(_eval(cfg).mem_mb, 30 + math.ceil(cfg["evaluate"]["n_pairs"] * 1.0 / 60))
 
 
+def airspace_episodes(cfg: dict) -> int:
+    """UAV-episodes of the evaluation against N: ``n_airspaces`` × the sum of ``n_uavs_list``."""
+    air = cfg["evaluate"]["airspace"]
+    return int(air["n_airspaces"]) * sum(int(n) for n in air["n_uavs_list"])
+
+
+def _airspace(cfg: dict, minutes_per_episode: float) -> Resources:
+    """The evaluation against N, or its Zermelo plans: the test split, per UAV-episode the single-UAV
+    figures (evaluation 0.5 s, planning 1 s a pair, a few times the measured ones)."""
+    return Resources(_eval(cfg).mem_mb, 20 + math.ceil(airspace_episodes(cfg) * minutes_per_episode))
+
+
 def _influence(cfg: dict, runs: int) -> Resources:
     """The influence diagnostic: the test split, its time mean and one variant at once; ``runs``
     evaluations of the test pairs."""
@@ -134,6 +146,8 @@ RULES = {
     "influence": lambda cfg: _influence(cfg, 4),  # the straight line in the real flow and three variants
     "report": lambda cfg: Resources(2000, 20),
     "evaluate_zero_shot": lambda cfg: Resources(4000, 60),
+    "zermelo_airspace": lambda cfg: _airspace(cfg, 1.0 / 60),
+    "evaluate_airspace": lambda cfg: _airspace(cfg, 0.5 / 60),
 }
 
 

@@ -33,6 +33,9 @@ VARIANTS = train_variants(CFG)
 RUNS = [(v, s) for v in VARIANTS for s in variant_seeds(CFG, v)]
 RUN_NAMES = [f"{v}_s{s}" for v, s in RUNS]
 VARIANT_PATTERN = "|".join(sorted(VARIANTS, key=len, reverse=True))  # longest first: flow-gtrxl-nce0 before flow-gtrxl
+# A shared-airspace profile (env.airspace.n_uavs > 1, docs/multi.md): its evaluation and report are
+# workflow/rules/multi.smk's.
+MULTI = int(CFG["env"]["airspace"]["n_uavs"]) > 1
 USER_CASE = CFG["paths"].get("case")  # a user's Nek5000 series: skips `simulate`
 CASE = USER_CASE if USER_CASE else f"{DATA}/case/urban.nek5000"
 CONVERT_RANKS = convert_ranks(CFG)  # ranks of the MPI `convert` job

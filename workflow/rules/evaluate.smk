@@ -192,39 +192,42 @@ rule influence:
         " --out {params.out:q} > {log:q} 2>&1"
 
 
-rule report:
-    input:
-        tables=AGENT_TABLES + BASELINE_TABLES,
-        plans=sorted({f"{RESULTS}/{d}" for d in ZERMELO_PLANS.values()}),
-        influence=f"{RESULTS}/influence/influence.json",
-        runs=RUN_DIRS,
-        zero_shot=lambda w: ZERO_SHOT_TABLES,  # workflow/rules/study.smk
-    output:
-        md=report(f"{RESULTS}/report.md", category="Report"),
-        metrics=f"{RESULTS}/metrics.json",
-        curves=report(f"{RESULTS}/learning_curves.png", category="Figures"),
-        html=f"{RESULTS}/report.html",
-        trajectories=report(
-            expand(f"{RESULTS}/trajectories_{{method}}.png", method=VARIANTS + ZERMELO_METHODS + ["straight"]),
-            category="Figures",
-        ),
-        influence=report(f"{RESULTS}/influence.png", category="Figures"),
-        failure_maps=report(f"{RESULTS}/failure_maps.png", category="Figures"),
-    params:
-        cfg=CFG_PATH,
-        settings=rerun_key("report"),
-        results=lambda w, output: os.path.dirname(output.md),
-        bench=BENCH,
-    log:
-        f"{LOGS}/report.log",
-    benchmark:
-        f"{BENCH}/report.tsv"
-    threads: 1
-    resources:
-        mem_mb=RESOURCES["report"].mem_mb,
-        runtime=RESOURCES["report"].runtime,
-    conda:
-        ENV_YAML
-    shell:
-        "urbannav report --config {params.cfg:q} --results {params.results:q} --bench-dir {params.bench:q}"
-        " --out {params.results:q} > {log:q} 2>&1"
+# A shared-airspace profile has its own report rule (workflow/rules/multi.smk).
+if not MULTI:
+
+    rule report:
+        input:
+            tables=AGENT_TABLES + BASELINE_TABLES,
+            plans=sorted({f"{RESULTS}/{d}" for d in ZERMELO_PLANS.values()}),
+            influence=f"{RESULTS}/influence/influence.json",
+            runs=RUN_DIRS,
+            zero_shot=lambda w: ZERO_SHOT_TABLES,  # workflow/rules/study.smk
+        output:
+            md=report(f"{RESULTS}/report.md", category="Report"),
+            metrics=f"{RESULTS}/metrics.json",
+            curves=report(f"{RESULTS}/learning_curves.png", category="Figures"),
+            html=f"{RESULTS}/report.html",
+            trajectories=report(
+                expand(f"{RESULTS}/trajectories_{{method}}.png", method=VARIANTS + ZERMELO_METHODS + ["straight"]),
+                category="Figures",
+            ),
+            influence=report(f"{RESULTS}/influence.png", category="Figures"),
+            failure_maps=report(f"{RESULTS}/failure_maps.png", category="Figures"),
+        params:
+            cfg=CFG_PATH,
+            settings=rerun_key("report"),
+            results=lambda w, output: os.path.dirname(output.md),
+            bench=BENCH,
+        log:
+            f"{LOGS}/report.log",
+        benchmark:
+            f"{BENCH}/report.tsv"
+        threads: 1
+        resources:
+            mem_mb=RESOURCES["report"].mem_mb,
+            runtime=RESOURCES["report"].runtime,
+        conda:
+            ENV_YAML
+        shell:
+            "urbannav report --config {params.cfg:q} --results {params.results:q} --bench-dir {params.bench:q}"
+            " --out {params.results:q} > {log:q} 2>&1"
