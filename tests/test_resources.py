@@ -30,19 +30,30 @@ OLD = {
               "influence": (7813, 116), "report": (2000, 20), "evaluate_zero_shot": (4000, 60), "per_rank": 3003},
 }
 SAME_AS = {"zermelo_model": "zermelo", "evaluate_zermelo": "evaluate_agent", "evaluate_straight": "evaluate_agent"}
+AIRSPACE_RULES = ("zermelo_airspace", "evaluate_airspace")  # added after the move (tested below)
 
 
 @pytest.mark.parametrize("profile", sorted(OLD))
 def test_resources_are_the_old_formulas(profile):
     cfg = load_config(REPO / "config" / f"{profile}.yaml")
     old = OLD[profile]
-    assert set(RULES) == set(old) - {"per_rank"} | set(SAME_AS)
-    for rule in RULES:
+    assert set(RULES) == set(old) - {"per_rank"} | set(SAME_AS) | set(AIRSPACE_RULES)
+    for rule in set(RULES) - set(AIRSPACE_RULES):
         got = resources_for(cfg, rule)
         assert tuple(got) == old[SAME_AS.get(rule, rule)], rule
         assert type(got.mem_mb) is int and type(got.runtime) is int
     assert convert_mb_per_rank(cfg) == old["per_rank"]
     assert train_gpus(cfg) == 0
+
+
+def test_the_evaluation_against_n_asks_for_its_uav_episodes():
+    """The evaluation's memory; per UAV-episode (100 airspaces x (1 + 2 + 4 + 8) = 1500 by default) the
+    single-UAV minutes: 0.5 s to evaluate, 1 s to plan."""
+    cfg = load_config(REPO / "config" / "multi.yaml")
+    assert tuple(resources_for(cfg, "evaluate_airspace")) == (2871, 20 + 13)
+    assert tuple(resources_for(cfg, "zermelo_airspace")) == (2871, 20 + 25)
+    more = deep_merge(cfg, {"evaluate": {"airspace": {"n_airspaces": 400}}})
+    assert resources_for(more, "evaluate_airspace").runtime == 20 + 50
 
 
 def test_flow_memory_follows_make_flows_rule():
