@@ -96,7 +96,8 @@ def _cell(stat: dict | None) -> str:
 def row_label(row: dict, labels: dict) -> str:
     if row["group"] == "baseline":
         return BASELINE_WORDS[row["method"]]
-    return f"{labels.get(row['method'], row['method'])}, {GROUP_WORDS[row['group']]} ({len(row['seeds'])} seeds)"
+    n = len(row["seeds"])
+    return f"{labels.get(row['method'], row['method'])}, {GROUP_WORDS[row['group']]} ({n} seed{'' if n == 1 else 's'})"
 
 
 def rate_table(metrics: dict, rate: str, labels: dict) -> tuple[list[str], list[list[str]]]:
