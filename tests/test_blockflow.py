@@ -122,6 +122,47 @@ def test_steady_flight_on_the_block_pool_never_waits_on_disk(dataset, obs_mode, 
     assert stalls()[-1] > counts[-1]
 
 
+def narrow_flights(monkeypatch, reach: float) -> None:
+    """Make every try's flight box ``reach`` (h) wide around where the UAV is, and read nothing ahead:
+    the flight leaves the box's blocks, so the step misses and reruns (with ``reach`` 0: every try)."""
+    import urbannav_cli.env.core as core
+
+    def box(state, actions, spec, flow_bound, flow_now=None):
+        centre = np.ascontiguousarray(state[:, :3], np.float64)
+        return centre, np.full_like(centre, reach)
+
+    monkeypatch.setattr(core, "flight_box", box)
+    monkeypatch.setattr(BatchCore, "prefetch_next", lambda self: None)
+
+
+@pytest.mark.parametrize("obs_mode", ["flat", "dict"])
+def test_steps_rerun_after_a_miss_equal_the_dense_env_bit_for_bit(dataset, obs_mode, monkeypatch):
+    """The retry loop (flow/source.py, ``BlockFlow.run_resident``): with a flight box narrower than the
+    flight and no prefetch, steps meet blocks that are not resident, restore the pre-step state and
+    rerun on a doubled box; the results are the dense env's, and the reruns are counted."""
+    index, cfg = dataset
+    dense = rollout(UrbanFlowNavVec(8, cfg=cfg, index_dir=index, obs_mode=obs_mode), 60, seed=6)
+    narrow_flights(monkeypatch, 0.05)
+    env = UrbanFlowNavVec(8, cfg=on_blocks(cfg, pool_mb=3.5), index_dir=index, obs_mode=obs_mode)
+    assert all(np.array_equal(a, b) for a, b in zip(dense, rollout(env, 60, seed=6)))
+    assert env.flow_stats()["flow_step_retries"] > 0
+
+
+def test_queries_that_miss_after_every_retry_stop_naming_the_blocks_dir(dataset, monkeypatch):
+    """A neighbourhood that never grows (reach 0 on every try) misses on every try: one line naming the
+    blocks directory and the number of tries, not a result that depends on residency."""
+    from urbannav_cli.flow.source import MISS_RETRIES
+
+    index, cfg = dataset
+    narrow_flights(monkeypatch, 0.0)
+    env = UrbanFlowNavVec(8, cfg=on_blocks(cfg, pool_mb=3.5), index_dir=index)
+    env.reset(seed=1)
+    with pytest.raises(UrbannavError, match=f"blocks.*still miss blocks after {MISS_RETRIES} larger prefetches"):
+        for _ in range(40):
+            env.step(np.tile([2.0, 0.0, 0.0], (8, 1)))
+    assert env.flow_stats()["flow_step_retries"] >= MISS_RETRIES - 1
+
+
 def test_flight_box_holds_every_flight_and_the_any_action_box_holds_each_action_box():
     """flight_box against flights integrated finely: the propulsion part from the action's yaw and pitch
     ramps, and the flow part at its worst, ±the bound per axis, from the start on."""

@@ -7,21 +7,20 @@ both run the same kernels on the same arrays, so their trajectories agree to the
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import numpy as np
 from gymnasium import spaces
 
 from ..common.errors import fail
 from ..common.runtime import prefer_threading_layer
-from ..flow.blockflow import AHEAD_FACTOR, BlockFlow
-from ..flow.dense import DenseFlow
+from ..flow.source import AHEAD_FACTOR, FlowSource, Neighbourhood, Request
 from . import kernels as K
 from .episodes import sample_episode
 from .params import EnvSpec
 
 OBS_MODES = ("flat", "dict")
 FLOW_OBS_MODES = ("simulated", "onboard")  # what the dict observation's flow_obs/flow_patch hold
-MISS_RETRIES = 8  # a kernel that met a block not resident is rerun with the reach doubled, at most this often
 # The info key of an ended episode's totals. Not "episode": gymnasium's RecordEpisodeStatistics
 # (single and vector) writes that key itself and refuses an env that already does.
 EPISODE_KEY = "episode_totals"
@@ -119,16 +118,6 @@ def observation_space(spec: EnvSpec, obs_mode: str) -> spaces.Space:
 KERNEL_FIELDS = ("_step_kernel", "_reset_kernel", "_patch_kernel")  # a BatchCore's numba kernels (of env.kernels)
 
 
-def kernel_data(flow):
-    """The ``data`` argument the env kernels sample ``flow`` through: a DenseFlow's array (read-only), a
-    BlockFlow's :attr:`~urbannav_cli.flow.blockflow.BlockFlow.kernel_source`."""
-    if hasattr(flow, "kernel_source"):
-        return flow.kernel_source
-    data = np.ascontiguousarray(flow.data, dtype=np.float32)
-    data.setflags(write=False)
-    return data
-
-
 class BatchCore:
     """State, observation and per-step output arrays of N UAVs in one flow (see kernels.py for shapes).
 
@@ -136,9 +125,13 @@ class BatchCore:
     ``workqueue`` layer unless the process chose a layer first; else one thread.
     ``flow_obs``: ``simulated`` or ``onboard`` (see :class:`~urbannav_cli.env.UrbanFlowNavVec`); it
     sets the ``P_FLOW_OBS`` slot of this core's copy of the params.
+
+    The flow is any :class:`~urbannav_cli.flow.source.FlowSource`: every kernel call goes through its
+    ``run_resident`` with the neighbourhood its queries can reach (``_flight``, ``_around``), and a done
+    step or reset tells it what comes next (:meth:`prefetch_next`); the source decides what that costs.
     """
 
-    def __init__(self, n: int, spec: EnvSpec, flow: DenseFlow | BlockFlow, obs_mode: str, parallel: bool = False,
+    def __init__(self, n: int, spec: EnvSpec, flow: FlowSource, obs_mode: str, parallel: bool = False,
                  flow_obs: str = "simulated"):
         if flow_obs not in FLOW_OBS_MODES:
             fail(f"flow_obs: expected one of {', '.join(FLOW_OBS_MODES)}, got {flow_obs!r}")
@@ -156,22 +149,20 @@ class BatchCore:
         self.flow = flow
         self.obs_mode = obs_mode
         self.with_flow = obs_mode == "dict"
-        self.blocks = flow if isinstance(flow, BlockFlow) else None  # the block pool
         self._patch_kernel = K.patch_batch if parallel else K.patch_batch_serial
-        # The block pool samples the flow patch in a second phase of each step, around where the UAVs
-        # ended it (`step`), so no one residency set spans both the flight and the patch around its end.
-        self._patch_later = self.blocks is not None and self.with_flow and flow_obs == "simulated"
-        self.data = kernel_data(flow)  # constant: never part of the episode state (STATE_FIELDS)
-        if self.blocks is not None:
-            # the flow patch is a horizontal (x-z) slice turned with the heading: its half-diagonal along x
-            # and z, nothing along y (per-axis reach, h; a cube of the diagonal overfilled the pool at 250³);
-            # none when no patch is sampled (flat observations, onboard flow history)
-            half = 0.5 * (spec.patch_size - 1) * float(spec.params[K.P_PATCH_SPACING]) * np.sqrt(2.0)
-            self._patch_reach = np.array([half, 0.0, half]) if self._patch_later else np.zeros(3)
-            dt = float(spec.params[K.P_DT])
-            self.blocks.check_capacity(int(n), self._still_air_reach(), dt, f"{int(n)} UAVs")
-            if self._patch_later:
-                self.blocks.check_capacity(int(n), self._patch_reach, 0.0, f"the flow patches of {int(n)} UAVs")
+        # A source of bounded residency (the block pool) gets the flow patch in a second phase of each
+        # step, around where the UAVs ended it (`step`), so no one residency set spans both the flight
+        # and the patch around its end.
+        self._patch_later = flow.bounded_residency and self.with_flow and flow_obs == "simulated"
+        self.data = flow.kernel_source  # constant: never part of the episode state (STATE_FIELDS)
+        # the flow patch is a horizontal (x-z) slice turned with the heading: its half-diagonal along x
+        # and z, nothing along y (per-axis reach, h; a cube of the diagonal overfilled the pool at 250³);
+        # none when no patch is sampled apart (flat observations, onboard flow history, one-phase steps)
+        half = 0.5 * (spec.patch_size - 1) * float(spec.params[K.P_PATCH_SPACING]) * np.sqrt(2.0)
+        self._patch_reach = np.array([half, 0.0, half]) if self._patch_later else np.zeros(3)
+        flow.check_capacity(int(n), self._still_air_reach(), float(spec.params[K.P_DT]), f"{int(n)} UAVs")
+        if self._patch_later:
+            flow.check_capacity(int(n), self._patch_reach, 0.0, f"the flow patches of {int(n)} UAVs")
         self.flow_geom = np.array([*flow.origin, *flow.spacing, flow.t0, flow.dt], np.float64)
         self.snapshot_range = (int(flow.first_snapshot), int(flow.first_snapshot) + int(flow.n_times))
         n, s = self.n, spec
@@ -274,16 +265,13 @@ class BatchCore:
         self.active[rows] = True
         self.ep_totals[rows] = 0.0
         self.outcome[rows] = K.RUNNING
-        for attempt in range(MISS_RETRIES):
-            if self.blocks is not None:  # the start's neighbourhood (the reset does not move the UAV)
-                self.blocks.prepare(rows, self.state, self.time, self._patch_reach * 2 ** attempt, 0.0)
-            self._reset_kernel(rows, self.state, self.target, self.time, self.d_target, self.data, self.flow_geom,
-                               self.spec.buildings, self.spec.params, self.spec.elevations, self.spec.azimuths,
-                               self.rays, self.obs, self.flow_hist, self.patch, self.with_flow, self.flow_now)
-            if not self._missed():
-                break  # the kernel rewrites every output of ``rows``: a rerun needs no restore
-        else:
-            self._unresolved()
+        # the start's neighbourhood (the reset does not move the UAV); the kernel rewrites every output
+        # of ``rows``, so a rerun needs no restore
+        reset = partial(self._reset_kernel, rows, self.state, self.target, self.time, self.d_target, self.data,
+                        self.flow_geom, self.spec.buildings, self.spec.params, self.spec.elevations,
+                        self.spec.azimuths, self.rays, self.obs, self.flow_hist, self.patch, self.with_flow,
+                        self.flow_now)
+        self.flow.run_resident(reset, partial(self._around, rows), count_retries=False)
         self.ground_velocity[rows] = self.flow_now[rows]  # at rest relative to the air: u_g = u_flow
 
     # ---- stepping -------------------------------------------------------------------------------
@@ -303,23 +291,17 @@ class BatchCore:
     def step(self, actions) -> None:
         """Advance all active UAVs one Δt; results land in reward/terms/outcome/energy/path/flow_now.
 
-        On the block pool with a simulated flow patch the step has two phases with the same numbers as
-        one: the kernel flies the UAVs and writes everything but the patch, on the blocks within their
-        travel; then the patches are sampled on the blocks around where the UAVs are now."""
+        On a source of bounded residency (the block pool) with a simulated flow patch the step has two
+        phases with the same numbers as one: the kernel flies the UAVs and writes everything but the
+        patch, on the blocks within their travel; then the patches are sampled on the blocks around
+        where the UAVs are now."""
         a = self.checked_actions(actions)
-        saved = None
-        for attempt in range(MISS_RETRIES):
-            if self.blocks is not None:
-                saved = self._prepare_step(attempt, saved, a)
-            self._step_kernel(self.active, a, self.state, self.ground_velocity, self.target, self.time, self.steps,
-                              self.d_target, self.data, self.flow_geom, self.spec.buildings, self.spec.params,
-                              self.spec.elevations, self.spec.azimuths, self.rays, self.obs, self.flow_hist,
-                              self._step_patch, self.with_flow, self.reward, self.terms, self.outcome, self.energy,
-                              self.path, self.flow_now, self.ep_totals)
-            if not self._missed():
-                break
-        else:
-            self._unresolved()
+        fly = partial(self._step_kernel, self.active, a, self.state, self.ground_velocity, self.target, self.time,
+                      self.steps, self.d_target, self.data, self.flow_geom, self.spec.buildings, self.spec.params,
+                      self.spec.elevations, self.spec.azimuths, self.rays, self.obs, self.flow_hist,
+                      self._step_patch, self.with_flow, self.reward, self.terms, self.outcome, self.energy,
+                      self.path, self.flow_now, self.ep_totals)
+        self.flow.run_resident(fly, partial(self._flight, a, {}))
         if self._patch_later:
             self._write_patches()
 
@@ -338,76 +320,65 @@ class BatchCore:
         self.__dict__.update(state)
         for name in KERNEL_FIELDS:
             setattr(self, name, getattr(K, state[name]))
-        self.data = kernel_data(self.flow)
+        self.data = self.flow.kernel_source
 
-    # ---- the block pool (BlockFlow) --------------------------------------------------------------
+    # ---- the flow source's neighbourhoods ----------------------------------------------------------
     def _still_air_reach(self) -> np.ndarray:
         """How far (h, per axis x, y, z) from a UAV its flight over one step can reach before any flow
         was read: V_max Δt plus one RK4 substep, the widest :func:`flight_box` with a zero flow bound
-        (what the pool-capacity check at start sizes one time level by)."""
+        (what the flow source's capacity check at start sizes one time level by)."""
         p = self.spec.params
         return np.full(3, self.spec.speed_max * float(p[K.P_DT]) * (1.0 + 1.0 / float(p[K.P_SUBSTEPS])))
 
-    def _prepare_step(self, attempt: int, saved: dict | None, actions: np.ndarray) -> dict:
-        """Make the blocks of the active UAVs' flight over this step under ``actions`` resident
-        (:func:`flight_box`: first the box the flow now at each UAV predicts, then, after the state was
-        restored, the box of the flow bound, doubled per further retry); returns the pre-step state."""
-        assert self.blocks is not None  # the block pool's step
-        if saved is None:
-            saved = {name: getattr(self, name).copy() for name in STATE_FIELDS}
+    def _flight(self, actions: np.ndarray, saved: dict, attempt: int, bound: np.ndarray) -> Neighbourhood:
+        """The neighbourhood of the active UAVs' flight over this step under ``actions`` (:func:`flight_box`):
+        first the box the flow now at each UAV predicts, then, after the state was restored from ``saved``
+        (filled at try 0 with the pre-step :data:`STATE_FIELDS`), the box of the flow ``bound`` (U_inf),
+        doubled per further retry."""
+        if attempt == 0:
+            saved.update((name, getattr(self, name).copy()) for name in STATE_FIELDS)
         else:
             for name in STATE_FIELDS:
                 getattr(self, name)[...] = saved[name]
-            self.blocks.counts["step_retries"] += 1
-        dt = float(self.spec.params[K.P_DT])
-        centre, half = flight_box(self.state, actions, self.spec, self.blocks.component_bound(),
-                                  self.flow_now if attempt == 0 else None)
-        self.blocks.prepare(np.flatnonzero(self.active), centre, self.time, half * 2 ** max(attempt - 1, 0), dt)
-        return saved
+        centre, half = flight_box(self.state, actions, self.spec, bound, self.flow_now if attempt == 0 else None)
+        return (np.flatnonzero(self.active), centre, self.time, half * 2 ** max(attempt - 1, 0),
+                float(self.spec.params[K.P_DT]))
+
+    def _around(self, rows: np.ndarray, attempt: int, bound: np.ndarray) -> Neighbourhood:
+        """The neighbourhood of ``rows`` where they are now, at their time: the flow patch's reach,
+        doubled per retry (a reset and the step's patch phase, neither of which moves a UAV)."""
+        return rows, self.state, self.time, self._patch_reach * 2 ** attempt, 0.0
 
     def prefetch_next(self) -> None:
-        """On the block pool, start reading the blocks of the next step of the active UAVs: the flight
-        from where each now is under any action in the flow it meets now (:func:`flight_box`) and, with a flow patch, the
-        patch around where it would end at its present ground velocity. The envs call this when a step
-        or reset is done (after the resets of that step), so the reads overlap the policy's forward pass.
-        Residency only: the next step reads what it needs in any case, with the same numbers."""
-        if self.blocks is None:
-            return
+        """Tell the flow source what the next step of the active UAVs reads (:meth:`_ahead`), so that a
+        block pool reads it while the policy's forward pass runs. The envs call this when a step or reset
+        is done (after the resets of that step). Residency only: the next step reads what it needs in
+        any case, with the same numbers."""
+        self.flow.prefetch(self._ahead)
+
+    def _ahead(self, bound: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[Request]]:
+        """The next step's neighbourhoods: the flight from where each active UAV now is under any action
+        in the flow it meets now (:func:`flight_box`, ``bound`` the flow bound, U_inf) and, with a flow
+        patch sampled apart, the patch around where it would end at its present ground velocity."""
         dt = float(self.spec.params[K.P_DT])
-        centre, half = flight_box(self.state, None, self.spec, self.blocks.component_bound(), self.flow_now)
-        requests = [(centre, 0.0, half, dt)]
+        centre, half = flight_box(self.state, None, self.spec, bound, self.flow_now)
+        requests: list[Request] = [(centre, 0.0, half, dt)]
         if self._patch_later:
             requests.append((self.state[:, :3] + dt * self.ground_velocity, dt, AHEAD_FACTOR * self._patch_reach, 0.0))
-        self.blocks.prefetch(np.flatnonzero(self.active), self.time, requests)
+        return np.flatnonzero(self.active), self.time, requests
 
     def _write_patches(self) -> None:
         """The step's second phase: the flow patches of the active UAVs at their new state and time, on
-        the blocks within the patch's reach (doubled per retry)."""
-        assert self.blocks is not None  # the block pool's step
+        the neighbourhood of the patch's reach (:meth:`_around`). The kernel rewrites every patch of
+        ``rows``: a rerun needs no restore."""
         rows = np.flatnonzero(self.active)
-        for attempt in range(MISS_RETRIES):
-            self.blocks.prepare(rows, self.state, self.time, self._patch_reach * 2 ** attempt, 0.0)
-            self._patch_kernel(rows, self.state, self.time, self.data, self.flow_geom, self.spec.params, self.patch)
-            if not self._missed():
-                return  # the kernel rewrites every patch of ``rows``: a rerun needs no restore
-            self.blocks.counts["step_retries"] += 1
-        self._unresolved()
-
-    def _missed(self) -> bool:
-        """True (and the flag cleared) if the last kernel met a block that was not resident."""
-        if self.blocks is None or not self.blocks.flag[0]:
-            return False
-        self.blocks.flag[0] = 0
-        return True
-
-    def _unresolved(self) -> None:
-        assert self.blocks is not None  # only the block pool misses
-        fail(f"{self.blocks.field.index.blocks_dir}: the env's flow queries still miss blocks after "
-             f"{MISS_RETRIES} larger prefetches (position or time outside the grid?)")
+        patches = partial(self._patch_kernel, rows, self.state, self.time, self.data, self.flow_geom,
+                          self.spec.params, self.patch)
+        self.flow.run_resident(patches, partial(self._around, rows))
 
     def flow_stats(self) -> dict:
-        """The block pool's counters (:meth:`BlockFlow.stats`); empty for a DenseFlow."""
-        return {} if self.blocks is None else self.blocks.stats()
+        """The flow source's residency counters (the block pool's :meth:`BlockFlow.stats`; empty for a DenseFlow)."""
+        return self.flow.stats()
 
     def observation(self, rows=slice(None)):
         """A copy of the observation of ``rows``: (k, D) float32, or the dict of arrays."""

@@ -6,14 +6,16 @@ gives the same numbers, bit for bit: numba kernels sample it through
 :func:`~urbannav_cli.flow.block_kernels.flow_sample` with :attr:`kernel_source`, which reads each
 query from the block owning its cell (docs/architecture.md, "Flow sources").
 
-Before a kernel runs, :meth:`prepare` makes the blocks of the coming queries resident: every block
-within ``reach`` of each position at every snapshot of the time stencil over the coming interval
-(one small numba call; nothing to do in a warm pool). When a step is done, :meth:`prefetch` reserves
+It implements the flow-source protocol (``source.py``) for real. Before a kernel runs
+(:meth:`run_resident`), :meth:`prepare` makes the blocks of the coming queries resident: every
+block within ``reach`` of each position at every snapshot of the time stencil over the coming
+interval (one small numba call; nothing to do in a warm pool). When a step is done, :meth:`prefetch` reserves
 slots for the blocks the caller expects next (the env's next step, from where each UAV now is, and
 its flow patch around where it is predicted to end) and reads them on a background thread while the
 policy runs, so the steady state seldom waits on disk. A query that still finds a block missing (a
-flow faster than the reach assumed) sets :attr:`flag`; the caller then discards the kernel's results, calls
-:meth:`prepare` with a larger reach and reruns, so results never depend on what was resident.
+flow faster than the reach assumed) sets :attr:`flag`; :meth:`run_resident` then lets the caller discard
+the kernel's results, calls :meth:`prepare` with a larger reach and reruns, so results never depend on
+what was resident.
 
 Pickling is by reference: a BlockFlow pickles as its FlowField (the index path and open arguments,
 ``field.py``), its wind scale and, for a steady variant, its one snapshot's blocks; it is opened again,
@@ -35,13 +37,8 @@ from .dense import DenseFlow, with_recipe
 from .dense_cache import cache_key, mapped_split
 from .field import FlowField, check_digest
 from .pool import BlockPool
+from .source import MISS_RETRIES, AheadFn, NeighbourhoodFn
 
-# The margin on the reach of a prefetch that is a guess: the env's flow patch around where it predicts
-# each UAV to end its next step (the flight's own box needs none: env.core.flight_box bounds every action).
-# When it scaled a cube around the present position (Dec 21 2026, commit 32d856c, paper-local 250^3 pool, 100 steps of 64
-# UAVs): 2.0 took 76.4 s, 1.25 took 32.4 s at the same hit rate (0.961), 1.0 fell to 0.914.
-# Residency only: results are the same bits.
-AHEAD_FACTOR = 1.25
 
 
 def axis_reach(reach) -> np.ndarray:
@@ -93,6 +90,8 @@ class SnapshotArray:
 
 class BlockFlow:
     """The flow of one split served from the FlowField's block pool (see the module docstring)."""
+
+    bounded_residency = True  # a kernel reads only the blocks its neighbourhood made resident (source.py)
 
     def __init__(self, field: FlowField, dense_max_mb: float, pool: BlockPool | None = None):
         lay = field.index.layout
@@ -218,7 +217,37 @@ class BlockFlow:
             pool.publish(keys, slots)
             c["stall_loads"] += n_missing
 
-    def prefetch(self, rows: np.ndarray, time: np.ndarray, requests) -> None:
+    def run_resident(self, kernel, neighbourhood: NeighbourhoodFn, count_retries: bool = True) -> None:
+        """Run ``kernel()`` on the blocks of ``neighbourhood(attempt, bound)`` made resident (:meth:`prepare`;
+        ``bound`` :meth:`component_bound`), rerunning it while a query met a block that was not, at most
+        :data:`~urbannav_cli.flow.source.MISS_RETRIES` tries (the caller widens the neighbourhood per try and
+        undoes a failed try's writes); a rerun counts in ``flow_step_retries`` when ``count_retries``.
+        Still missing after the last try: the one-line error naming the blocks directory."""
+        for attempt in range(MISS_RETRIES):
+            if attempt and count_retries:
+                self.counts["step_retries"] += 1
+            rows, pos, time, reach, t_span = neighbourhood(attempt, self.component_bound())
+            self.prepare(rows, pos, time, reach, t_span)
+            kernel()
+            if not self.missed():
+                return
+        fail(f"{self.field.index.blocks_dir}: the env's flow queries still miss blocks after "
+             f"{MISS_RETRIES} larger prefetches (position or time outside the grid?)")
+
+    def missed(self) -> bool:
+        """True (and the flag cleared) if a kernel since the last call met a block that was not resident."""
+        if not self.flag[0]:
+            return False
+        self.flag[0] = 0
+        return True
+
+    def prefetch(self, ahead: AheadFn) -> None:
+        """Start reading what ``ahead(bound)`` (``bound`` :meth:`component_bound`) expects next,
+        ``(rows, time, requests)``, on the prefetch thread (:meth:`read_ahead`)."""
+        rows, time, requests = ahead(self.component_bound())
+        self.read_ahead(rows, time, requests)
+
+    def read_ahead(self, rows: np.ndarray, time: np.ndarray, requests) -> None:
         """Start reading on the prefetch thread, as far as the pool has room without evicting what the
         last :meth:`prepare` pinned, the blocks of each neighbourhood ``(pos, t_ahead, reach, t_span)`` of
         ``requests``: those within ``reach`` of ``pos[rows]`` (k, ≥3) over [time + t_ahead, time + t_ahead
@@ -271,8 +300,7 @@ class BlockFlow:
             sl = slice(lo, lo + chunk)
             self.prepare(np.arange(len(points[sl])), points[sl], times[sl], 0.0, 0.0)
             bk.block_velocity_batch(*self.kernel_source, self.fg, points[sl], times[sl], out[sl])
-        if self.flag[0]:
-            self.flag[0] = 0
+        if self.missed():
             fail("BlockFlow.velocity: a block was not resident after prepare (a bug)")
         return out
 

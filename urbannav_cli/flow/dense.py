@@ -36,7 +36,34 @@ class _DenseFields(NamedTuple):
 class DenseFlow(_DenseFields):
     """The flow as arrays (fields ``data``, ``origin``, ``spacing``, ``t0``, ``dt``, ``first_snapshot``;
     see the module docstring for how it pickles). A subclass of the named tuple without ``__slots__``,
-    so that an instance can carry its recipe; ``_replace`` gives a new instance without one."""
+    so that an instance can carry its recipe; ``_replace`` gives a new instance without one.
+
+    It implements the flow-source protocol (``source.py``) with residency as a no-op: every value is
+    in memory, so a kernel runs once and there is nothing to prefetch or count."""
+
+    bounded_residency = False  # a kernel can read the whole split
+
+    @property
+    def kernel_source(self) -> np.ndarray:
+        """The ``data`` argument of the kernels: ``data`` as float32 C-contiguous, read-only (the same
+        array when it already is one, which is then made read-only)."""
+        data = np.ascontiguousarray(self.data, dtype=np.float32)
+        data.setflags(write=False)
+        return data
+
+    def check_capacity(self, n_queries: int, reach, t_span: float, what: str) -> None:
+        """Nothing to refuse: the whole split is in memory."""
+
+    def run_resident(self, kernel, neighbourhood, count_retries: bool = True) -> None:
+        """Run ``kernel()`` once: every query is answerable (``neighbourhood`` is never asked)."""
+        kernel()
+
+    def prefetch(self, ahead) -> None:
+        """Nothing to read ahead (``ahead`` is never asked)."""
+
+    def stats(self) -> dict:
+        """No residency counters: empty."""
+        return {}
 
     def __reduce__(self):
         return self.__dict__.get("_recipe") or (DenseFlow, tuple(self))
