@@ -158,3 +158,34 @@ def test_env_gives_the_same_bits_from_a_cold_and_a_warm_cache(tmp_path, repo):
     cold, warm = runs
     assert cold["hits"] == 0 and warm["hits"] >= 1, runs
     assert cold["digest"] == warm["digest"]
+
+
+def test_every_package_kernel_uses_one_option_set_of_common_jit_and_fastmath_only_in_sem():
+    """Each package kernel's jit options are one set of common/jit.py plus what is its own (parallel,
+    inline, nogil, noalias): the env, flow, block, Zermelo and simulate kernels can never be compiled
+    with fastmath by a stray option, and the SEM interpolation kernels keep theirs (their bits are
+    the committed grids')."""
+    import importlib
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    from urbannav_cli.common import jit
+
+    from numba.core.caching import NullCache
+
+    own = {"parallel", "inline", "nogil", "noalias", "nopython", "boundscheck"}  # the last two: njit's own
+    sets = [{k: v for k, v in s.items() if k not in ("cache", "nogil")}
+            for name, s in vars(jit).items() if name.isupper()]
+    fast, kernels = set(), 0
+    for info in pkgutil.walk_packages(urbannav_cli.__path__, "urbannav_cli."):
+        module = importlib.import_module(info.name)
+        for name, value in vars(module).items():
+            if not isinstance(value, CPUDispatcher) or value.py_func.__module__ != info.name:
+                continue
+            kernels += 1
+            options = {key: v for key, v in value.targetoptions.items() if key not in own}
+            assert options in sets and not isinstance(value._cache, NullCache), (info.name, name, value.targetoptions)
+            if options.get("fastmath"):
+                fast.add(info.name)
+    assert kernels > 100 and fast == {"urbannav_cli.grid.sem"}

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from ..common.jit import CHECKED
+
 GHOST_LO = 1
 GHOST_HI = 2
 
@@ -84,7 +86,7 @@ class BlockLayout:
         return ints, floats
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, **CHECKED)
 def gather_blocks(grid, starts, counts, out):
     """Copy every block of one snapshot ``grid`` (nx, ny, nz, 3) into ``out`` (nb, P, P, P, 3).
 
@@ -102,7 +104,7 @@ def gather_blocks(grid, starts, counts, out):
                         out[b, a, c, d, m] = grid[ia, jc, kd, m]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, **CHECKED)
 def scatter_blocks(blocks, ids, starts, counts, out):
     """Inverse of :func:`gather_blocks` for the blocks ``ids``: write stored points into ``out`` grid."""
     for q in prange(ids.shape[0]):

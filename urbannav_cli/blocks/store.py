@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..common.errors import fail
+from ..common.jit import CHECKED
 from ..common.manifest import VerifiedFiles
 from .layout import BlockLayout
 
@@ -71,7 +72,7 @@ def read_layout(blocks_dir: Path) -> tuple[BlockLayout, dict]:
     return layout, meta
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, **CHECKED)
 def first_nonfinite(dest, slots):
     """First row q of ``slots`` whose block ``dest[slots[q]]`` (float32 rows) holds a non-finite value, or -1."""
     first_bad = slots.shape[0]

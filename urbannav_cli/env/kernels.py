@@ -27,14 +27,12 @@ on a digest of the file and of every package module it imports (docs/architectur
 from __future__ import annotations
 
 import math
-from typing import Any
 
 from numba import njit, prange
 
+from ..common.jit import EXACT
 from ..common.vocabulary import Outcome
 from ..flow.block_kernels import flow_sample
-
-NUMBA_OPTS: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy")
 
 # slots of the params vector
 P_DT, P_SUBSTEPS, P_TARGET_RADIUS, P_SPEED_MAX, P_TURN_MAX = 0, 1, 2, 3, 4
@@ -56,27 +54,27 @@ RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = (int(Outcome.RUNNING), int(Out
 N_PROPRIO = 8
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def heading_vector(psi, theta):
     """Unit heading ``(cos ϑ cos ψ, sin ϑ, cos ϑ sin ψ)`` (y vertical)."""
     c = math.cos(theta)
     return c * math.cos(psi), math.sin(theta), c * math.sin(psi)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def wrap_angle(a):
     """Wrap an angle to [-π, π)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def flow_at(data, fg, x, y, z, t):
     """Local flow (u, v, w) at (x, y, z, t): ``data`` the DenseFlow array or a BlockFlow's
     ``kernel_source`` tuple (:func:`urbannav_cli.flow.block_kernels.flow_sample`; same bits)."""
     return flow_sample(data, fg, x, y, z, t)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def in_solid(x, y, z, buildings):
     """True below/at the ground (y <= 0) or inside (or on the surface of) a building."""
     if y <= 0.0:
@@ -88,13 +86,13 @@ def in_solid(x, y, z, buildings):
     return False
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def outside_domain(x, y, z, p):
     return (x < p[P_XLO] or x > p[P_XHI] or y < p[P_YLO] or y > p[P_YHI]
             or z < p[P_ZLO] or z > p[P_ZHI])
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _slab(o, d, lo, hi, tmin, tmax):
     """Clip the ray parameter interval [tmin, tmax] by one slab lo <= o + t d <= hi."""
     if abs(d) < 1e-12:  # parallel to the slab: inside it or never
@@ -108,7 +106,7 @@ def _slab(o, d, lo, hi, tmin, tmax):
     return max(tmin, t1), min(tmax, t2)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def ray_distance(px, py, pz, dx, dy, dz, buildings, p):
     """Distance (h) along unit direction d to the first building, the ground or the domain wall, capped at ray_max."""
     best = p[P_RAY_MAX]
@@ -129,7 +127,7 @@ def ray_distance(px, py, pz, dx, dy, dz, buildings, p):
     return best
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def sense(px, py, pz, psi, theta, buildings, p, elevations, azimuths, rays_out):
     """Cast the ray fan (elevation-major) into ``rays_out`` (distances / ray_max in [0, 1]).
 
@@ -167,7 +165,7 @@ def sense(px, py, pz, psi, theta, buildings, p, elevations, azimuths, rays_out):
     return d_min, forward >= ray_max, best_dpsi, best_dth
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def write_main_obs(obs_row, x, y, z, psi, theta, target, p, rays):
     """Fill the flat observation row: 8 proprioceptive values (see the env docstring) then the rays."""
     tx = target[0] - x
@@ -194,7 +192,7 @@ def write_main_obs(obs_row, x, y, z, psi, theta, target, p, rays):
     return d
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def write_flow_patch(patch, x, y, z, psi, t, data, fg, p):
     """Fill ``patch`` (C, P, P) with the flow on a horizontal P×P slice through the UAV.
 
@@ -218,7 +216,7 @@ def write_flow_patch(patch, x, y, z, psi, t, data, fg, p):
                 patch[c, a, b] = min(max(uvw[c], -clip), clip)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _rhs(x, y, z, psi, theta, t, speed, yaw_rate, pitch_rate, data, fg):
     """State derivative, the propulsion speed ‖u_g − u_flow‖ and the air velocity V e at one RK4 stage."""
     ex, ey, ez = heading_vector(psi, theta)
@@ -227,7 +225,7 @@ def _rhs(x, y, z, psi, theta, t, speed, yaw_rate, pitch_rate, data, fg):
     return ax + uf, ay + vf, az + wf, yaw_rate, pitch_rate, math.sqrt(ax * ax + ay * ay + az * az), ax, ay, az
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildings, p):
     """Advance ``state`` = [x, y, z, ψ, ϑ] in place over one Δt with RK4 substeps.
 
@@ -290,7 +288,7 @@ def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildi
     return outcome, t, energy, path, air_x, air_y, air_z
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azimuths,
                 rays, obs, flow_hist, patch, with_flow, fresh, mx, my, mz):
     """Sense and write env i's observation; ``fresh`` (reset) fills the flow history with the current flow.
@@ -329,7 +327,7 @@ def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azim
     return d, d_min, free, bpsi, bth, uf, vf, wf
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _reset_row(i, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                rays, obs, flow_hist, patch, with_flow, flow_now):
     d, _, _, _, _, uf, vf, wf = observe_one(i, state, target, time, data, fg, buildings, p, elevations,
@@ -338,7 +336,7 @@ def _reset_row(i, state, target, time, d_target, data, fg, buildings, p, elevati
     flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
 
 
-@njit(parallel=True, nogil=True, **NUMBA_OPTS)
+@njit(parallel=True, nogil=True, **EXACT)
 def reset_batch(rows, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                 rays, obs, flow_hist, patch, with_flow, flow_now):
     """Write the first observation of the envs listed in ``rows`` (int64 (k,)) after their state was set
@@ -348,7 +346,7 @@ def reset_batch(rows, state, target, time, d_target, data, fg, buildings, p, ele
                    rays, obs, flow_hist, patch, with_flow, flow_now)
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def reset_batch_serial(rows, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                        rays, obs, flow_hist, patch, with_flow, flow_now):
     """:func:`reset_batch` on the calling thread (the single env: no thread-pool launch)."""
@@ -357,7 +355,7 @@ def reset_batch_serial(rows, state, target, time, d_target, data, fg, buildings,
                    rays, obs, flow_hist, patch, with_flow, flow_now)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_target, data, fg, buildings, p,
               elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
               reward, terms, outcome, energy, path, flow_now, ep_totals):
@@ -427,7 +425,7 @@ def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_
     ep_totals[i, 2] += length
 
 
-@njit(parallel=True, nogil=True, **NUMBA_OPTS)
+@njit(parallel=True, nogil=True, **EXACT)
 def step_batch(active, action, state, ground_velocity, target, time, steps, d_target, data, fg, buildings, p,
                elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
                reward, terms, outcome, energy, path, flow_now, ep_totals):
@@ -446,7 +444,7 @@ def step_batch(active, action, state, ground_velocity, target, time, steps, d_ta
                   reward, terms, outcome, energy, path, flow_now, ep_totals)
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def step_batch_serial(active, action, state, ground_velocity, target, time, steps, d_target, data, fg,
                       buildings, p, elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
                       reward, terms, outcome, energy, path, flow_now, ep_totals):
@@ -457,7 +455,7 @@ def step_batch_serial(active, action, state, ground_velocity, target, time, step
                   reward, terms, outcome, energy, path, flow_now, ep_totals)
 
 
-@njit(parallel=True, nogil=True, **NUMBA_OPTS)
+@njit(parallel=True, nogil=True, **EXACT)
 def patch_batch(rows, state, time, data, fg, p, patch):
     """Write the flow patch (:func:`write_flow_patch`) of the envs ``rows`` (int64 (k,)) at their current
     state and time: the numbers :func:`observe_one` writes, for the block pool's second step phase
@@ -467,7 +465,7 @@ def patch_batch(rows, state, time, data, fg, p, patch):
         write_flow_patch(patch[i], state[i, 0], state[i, 1], state[i, 2], state[i, 3], time[i], data, fg, p)
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def patch_batch_serial(rows, state, time, data, fg, p, patch):
     """:func:`patch_batch` on the calling thread (the single env)."""
     for r in range(rows.shape[0]):
@@ -475,7 +473,7 @@ def patch_batch_serial(rows, state, time, data, fg, p, patch):
         write_flow_patch(patch[i], state[i, 0], state[i, 1], state[i, 2], state[i, 3], time[i], data, fg, p)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _cos_range(a, b):
     """Least and greatest cos over the angle interval [a, b] (rad, a ≤ b)."""
     ca, cb = math.cos(a), math.cos(b)
@@ -488,14 +486,14 @@ def _cos_range(a, b):
     return lo, hi
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _product_range(a_lo, a_hi, b_lo, b_hi):
     """Least and greatest x·y for x in [a_lo, a_hi] and y in [b_lo, b_hi]."""
     c0, c1, c2, c3 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi
     return min(min(c0, c1), min(c2, c3)), max(max(c0, c1), max(c2, c3))
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _axis_travel(v_lo, v_hi, e_lo, e_hi, f_lo, f_hi, scale):
     """Displacement range [lo, hi] (h) along one axis over τ ∈ [0, Δt] (``scale`` = widened Δt): air
     speed in [v_lo, v_hi] times a heading component in [e_lo, e_hi], plus a flow in [f_lo, f_hi]."""
@@ -503,7 +501,7 @@ def _axis_travel(v_lo, v_hi, e_lo, e_hi, f_lo, f_hi, scale):
     return scale * min(d_lo + f_lo, 0.0), scale * max(d_hi + f_hi, 0.0)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def flight_boxes(state, actions, any_action, p, flow_bound, flow_now, use_flow_now, flow_margin, centre, half):
     """Per UAV, the box (``centre`` ± ``half``, (N, 3) h, written in place) that one step's flow queries
     stay in (see :func:`urbannav_cli.env.core.flight_box`). ``state`` (N, ≥5) [x, y, z, ψ, ϑ];
@@ -544,7 +542,7 @@ def flight_boxes(state, actions, any_action, p, flow_bound, flow_now, use_flow_n
             half[i, a] = 0.5 * (hi - lo) + 1e-9
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def clip_actions(actions, low, high, out):
     """Clip ``actions`` (N, 3) into [low, high] (3,) into ``out``; returns the flat index of the first
     non-finite entry, or -1 when all are finite."""
@@ -557,7 +555,7 @@ def clip_actions(actions, low, high, out):
     return -1
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def main_obs_displaced(obs, state, target, offset, p, rays):
     """Rewrite the flat observation rows (N, D) as sensed from the position ``state[:, :3] + offset``
     (offset (N, 3), h: the position noise of :mod:`urbannav_cli.env.noise`); ``rays`` (N, n_rays) are

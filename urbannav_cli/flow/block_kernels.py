@@ -28,7 +28,8 @@ import numpy as np
 from numba import njit, prange, types
 from numba.extending import overload
 
-from .kernels import NUMBA_OPTS, PARALLEL_MIN, UIDX, _cell, catmull_rom_weights, flat_view, grid_strides, \
+from ..common.jit import CHECKED, EXACT
+from .kernels import PARALLEL_MIN, UIDX, _cell, catmull_rom_weights, flat_view, grid_strides, \
     linear_weights, parallel_chunks, stencil_indices, stencil_sum, time_bracket, velocity_at
 
 COMPUTED, MISSING, CACHE_HIT = 0, 1, 2
@@ -37,12 +38,12 @@ EMPTY_KEY = np.iinfo(np.int64).min
 TIME_MARGIN = 1e-6  # snapshots: the residency time window's slack for rounding in the step's time sum
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _clampf(v, lo, hi):
     return lo if v < lo else (hi if v > hi else v)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _local(idx, start, count):
     """Global stencil indices → block-local, clamped to the stored points."""
     out0 = min(max(idx[0] - start, 0), count - 1)
@@ -52,7 +53,7 @@ def _local(idx, start, count):
     return (out0, out1, out2, out3)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def clamp_query(fp, ip, x, y, z, t):
     """Clamp (x, y, z) to the grid box and t to the split; snap to the cache bucket if the cache is on.
 
@@ -79,13 +80,13 @@ def clamp_query(fp, ip, x, y, z, t):
     return x, y, z, t, qx, qy, qz, qt
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def cache_slot(qx, qy, qz, qt, size):
     h = (qt * 73856093) ^ (qx * 19349663) ^ (qy * 83492791) ^ (qz * 2654435761)
     return (h & 0x7FFFFFFFFFFFFFFF) % size
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _axis_candidates(f, coord, a, B, nb, axis_bounds):
     """Blocks along axis ``a`` whose owned closed interval contains ``coord`` (at most 2): (c0, c1, n)."""
     bi = min(int(f // B), nb - 1)
@@ -105,7 +106,7 @@ def _axis_candidates(f, coord, a, B, nb, axis_bounds):
     return c0, c1, n
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, wy, wz, s0, s1, s2, s3,
                  wt, single):
     """Evaluate block ``b`` at the 4 (or 1) time levels. Returns (u, v, w, ok)."""
@@ -136,7 +137,7 @@ def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, 
     return u, v, w, True
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _space_weights(linear, sx, sy, sz):
     """Per-axis stencil weights (points -1, 0, 1, 2) of the fractions (sx, sy, sz): linear or Catmull-Rom."""
     if linear:
@@ -144,7 +145,7 @@ def _space_weights(linear, sx, sy, sz):
     return catmull_rom_weights(sx), catmull_rom_weights(sy), catmull_rom_weights(sz)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _layout_candidates(fp, ip, axis_bounds, x, y, z):
     """Containing-block candidates of a clamped query on the regular layout, per axis.
 
@@ -161,7 +162,7 @@ def _layout_candidates(fp, ip, axis_bounds, x, y, z):
     return ax0, ax1, nax, ay0, ay1, nay, az0, az1, naz
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _layout_block(m, ip, ax0, ax1, ay0, ay1, nay, az0, az1, naz):
     """Block id of the ``m``-th combination of the per-axis candidates (x slowest): ascending block ids."""
     ia = m // (nay * naz)
@@ -173,7 +174,7 @@ def _layout_block(m, ip, ax0, ax1, ay0, ay1, nay, az0, az1, naz):
     return (bx * ip[4] + by) * ip[5] + bz
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _tree_candidate_contains(b, nb_total, block_float, x, y, z):
     """Whether KD-tree neighbour ``b`` is a block id (not -1 padding) whose owned box contains (x, y, z)."""
     if b < 0 or b >= nb_total:
@@ -182,7 +183,7 @@ def _tree_candidate_contains(b, nb_total, block_float, x, y, z):
             and block_float[b, 2] <= z <= block_float[b, 5])
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _write_keys(keys, base, nb_total, b, s0, s1, s2, s3):
     """Write the 4 needed (snapshot * nb + block) keys of block ``b`` to ``keys[base:base + 4]``."""
     keys[base] = s0 * nb_total + b
@@ -191,7 +192,7 @@ def _write_keys(keys, base, nb_total, b, s0, s1, s2, s3):
     keys[base + 3] = s3 * nb_total + b
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                    cand, nearest, use_tree, x, y, z, t, keys):
     """Velocity at one clamped query (Algorithm 2 without the cache) → (u, v, w, status).
@@ -269,7 +270,7 @@ def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis
     return su / swt, sv / swt, sw / swt, COMPUTED
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _evaluate_range(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                     cand, nearest, use_tree, ckeys, cvals, points, times, todo, lo, hi, out, status):
     """Serial body of :func:`evaluate_batch` for ``todo[lo:hi]``."""
@@ -297,7 +298,7 @@ def _evaluate_range(pool, slot_table, stamps, stamp, block_int, block_float, axi
             out[p, 2] = w
 
 
-@njit(parallel=True, **NUMBA_OPTS)
+@njit(parallel=True, **EXACT)
 def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                    cand, nearest, use_tree, ckeys, cvals, points, times, todo, out, status):
     """Evaluate the points ``todo`` (int64 indices) of ``points`` (n, 3), ``times`` (n,) into ``out``.
@@ -316,7 +317,7 @@ def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis
                         use_tree, ckeys, cvals, points, times, todo, c * chunk, min(n, (c + 1) * chunk), out, status)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _needed_row(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo,
                 q, row_keys, mark, dummy_pool, dummy_slots, dummy_stamps):
     """Mark the (snapshot, block) keys query ``todo[q]`` needs (own function: keeps the stencil code
@@ -333,7 +334,7 @@ def _needed_row(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_
             mark[row_keys[m]] = 1  # benign race: every writer stores 1
 
 
-@njit(parallel=True, **NUMBA_OPTS)
+@njit(parallel=True, **EXACT)
 def _needed_chunk(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo,
                   lo, hi, keys, mark):
     dummy_pool = np.empty((1, 1, 1, 1, 3), np.float32)
@@ -344,7 +345,7 @@ def _needed_chunk(block_int, block_float, axis_bounds, fp, ip, cand, nearest, us
                     q, keys[q - lo], mark, dummy_pool, dummy_slots, dummy_stamps)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def mark_needed(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo, mark):
     """Set ``mark[snapshot * nb + block] = 1`` (uint8, (n_snap * nb,)) for every pair the points ``todo`` need."""
     chunk = 1 << 15
@@ -355,7 +356,7 @@ def mark_needed(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_
                       lo, hi, keys, mark)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def cache_insert(ckeys, cvals, fp, ip, points, times, out, status):
     """Store the freshly computed values (status COMPUTED) under their (t, position) bucket. Serial."""
     csize = ckeys.shape[0]
@@ -373,7 +374,7 @@ def cache_insert(ckeys, cvals, fp, ip, points, times, out, status):
         cvals[c, 2] = out[p, 2]
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip, ckeys, cvals,
                  counters, x, y, z, t):
     """Scalar query with the cache (regular block lookup) → (u, v, w, status). ``counters``: [hits, lookups]."""
@@ -412,13 +413,13 @@ def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_b
 # and reruns). ``fg`` float64 ``[ox, oy, oz, hx, hy, hz, t0, dt]``: the DenseFlow geometry.
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _owning_block(i, B, nb):
     """Block along one axis that owns cell ``i`` (its stored points hold the cell's whole stencil)."""
     return min(i // B, nb - 1)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def block_velocity_at(pool, slot_table, block_int, gp, flag, fg, x, y, z, t):
     """Tricubic/cubic velocity at one point from the pool: bit-identical to ``kernels.velocity_at``
     on the assembled grid (same clamping, same weights, the same stencil core on a copy of the same
@@ -465,7 +466,7 @@ def flow_sample(data, fg, x, y, z, t):
 
 
 # numba passes jit_options on to jit, which takes cache; the stub of overload leaves cache out
-@overload(flow_sample, jit_options=dict(cache=True))  # type: ignore[typeddict-unknown-key]
+@overload(flow_sample, jit_options=CHECKED)  # type: ignore[arg-type]
 def _flow_sample_impl(data, fg, x, y, z, t):
     if isinstance(data, types.Array):
         def dense_impl(data, fg, x, y, z, t):
@@ -478,7 +479,7 @@ def _flow_sample_impl(data, fg, x, y, z, t):
     return None
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _axis_blocks(c, reach, o, h, n, B, nb):
     """Owning blocks [lo, hi] along one axis of the cells within ``reach`` of coordinate ``c``."""
     lo, _ = _cell(c - reach, o, h, n)
@@ -486,7 +487,7 @@ def _axis_blocks(c, reach, o, h, n, B, nb):
     return _owning_block(lo, B, nb), _owning_block(hi, B, nb)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _time_levels(ta, tb, t0, dt, n_snap):
     """Split-local snapshots [lo, hi] the cubic time stencil reads for any time in [ta, tb], widened by
     ``TIME_MARGIN`` snapshots each way: the step kernel reaches its end time by adding substeps, so it
@@ -501,7 +502,7 @@ def _time_levels(ta, tb, t0, dt, n_snap):
     return lo, hi
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_table, stamps, tick, seen,
                        missing):
     """The (snapshot * nb + block) keys the queries of ``rows`` (int64 (k,)) may read in the coming step.
@@ -542,7 +543,7 @@ def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_tab
     return n_needed, n_missing
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def block_velocity_batch(pool, slot_table, block_int, gp, flag, fg, points, times, out):
     """:func:`block_velocity_at` at ``points`` (n, 3), ``times`` (n,) into ``out`` (n, 3). Serial."""
     for p in range(points.shape[0]):
@@ -553,7 +554,7 @@ def block_velocity_batch(pool, slot_table, block_int, gp, flag, fg, points, time
         out[p, 2] = w
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def scan_rows(rows, slots, peak):
     """The first q whose row ``rows[slots[q]]`` holds a non-finite value, or -1; a row is a block's
     points as consecutive (u, v, w) triples. Raises ``peak`` (float64 (4,)) in place to the largest

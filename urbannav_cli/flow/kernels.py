@@ -18,8 +18,6 @@ These functions are ``@njit`` and may be called from other numba code (the batch
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from numba import njit, prange
 from llvmlite import ir
@@ -27,14 +25,15 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
-NUMBA_OPTS: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy")
+from ..common.jit import CHECKED, EXACT
+
 UIDX = np.uintp  # unsigned array indices: numba skips the negative-index wraparound test on every load
 SORT_MIN = 4096  # batches at least this large are evaluated in locality order (see locality_order)
 PARALLEL_MIN = SORT_MIN  # smaller batches run serially
 MAX_BUCKETS = 1 << 16  # most buckets of the locality sort (or as many as points, if more)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def catmull_rom_weights(s):
     """Weights of points (-1, 0, 1, 2) for fractional offset ``s`` in [0, 1]. Exact for quadratics."""
     s2 = s * s
@@ -47,13 +46,13 @@ def catmull_rom_weights(s):
     )
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def linear_weights(s):
     """Linear interpolation written on the Catmull-Rom stencil (-1, 0, 1, 2): (0, 1-s, s, 0)."""
     return (0.0, 1.0 - s, s, 0.0)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _cell(coord, origin, spacing, n):
     """Clamp ``coord`` to the axis, return (cell index i in [0, n-2], fraction s in [0, 1])."""
     f = (coord - origin) / spacing
@@ -70,7 +69,7 @@ def _cell(coord, origin, spacing, n):
     return i, f - i
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _clampi(i, n):
     if i < 0:
         return 0
@@ -79,13 +78,13 @@ def _clampi(i, n):
     return i
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def stencil_indices(i, n):
     """The 4 Catmull-Rom stencil indices (i-1 .. i+2) of cell ``i``, clamped to [0, n-1]."""
     return (_clampi(i - 1, n), _clampi(i, n), _clampi(i + 1, n), _clampi(i + 2, n))
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _unsigned(idx):
     return (UIDX(idx[0]), UIDX(idx[1]), UIDX(idx[2]), UIDX(idx[3]))
 
@@ -96,7 +95,7 @@ def flat_view(a):
 
 
 # numba passes jit_options on to jit, which takes cache; the stub of overload leaves cache out
-@overload(flat_view, inline="always", jit_options=dict(cache=True))  # type: ignore[typeddict-unknown-key]
+@overload(flat_view, inline="always", jit_options=CHECKED)  # type: ignore[arg-type]
 def _flat_view_impl(a):
     if a.layout == "C":
         return lambda a: a.reshape(a.size)
@@ -156,7 +155,7 @@ def columns_madd(typingctx, flat, col_offsets, col_weights, time_offsets, time_w
     return sig, codegen
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _columns(ix, iy, wx, wy, sx, sy, z0):
     """The 16 (a, b) column offsets ``ix[a] sx + iy[b] sy + z0`` and weights ``wx[a] wy[b]``, a-major."""
     x0, x1, x2, x3 = ix[0] * sx + z0, ix[1] * sx + z0, ix[2] * sx + z0, ix[3] * sx + z0
@@ -170,7 +169,7 @@ def _columns(ix, iy, wx, wy, sx, sy, z0):
     return offsets, weights
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def stencil_sum(flat, time_offsets, wt, ix, iy, iz, wx, wy, wz, stride_x, stride_y):
     """Σ_t wt[t] Σ_abc wx[a] wy[b] wz[c] g_t[ix[a], iy[b], iz[c], :] → (u, v, w) (the shared stencil core).
 
@@ -199,7 +198,7 @@ def stencil_sum(flat, time_offsets, wt, ix, iy, iz, wx, wy, wz, stride_x, stride
     )
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def grid_strides(grids):
     """(stride_t, stride_x, stride_y) in elements of C-contiguous grids ``(n, nx, ny, nz, 3)``."""
     stride_y = grids.shape[3] * 3
@@ -207,7 +206,7 @@ def grid_strides(grids):
     return grids.shape[1] * stride_x, stride_x, stride_y
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def time_bracket(t, t0, dt, n_times):
     """Clamped Catmull-Rom time stencil: (i0, i1, i2, i3, alpha) as in the paper's Algorithm 1."""
     if n_times == 1:
@@ -223,7 +222,7 @@ def time_bracket(t, t0, dt, n_times):
     return max(0, i - 1), i, i + 1, min(n_times - 1, i + 2), alpha
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def velocity_at(data, ox, oy, oz, hx, hy, hz, t0, dt, x, y, z, t):
     """Tricubic-in-space, cubic-in-time velocity at one point. Returns (u, v, w) floats.
 
@@ -248,7 +247,7 @@ def velocity_at(data, ox, oy, oz, hx, hy, hz, t0, dt, x, y, z, t):
     return stencil_sum(flat, offsets, catmull_rom_weights(alpha), ix, iy, iz, wx, wy, wz, stride_x, stride_y)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def velocity_at_trilinear(grid, ox, oy, oz, hx, hy, hz, x, y, z):
     """Trilinear velocity on one frozen snapshot ``grid`` (nx, ny, nz, 3) (Zermelo's model)."""
     nx, ny, nz = grid.shape[0], grid.shape[1], grid.shape[2]
@@ -273,7 +272,7 @@ def velocity_at_trilinear(grid, ox, oy, oz, hx, hy, hz, x, y, z):
     return u, v, w
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def counting_order(keys, n_keys):
     """Stable counting sort: indices (n,) int64 that visit ``keys`` (n,) in [0, n_keys) in ascending order."""
     counts = np.zeros(n_keys + 1, np.int64)
@@ -289,7 +288,7 @@ def counting_order(keys, n_keys):
     return order
 
 
-@njit(parallel=True, **NUMBA_OPTS)
+@njit(parallel=True, **EXACT)
 def locality_order(points, times, origin, spacing, shape, t0, dt, n_times, tile):
     """Visit order (n,) int64 of ``points`` (n, 3) / ``times`` (n,) grouped by (time cell, spatial tile).
 
@@ -318,7 +317,7 @@ def locality_order(points, times, origin, spacing, shape, t0, dt, n_times, tile)
     return counting_order(keys, n_time * tx * ty * tz)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _batch_range(data, origin, spacing, t0, dt, points, times, order, lo, hi, out):
     """Serial :func:`velocity_at` for the queries ``order[lo:hi]`` (the body of :func:`velocity_batch`)."""
     ox, oy, oz = origin[0], origin[1], origin[2]
@@ -332,7 +331,7 @@ def _batch_range(data, origin, spacing, t0, dt, points, times, order, lo, hi, ou
         out[p, 2] = w
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def parallel_chunks(n):
     """(number of chunks, chunk length) splitting n ≥ PARALLEL_MIN queries for the thread pool.
 
@@ -343,7 +342,7 @@ def parallel_chunks(n):
     return n_chunks, (n + n_chunks - 1) // n_chunks
 
 
-@njit(parallel=True, **NUMBA_OPTS)
+@njit(parallel=True, **EXACT)
 def velocity_batch(data, origin, spacing, t0, dt, points, times, out):
     """Batched :func:`velocity_at`: ``points`` (n, 3), ``times`` (n,), writes ``out`` (n, 3).
 

@@ -16,6 +16,7 @@ import numba as nb
 import numpy as np
 
 from ..common.errors import fail
+from ..common.jit import CHECKED, FAST
 from ..nek.format import gll_points
 
 BLOCK = 16  # grid points per block edge: unit of parallel work in plan building
@@ -40,7 +41,7 @@ def lagrange_tables(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return x, inv_denom, D
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(inline="always", **CHECKED)
 def _basis(r, nodes, inv_denom, out):
     """Lagrange basis l_i(r) on ``nodes`` into ``out`` (n,)."""
     n = nodes.size
@@ -54,7 +55,7 @@ def _basis(r, nodes, inv_denom, out):
 
 # ------------------------------------------------------------------------------------------ plan
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def _index_ranges(lo, hi, origin, spacing, shape, tol):
     """Per element, the inclusive grid-index range [i0, i1] covered by [lo, hi] (nel, 3)."""
     nel = lo.shape[0]
@@ -69,7 +70,7 @@ def _index_ranges(lo, hi, origin, spacing, shape, tol):
     return rng
 
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def _block_lists(rng, nblocks):
     """CSR lists (start (nb+1,), elements) of the elements overlapping each block, ascending ids."""
     nbx, nby, nbz = nblocks[0], nblocks[1], nblocks[2]
@@ -96,7 +97,7 @@ def _block_lists(rng, nblocks):
     return counts, elements
 
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def _newton(X, p, r0, nodes, inv_denom, D, lr, ls, lt, dr, ds, dt):
     """Invert the isoparametric map of element coords X (3, n, n, n) at point p (3,).
 
@@ -158,7 +159,7 @@ def _newton(X, p, r0, nodes, inv_denom, D, lr, ls, lt, dr, ds, dt):
     return r[0], r[1], r[2], np.inf
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, **CHECKED)
 def _locate(coords, affine, lo, hi, rng, starts, elements, origin, spacing, shape, nblocks, my_blocks,
             nodes, inv_denom, D, elem_out, ref_out):
     """Fill elem_out (npts,) / ref_out (npts, 3) for the points of ``my_blocks``; -1 where none holds them."""
@@ -367,7 +368,7 @@ BOX_CHUNK = 8  # boxes per parallel work item (scratch is allocated once per ite
 POINT_CHUNK = 2048  # per-point path: points per parallel work item
 
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def _element_extents(element, shape, nel):
     """Per element: index bounding box lo/hi (nel, 3) and point count (nel,)."""
     ny, nz = shape[1], shape[2]
@@ -386,7 +387,7 @@ def _element_extents(element, shape, nel):
     return lo, hi, count
 
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def _separable(e, lo, hi, element, ref, shape):
     """True if every point of the index box lo..hi belongs to ``e`` with r = r(i), s = s(j), t = t(k)."""
     ny, nz = shape[1], shape[2]
@@ -402,7 +403,7 @@ def _separable(e, lo, hi, element, ref, shape):
     return True
 
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def _build_schedule(element, ref, shape, nel, nodes, inv_denom):
     """Split the plan into box elements (boxes (nbox, 7): e, i0, j0, k0, px, py, pz; offsets
     (nbox, 3) into the 1D weight tables w (sum p, n) float32 per axis) and the remaining points,
@@ -468,7 +469,7 @@ def _build_schedule(element, ref, shape, nel, nodes, inv_denom):
     return boxes, offsets, wx, wy, wz, points
 
 
-@nb.njit(inline="always", fastmath=True, error_model="numpy", nogil=True, cache=True)
+@nb.njit(inline="always", **FAST)
 def _max_box_extents(boxes):
     """The largest y and z extents (py, pz) over the boxes (at least 1): the scratch sizes of
     :func:`_evaluate_boxes`."""
@@ -480,7 +481,7 @@ def _max_box_extents(boxes):
     return pym, pzm
 
 
-@nb.njit(inline="always", fastmath=True, error_model="numpy", nogil=True, cache=True)
+@nb.njit(inline="always", **FAST)
 def _contract_zy(field, e, c, py, pz, oy, oz, wy, wz, A, B):
     """The z then y contractions of component ``c`` of element ``e`` (see :func:`_evaluate_boxes`):
     A[c, iz, j, i] = Σ_k wz[iz, k] f[c, k, j, i], then B[c, iz, iy, i] = Σ_j wy[iy, j] A[c, iz, j, i]."""
@@ -504,7 +505,7 @@ def _contract_zy(field, e, c, py, pz, oy, oz, wy, wz, A, B):
                     B[c, iz, iy, i] += w * A[c, iz, j * n + i]
 
 
-@nb.njit(inline="always", fastmath=True, error_model="numpy", nogil=True, cache=True)
+@nb.njit(inline="always", **FAST)
 def _contract_x(B, wx, ox, i0, j0, k0, px, py, pz, ny, nz, out):
     """The x contraction out[ix, iy, iz, c] = Σ_i wx[ix, i] B[c, iz, iy, i] of one box into its rows
     of ``out`` (the box's corner grid point is (i0, j0, k0) of a grid with ny, nz points)."""
@@ -521,7 +522,7 @@ def _contract_x(B, wx, ox, i0, j0, k0, px, py, pz, ny, nz, out):
                     out[row + iz, c] = acc
 
 
-@nb.njit(parallel=True, fastmath=True, error_model="numpy", nogil=True, cache=True)
+@nb.njit(parallel=True, **FAST)
 def _evaluate_boxes(field, boxes, offsets, wx, wy, wz, shape, out):
     """Sum factorisation over the box elements; ``field`` (nel, ncomp, n, n*n) float32, out (npts, ncomp).
 
@@ -549,7 +550,7 @@ def _evaluate_boxes(field, boxes, offsets, wx, wy, wz, shape, out):
             _contract_x(B, wx, ox, i0, j0, k0, px, py, pz, ny, nz, out)
 
 
-@nb.njit(parallel=True, fastmath=True, error_model="numpy", nogil=True, cache=True)
+@nb.njit(parallel=True, **FAST)
 def _evaluate_points(field, element, ref, points, nodes, inv_denom, out):
     """Per-point tensor-product evaluation of ``points`` (0 where element < 0); ``field``
     (nel, ncomp, n, n*n) float32, out (npts, ncomp)."""

@@ -15,6 +15,7 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
+from ..common.jit import EXACT
 from ..nek.writer import gll_points, write_series, write_std
 from .solver import LatticeSpec
 
@@ -56,7 +57,7 @@ class ElementSampler:
         return velocity, pres.reshape(n, lx, lx, lx)
 
 
-@nb.njit(parallel=True, cache=True, error_model="numpy")
+@nb.njit(parallel=True, **EXACT)
 def _sample(cells, w_vel, w_p, u, rho, inv_u, p_scale, vel, pres):
     for p in nb.prange(cells.shape[0]):
         ux = np.float32(0.0)

@@ -16,6 +16,7 @@ import numba as nb
 import numpy as np
 
 from ..common.errors import fail
+from ..common.jit import CHECKED, EXACT
 
 
 class TurbulentInflow:
@@ -69,7 +70,7 @@ class TurbulentInflow:
         return out
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(**EXACT)
 def _modes_sum(spatial_re, spatial_im, rotor_re, rotor_im, amplitude, mean, envelope, out):
     """out (ny, nz, 3) = mean + envelope · Σ_m amplitude_m Re(spatial_m · rotor_m); modes outer, nodes
     inner (contiguous, vectorised), each node summed over m in order."""
@@ -177,7 +178,7 @@ def log_law_profile(y: np.ndarray, *, z0: float, delta: float) -> np.ndarray:
     return np.clip(np.log(np.maximum(y, z0) / z0) / np.log(delta / z0), 0.0, 1.0)
 
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def _splitmix64(x):
     """One splitmix64 round of uint64 ``x`` (Steele et al. 2014): a fixed bijective hash."""
     x = (x + np.uint64(0x9E3779B97F4A7C15))
@@ -186,7 +187,7 @@ def _splitmix64(x):
     return x ^ (x >> np.uint64(31))
 
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def _hash_one(seed, eddy, cycle, draw):
     """Uniform float64 in [0, 1) from the counter (seed, eddy, cycle, draw)."""
     h = _splitmix64(seed)
@@ -196,7 +197,7 @@ def _hash_one(seed, eddy, cycle, draw):
     return (h >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def _hash_uniform(seed, eddies, cycles, draw):
     out = np.empty(eddies.size)
     for i in range(eddies.size):
@@ -204,7 +205,7 @@ def _hash_uniform(seed, eddies, cycles, draw):
     return out
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(**EXACT)
 def _sem_sum(t, seed, phase, n_eddies, sigma, box_y, y_lo, z_lo, span, u_convect, y, z, norm, chol, mean, out):
     """out (ny, nz, 3) = U(y) e_x + a(y) · (1/√N) Σ_i ε_i f_σ(x - x_i): eddies in index order, serial,
     float32 accumulation per node (the same bits for any thread count or cache state)."""

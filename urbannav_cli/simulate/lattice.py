@@ -35,6 +35,8 @@ import numba as nb
 import numpy as np
 from numba import prange
 
+from ..common.jit import CHECKED, EXACT
+
 
 def _noalias_option() -> dict:
     """The jit option ``noalias=True`` (numba's ``Flags.noalias``: LLVM ``noalias`` on every pointer
@@ -75,10 +77,10 @@ W = np.array([1 / 3] + [1 / 18] * 6 + [1 / 36] * 12, dtype=np.float32)
 OPPOSITE = np.array([int(np.flatnonzero((C == -c).all(axis=1))[0]) for c in C], dtype=np.int64)
 MIRROR_Y = np.array([int(np.flatnonzero((C == c * (1, -1, 1)).all(axis=1))[0]) for c in C], dtype=np.int64)
 
-# No fastmath: every float32 operation is IEEE-rounded in program order (no reassociation, no
-# reciprocal, no FMA contraction), so the same inputs give the same bits whatever LLVM does to the
-# code: cold or warm numba cache, any thread count, any x86-64 CPU (docs/simulate.md, Determinism).
-_JIT = dict(cache=True, error_model="numpy")
+# No fastmath (common/jit.EXACT): every float32 operation is IEEE-rounded in program order (no
+# reassociation, no reciprocal, no FMA contraction), so the same inputs give the same bits whatever
+# LLVM does to the code: cold or warm numba cache, any thread count, any x86-64 CPU (docs/simulate.md,
+# Determinism).
 _F32 = np.float32
 _ONE, _TWO, _THIRD, _HALF = _F32(1.0), _F32(2.0), _F32(1.0 / 3.0), _F32(0.5)
 _W0, _W1, _W2 = _F32(1.0 / 3.0), _F32(1.0 / 18.0), _F32(1.0 / 36.0)
@@ -91,12 +93,12 @@ def tau_from_viscosity(nu_lattice: float) -> float:
     return 3.0 * nu_lattice + 0.5
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def _feq_term(r, base1, cu):
     return r * (base1 + _THREE * cu + _FOURHALF * cu * cu)
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def collide(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18,
             tau0, smag2, nut):
     """Regularised BGK + LES eddy viscosity on one cell's 19 pre-collision populations (float32).
@@ -144,13 +146,13 @@ def collide(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15
             feq(r2, base1, uy - uz) + k2 * (ayz - _TWO * pyz), feq(r2, base1, uz - uy) + k2 * (ayz - _TWO * pyz))
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def equilibrium(q, rho, ux, uy, uz):
     """Second-order equilibrium population ``q`` at density ``rho`` and velocity (ux, uy, uz)."""
     return _equilibrium_of(W[q], _F32(C[q, 0]), _F32(C[q, 1]), _F32(C[q, 2]), rho, ux, uy, uz)
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def _equilibrium_of(w, cx, cy, cz, rho, ux, uy, uz):
     """Equilibrium for weight ``w`` and velocity vector (cx, cy, cz), all float32."""
     cu = cx * ux + cy * uy + cz * uz
@@ -183,7 +185,7 @@ def stream_collide(f_in, f_out_views, nx, ny, nz, tau0, smag2, nu_t, nu_t_stride
                  plane_start, links, solid_cells, solid_start)
 
 
-@nb.njit(parallel=True, **NOALIAS, **_JIT)
+@nb.njit(parallel=True, **NOALIAS, **EXACT)
 def _step_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g13, g14, g15, g16, g17, g18, nx, ny, nz, tau0, smag2, nu_t, nu_t_stride, boundary_cells, plane_start, links, solid_cells, solid_start):
     """See :func:`stream_collide`; ``g0..g18``: output population q (ncell,). Bulk inner loop: in-plane
     index m, unsigned, branch-free; then the plane's boundary cells (branch-free gathers through the
@@ -292,7 +294,7 @@ def _step_kernel(f_in, g0, g1, g2, g3, g4, g5, g6, g7, g8, g9, g10, g11, g12, g1
             g18[cell] = W[18]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def write_inlet_ghosts(f, ncell, inlet_u, u_lattice):
     """Inlet ghost populations: equilibrium at ρ = 1 and velocity ``u_lattice · inlet_u`` ((nj, 3)
     float32, U∞; nj = ny·nz inlet nodes) into ``f[19·ncell + q·nj + j]`` (q outer: vectorised)."""
@@ -308,7 +310,7 @@ def write_inlet_ghosts(f, ncell, inlet_u, u_lattice):
             f[base + j] = _equilibrium_of(w, cx, cy, cz, _ONE, u[0, j], u[1, j], u[2, j])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def rewrite_slots(f, src, dst, save_base):
     """Pre-step rewrite ``f[dst[k]] = old f[src[k]]`` (k < nr), after saving the old ``f[dst[k]]``
     at ``f[save_base + k]``; ``f[save_base + nr:]`` is scratch. See ``solver.wall_shortcuts``.
@@ -323,7 +325,7 @@ def rewrite_slots(f, src, dst, save_base):
         f[dst[k]] = f[scratch + k]
 
 
-@nb.njit(parallel=True, **_JIT)
+@nb.njit(parallel=True, **EXACT)
 def macroscopic(f, ncell, rho_out, u_out):
     """Density (ncell,) and velocity (ncell, 3) in lattice units from populations ``f``."""
     for cell in prange(ncell):
@@ -343,7 +345,7 @@ def macroscopic(f, ncell, rho_out, u_out):
         u_out[cell, 2] = jz / rho
 
 
-@nb.njit(cache=True)
+@nb.njit(**CHECKED)
 def first_bad_cell(rho, u, solid, u_max):
     """Flat id of the first fluid cell with non-finite ρ or u, or |u| > ``u_max``; -1 if none."""
     lim2 = u_max * u_max
@@ -357,7 +359,7 @@ def first_bad_cell(rho, u, solid, u_max):
     return -1
 
 
-@nb.njit(parallel=True, **_JIT)
+@nb.njit(parallel=True, **EXACT)
 def fill_equilibrium(f, ncell, rho, u):
     """Set ``f`` to the equilibrium of ``rho`` (ncell,) and ``u`` (ncell, 3)."""
     for cell in prange(ncell):
@@ -365,7 +367,7 @@ def fill_equilibrium(f, ncell, rho, u):
             f[q * ncell + cell] = equilibrium(q, rho[cell], u[cell, 0], u[cell, 1], u[cell, 2])
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def _wale_nut(g00, g01, g02, g10, g11, g12, g20, g21, g22, cw2):
     """WALE eddy viscosity (Nicoud & Ducros 1999) of the velocity gradient ``g_ij = ∂u_i/∂x_j``
     (lattice units, Δ = 1): ν_t = Cw² (Sd:Sd)^{3/2} / ((S:S)^{5/2} + (Sd:Sd)^{5/4}), with
@@ -393,7 +395,7 @@ def _wale_nut(g00, g01, g02, g10, g11, g12, g20, g21, g22, cw2):
     return nut if pos else _F32(0.0)
 
 
-@nb.njit(parallel=True, **_JIT)
+@nb.njit(parallel=True, **EXACT)
 def velocity_planes(f, nx, ny, nz, ux, uy, uz):
     """Velocity (lattice units) of populations ``f`` into ``ux``, ``uy``, ``uz`` (ncell,) float32 each:
     the same arithmetic as :func:`macroscopic`, laid out for a vectorised loop per z plane."""
@@ -413,7 +415,7 @@ def velocity_planes(f, nx, ny, nz, ux, uy, uz):
             uz[c] = (f5 - f6 + f11 - f12 - f13 + f14 + f15 - f16 - f17 + f18) / rho
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def _neighbour(u, solid, a, c, sign):
     """u at neighbour ``a`` of node ``c``, or the ghost ``sign · u[c]`` where ``a`` is solid. Both
     values are loaded unconditionally and then selected, so a loop over cells stays branch-free
@@ -423,7 +425,7 @@ def _neighbour(u, solid, a, c, sign):
     return at_a if solid[a] == 0 else ghost
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def _one_sided(ux, uy, uz, solid, a, b, c, m1):
     """Forward (to neighbour ``b``) and backward (from neighbour ``a``) differences of (u_x, u_y, u_z)
     at node ``c``, ghost values as in :func:`_neighbour`: (p0, p1, p2, m0, m1, m2)."""
@@ -433,7 +435,7 @@ def _one_sided(ux, uy, uz, solid, a, b, c, m1):
             v0 - _neighbour(uy, solid, a, c, m1), w0 - _neighbour(uz, solid, a, c, m1))
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def _wale_cell(ux, uy, uz, solid, c, dxm, dxp, inlet, outlet, cz_m, cz_p, bottom, top, cw2):
     """ν_t of node ``c`` (see :func:`wale_viscosity`): ``dxm``/``dxp`` the offsets to its x
     neighbours (0 at the inlet/outlet face, ``inlet``/``outlet`` say which), ``cz_m``/``cz_p`` its
@@ -470,7 +472,7 @@ def _wale_cell(ux, uy, uz, solid, c, dxm, dxp, inlet, outlet, cz_m, cz_p, bottom
     return nu if solid[c] == 0 else _F32(0.0)
 
 
-@nb.njit(**_JIT, **NOALIAS)
+@nb.njit(**EXACT, **NOALIAS)
 def _wale_row(ux, uy, uz, solid, row, ny, dxm, dxp, inlet, outlet, row_zm, row_zp, cw2, nu_out):
     """ν_t of the ``ny`` nodes of one x row starting at flat index ``row`` (uint64; ``row_zm``,
     ``row_zp``: the same row in the z planes below and above). The first and last rows of y are
@@ -487,7 +489,7 @@ def _wale_row(ux, uy, uz, solid, row, ny, dxm, dxp, inlet, outlet, row_zm, row_z
                                      False, True, cw2)
 
 
-@nb.njit(parallel=True, **_JIT, **NOALIAS)
+@nb.njit(parallel=True, **EXACT, **NOALIAS)
 def wale_viscosity(ux, uy, uz, solid, nx, ny, nz, cw2, nu_out):
     """WALE eddy viscosity (ncell,) float32 (lattice units) from the velocity ``ux, uy, uz`` (ncell,)
     float32 each (lattice units; :func:`velocity_planes` of the current populations, i.e. the
@@ -537,7 +539,7 @@ def aa_views(a, ncp):
     return tuple(a[q * ncp:(q + 1) * ncp] for q in range(Q))
 
 
-@nb.njit(parallel=True, **NOALIAS, **_JIT)
+@nb.njit(parallel=True, **NOALIAS, **EXACT)
 def _aa_even_kernel(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12, a13, a14, a15, a16, a17, a18, pplane,
                     nz, run_m, run_len, run_nu, run_start, tau0, smag2, nu_t, nu_t_stride):
     """Even AA step: each fluid cell reads its own 19 slots, collides, writes population q into slot
@@ -575,7 +577,7 @@ def _aa_even_kernel(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12, a13, 
                 a17[c] = t[18]
 
 
-@nb.njit(parallel=True, **NOALIAS, **_JIT)
+@nb.njit(parallel=True, **NOALIAS, **EXACT)
 def _aa_odd_kernel(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12, a13, a14, a15, a16, a17, a18, nyp, pplane,
                    nz, run_m, run_len, run_nu, run_start, tau0, smag2, nu_t, nu_t_stride):
     """Odd AA step: each fluid cell x reads population q from slot opp(q) of x - c_q, collides, and
@@ -646,7 +648,7 @@ def aa_step(views, odd, nyp, pplane, nz, runs, tau0, smag2, nu_t, nu_t_stride):
         _aa_even_kernel(*views, pplane, nz, *runs, tau0, smag2, nu_t, stride)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def copy_slots(a, src, dst):
     """Pre-step boundary fill ``a[dst[k]] = a[src[k]]`` (k < n). The targets are slots no fluid cell
     owns (ghost and solid nodes', or a boundary link's), disjoint from the sources, so the order does
@@ -655,7 +657,7 @@ def copy_slots(a, src, dst):
         a[dst[k]] = a[src[k]]
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def _moments(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18):
     """(ρ, u_x, u_y, u_z) of one cell's 19 populations: the float32 arithmetic of :func:`macroscopic`
     and :func:`velocity_planes` (left-to-right sums in q order, then one division each)."""
@@ -665,7 +667,7 @@ def _moments(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f1
             (f5 - f6 + f11 - f12 - f13 + f14 + f15 - f16 - f17 + f18) / rho)
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(inline="always", **EXACT)
 def _slot_base(q, odd, z, nz, pplane, nyp, ncp):
     """Index of post-collision population ``q`` of the cell at padded in-plane index 0 of plane ``z``
     (add the cell's padded in-plane index), after an odd or even step (see :func:`aa_slot`)."""
@@ -674,7 +676,7 @@ def _slot_base(q, odd, z, nz, pplane, nyp, ncp):
     return np.uint64(OPPOSITE[q] * ncp + z * pplane + nyp + 1)
 
 
-@nb.njit(parallel=True, **NOALIAS, **_JIT)
+@nb.njit(parallel=True, **NOALIAS, **EXACT)
 def aa_moments(a, odd, nx, ny, nz, solid, rho_out, ux, uy, uz):
     """Density and velocity (lattice units) of the post-collision populations held in AA array ``a``
     after an even (``odd`` False) or odd step, on the unpadded lattice: ``rho_out``, ``ux``, ``uy``,

@@ -29,10 +29,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..common.jit import EXACT
 from ..env.kernels import heading_vector
 from ..flow.kernels import catmull_rom_weights, velocity_at_trilinear
 
-NUMBA = dict(cache=True, nogil=True, error_model="numpy")
 
 # Layout of the ``weights`` array handed to the kernels (float64).
 W_YAW, W_PITCH, W_THRUST, W_ALPHA, W_BETA, W_KAPPA, W_COLLISION, W_MARGIN = range(8)
@@ -40,7 +40,7 @@ W_DT, W_SUBSTEPS, W_T_MAX, W_TURN_MAX, W_SPEED_MAX, W_TIME, W_PITCH_MAX = range(
 N_WEIGHTS = 15
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def box_distance(x, y, z, box):
     """Signed distance from (x, y, z) to the box ``box`` (3, 2): negative inside (penetration)."""
     dx = max(box[0, 0] - x, x - box[0, 1])
@@ -54,7 +54,7 @@ def box_distance(x, y, z, box):
     return outside + inside
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def bspline_value(cps, knots, s):
     """Clamped cubic B-spline with control points ``cps`` (n,) and ``knots`` (n + 4,) at s ∈ [0, 1]."""
     n = cps.shape[0]
@@ -89,7 +89,7 @@ def clamped_knots(n_cp: int) -> np.ndarray:
     return np.concatenate([np.zeros(4), interior, np.ones(4)])
 
 
-@njit(**NUMBA)
+@njit(nogil=True, **EXACT)
 def plan_controls(params, knots, weights, n_steps, out):
     """Env actions (V, Δψ, Δϑ) of steps 0..n_steps-1 into ``out`` (n_steps, 3); after T_f the plan
     holds its final thrust with no turn. Returns the number of planned steps ceil(T_f / dt)."""
@@ -109,7 +109,7 @@ def plan_controls(params, knots, weights, n_steps, out):
     return planned
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def uav_rates(x, y, z, psi, theta, thrust, yaw_rate, pitch_rate, grid, origin, spacing):
     """Time derivative of (x, y, z, ψ, ϑ): thrust along the heading plus the frozen flow."""
     hx, hy, hz = heading_vector(psi, theta)
@@ -118,7 +118,7 @@ def uav_rates(x, y, z, psi, theta, thrust, yaw_rate, pitch_rate, grid, origin, s
     return thrust * hx + uf, thrust * hy + vf, thrust * hz + wf, yaw_rate, pitch_rate
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def running_cost(x, y, z, buildings, lower, upper, weights):
     """φ_obs plus the collision and domain penalties at one point (per unit time)."""
     alpha = weights[W_ALPHA]
@@ -141,7 +141,7 @@ def running_cost(x, y, z, buildings, lower, upper, weights):
     return cost
 
 
-@njit(**NUMBA)
+@njit(nogil=True, **EXACT)
 def plan_cost(params, knots, state0, target, grid, origin, spacing, buildings, lower, upper, weights,
               path):
     """Cost J of plan ``params`` from ``state0`` = (x, y, z, ψ, ϑ) on the frozen ``grid``.
@@ -193,7 +193,7 @@ def plan_cost(params, knots, state0, target, grid, origin, spacing, buildings, l
     return cost
 
 
-@njit(**NUMBA)
+@njit(nogil=True, **EXACT)
 def plan_cost_and_gradient(params, knots, state0, target, grid, origin, spacing, buildings, lower, upper,
                            weights, fd_step, grad, path):
     """J and its forward-difference gradient (written into ``grad``) in one compiled call."""
@@ -209,7 +209,7 @@ def plan_cost_and_gradient(params, knots, state0, target, grid, origin, spacing,
     return j0
 
 
-@njit(**NUMBA)
+@njit(nogil=True, **EXACT)
 def plan_costs_batch(params, knots, states, targets, grid, origin, spacing, buildings, lower, upper, weights,
                      out):
     """J for many plans at once: ``params`` (m, 3n+1), ``states`` (m, 5), ``targets`` (m, 3) → ``out`` (m,).
@@ -230,7 +230,7 @@ def plan_costs_batch(params, knots, states, targets, grid, origin, spacing, buil
 # is bit-identical to :func:`velocity_at_trilinear` (same cells, weights and summation order).
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _knot_span(knots, s, n):
     """The knot span of s in (0, 1): the largest ``span`` in [3, n - 1] with knots[span] <= s."""
     span = 3
@@ -239,7 +239,7 @@ def _knot_span(knots, s, n):
     return span
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _basis_raise_degree(knots, s, span, d, prev, cur):
     """Cox-de Boor: the degree-``d`` basis values of indices span-d .. span into ``cur`` from the degree
     d-1 values of indices span-(d-1) .. span in ``prev``, then copied back into ``prev``."""
@@ -259,7 +259,7 @@ def _basis_raise_degree(knots, s, span, d, prev, cur):
         prev[r] = cur[r]
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _basis_and_derivative(knots, span, cubic, deg2, basis, dbasis):
     """The cubic basis values ``cubic`` into ``basis`` and their s-derivatives, from the degree-2 values
     ``deg2`` of indices span-2 .. span, into ``dbasis``."""
@@ -278,7 +278,7 @@ def _basis_and_derivative(knots, span, cubic, deg2, basis, dbasis):
         dbasis[r] = dv
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def bspline_basis(knots, s, basis, dbasis, work):
     """The 4 nonzero cubic basis functions at s and their s-derivatives into ``basis``/``dbasis`` (4,)
     (``work``: scratch (3, 4)).
@@ -309,7 +309,7 @@ def bspline_basis(knots, s, basis, dbasis, work):
     return span - 3
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _axis(coord, origin, spacing, n):
     """Cell, fraction and d(fraction)/d(coord) of one axis, clamped like ``_cell`` (derivative 0 outside)."""
     f = (coord - origin) / spacing
@@ -329,7 +329,7 @@ def _axis(coord, origin, spacing, n):
     return i, f - i, inside / spacing
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _trilinear_into(data, m, i, j, k, sx, sy, sz, gx, gy, gz, weight, out):
     """out[c, 0:3] += weight ∇u_c, out[c, 4] += weight u_c, for snapshot ``m`` of ``data``.
 
@@ -382,7 +382,7 @@ def _trilinear_into(data, m, i, j, k, sx, sy, sz, gx, gy, gz, weight, out):
     out[2, 2] += weight * z2
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def flow_jacobian(data, t0, dts, origin, spacing, x, y, z, t, out, tmp):
     """Velocity of the model at (x, y, z, t) and its derivatives into ``out`` (3, 5):
     out[c] = (∂u_c/∂x, ∂u_c/∂y, ∂u_c/∂z, ∂u_c/∂t, u_c) (``tmp``: scratch (3, 5))."""
@@ -422,7 +422,7 @@ def flow_jacobian(data, t0, dts, origin, spacing, x, y, z, t, out, tmp):
             out[c, 3] += dw[q] / dts * tmp[c, 4]
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def box_distance_gradient(x, y, z, box, out):
     """Signed distance to ``box`` (as :func:`box_distance`) and its gradient into ``out`` (3,)."""
     d = (max(box[0, 0] - x, x - box[0, 1]), max(box[1, 0] - y, y - box[1, 1]), max(box[2, 0] - z, z - box[2, 1]))
@@ -449,7 +449,7 @@ def box_distance_gradient(x, y, z, box, out):
     return d[am]
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def running_cost_gradient(x, y, z, buildings, lower, upper, weights, grad, g):
     """:func:`running_cost` at one point and its gradient w.r.t. (x, y, z) into ``grad`` (3,)
     (``g``: scratch (3,))."""
@@ -492,7 +492,7 @@ def running_cost_gradient(x, y, z, buildings, lower, upper, weights, grad, g):
     return cost
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _rates_tangent(q, dq, thrust, dthrust, yaw_rate, dyaw, pitch_rate, dpitch, t, dtt, data, t0, dts, origin,
                    spacing, jac, tmp, k, dk, n_active):
     """k = f(q) (5,) and its tangent dk[:, :n_active] = ∂f/∂q dq + ∂f/∂u du + ∂f/∂t dt (none when
@@ -519,7 +519,7 @@ def _rates_tangent(q, dq, thrust, dthrust, yaw_rate, dyaw, pitch_rate, dpitch, t
         dk[4, p] = dpitch[p]
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _step_timing(kstep, dt, t_final, t_max):
     """Step ``kstep`` of :func:`rollout`: (last, step length, spline parameter s of its midpoint,
     ds/d params[it_f]). The last step is shortened to end at T_f; s is clipped at 1 (derivative 0)."""
@@ -534,7 +534,7 @@ def _step_timing(kstep, dt, t_final, t_max):
     return last, step, s, ds_dp
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _spline_controls(params, knots, n, s, basis, dbasis, work):
     """The yaw, pitch and thrust splines of ``params`` at s and their s-derivatives (basis into
     ``basis``/``dbasis``): (first control point, vy, vp, vt, dvy, dvp, dvt)."""
@@ -555,7 +555,7 @@ def _spline_controls(params, knots, n, s, basis, dbasis, work):
     return first, vy, vp, vt, dvy, dvp, dvt
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _control_tangents(na, first, basis, dvy, dvp, dvt, ds_dp, turn_scale, speed_max, last, t_max, substeps,
                       dyaw, dpitch, dthrust, dh):
     """Tangents of the step's held controls and substep length over the first ``na`` variables
@@ -578,7 +578,7 @@ def _control_tangents(na, first, basis, dvy, dvp, dvt, ds_dp, turn_scale, speed_
         dh[0] = t_max / substeps
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _effort_tangent(na, ry, rp, rt, yaw_rate, pitch_rate, thrust, dyaw, dpitch, dthrust, effort, h, substeps,
                     dh, dcost):
     """dcost[:na] += the tangent of the held control's effort over the step (substeps * h * effort)."""
@@ -587,7 +587,7 @@ def _effort_tangent(na, ry, rp, rt, yaw_rate, pitch_rate, thrust, dyaw, dpitch, 
         dcost[p] += substeps * (dh[p] * effort + h * deff)
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _stage_point(stage, c, sub, h, s_now, ds_now, ks, dks, dh, na, q, dq, dtt):
     """The state ``q`` at which RK4 stage ``stage`` (node c) evaluates the rates, its tangent ``dq`` and
     the tangent ``dtt`` of the stage's flow time, over the first ``na`` variables."""
@@ -602,7 +602,7 @@ def _stage_point(stage, c, sub, h, s_now, ds_now, ks, dks, dh, na, q, dq, dtt):
                 dq[a, p] = ds_now[a, p] + c * (h * dks[stage - 1, a, p] + dh[p] * ks[stage - 1, a])
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _rk4_update(h, pitch_max, s_now, ds_now, ks, dks, dh, na):
     """Advance ``s_now`` one RK4 substep from the stage rates ``ks``, clip the pitch, and advance its
     tangent ``ds_now`` over the first ``na`` variables (a clipped pitch has zero tangent)."""
@@ -619,7 +619,7 @@ def _rk4_update(h, pitch_max, s_now, ds_now, ks, dks, dh, na):
             ds_now[4, p] = 0.0
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _running_cost_tangent(na, g3, ds_now, dh, h, c0, c1, dc0, dcost):
     """dcost[:na] += the tangent of the substep's trapezoid on φ_obs (running cost c0 → c1, gradient
     ``g3`` at the new point); ``dc0`` becomes the new point's running-cost tangent."""
@@ -629,7 +629,7 @@ def _running_cost_tangent(na, g3, ds_now, dh, h, c0, c1, dc0, dcost):
         dc0[p] = dc1
 
 
-@njit(inline="always", **NUMBA)
+@njit(inline="always", nogil=True, **EXACT)
 def _write_gradient(n, n_par, it_f, kappa, ex, ey, ez, dcost, ds_now, grad):
     """dJ/dparams into ``grad``: the accumulated ``dcost`` plus the terminal miss term, mapped from the
     internal order (T_f, cp 0 yaw/pitch/thrust, cp 1 ...) to the params order."""
@@ -638,7 +638,7 @@ def _write_gradient(n, n_par, it_f, kappa, ex, ey, ez, dcost, ds_now, grad):
         grad[dest] = dcost[p] + 2.0 * kappa * (ex * ds_now[0, p] + ey * ds_now[1, p] + ez * ds_now[2, p])
 
 
-@njit(**NUMBA)
+@njit(nogil=True, **EXACT)
 def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spacing, buildings, lower, upper,
             weights, want_grad, grad, path):
     """Cost J of plan ``params`` (see the module docstring) in the model ``data`` (nt, nx, ny, nz, 3)
@@ -732,7 +732,7 @@ def rollout(params, knots, state0, target, data, t_start, t0, dts, origin, spaci
     return cost
 
 
-@njit(**NUMBA)
+@njit(nogil=True, **EXACT)
 def replay_outcome(params, knots, state0, target, data, t_start, t0, dts, origin, spacing, buildings, lower,
                    upper, weights, target_radius, max_steps):
     """Replay plan ``params`` open loop in the model (the env's action table: full steps of dt, after
