@@ -69,6 +69,23 @@ def test_a_consumer_of_several_copies_goes_to_the_pool_when_they_do_not_fit(data
     assert isinstance(make_flow(between, index, "test", copies=INFLUENCE_DENSE_COPIES), BlockFlow)
 
 
+def test_the_env_sources_packed_vectors_are_the_head_of_the_fields_by_their_named_slots(dataset):
+    """``fg``/``gp`` of a BlockFlow (and the env's flow geometry) are the first FG_SIZE/GP_SIZE slots of
+    its FlowField's ``fp``/``ip``, each slot what its name says."""
+    from urbannav_cli.flow import block_kernels as bk
+    from urbannav_cli.flow.source import kernel_geometry
+
+    index, cfg = dataset
+    flow = make_flow(on_blocks(cfg), index, "test")
+    fp, ip = flow.field.fp, flow.field.ip
+    assert np.array_equal(flow.fg, fp[:bk.FG_SIZE]) and np.array_equal(flow.gp, ip[:bk.GP_SIZE])
+    assert np.array_equal(kernel_geometry(flow), flow.fg)
+    assert np.array_equal(kernel_geometry(make_flow(cfg, index, "test")), flow.fg)  # the dense split's
+    assert (fp[bk.F_T0], fp[bk.F_DT], fp[bk.F_HY]) == (flow.t0, flow.dt, flow.spacing[1])
+    assert (ip[bk.I_NX], ip[bk.I_NZ], ip[bk.I_NSNAP], ip[bk.I_BLOCK]) == (43, 13, 4, 10)
+    assert ip[bk.I_LINEAR] == (cfg["flow"]["mode"] == "trilinear") and len(fp) == bk.FP_SIZE
+
+
 def test_block_velocity_equals_dense_bit_for_bit(dataset):
     index, cfg = dataset
     dense = make_flow(cfg, index, "train")

@@ -14,7 +14,7 @@ from gymnasium import spaces
 
 from ..common.errors import fail
 from ..common.runtime import prefer_threading_layer
-from ..flow.source import AHEAD_FACTOR, FlowSource, Neighbourhood, Request
+from ..flow.source import AHEAD_FACTOR, FlowSource, Neighbourhood, Request, kernel_geometry
 from . import kernels as K
 from .episodes import sample_episode
 from .params import EnvSpec
@@ -163,7 +163,7 @@ class BatchCore:
         flow.check_capacity(int(n), self._still_air_reach(), float(spec.params[K.P_DT]), f"{int(n)} UAVs")
         if self._patch_later:
             flow.check_capacity(int(n), self._patch_reach, 0.0, f"the flow patches of {int(n)} UAVs")
-        self.flow_geom = np.array([*flow.origin, *flow.spacing, flow.t0, flow.dt], np.float64)
+        self.flow_geom = kernel_geometry(flow)  # fg of flow/block_kernels.py
         self.snapshot_range = (int(flow.first_snapshot), int(flow.first_snapshot) + int(flow.n_times))
         n, s = self.n, spec
         self.state = np.zeros((n, 5))  # x, y, z, ψ, ϑ

@@ -13,10 +13,11 @@ Conventions (lengths in h, velocity in U_inf, time in h/U_inf, angles in rad):
 - Pitch is clipped to [-ϑ_max, ϑ_max] (``env.pitch_max``) after every substep; yaw is wrapped to [-π, π).
 
 ``params`` is a float64 vector; its slots are the ``P_*`` constants below (built by
-:func:`urbannav_cli.env.params.env_spec` into ``EnvSpec.params``). ``flow_geom`` is ``[ox, oy, oz, hx, hy, hz, t0, dt]``
-of the flow (``data`` its float32 (T, nx, ny, nz, 3) array, or a BlockFlow's block source tuple,
-which sets its miss flag instead of reading a block that is not resident). ``buildings`` is
-``(nb, 6)`` rows ``[x0, x1, y0, y1, z0, z1]``.
+:func:`urbannav_cli.env.params.env_spec` into ``EnvSpec.params``). ``flow_geom`` is ``fg``,
+``[ox, oy, oz, hx, hy, hz, t0, dt]`` (slots ``F_*`` of :mod:`urbannav_cli.flow.block_kernels`, filled
+by :func:`urbannav_cli.flow.source.kernel_geometry`) of the flow (``data`` its float32
+(T, nx, ny, nz, 3) array, or a BlockFlow's block source tuple, which sets its miss flag instead of
+reading a block that is not resident). ``buildings`` is ``(nb, 6)`` rows ``[x0, x1, y0, y1, z0, z1]``.
 
 numba's cache of these kernels embeds :func:`urbannav_cli.flow.kernels.velocity_at` (and the block
 kernels); numba itself

@@ -1,10 +1,14 @@
 """numba kernels of the block path: block lookup, tricubic/cubic evaluation, IDW blend, cache.
 
-Packed parameters (so the scalar call pays for few arguments):
+Packed parameters (so the scalar call pays for few arguments), read and filled by their named slots
+(the ``F_*`` and ``I_*`` constants below, and :func:`pack_geometry`, :func:`pack_grid`):
 
 * ``fp`` float64: ``[ox, oy, oz, hx, hy, hz, t_first, dt, Q]`` — grid origin and spacing (h), time of
-  the split's first snapshot and snapshot spacing (h/U_inf), cache quantum ``Q = 10**precision``.
-* ``ip`` int64: ``[nx, ny, nz, nbx, nby, nbz, B, n_snap, linear, cache_on]``.
+  the split's first snapshot and snapshot spacing (h/U_inf), cache quantum ``Q = 10**precision``;
+  ``fg``, the flow geometry of the env's sources, is its first :data:`FG_SIZE` slots.
+* ``ip`` int64: ``[nx, ny, nz, nbx, nby, nbz, B, n_snap, linear, cache_on]`` — grid points and blocks
+  per axis, block size (cells), snapshots in the split, trilinear mode, cache on; ``gp``, the env's
+  block source's, is its first :data:`GP_SIZE` slots.
 * ``block_int`` (nb, 6) / ``block_float`` (nb, 9) / ``axis_bounds`` (2, 3, nbmax): see
   :class:`urbannav_cli.blocks.layout.BlockLayout`.
 * ``slot_table`` int32 (n_snap, nb): pool slot of (split-local snapshot, block), -1 if not resident.
@@ -31,6 +35,47 @@ from numba.extending import overload
 from ..common.jit import CHECKED, EXACT
 from .kernels import PARALLEL_MIN, UIDX, _cell, catmull_rom_weights, flat_view, grid_strides, \
     linear_weights, parallel_chunks, stencil_indices, stencil_sum, time_bracket, velocity_at
+
+# Slots of the packed parameter vectors (module constants, which numba freezes into the kernels).
+F_OX, F_OY, F_OZ = 0, 1, 2  # grid origin, h
+F_HX, F_HY, F_HZ = 3, 4, 5  # grid spacing, h
+F_T0, F_DT = 6, 7  # time of the split's first snapshot, snapshot spacing, h/U_inf
+FG_SIZE = 8  # fg ends here
+F_QUANTUM = 8  # fp only: the cache quantum Q = 10**precision
+FP_SIZE = 9
+I_NX, I_NY, I_NZ = 0, 1, 2  # grid points per axis
+I_NBX, I_NBY, I_NBZ = 3, 4, 5  # blocks per axis
+I_BLOCK, I_NSNAP = 6, 7  # block size B (cells), snapshots in the split
+GP_SIZE = 8  # gp ends here
+I_LINEAR, I_CACHE = 8, 9  # ip only: 1 for trilinear interpolation, 1 with the query cache on
+IP_SIZE = 10
+
+
+def pack_geometry(origin, spacing, t0: float, dt: float, quantum: float | None = None) -> np.ndarray:
+    """``fg`` float64 (FG_SIZE,): origin (3,) and spacing (3,) in h, t0 and dt in h/U_inf; with
+    ``quantum``, ``fp`` (FP_SIZE,)."""
+    out = np.empty(FG_SIZE if quantum is None else FP_SIZE, np.float64)
+    out[F_OX:F_OZ + 1] = origin
+    out[F_HX:F_HZ + 1] = spacing
+    out[F_T0], out[F_DT] = t0, dt
+    if quantum is not None:
+        out[F_QUANTUM] = quantum
+    return out
+
+
+def pack_grid(shape, blocks_per_axis, block_size: int, n_snap: int, linear: bool | None = None,
+              cache_on: bool | None = None) -> np.ndarray:
+    """``gp`` int64 (GP_SIZE,): grid points (3,) and blocks (3,) per axis, block size, snapshots; with
+    ``linear`` and ``cache_on``, ``ip`` (IP_SIZE,)."""
+    full = linear is not None
+    out = np.empty(IP_SIZE if full else GP_SIZE, np.int64)
+    out[I_NX:I_NZ + 1] = shape
+    out[I_NBX:I_NBZ + 1] = blocks_per_axis
+    out[I_BLOCK], out[I_NSNAP] = block_size, n_snap
+    if full:
+        out[I_LINEAR], out[I_CACHE] = int(bool(linear)), int(bool(cache_on))
+    return out
+
 
 COMPUTED, MISSING, CACHE_HIT = 0, 1, 2
 MAX_KEYS = 32  # 8 containing blocks × 4 time levels
@@ -59,23 +104,23 @@ def clamp_query(fp, ip, x, y, z, t):
 
     Returns (x, y, z, t, qx, qy, qz, qt) with q* the integer bucket (0 when the cache is off).
     """
-    n_snap = ip[7]
-    lo_t = fp[6]
-    hi_t = fp[6] + (n_snap - 1) * fp[7]
-    x = _clampf(x, fp[0], fp[0] + (ip[0] - 1) * fp[3])
-    y = _clampf(y, fp[1], fp[1] + (ip[1] - 1) * fp[4])
-    z = _clampf(z, fp[2], fp[2] + (ip[2] - 1) * fp[5])
+    n_snap = ip[I_NSNAP]
+    lo_t = fp[F_T0]
+    hi_t = fp[F_T0] + (n_snap - 1) * fp[F_DT]
+    x = _clampf(x, fp[F_OX], fp[F_OX] + (ip[I_NX] - 1) * fp[F_HX])
+    y = _clampf(y, fp[F_OY], fp[F_OY] + (ip[I_NY] - 1) * fp[F_HY])
+    z = _clampf(z, fp[F_OZ], fp[F_OZ] + (ip[I_NZ] - 1) * fp[F_HZ])
     t = _clampf(t, lo_t, hi_t)
     qx = qy = qz = qt = 0
-    if ip[9]:
-        Q = fp[8]
+    if ip[I_CACHE]:
+        Q = fp[F_QUANTUM]
         qx = int(np.rint(x * Q))
         qy = int(np.rint(y * Q))
         qz = int(np.rint(z * Q))
         qt = int(np.rint(t * Q))
-        x = _clampf(qx / Q, fp[0], fp[0] + (ip[0] - 1) * fp[3])
-        y = _clampf(qy / Q, fp[1], fp[1] + (ip[1] - 1) * fp[4])
-        z = _clampf(qz / Q, fp[2], fp[2] + (ip[2] - 1) * fp[5])
+        x = _clampf(qx / Q, fp[F_OX], fp[F_OX] + (ip[I_NX] - 1) * fp[F_HX])
+        y = _clampf(qy / Q, fp[F_OY], fp[F_OY] + (ip[I_NY] - 1) * fp[F_HY])
+        z = _clampf(qz / Q, fp[F_OZ], fp[F_OZ] + (ip[I_NZ] - 1) * fp[F_HZ])
         t = _clampf(qt / Q, lo_t, hi_t)
     return x, y, z, t, qx, qy, qz, qt
 
@@ -152,13 +197,13 @@ def _layout_candidates(fp, ip, axis_bounds, x, y, z):
     Returns (ax0, ax1, nax, ay0, ay1, nay, az0, az1, naz): along each axis the (at most 2) block
     indices whose owned closed interval contains the coordinate, ascending, and how many there are.
     """
-    B = ip[6]
-    fx = (x - fp[0]) / fp[3]
-    fy = (y - fp[1]) / fp[4]
-    fz = (z - fp[2]) / fp[5]
-    ax0, ax1, nax = _axis_candidates(fx, x, 0, B, ip[3], axis_bounds)
-    ay0, ay1, nay = _axis_candidates(fy, y, 1, B, ip[4], axis_bounds)
-    az0, az1, naz = _axis_candidates(fz, z, 2, B, ip[5], axis_bounds)
+    B = ip[I_BLOCK]
+    fx = (x - fp[F_OX]) / fp[F_HX]
+    fy = (y - fp[F_OY]) / fp[F_HY]
+    fz = (z - fp[F_OZ]) / fp[F_HZ]
+    ax0, ax1, nax = _axis_candidates(fx, x, 0, B, ip[I_NBX], axis_bounds)
+    ay0, ay1, nay = _axis_candidates(fy, y, 1, B, ip[I_NBY], axis_bounds)
+    az0, az1, naz = _axis_candidates(fz, z, 2, B, ip[I_NBZ], axis_bounds)
     return ax0, ax1, nax, ay0, ay1, nay, az0, az1, naz
 
 
@@ -171,7 +216,7 @@ def _layout_block(m, ip, ax0, ax1, ay0, ay1, nay, az0, az1, naz):
     bx = ax0 if ia == 0 else ax1
     by = ay0 if ib == 0 else ay1
     bz = az0 if ic == 0 else az1
-    return (bx * ip[4] + by) * ip[5] + bz
+    return (bx * ip[I_NBY] + by) * ip[I_NBZ] + bz
 
 
 @njit(inline="always", **EXACT)
@@ -202,16 +247,16 @@ def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis
     visited in ascending id order on both paths, so both give identical numbers. If ``keys`` has
     room (MAX_KEYS) the needed (snapshot * nb + block) keys are written to it instead of evaluating.
     """
-    nx, ny, nz = ip[0], ip[1], ip[2]
-    linear = ip[8] != 0
-    i, sx = _cell(x, fp[0], fp[3], nx)
-    j, sy = _cell(y, fp[1], fp[4], ny)
-    k, sz = _cell(z, fp[2], fp[5], nz)
+    nx, ny, nz = ip[I_NX], ip[I_NY], ip[I_NZ]
+    linear = ip[I_LINEAR] != 0
+    i, sx = _cell(x, fp[F_OX], fp[F_HX], nx)
+    j, sy = _cell(y, fp[F_OY], fp[F_HY], ny)
+    k, sz = _cell(z, fp[F_OZ], fp[F_HZ], nz)
     wx, wy, wz = _space_weights(linear, sx, sy, sz)
     ix = stencil_indices(i, nx)
     iy = stencil_indices(j, ny)
     iz = stencil_indices(k, nz)
-    s0, s1, s2, s3, alpha = time_bracket(t, fp[6], fp[7], ip[7])
+    s0, s1, s2, s3, alpha = time_bracket(t, fp[F_T0], fp[F_DT], ip[I_NSNAP])
     single = alpha == 0.0
     wt = linear_weights(alpha) if linear else catmull_rom_weights(alpha)
     collect = keys.shape[0] >= MAX_KEYS
@@ -279,7 +324,7 @@ def _evaluate_range(pool, slot_table, stamps, stamp, block_int, block_float, axi
     for q in range(lo, hi):
         p = todo[q]
         x, y, z, t, qx, qy, qz, qt = clamp_query(fp, ip, points[p, 0], points[p, 1], points[p, 2], times[p])
-        if ip[9]:
+        if ip[I_CACHE]:
             c = cache_slot(qx, qy, qz, qt, csize)
             if ckeys[c, 0] == qt and ckeys[c, 1] == qx and ckeys[c, 2] == qy and ckeys[c, 3] == qz:
                 out[p, 0] = cvals[c, 0]
@@ -380,7 +425,7 @@ def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_b
     """Scalar query with the cache (regular block lookup) → (u, v, w, status). ``counters``: [hits, lookups]."""
     x, y, z, t, qx, qy, qz, qt = clamp_query(fp, ip, x, y, z, t)
     c = 0
-    if ip[9]:
+    if ip[I_CACHE]:
         counters[1] += 1
         c = cache_slot(qx, qy, qz, qt, ckeys.shape[0])
         if ckeys[c, 0] == qt and ckeys[c, 1] == qx and ckeys[c, 2] == qy and ckeys[c, 3] == qz:
@@ -390,7 +435,7 @@ def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_b
     no_cand = np.empty(0, np.int64)
     u, v, w, st = point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                                  no_cand, -1, False, x, y, z, t, no_keys)
-    if st == COMPUTED and ip[9]:
+    if st == COMPUTED and ip[I_CACHE]:
         ckeys[c, 0] = qt
         ckeys[c, 1] = qx
         ckeys[c, 2] = qy
@@ -398,7 +443,7 @@ def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_b
         cvals[c, 0] = u
         cvals[c, 1] = v
         cvals[c, 2] = w
-    if st == MISSING and ip[9]:
+    if st == MISSING and ip[I_CACHE]:
         counters[1] -= 1
     return u, v, w, st
 
@@ -424,11 +469,12 @@ def block_velocity_at(pool, slot_table, block_int, gp, flag, fg, x, y, z, t):
     """Tricubic/cubic velocity at one point from the pool: bit-identical to ``kernels.velocity_at``
     on the assembled grid (same clamping, same weights, the same stencil core on a copy of the same
     values, read from the block that owns the point's cell). Returns (u, v, w)."""
-    nx, ny, nz, B = gp[0], gp[1], gp[2], gp[6]
-    i, sx = _cell(x, fg[0], fg[3], nx)
-    j, sy = _cell(y, fg[1], fg[4], ny)
-    k, sz = _cell(z, fg[2], fg[5], nz)
-    b = (_owning_block(i, B, gp[3]) * gp[4] + _owning_block(j, B, gp[4])) * gp[5] + _owning_block(k, B, gp[5])
+    nx, ny, nz, B = gp[I_NX], gp[I_NY], gp[I_NZ], gp[I_BLOCK]
+    i, sx = _cell(x, fg[F_OX], fg[F_HX], nx)
+    j, sy = _cell(y, fg[F_OY], fg[F_HY], ny)
+    k, sz = _cell(z, fg[F_OZ], fg[F_HZ], nz)
+    b = ((_owning_block(i, B, gp[I_NBX]) * gp[I_NBY] + _owning_block(j, B, gp[I_NBY])) * gp[I_NBZ]
+         + _owning_block(k, B, gp[I_NBZ]))
     ix = stencil_indices(i, nx)
     iy = stencil_indices(j, ny)
     iz = stencil_indices(k, nz)
@@ -440,7 +486,7 @@ def block_velocity_at(pool, slot_table, block_int, gp, flag, fg, x, y, z, t):
     wz = catmull_rom_weights(sz)
     stride_slot, stride_x, stride_y = grid_strides(pool)
     flat = flat_view(pool)
-    s0, s1, s2, s3, alpha = time_bracket(t, fg[6], fg[7], gp[7])
+    s0, s1, s2, s3, alpha = time_bracket(t, fg[F_T0], fg[F_DT], gp[I_NSNAP])
     if alpha == 0.0:
         k1 = slot_table[s1, b]
         if k1 < 0:
@@ -470,7 +516,8 @@ def flow_sample(data, fg, x, y, z, t):
 def _flow_sample_impl(data, fg, x, y, z, t):
     if isinstance(data, types.Array):
         def dense_impl(data, fg, x, y, z, t):
-            return velocity_at(data, fg[0], fg[1], fg[2], fg[3], fg[4], fg[5], fg[6], fg[7], x, y, z, t)
+            return velocity_at(data, fg[F_OX], fg[F_OY], fg[F_OZ], fg[F_HX], fg[F_HY], fg[F_HZ], fg[F_T0], fg[F_DT],
+                               x, y, z, t)
         return dense_impl
     if isinstance(data, types.BaseTuple):
         def block_impl(data, fg, x, y, z, t):
@@ -519,16 +566,16 @@ def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_tab
     n_missing = 0
     for q in range(rows.shape[0]):
         r = rows[q]
-        bx0, bx1 = _axis_blocks(pos[r, 0], reach[r, 0], fg[0], fg[3], gp[0], gp[6], gp[3])
-        by0, by1 = _axis_blocks(pos[r, 1], reach[r, 1], fg[1], fg[4], gp[1], gp[6], gp[4])
-        bz0, bz1 = _axis_blocks(pos[r, 2], reach[r, 2], fg[2], fg[5], gp[2], gp[6], gp[5])
+        bx0, bx1 = _axis_blocks(pos[r, 0], reach[r, 0], fg[F_OX], fg[F_HX], gp[I_NX], gp[I_BLOCK], gp[I_NBX])
+        by0, by1 = _axis_blocks(pos[r, 1], reach[r, 1], fg[F_OY], fg[F_HY], gp[I_NY], gp[I_BLOCK], gp[I_NBY])
+        bz0, bz1 = _axis_blocks(pos[r, 2], reach[r, 2], fg[F_OZ], fg[F_HZ], gp[I_NZ], gp[I_BLOCK], gp[I_NBZ])
         ta = time[r] + t_ahead
-        s_lo, s_hi = _time_levels(ta, ta + t_span, fg[6], fg[7], gp[7])
+        s_lo, s_hi = _time_levels(ta, ta + t_span, fg[F_T0], fg[F_DT], gp[I_NSNAP])
         for s in range(s_lo, s_hi + 1):
             for bx in range(bx0, bx1 + 1):
                 for by in range(by0, by1 + 1):
                     for bz in range(bz0, bz1 + 1):
-                        b = (bx * gp[4] + by) * gp[5] + bz
+                        b = (bx * gp[I_NBY] + by) * gp[I_NBZ] + bz
                         key = s * nb + b
                         if seen[key] == tick:
                             continue

@@ -106,8 +106,8 @@ class BlockFlow:
         self.dt = float(field.index.dt)
         self.dense_max_mb = float(dense_max_mb)
         self.dense_mb = dense_megabytes(field)
-        self.fg = np.array([*self.origin, *self.spacing, self.t0, self.dt], np.float64)
-        self.gp = np.array([*lay.shape, *lay.blocks_per_axis, lay.size, self.n_times], np.int64)
+        self.fg = bk.pack_geometry(self.origin, self.spacing, self.t0, self.dt)
+        self.gp = bk.pack_grid(lay.shape, lay.blocks_per_axis, lay.size, self.n_times)
         self.block_int = np.ascontiguousarray(field.block_int)
         self.flag = np.zeros(1, np.int64)
         n_keys = self.pool.slot_table.size

@@ -80,9 +80,9 @@ class FlowField:
         self.pool = BlockPool(self.reader, first, stop - first, index.times[first:stop], pool_mb)
         precision = int(cfg_flow["cache_precision"])
         cache_size = int(cfg_flow["cache_size"]) if cache else 0
-        self.fp = np.array([*layout.origin, *layout.spacing, index.times[first], index.dt, 10.0 ** precision])
-        self.ip = np.array([*layout.shape, *layout.blocks_per_axis, layout.size, stop - first,
-                            int(mode == "trilinear"), int(cache_size > 0)], np.int64)
+        self.fp = bk.pack_geometry(layout.origin, layout.spacing, index.times[first], index.dt, 10.0 ** precision)
+        self.ip = bk.pack_grid(layout.shape, layout.blocks_per_axis, layout.size, stop - first,
+                               linear=mode == "trilinear", cache_on=cache_size > 0)
         self.axis_bounds = layout.axis_bounds()
         self.block_int = np.ascontiguousarray(index.block_int)
         self.block_float = np.ascontiguousarray(index.block_float)
@@ -163,12 +163,12 @@ class FlowField:
         out = np.empty((n, 3), np.float64)
         status = np.empty(n, np.int8)
         if n >= SORT_MIN:  # locality order: queries sharing blocks and snapshots run back to back
-            todo = locality_order(points, times, self._origin, self._spacing, self._shape, self.fp[6], self.fp[7],
-                                  int(self.ip[7]), int(self.ip[6]))
+            todo = locality_order(points, times, self._origin, self._spacing, self._shape, self.fp[bk.F_T0],
+                                  self.fp[bk.F_DT], int(self.ip[bk.I_NSNAP]), int(self.ip[bk.I_BLOCK]))
         else:
             todo = np.arange(n, dtype=np.int64)
         self._evaluate(points, times, todo, out, status)
-        cache_on = bool(self.ip[9])
+        cache_on = bool(self.ip[bk.I_CACHE])
         if cache_on:
             self.counters[0] += int(np.count_nonzero(status == bk.CACHE_HIT))
             self.counters[1] += n

@@ -22,6 +22,8 @@ from typing import Protocol
 
 import numpy as np
 
+from .block_kernels import pack_geometry
+
 # A kernel that met a block not resident is rerun with the reach widened, at most this often.
 MISS_RETRIES = 8
 # The margin on the reach of a prefetch that is a guess: the env's flow patch around where it predicts
@@ -90,3 +92,9 @@ class FlowSource(Protocol):
 
     def stats(self) -> dict:
         """Residency counters (the block pool's hit rate, loads, retries, pool size); empty when none."""
+
+
+def kernel_geometry(flow: FlowSource) -> np.ndarray:
+    """The ``fg`` argument (float64 (FG_SIZE,): origin, spacing in h; t0, dt in h/U_inf) with which the
+    kernels sample ``flow``'s :attr:`~FlowSource.kernel_source` (:func:`~urbannav_cli.flow.block_kernels.pack_geometry`)."""
+    return pack_geometry(flow.origin, flow.spacing, flow.t0, flow.dt)
