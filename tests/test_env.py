@@ -847,3 +847,27 @@ def test_env_spec_checks_what_the_schema_cannot(cfg):
     spec = uenv.env_spec(cfg)
     assert spec.params[K.P_SUBSTEPS] == cfg["env"]["substeps"] and spec.max_steps == cfg["env"]["max_steps"]
     assert spec.params[K.P_PITCH_MAX] == cfg["env"]["pitch_max"] and spec.patch_channels == cfg["env"]["flow_patch_channels"]
+
+
+def test_the_reward_terms_table_is_what_the_schema_defaults_params_and_columns_hold():
+    """``kernels.REWARD_TERMS`` is the one source of the reward terms: the defaults state its keys in its
+    order, the schema the same keys, each key's params slot holds its config value, each ``T_*``
+    column constant is its row, and the info keys and the env docstring list every term."""
+    from urbannav_cli.common.config import _schema, defaults
+
+    keys = [key for term in K.REWARD_TERMS for key in term.keys]
+    assert len(set(keys)) == len(keys) and list(K.REWARD_KEYS) == keys
+    assert list(defaults()["reward"]) == keys
+    assert sorted(_schema()["properties"]["reward"]["properties"]) == sorted(keys)
+    assert K.TERM_NAMES == tuple(term.name for term in K.REWARD_TERMS) and K.N_TERMS == len(K.REWARD_TERMS)
+    for column, name in enumerate(K.TERM_NAMES):
+        assert getattr(K, "T_" + name.removeprefix("r_").upper()) == column, name
+    slots = {name: value for name, value in vars(K).items() if name.startswith("P_") and name != "P_REWARD"}
+    assert sorted(slots.values()) == list(range(K.N_PARAMS))  # every slot named once, none left over
+    cfg = load_config(overrides={"reward": {key: float(k) + 0.5 for k, key in enumerate(keys)}})
+    spec = uenv.env_spec(cfg)
+    assert [spec.params[K.REWARD_KEYS[key]] for key in keys] == [float(k) + 0.5 for k in range(len(keys))]
+    from urbannav_cli.env.core import STEP_KEYS
+
+    assert set(K.TERM_NAMES) <= set(STEP_KEYS)
+    assert all(f"``{name}`` = " in uenv.UrbanFlowNav.__doc__ for name in K.TERM_NAMES)

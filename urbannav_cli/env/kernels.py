@@ -18,6 +18,7 @@ Conventions (lengths in h, velocity in U_inf, time in h/U_inf, angles in rad):
 by :func:`urbannav_cli.flow.source.kernel_geometry`) of the flow (``data`` its float32
 (T, nx, ny, nz, 3) array, or a BlockFlow's block source tuple, which sets its miss flag instead of
 reading a block that is not resident). ``buildings`` is ``(nb, 6)`` rows ``[x0, x1, y0, y1, z0, z1]``.
+The reward terms are the rows of :data:`REWARD_TERMS`, columns ``T_*`` of ``terms``.
 
 numba's cache of these kernels embeds :func:`urbannav_cli.flow.kernels.velocity_at` (and the block
 kernels); numba itself
@@ -28,6 +29,7 @@ on a digest of the file and of every package module it imports (docs/architectur
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 from numba import njit, prange
 
@@ -35,19 +37,54 @@ from ..common.jit import EXACT
 from ..common.vocabulary import Outcome
 from ..flow.block_kernels import flow_sample
 
+# The reward terms: the one table a term is added to (docs/architecture.md, "Adding a reward term").
+# Row k is column k of the ``terms`` array and of the info and evaluation columns (in this order): the
+# term's info name, the ``reward``-section config keys its formula in ``_step_row`` reads (each gets a
+# params slot, in table order from P_REWARD on: REWARD_KEYS) and the formula, for the env's docstring.
+# The config schema and defaults.yaml state the same keys (tests/test_env.py checks they agree).
+class RewardTerm(NamedTuple):
+    name: str
+    keys: tuple[str, ...]
+    formula: str
+
+
+REWARD_TERMS = (
+    RewardTerm("r_trans", ("sigma",), "σ (d_{t-1} − d_t)"),
+    RewardTerm("r_obs", ("xi", "beta"), "−ξ exp(−β d_min), d_min the shortest ray (h)"),
+    RewardTerm("r_free", ("r_free",), "R_free if the forward ray is unobstructed within the sensor range"),
+    RewardTerm("r_best", ("best_direction_coef",), "−c (|Δψ*| + |Δϑ*|) when the forward ray is not free, "
+               "(Δψ*, Δϑ*) the offset of the free ray closest to the heading (the longest ray if none is free)"),
+    RewardTerm("r_step", ("r_step",), "−r_step"),
+    RewardTerm("r_prox", ("prox_coef", "prox_radius"), "−prox_coef ‖u_g‖ when d_t ≤ prox_radius"),
+    RewardTerm("r_energy", ("energy_coef",), "−energy_coef ‖u_g − u_flow(x_t)‖ (= −energy_coef |V|)"),
+    RewardTerm("r_terminal", ("target_bonus", "collision_penalty", "out_of_bounds_penalty", "near_target_bonus",
+                              "near_target_band"),
+               "+target_bonus on success, collision_penalty on a crash, out_of_bounds_penalty on leaving "
+               "the domain, plus near_target_bonus at any episode end with |d_t − R_target| < near_target_band"),
+)
+TERM_NAMES = tuple(term.name for term in REWARD_TERMS)
+N_TERMS = len(TERM_NAMES)
+# columns of the terms array, as the kernels write them (an unpacking error here: a row without its name)
+T_TRANS, T_OBS, T_FREE, T_BEST, T_STEP, T_PROX, T_ENERGY, T_TERMINAL = range(N_TERMS)
+
 # slots of the params vector
 P_DT, P_SUBSTEPS, P_TARGET_RADIUS, P_SPEED_MAX, P_TURN_MAX = 0, 1, 2, 3, 4
 P_XLO, P_YLO, P_ZLO, P_XHI, P_YHI, P_ZHI = 5, 6, 7, 8, 9, 10
-P_RAY_MAX, P_SIGMA, P_XI, P_BETA, P_R_FREE, P_BEST_COEF, P_R_STEP = 11, 12, 13, 14, 15, 16, 17
-P_PROX_COEF, P_PROX_RADIUS, P_ENERGY_COEF = 18, 19, 20
-P_TARGET_BONUS, P_COLLISION, P_OOB, P_NEAR_BONUS, P_NEAR_BAND, P_MAX_STEPS = 21, 22, 23, 24, 25, 26
-P_PATCH_SPACING, P_FLOW_CLIP, P_PITCH_MAX = 27, 28, 29
-P_FLOW_OBS = 30  # 0: flow_obs/flow_patch hold the simulated flow; 1: onboard (see observe_one)
-N_PARAMS = 31
+P_RAY_MAX = 11
+P_REWARD = 12  # the reward keys' slots, in REWARD_TERMS order
+REWARD_KEYS = {key: P_REWARD + k for k, key in enumerate(key for term in REWARD_TERMS for key in term.keys)}
+(P_SIGMA, P_XI, P_BETA, P_R_FREE, P_BEST_COEF, P_R_STEP, P_PROX_COEF, P_PROX_RADIUS, P_ENERGY_COEF,
+ P_TARGET_BONUS, P_COLLISION, P_OOB, P_NEAR_BONUS, P_NEAR_BAND) = REWARD_KEYS.values()
+P_MAX_STEPS = P_REWARD + len(REWARD_KEYS)
+P_PATCH_SPACING, P_FLOW_CLIP, P_PITCH_MAX = P_MAX_STEPS + 1, P_MAX_STEPS + 2, P_MAX_STEPS + 3
+P_FLOW_OBS = P_MAX_STEPS + 4  # 0: flow_obs/flow_patch hold the simulated flow; 1: onboard (see observe_one)
+N_PARAMS = P_MAX_STEPS + 5
 
-# columns of the reward-terms array, in info order
-TERM_NAMES = ("r_trans", "r_obs", "r_free", "r_best", "r_step", "r_prox", "r_energy", "r_terminal")
-N_TERMS = len(TERM_NAMES)
+
+def reward_doc() -> str:
+    """The reward terms of :data:`REWARD_TERMS` as docstring lines (``name = formula``)."""
+    return "\n".join(f"    - ``{term.name}`` = {term.formula}" for term in REWARD_TERMS)
+
 
 # outcome codes: plain ints (numba freezes a module's globals as constants), from the one definition
 RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = (int(Outcome.RUNNING), int(Outcome.SUCCESS), int(Outcome.CRASH),
@@ -395,13 +432,13 @@ def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_
     g_norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
     if code == RUNNING and steps[i] >= int(p[P_MAX_STEPS]):
         code = TIMEOUT
-    terms[i, 0] = p[P_SIGMA] * (d_prev - d)
-    terms[i, 1] = -p[P_XI] * math.exp(-p[P_BETA] * d_min)
-    terms[i, 2] = p[P_R_FREE] if free else 0.0
-    terms[i, 3] = 0.0 if free else -p[P_BEST_COEF] * (abs(bpsi) + abs(bth))
-    terms[i, 4] = -p[P_R_STEP]
-    terms[i, 5] = -p[P_PROX_COEF] * g_norm if d <= p[P_PROX_RADIUS] else 0.0
-    terms[i, 6] = -p[P_ENERGY_COEF] * math.sqrt((g[0] - uf) ** 2 + (g[1] - vf) ** 2 + (g[2] - wf) ** 2)
+    terms[i, T_TRANS] = p[P_SIGMA] * (d_prev - d)
+    terms[i, T_OBS] = -p[P_XI] * math.exp(-p[P_BETA] * d_min)
+    terms[i, T_FREE] = p[P_R_FREE] if free else 0.0
+    terms[i, T_BEST] = 0.0 if free else -p[P_BEST_COEF] * (abs(bpsi) + abs(bth))
+    terms[i, T_STEP] = -p[P_R_STEP]
+    terms[i, T_PROX] = -p[P_PROX_COEF] * g_norm if d <= p[P_PROX_RADIUS] else 0.0
+    terms[i, T_ENERGY] = -p[P_ENERGY_COEF] * math.sqrt((g[0] - uf) ** 2 + (g[1] - vf) ** 2 + (g[2] - wf) ** 2)
     terminal = 0.0
     if code == SUCCESS:
         terminal += p[P_TARGET_BONUS]
@@ -411,7 +448,7 @@ def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_
         terminal += p[P_OOB]
     if code != RUNNING and abs(d - p[P_TARGET_RADIUS]) < p[P_NEAR_BAND]:
         terminal += p[P_NEAR_BONUS]
-    terms[i, 7] = terminal
+    terms[i, T_TERMINAL] = terminal
     total = 0.0
     for k in range(N_TERMS):
         total += terms[i, k]

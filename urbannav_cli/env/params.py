@@ -11,15 +11,6 @@ from ..common.config import load_config, validate_sections
 from ..common.errors import fail
 from . import kernels as K
 
-REWARD_KEYS = {  # config key → params slot
-    "sigma": K.P_SIGMA, "xi": K.P_XI, "beta": K.P_BETA, "r_free": K.P_R_FREE,
-    "best_direction_coef": K.P_BEST_COEF, "r_step": K.P_R_STEP, "prox_coef": K.P_PROX_COEF,
-    "prox_radius": K.P_PROX_RADIUS, "energy_coef": K.P_ENERGY_COEF, "target_bonus": K.P_TARGET_BONUS,
-    "collision_penalty": K.P_COLLISION, "out_of_bounds_penalty": K.P_OOB,
-    "near_target_bonus": K.P_NEAR_BONUS, "near_target_band": K.P_NEAR_BAND,
-}
-
-
 @dataclass(frozen=True)
 class EnvSpec:
     """Everything the kernels and the episode sampler need, as arrays (units: h, U_inf, h/U_inf, rad)."""
@@ -106,7 +97,7 @@ def env_spec(cfg: dict | None = None) -> EnvSpec:
     p[K.P_PATCH_SPACING] = _finite(env, "flow_patch_spacing", "env")
     p[K.P_FLOW_CLIP] = _finite(env, "flow_obs_clip", "env")
     p[K.P_PITCH_MAX] = _finite(env, "pitch_max", "env")
-    for key, slot in REWARD_KEYS.items():
+    for key, slot in K.REWARD_KEYS.items():  # every reward term's keys (kernels.REWARD_TERMS)
         p[slot] = _finite(reward, key, "reward")
     n_elev = int(env["rays_elevation"])
     n_azim = int(env["rays_azimuth"])

@@ -70,15 +70,11 @@ class UrbanFlowNav(gym.Env):
     s = ``env.flow_patch_spacing``. Flow values are world-frame, in U_inf, clipped to ±``env.flow_obs_clip``.
 
     ## Rewards
-    Per step (constants in the config's ``reward`` section; each term is in ``info`` by name):
-    ``r_trans = σ (d_{t-1} − d_t)``; ``r_obs = −ξ exp(−β d_min)``, d_min the shortest ray (h);
-    ``r_free = R_free`` if the forward ray is unobstructed within the sensor range; ``r_best =
-    −c (|Δψ*| + |Δϑ*|)`` when it is not, (Δψ*, Δϑ*) the offset of the free ray closest to the heading
-    (the longest ray if none is free); ``r_step = −r_step``; ``r_prox = −prox_coef ‖u_g‖`` when
-    d_t ≤ prox_radius; ``r_energy = −energy_coef ‖u_g − u_flow(x_t)‖`` (= −energy_coef |V|); the paper's
-    0.2, 1 and 0.2 are the defaults. ``r_terminal``: +target_bonus on success,
-    collision_penalty on a crash, out_of_bounds_penalty on leaving the domain, plus near_target_bonus
-    at any episode end with |d_t − R_target| < near_target_band.
+    Per step, the terms of :data:`urbannav_cli.env.kernels.REWARD_TERMS` (constants in the config's
+    ``reward`` section; each term is in ``info`` by name; the reward is their sum); the paper's 0.2, 1
+    and 0.2 (prox_coef, prox_radius, energy_coef) are the defaults:
+
+{reward_terms}
 
     ## Starting State
     Start uniform in ``env.start_box`` (before B1), target uniform in ``env.target_box`` (after B2),
@@ -199,3 +195,7 @@ class UrbanFlowNav(gym.Env):
 
         return render_rgb(self.nav_spec, self.flow, self.trajectory, self._core.target[0],
                           float(self._core.time[0]))
+
+
+if UrbanFlowNav.__doc__:  # None under python -OO
+    UrbanFlowNav.__doc__ = UrbanFlowNav.__doc__.replace("{reward_terms}", K.reward_doc())

@@ -78,7 +78,7 @@ class UrbanFlowNavVec(VectorEnv):
 
     Info keys, the same at every reset and step (TorchRL's info readers take the first info's keys and
     need each of them at every step), each with a ``_key`` mask (the envs stepped or reset):
-    r_trans, r_obs, r_free, r_best, r_step, r_prox, r_energy, r_terminal, outcome, energy, path_length
+    every reward term (:data:`~urbannav_cli.env.kernels.TERM_NAMES`), outcome, energy, path_length
     and d_target (N,), flow_next (N, 3); the episode's snapshot (N,) int64, start (N, 3), target (N, 3)
     and heading (N, 2) (yaw, pitch as drawn or given to ``reset``, before the yaw wrap and pitch clip),
     constant through an episode. At a reset the step values are 0 (outcome 0, running), flow_next and
