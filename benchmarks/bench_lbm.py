@@ -2,7 +2,7 @@
 
 For the calm lattice (h/16, 112x48x32) and the default DRAM-sized one (h/32, 224x96x64) it prints,
 for the in-place AA scheme (``solver.LBMRun``, one population array) and the previous two-array
-pull scheme (``solver.PullLBMRun``) timed alternately in the same run so both see the same load:
+pull scheme (``tests/lbm_reference.PullLBMRun``) timed alternately in the same run so both see the same load:
 the MLUPS of a full step (inlet + boundary slot copies + kernel), the AA kernel alone, the AA full
 step on 1 thread and with the WALE subgrid model (and the share of its velocity + gradient pass),
 and the ratio to the bandwidth bound  copy_bandwidth / (19 * 4 B * 2)  (each update reads and
@@ -22,17 +22,21 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
 
 import numba
 import numpy as np
 
-from records import Headline, machine, write_record
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the pull reference: test-only code
+from lbm_reference import PullLBMRun  # noqa: E402
+from records import Headline, machine, write_record  # noqa: E402
 
-from urbannav_cli.common.config import load_config
-from urbannav_cli.simulate import lattice as lbm
-from urbannav_cli.simulate.inflow import make_inflow
-from urbannav_cli.simulate.solver import LBMRun, PullLBMRun, lattice_spec
+from urbannav_cli.common.config import load_config  # noqa: E402
+from urbannav_cli.simulate import lattice as lbm  # noqa: E402
+from urbannav_cli.simulate.inflow import make_inflow  # noqa: E402
+from urbannav_cli.simulate.solver import LBMRun, lattice_spec  # noqa: E402
 
 BYTES_PER_UPDATE = lbm.Q * 4 * 2
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from lbm_reference import PullLBMRun, link_table
 from urbannav_cli.cli import app
 from urbannav_cli.common.config import load_config
 from urbannav_cli.common.errors import UrbannavError
@@ -16,7 +17,7 @@ from urbannav_cli.simulate import lattice as lbm
 from urbannav_cli.simulate.inflow import TurbulentInflow
 from urbannav_cli.simulate.run import partial_dir, simulate_case
 from urbannav_cli.simulate.inflow import make_inflow
-from urbannav_cli.simulate.solver import BlowUpError, LatticeSpec, LBMRun, PullLBMRun, lattice_spec
+from urbannav_cli.simulate.solver import BlowUpError, LatticeSpec, LBMRun, lattice_spec
 
 SMOKE = Path(__file__).resolve().parents[1] / "config" / "smoke.yaml"
 
@@ -253,7 +254,7 @@ def test_cli_writes_case_and_manifest_record(tmp_path):
 def test_wall_shortcut_step_equals_full_link_table_step():
     """The pre-step slot rewrite (ground, top, building walls computed by the bulk pass) gives the
     same step as recomputing every boundary cell through the full link table (float32 tolerance)."""
-    from urbannav_cli.simulate.solver import boundary_cell_ids, boundary_links, link_table
+    from urbannav_cli.simulate.solver import boundary_cell_ids, boundary_links
 
     cfg = load_config(SMOKE)
     spec = lattice_spec(cfg)

@@ -13,7 +13,7 @@ A step is a fused pull (stream from ``x - c_q``, then collide):
   building bounce-back, top specular reflection) into the slots the bulk pass reads for ground, top
   and building-wall cells (slots whose own value nobody needs: solid cells', or populations leaving
   the domain in y that the flat y wrap brings in), so the bulk computes those cells correctly
-  (``solver.wall_shortcuts``); the old values of those slots are saved for the link table;
+  (``tests/lbm_reference.wall_shortcuts``); the old values of those slots are saved for the link table;
 * bulk — one long branch-free inner loop over each z plane (z periodic by plane wrap);
 * boundary — the plane's remaining fluid cells of ``boundary_cells`` (inlet and outlet rows and the
   few wall cells the bulk loop does not cover; 1.8 % of the cells at h/16), recomputed as branch-free
@@ -313,7 +313,7 @@ def write_inlet_ghosts(f, ncell, inlet_u, u_lattice):
 @nb.njit(**EXACT)
 def rewrite_slots(f, src, dst, save_base):
     """Pre-step rewrite ``f[dst[k]] = old f[src[k]]`` (k < nr), after saving the old ``f[dst[k]]``
-    at ``f[save_base + k]``; ``f[save_base + nr:]`` is scratch. See ``solver.wall_shortcuts``.
+    at ``f[save_base + k]``; ``f[save_base + nr:]`` is scratch. See ``tests/lbm_reference.wall_shortcuts``.
     Serial (about 3 ns a slot): a parallel version adds two OpenMP barriers per step, which cost
     milliseconds when the machine is oversubscribed."""
     nr = dst.size
