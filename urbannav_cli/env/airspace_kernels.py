@@ -29,17 +29,17 @@ import math
 
 from numba import njit, prange
 
+from ..common.jit import EXACT
 from ..common.vocabulary import Outcome
 from . import kernels as K
 
-NUMBA_OPTS = K.NUMBA_OPTS
 CONFLICT = int(Outcome.CONFLICT)
 NEIGHBOUR_FEATURES = 7  # as env.params.NEIGHBOUR_FEATURES (a plain int here: numba freezes it)
 # reward-term columns of the sensors, recomputed with the other UAVs in view (kernels.TERM_NAMES order)
-T_OBS, T_FREE, T_BEST = 1, 2, 3
+T_OBS, T_FREE, T_BEST = K.T_OBS, K.T_FREE, K.T_BEST
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def ray_sphere(px, py, pz, dx, dy, dz, cx, cy, cz, r):
     """Distance (h) along the unit direction d from p to the sphere of centre c and radius r; 0 inside
     it, 1e30 when the ray misses it or it lies behind."""
@@ -56,7 +56,7 @@ def ray_sphere(px, py, pz, dx, dy, dz, cx, cy, cz, r):
     return -b - math.sqrt(disc)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _nearest_sphere(i, lo, hi, active, state, dx, dy, dz, radius, dist):
     """``dist`` shortened to the first sphere of the flying UAVs ``lo`` .. ``hi`` − 1 other than i."""
     px, py, pz = state[i, 0], state[i, 1], state[i, 2]
@@ -66,7 +66,7 @@ def _nearest_sphere(i, lo, hi, active, state, dx, dy, dz, radius, dist):
     return dist
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def sense_among(i, lo, hi, active, state, buildings, p, elevations, azimuths, radius, rays_out):
     """:func:`urbannav_cli.env.kernels.sense` of UAV i with the other flying UAVs of rows lo .. hi − 1 as
     spheres of ``radius``: the same fan, distances and choice of the best direction."""
@@ -90,7 +90,7 @@ def sense_among(i, lo, hi, active, state, buildings, p, elevations, azimuths, ra
     return d_min, forward >= ray_max, best_dpsi, best_dth
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _closest_approach(i, j, pos0, state):
     """Least distance (h) between UAVs i and j over the step, both moving uniformly in time from their
     step-start positions ``pos0`` to their positions now."""
@@ -104,7 +104,7 @@ def _closest_approach(i, j, pos0, state):
     return math.sqrt(cx * cx + cy * cy + cz * cz)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def write_neighbours(i, lo, hi, active, state, ground_velocity, p, k, obs_row, first):
     """The k nearest other flying UAVs of rows lo .. hi − 1 into ``obs_row[first:first + 7 k]``."""
     ray_max = p[K.P_RAY_MAX]
@@ -137,7 +137,7 @@ def write_neighbours(i, lo, hi, active, state, ground_velocity, p, k, obs_row, f
         last_d, last_j = best_d, best_j
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _observe_row(i, n, active, state, ground_velocity, buildings, p, elevations, azimuths, radius, k, rays, obs):
     """Rays with the other UAVs in view and the neighbour features of row i; returns sense's summary."""
     lo = (i // n) * n
@@ -152,7 +152,7 @@ def _observe_row(i, n, active, state, ground_velocity, buildings, p, elevations,
     return d_min, free, bpsi, bth
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _step_row(i, n, active, pos0, state, ground_velocity, buildings, p, elevations, azimuths, separation, k,
               end_mode, penalty, rays, obs, terms, reward, outcome, ep_return0, ep_totals, conflict, r_conflict,
               conflicts):
@@ -184,7 +184,7 @@ def _step_row(i, n, active, pos0, state, ground_velocity, buildings, p, elevatio
     ep_totals[i, 0] = ep_return0[i] + total
 
 
-@njit(parallel=True, nogil=True, **NUMBA_OPTS)
+@njit(parallel=True, nogil=True, **EXACT)
 def after_step(n, active, pos0, state, ground_velocity, buildings, p, elevations, azimuths, separation, k,
                end_mode, penalty, rays, obs, terms, reward, outcome, ep_return0, ep_totals, conflict, r_conflict,
                conflicts):
@@ -200,7 +200,7 @@ def after_step(n, active, pos0, state, ground_velocity, buildings, p, elevations
                   conflicts)
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def after_step_serial(n, active, pos0, state, ground_velocity, buildings, p, elevations, azimuths, separation, k,
                       end_mode, penalty, rays, obs, terms, reward, outcome, ep_return0, ep_totals, conflict,
                       r_conflict, conflicts):
@@ -211,7 +211,7 @@ def after_step_serial(n, active, pos0, state, ground_velocity, buildings, p, ele
                   conflicts)
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def after_reset(rows, n, active, state, ground_velocity, buildings, p, elevations, azimuths, separation, k, rays,
                 obs, conflict, r_conflict, conflicts):
     """The first observation of the rows ``rows`` (int64, whole airspaces, just reset by

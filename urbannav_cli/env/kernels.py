@@ -13,10 +13,12 @@ Conventions (lengths in h, velocity in U_inf, time in h/U_inf, angles in rad):
 - Pitch is clipped to [-ϑ_max, ϑ_max] (``env.pitch_max``) after every substep; yaw is wrapped to [-π, π).
 
 ``params`` is a float64 vector; its slots are the ``P_*`` constants below (built by
-:func:`urbannav_cli.env.params.env_spec` into ``EnvSpec.params``). ``flow_geom`` is ``[ox, oy, oz, hx, hy, hz, t0, dt]``
-of the flow (``data`` its float32 (T, nx, ny, nz, 3) array, or a BlockFlow's block source tuple,
-which sets its miss flag instead of reading a block that is not resident). ``buildings`` is
-``(nb, 6)`` rows ``[x0, x1, y0, y1, z0, z1]``.
+:func:`urbannav_cli.env.params.env_spec` into ``EnvSpec.params``). ``flow_geom`` is ``fg``,
+``[ox, oy, oz, hx, hy, hz, t0, dt]`` (slots ``F_*`` of :mod:`urbannav_cli.flow.block_kernels`, filled
+by :func:`urbannav_cli.flow.source.kernel_geometry`) of the flow (``data`` its float32
+(T, nx, ny, nz, 3) array, or a BlockFlow's block source tuple, which sets its miss flag instead of
+reading a block that is not resident). ``buildings`` is ``(nb, 6)`` rows ``[x0, x1, y0, y1, z0, z1]``.
+The reward terms are the rows of :data:`REWARD_TERMS`, columns ``T_*`` of ``terms``.
 
 numba's cache of these kernels embeds :func:`urbannav_cli.flow.kernels.velocity_at` (and the block
 kernels); numba itself
@@ -27,28 +29,62 @@ on a digest of the file and of every package module it imports (docs/architectur
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import NamedTuple
 
 from numba import njit, prange
 
+from ..common.jit import EXACT
 from ..common.vocabulary import Outcome
 from ..flow.block_kernels import flow_sample
 
-NUMBA_OPTS: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy")
+# The reward terms: the one table a term is added to (docs/architecture.md, "Adding a reward term").
+# Row k is column k of the ``terms`` array and of the info and evaluation columns (in this order): the
+# term's info name, the ``reward``-section config keys its formula in ``_step_row`` reads (each gets a
+# params slot, in table order from P_REWARD on: REWARD_KEYS) and the formula, for the env's docstring.
+# The config schema and defaults.yaml state the same keys (tests/test_env.py checks they agree).
+class RewardTerm(NamedTuple):
+    name: str
+    keys: tuple[str, ...]
+    formula: str
+
+
+REWARD_TERMS = (
+    RewardTerm("r_trans", ("sigma",), "σ (d_{t-1} − d_t)"),
+    RewardTerm("r_obs", ("xi", "beta"), "−ξ exp(−β d_min), d_min the shortest ray (h)"),
+    RewardTerm("r_free", ("r_free",), "R_free if the forward ray is unobstructed within the sensor range"),
+    RewardTerm("r_best", ("best_direction_coef",), "−c (|Δψ*| + |Δϑ*|) when the forward ray is not free, "
+               "(Δψ*, Δϑ*) the offset of the free ray closest to the heading (the longest ray if none is free)"),
+    RewardTerm("r_step", ("r_step",), "−r_step"),
+    RewardTerm("r_prox", ("prox_coef", "prox_radius"), "−prox_coef ‖u_g‖ when d_t ≤ prox_radius"),
+    RewardTerm("r_energy", ("energy_coef",), "−energy_coef ‖u_g − u_flow(x_t)‖ (= −energy_coef |V|)"),
+    RewardTerm("r_terminal", ("target_bonus", "collision_penalty", "out_of_bounds_penalty", "near_target_bonus",
+                              "near_target_band"),
+               "+target_bonus on success, collision_penalty on a crash, out_of_bounds_penalty on leaving "
+               "the domain, plus near_target_bonus at any episode end with |d_t − R_target| < near_target_band"),
+)
+TERM_NAMES = tuple(term.name for term in REWARD_TERMS)
+N_TERMS = len(TERM_NAMES)
+# columns of the terms array, as the kernels write them (an unpacking error here: a row without its name)
+T_TRANS, T_OBS, T_FREE, T_BEST, T_STEP, T_PROX, T_ENERGY, T_TERMINAL = range(N_TERMS)
 
 # slots of the params vector
 P_DT, P_SUBSTEPS, P_TARGET_RADIUS, P_SPEED_MAX, P_TURN_MAX = 0, 1, 2, 3, 4
 P_XLO, P_YLO, P_ZLO, P_XHI, P_YHI, P_ZHI = 5, 6, 7, 8, 9, 10
-P_RAY_MAX, P_SIGMA, P_XI, P_BETA, P_R_FREE, P_BEST_COEF, P_R_STEP = 11, 12, 13, 14, 15, 16, 17
-P_PROX_COEF, P_PROX_RADIUS, P_ENERGY_COEF = 18, 19, 20
-P_TARGET_BONUS, P_COLLISION, P_OOB, P_NEAR_BONUS, P_NEAR_BAND, P_MAX_STEPS = 21, 22, 23, 24, 25, 26
-P_PATCH_SPACING, P_FLOW_CLIP, P_PITCH_MAX = 27, 28, 29
-P_FLOW_OBS = 30  # 0: flow_obs/flow_patch hold the simulated flow; 1: onboard (see observe_one)
-N_PARAMS = 31
+P_RAY_MAX = 11
+P_REWARD = 12  # the reward keys' slots, in REWARD_TERMS order
+REWARD_KEYS = {key: P_REWARD + k for k, key in enumerate(key for term in REWARD_TERMS for key in term.keys)}
+(P_SIGMA, P_XI, P_BETA, P_R_FREE, P_BEST_COEF, P_R_STEP, P_PROX_COEF, P_PROX_RADIUS, P_ENERGY_COEF,
+ P_TARGET_BONUS, P_COLLISION, P_OOB, P_NEAR_BONUS, P_NEAR_BAND) = REWARD_KEYS.values()
+P_MAX_STEPS = P_REWARD + len(REWARD_KEYS)
+P_PATCH_SPACING, P_FLOW_CLIP, P_PITCH_MAX = P_MAX_STEPS + 1, P_MAX_STEPS + 2, P_MAX_STEPS + 3
+P_FLOW_OBS = P_MAX_STEPS + 4  # 0: flow_obs/flow_patch hold the simulated flow; 1: onboard (see observe_one)
+N_PARAMS = P_MAX_STEPS + 5
 
-# columns of the reward-terms array, in info order
-TERM_NAMES = ("r_trans", "r_obs", "r_free", "r_best", "r_step", "r_prox", "r_energy", "r_terminal")
-N_TERMS = len(TERM_NAMES)
+
+def reward_doc() -> str:
+    """The reward terms of :data:`REWARD_TERMS` as docstring lines (``name = formula``)."""
+    return "\n".join(f"    - ``{term.name}`` = {term.formula}" for term in REWARD_TERMS)
+
 
 # outcome codes: plain ints (numba freezes a module's globals as constants), from the one definition
 RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = (int(Outcome.RUNNING), int(Outcome.SUCCESS), int(Outcome.CRASH),
@@ -56,27 +92,27 @@ RUNNING, SUCCESS, CRASH, OUT_OF_BOUNDS, TIMEOUT = (int(Outcome.RUNNING), int(Out
 N_PROPRIO = 8
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def heading_vector(psi, theta):
     """Unit heading ``(cos ϑ cos ψ, sin ϑ, cos ϑ sin ψ)`` (y vertical)."""
     c = math.cos(theta)
     return c * math.cos(psi), math.sin(theta), c * math.sin(psi)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def wrap_angle(a):
     """Wrap an angle to [-π, π)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def flow_at(data, fg, x, y, z, t):
     """Local flow (u, v, w) at (x, y, z, t): ``data`` the DenseFlow array or a BlockFlow's
     ``kernel_source`` tuple (:func:`urbannav_cli.flow.block_kernels.flow_sample`; same bits)."""
     return flow_sample(data, fg, x, y, z, t)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def in_solid(x, y, z, buildings):
     """True below/at the ground (y <= 0) or inside (or on the surface of) a building."""
     if y <= 0.0:
@@ -88,13 +124,13 @@ def in_solid(x, y, z, buildings):
     return False
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def outside_domain(x, y, z, p):
     return (x < p[P_XLO] or x > p[P_XHI] or y < p[P_YLO] or y > p[P_YHI]
             or z < p[P_ZLO] or z > p[P_ZHI])
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _slab(o, d, lo, hi, tmin, tmax):
     """Clip the ray parameter interval [tmin, tmax] by one slab lo <= o + t d <= hi."""
     if abs(d) < 1e-12:  # parallel to the slab: inside it or never
@@ -108,7 +144,7 @@ def _slab(o, d, lo, hi, tmin, tmax):
     return max(tmin, t1), min(tmax, t2)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def ray_distance(px, py, pz, dx, dy, dz, buildings, p):
     """Distance (h) along unit direction d to the first building, the ground or the domain wall, capped at ray_max."""
     best = p[P_RAY_MAX]
@@ -129,7 +165,7 @@ def ray_distance(px, py, pz, dx, dy, dz, buildings, p):
     return best
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def pick_direction(dist, ray_max, azimuth, elevation, any_free, best_cost, best_len, best_dpsi, best_dth):
     """One ray (distance ``dist`` h at offset (``azimuth``, ``elevation``)) into :func:`sense`'s choice of
     the best direction: the free ray nearest the heading, else the longest. Returns the updated
@@ -143,7 +179,7 @@ def pick_direction(dist, ray_max, azimuth, elevation, any_free, best_cost, best_
     return any_free, best_cost, best_len, best_dpsi, best_dth
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def sense(px, py, pz, psi, theta, buildings, p, elevations, azimuths, rays_out):
     """Cast the ray fan (elevation-major) into ``rays_out`` (distances / ray_max in [0, 1]).
 
@@ -172,7 +208,7 @@ def sense(px, py, pz, psi, theta, buildings, p, elevations, azimuths, rays_out):
     return d_min, forward >= ray_max, best_dpsi, best_dth
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def write_main_obs(obs_row, x, y, z, psi, theta, target, p, rays):
     """Fill the flat observation row: 8 proprioceptive values (see the env docstring) then the rays."""
     tx = target[0] - x
@@ -199,7 +235,7 @@ def write_main_obs(obs_row, x, y, z, psi, theta, target, p, rays):
     return d
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def write_flow_patch(patch, x, y, z, psi, t, data, fg, p):
     """Fill ``patch`` (C, P, P) with the flow on a horizontal P×P slice through the UAV.
 
@@ -223,7 +259,7 @@ def write_flow_patch(patch, x, y, z, psi, t, data, fg, p):
                 patch[c, a, b] = min(max(uvw[c], -clip), clip)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _rhs(x, y, z, psi, theta, t, speed, yaw_rate, pitch_rate, data, fg):
     """State derivative, the propulsion speed ‖u_g − u_flow‖ and the air velocity V e at one RK4 stage."""
     ex, ey, ez = heading_vector(psi, theta)
@@ -232,7 +268,7 @@ def _rhs(x, y, z, psi, theta, t, speed, yaw_rate, pitch_rate, data, fg):
     return ax + uf, ay + vf, az + wf, yaw_rate, pitch_rate, math.sqrt(ax * ax + ay * ay + az * az), ax, ay, az
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildings, p):
     """Advance ``state`` = [x, y, z, ψ, ϑ] in place over one Δt with RK4 substeps.
 
@@ -295,7 +331,7 @@ def integrate_step(state, target, t_start, speed, dpsi, dtheta, data, fg, buildi
     return outcome, t, energy, path, air_x, air_y, air_z
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azimuths,
                 rays, obs, flow_hist, patch, with_flow, fresh, mx, my, mz):
     """Sense and write env i's observation; ``fresh`` (reset) fills the flow history with the current flow.
@@ -334,7 +370,7 @@ def observe_one(i, state, target, time, data, fg, buildings, p, elevations, azim
     return d, d_min, free, bpsi, bth, uf, vf, wf
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _reset_row(i, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                rays, obs, flow_hist, patch, with_flow, flow_now):
     d, _, _, _, _, uf, vf, wf = observe_one(i, state, target, time, data, fg, buildings, p, elevations,
@@ -343,7 +379,7 @@ def _reset_row(i, state, target, time, d_target, data, fg, buildings, p, elevati
     flow_now[i, 0], flow_now[i, 1], flow_now[i, 2] = uf, vf, wf
 
 
-@njit(parallel=True, nogil=True, **NUMBA_OPTS)
+@njit(parallel=True, nogil=True, **EXACT)
 def reset_batch(rows, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                 rays, obs, flow_hist, patch, with_flow, flow_now):
     """Write the first observation of the envs listed in ``rows`` (int64 (k,)) after their state was set
@@ -353,7 +389,7 @@ def reset_batch(rows, state, target, time, d_target, data, fg, buildings, p, ele
                    rays, obs, flow_hist, patch, with_flow, flow_now)
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def reset_batch_serial(rows, state, target, time, d_target, data, fg, buildings, p, elevations, azimuths,
                        rays, obs, flow_hist, patch, with_flow, flow_now):
     """:func:`reset_batch` on the calling thread (the single env: no thread-pool launch)."""
@@ -362,7 +398,7 @@ def reset_batch_serial(rows, state, target, time, d_target, data, fg, buildings,
                    rays, obs, flow_hist, patch, with_flow, flow_now)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_target, data, fg, buildings, p,
               elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
               reward, terms, outcome, energy, path, flow_now, ep_totals):
@@ -401,13 +437,13 @@ def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_
     g_norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
     if code == RUNNING and steps[i] >= int(p[P_MAX_STEPS]):
         code = TIMEOUT
-    terms[i, 0] = p[P_SIGMA] * (d_prev - d)
-    terms[i, 1] = -p[P_XI] * math.exp(-p[P_BETA] * d_min)
-    terms[i, 2] = p[P_R_FREE] if free else 0.0
-    terms[i, 3] = 0.0 if free else -p[P_BEST_COEF] * (abs(bpsi) + abs(bth))
-    terms[i, 4] = -p[P_R_STEP]
-    terms[i, 5] = -p[P_PROX_COEF] * g_norm if d <= p[P_PROX_RADIUS] else 0.0
-    terms[i, 6] = -p[P_ENERGY_COEF] * math.sqrt((g[0] - uf) ** 2 + (g[1] - vf) ** 2 + (g[2] - wf) ** 2)
+    terms[i, T_TRANS] = p[P_SIGMA] * (d_prev - d)
+    terms[i, T_OBS] = -p[P_XI] * math.exp(-p[P_BETA] * d_min)
+    terms[i, T_FREE] = p[P_R_FREE] if free else 0.0
+    terms[i, T_BEST] = 0.0 if free else -p[P_BEST_COEF] * (abs(bpsi) + abs(bth))
+    terms[i, T_STEP] = -p[P_R_STEP]
+    terms[i, T_PROX] = -p[P_PROX_COEF] * g_norm if d <= p[P_PROX_RADIUS] else 0.0
+    terms[i, T_ENERGY] = -p[P_ENERGY_COEF] * math.sqrt((g[0] - uf) ** 2 + (g[1] - vf) ** 2 + (g[2] - wf) ** 2)
     terminal = 0.0
     if code == SUCCESS:
         terminal += p[P_TARGET_BONUS]
@@ -417,7 +453,7 @@ def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_
         terminal += p[P_OOB]
     if code != RUNNING and abs(d - p[P_TARGET_RADIUS]) < p[P_NEAR_BAND]:
         terminal += p[P_NEAR_BONUS]
-    terms[i, 7] = terminal
+    terms[i, T_TERMINAL] = terminal
     total = 0.0
     for k in range(N_TERMS):
         total += terms[i, k]
@@ -432,7 +468,7 @@ def _step_row(i, active, action, state, ground_velocity, target, time, steps, d_
     ep_totals[i, 2] += length
 
 
-@njit(parallel=True, nogil=True, **NUMBA_OPTS)
+@njit(parallel=True, nogil=True, **EXACT)
 def step_batch(active, action, state, ground_velocity, target, time, steps, d_target, data, fg, buildings, p,
                elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
                reward, terms, outcome, energy, path, flow_now, ep_totals):
@@ -451,7 +487,7 @@ def step_batch(active, action, state, ground_velocity, target, time, steps, d_ta
                   reward, terms, outcome, energy, path, flow_now, ep_totals)
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def step_batch_serial(active, action, state, ground_velocity, target, time, steps, d_target, data, fg,
                       buildings, p, elevations, azimuths, rays, obs, flow_hist, patch, with_flow,
                       reward, terms, outcome, energy, path, flow_now, ep_totals):
@@ -462,7 +498,7 @@ def step_batch_serial(active, action, state, ground_velocity, target, time, step
                   reward, terms, outcome, energy, path, flow_now, ep_totals)
 
 
-@njit(parallel=True, nogil=True, **NUMBA_OPTS)
+@njit(parallel=True, nogil=True, **EXACT)
 def patch_batch(rows, state, time, data, fg, p, patch):
     """Write the flow patch (:func:`write_flow_patch`) of the envs ``rows`` (int64 (k,)) at their current
     state and time: the numbers :func:`observe_one` writes, for the block pool's second step phase
@@ -472,7 +508,7 @@ def patch_batch(rows, state, time, data, fg, p, patch):
         write_flow_patch(patch[i], state[i, 0], state[i, 1], state[i, 2], state[i, 3], time[i], data, fg, p)
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def patch_batch_serial(rows, state, time, data, fg, p, patch):
     """:func:`patch_batch` on the calling thread (the single env)."""
     for r in range(rows.shape[0]):
@@ -480,7 +516,7 @@ def patch_batch_serial(rows, state, time, data, fg, p, patch):
         write_flow_patch(patch[i], state[i, 0], state[i, 1], state[i, 2], state[i, 3], time[i], data, fg, p)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _cos_range(a, b):
     """Least and greatest cos over the angle interval [a, b] (rad, a ≤ b)."""
     ca, cb = math.cos(a), math.cos(b)
@@ -493,14 +529,14 @@ def _cos_range(a, b):
     return lo, hi
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _product_range(a_lo, a_hi, b_lo, b_hi):
     """Least and greatest x·y for x in [a_lo, a_hi] and y in [b_lo, b_hi]."""
     c0, c1, c2, c3 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo, a_hi * b_hi
     return min(min(c0, c1), min(c2, c3)), max(max(c0, c1), max(c2, c3))
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _axis_travel(v_lo, v_hi, e_lo, e_hi, f_lo, f_hi, scale):
     """Displacement range [lo, hi] (h) along one axis over τ ∈ [0, Δt] (``scale`` = widened Δt): air
     speed in [v_lo, v_hi] times a heading component in [e_lo, e_hi], plus a flow in [f_lo, f_hi]."""
@@ -508,7 +544,7 @@ def _axis_travel(v_lo, v_hi, e_lo, e_hi, f_lo, f_hi, scale):
     return scale * min(d_lo + f_lo, 0.0), scale * max(d_hi + f_hi, 0.0)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def flight_boxes(state, actions, any_action, p, flow_bound, flow_now, use_flow_now, flow_margin, centre, half):
     """Per UAV, the box (``centre`` ± ``half``, (N, 3) h, written in place) that one step's flow queries
     stay in (see :func:`urbannav_cli.env.core.flight_box`). ``state`` (N, ≥5) [x, y, z, ψ, ϑ];
@@ -549,7 +585,7 @@ def flight_boxes(state, actions, any_action, p, flow_bound, flow_now, use_flow_n
             half[i, a] = 0.5 * (hi - lo) + 1e-9
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def clip_actions(actions, low, high, out):
     """Clip ``actions`` (N, 3) into [low, high] (3,) into ``out``; returns the flat index of the first
     non-finite entry, or -1 when all are finite."""
@@ -562,7 +598,7 @@ def clip_actions(actions, low, high, out):
     return -1
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def main_obs_displaced(obs, state, target, offset, p, rays):
     """Rewrite the flat observation rows (N, D) as sensed from the position ``state[:, :3] + offset``
     (offset (N, 3), h: the position noise of :mod:`urbannav_cli.env.noise`); ``rays`` (N, n_rays) are
