@@ -143,3 +143,12 @@ def test_the_budget_rule_doubles_a_budget_when_more_than_half_of_the_runs_still_
                 **{f"f{i}": {"rise": 0.0, "flattened": True} for i in range(flat)}}
     assert budget_short(runs(12, 10)) and budget_short(runs(19, 3))
     assert not budget_short(runs(11, 11)) and not budget_short(runs(5, 17)) and not budget_short({})
+
+
+def test_the_budget_cell_reads_the_runs_own_steps_and_the_rule():
+    from urbannav_cli.report.regimes import _budget_cell
+
+    rising = {"r": {"rise": 5.0, "flattened": False}}
+    assert _budget_cell({"budget_steps": [999_424], "flattening": rising}) == "1 M (too short by the budget rule)"
+    assert _budget_cell({"budget_steps": [999_424, 1_998_848], "flattening": {}}) == "1–2 M"
+    assert _budget_cell({"budget_steps": [], "flattening": {}}) == "–"

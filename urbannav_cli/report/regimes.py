@@ -19,7 +19,7 @@ import numpy as np
 
 from ..common.config import load_config
 from ..common.errors import fail
-from .metrics import display_names, learning_logs, read_eval_tables
+from .metrics import display_names, learning_logs, read_eval_tables, training_speed
 from .study import common_pair_difference, paper_difference, rate_summary, success_difference
 
 # The verdicts every studied regime gives (issue 30): (A, B) on the same pairs.
@@ -61,7 +61,6 @@ def regime_summary(profile: str | Path) -> dict:
     learned = [m for m in tables if set(tables[m]) != {None}]
     out = {"regime": regime_name(profile, cfg), "profile": str(profile), "results": str(results),
            "speed_max": float(cfg["env"]["speed_max"]), "max_steps": int(cfg["env"]["max_steps"]),
-           "budget": int(cfg["agents"]["ppo"]["total_timesteps"]),
            "wind": wind_direction(cfg["env"]), "labels": {m: labels.get(m, m) for m in tables},
            "success": {m: rate_summary(tables[m], "success") for m in tables}, "learned": learned}
     out["differences"] = [success_difference(tables, a, b, paper_difference(a, b))
@@ -77,7 +76,12 @@ def regime_summary(profile: str | Path) -> dict:
         out["flow_vs_zeroed_common"] = common_pair_difference(tables, "flow-gtrxl", "flow-gtrxl-zeroflow",
                                                               float(cfg["env"]["dt"]))
     out["transfer"] = transfer_summary(cfg, results, tables)
-    out["flattening"] = flattening(learning_logs(results)) if (results / "train").is_dir() else {}
+    trained = (results / "train").is_dir()
+    out["flattening"] = flattening(learning_logs(results)) if trained else {}
+    speed = training_speed(results) if trained else {}
+    # what the committed runs were trained with (a profile's budget may be ahead of them while they extend)
+    out["budget_steps"] = sorted({run["steps"] for run in speed.values()})
+    out["train_wall_s"] = sorted(run["wall_s"] for run in speed.values())
     return out
 
 
@@ -184,6 +188,16 @@ def _interval(stat: dict) -> str:
     return f"{stat['mean']:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
+def _budget_cell(regime: dict) -> str:
+    """The env steps of a regime's finished runs, in millions (a range while they differ), and whether
+    the budget rule finds them too short."""
+    steps = regime["budget_steps"]
+    if not steps:
+        return "–"
+    cell = "–".join(f"{round(n / 1e6, 1):g}" for n in sorted({steps[0], steps[-1]})) + " M"
+    return cell + (" (too short by the budget rule)" if budget_short(regime["flattening"]) else "")
+
+
 def markdown(regimes: list[dict], figure: str) -> str:
     """The regime-map page: the figure, the success table, the verdicts per regime and the transfer."""
     methods = list(dict.fromkeys(m for r in regimes for m in r["success"]))
@@ -204,9 +218,10 @@ def markdown(regimes: list[dict], figure: str) -> str:
     flat = ["| runs whose learning curve flattened | " + " | ".join(
         f"{sum(v['flattened'] for v in r['flattening'].values())} of {len(r['flattening'])}" if r["flattening"] else "–"
         for r in regimes) + " |"]
-    budget = ["| training budget per run (env steps) | " + " | ".join(
-        f"{r['budget'] / 1e6:g} M" + (" (too short by the budget rule)" if budget_short(r["flattening"]) else "")
-        for r in regimes) + " |"]
+    budget = ["| training budget per run (env steps) | " + " | ".join(_budget_cell(r) for r in regimes) + " |",
+              "| training wall time per run (median [range], s) | " + " | ".join(
+                  f"{np.median(r['train_wall_s']):.0f} [{min(r['train_wall_s']):.0f}, {max(r['train_wall_s']):.0f}]"
+                  if r["train_wall_s"] else "–" for r in regimes) + " |"]
     lines += spread + flat + budget + [
         "", f"A run's learning curve has flattened when its training success over the last {FLAT_SHARE:.0%} of its "
             f"steps rose by less than {FLAT_POINTS:g} point over the {FLAT_SHARE:.0%} before (the rule was fixed "
