@@ -475,8 +475,8 @@ def test_docstrings_cite_existing_sections_of_the_architecture_doc(repo):
     """Code cites docs/architecture.md by section title, never a document outside the repository."""
     import re
 
-    titles = {line[3:].strip() for line in (repo / "docs" / "architecture.md").read_text().splitlines()
-              if line.startswith("## ")}
+    titles = {line.lstrip("#").strip() for line in (repo / "docs" / "architecture.md").read_text().splitlines()
+              if line.startswith(("## ", "### "))}  # sections and their subsections
     cited = []
     for path in (repo / "urbannav_cli").rglob("*.py"):
         text = path.read_text()
