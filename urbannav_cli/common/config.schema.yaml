@@ -108,6 +108,15 @@ properties:
       analytic_grid_shape: {type: array, minItems: 3, maxItems: 3, items: {type: integer, minimum: 4}}
       start_box: {type: array, minItems: 3, maxItems: 3, items: {type: array, minItems: 2, maxItems: 2, items: {type: number}}}
       target_box: {type: array, minItems: 3, maxItems: 3, items: {type: array, minItems: 2, maxItems: 2, items: {type: number}}}
+      airspace:
+        type: object
+        additionalProperties: false
+        properties:
+          n_uavs: {type: integer, minimum: 1}
+          separation: {type: number, exclusiveMinimum: 0}
+          on_conflict: {enum: [end, penalty]}
+          conflict_penalty: {type: number}
+          neighbours: {type: integer, minimum: 0}
   reward:
     type: object
     additionalProperties: false
@@ -249,6 +258,15 @@ properties:
             regime: {type: string, minLength: 1, description: "a profile YAML whose env section the agents fly"}
       zero_shot: {type: array, items: {type: string}}
       realisation_seed: {type: [integer, "null"], minimum: 0}
+      airspace:
+        type: object
+        additionalProperties: false
+        required: [n_uavs_list, n_airspaces]
+        properties:
+          n_uavs_list: {type: array, minItems: 1, uniqueItems: true, items: {type: integer, minimum: 1},
+                        description: "UAVs of one airspace, a set per N"}
+          n_airspaces: {type: integer, minimum: 1, description: "airspaces per set"}
+          alone_runs: {type: [string, "null"], minLength: 1, description: "train folder of runs made alone"}
   influence:
     type: object
     additionalProperties: false

@@ -70,15 +70,21 @@ class UrbanFlowNav(gym.Env):
     s = ``env.flow_patch_spacing``. Flow values are world-frame, in U_inf, clipped to ±``env.flow_obs_clip``.
 
     ## Rewards
-    Per step (constants in the config's ``reward`` section; each term is in ``info`` by name):
-    ``r_trans = σ (d_{t-1} − d_t)``; ``r_obs = −ξ exp(−β d_min)``, d_min the shortest ray (h);
-    ``r_free = R_free`` if the forward ray is unobstructed within the sensor range; ``r_best =
-    −c (|Δψ*| + |Δϑ*|)`` when it is not, (Δψ*, Δϑ*) the offset of the free ray closest to the heading
-    (the longest ray if none is free); ``r_step = −r_step``; ``r_prox = −prox_coef ‖u_g‖`` when
-    d_t ≤ prox_radius; ``r_energy = −energy_coef ‖u_g − u_flow(x_t)‖`` (= −energy_coef |V|); the paper's
-    0.2, 1 and 0.2 are the defaults. ``r_terminal``: +target_bonus on success,
-    collision_penalty on a crash, out_of_bounds_penalty on leaving the domain, plus near_target_bonus
-    at any episode end with |d_t − R_target| < near_target_band.
+    Per step, the terms of :data:`urbannav_cli.env.kernels.REWARD_TERMS` (constants in the config's
+    ``reward`` section; each term is in ``info`` by name; the reward is their sum); the paper's 0.2, 1
+    and 0.2 (prox_coef, prox_radius, energy_coef) are the defaults:
+
+{reward_terms}
+
+    Shared airspace (``env.airspace``, docs/multi.md; :class:`~urbannav_cli.env.UrbanFlowNavVec` and
+    :class:`~urbannav_cli.env.multi.UrbanAirspace` only, this class flies ``n_uavs`` = 1):
+    ``r_conflict`` = ``env.airspace.conflict_penalty`` in a step in which the UAV came within
+    ``env.airspace.separation`` (h) of another UAV of its airspace (closest approach over the step);
+    ``env.airspace.on_conflict`` ``end`` also ends the episode (outcome 5, conflict), ``penalty`` flies
+    on. The rays then also stop at spheres of radius ``separation`` around the other UAVs (so r_obs,
+    r_free and r_best see them), and ``env.airspace.neighbours`` = k appends 7 values per nearest
+    neighbour (present, relative position / ray_max, relative ground velocity / 2 V_max) to the
+    observation.
 
     ## Starting State
     Start uniform in ``env.start_box`` (before B1), target uniform in ``env.target_box`` (after B2),
@@ -95,7 +101,7 @@ class UrbanFlowNav(gym.Env):
     Terminated: success (‖x − x_target‖ ≤ R_target), crash (inside a building or y ≤ 0), out of
     bounds. Truncated: ``env.max_steps`` steps (100 by default). ``info["outcome"]``: an
     :class:`~urbannav_cli.common.vocabulary.Outcome` code, 0 running, 1 success, 2 crash, 3 out_of_bounds,
-    4 timeout. At the end ``info["episode_totals"]`` holds r (return), l (length),
+    4 timeout (5 conflict: only in a shared airspace). At the end ``info["episode_totals"]`` holds r (return), l (length),
     outcome, energy (∫‖u_g − u_flow‖dt) and path_length of the episode (``info["episode"]`` is left to
     gymnasium's ``RecordEpisodeStatistics`` wrapper, which refuses an env that writes it).
 
@@ -126,6 +132,9 @@ class UrbanFlowNav(gym.Env):
                  render_mode: str | None = None, index_dir=None):
         self.cfg = load_config() if cfg is None else cfg
         self.nav_spec = env_spec(self.cfg)
+        if self.nav_spec.airspace.shared:
+            fail(f"env.airspace.n_uavs: UrbanFlowNav flies one UAV, the config has {self.nav_spec.airspace.n_uavs}; "
+                 "use urbannav_cli.env.multi.UrbanAirspace or UrbanFlowNavVec")
         self.flow = make_flow(self.cfg, index_dir, split) if flow is None else flow
         self.split = split
         self.obs_mode = obs_mode
@@ -199,3 +208,7 @@ class UrbanFlowNav(gym.Env):
 
         return render_rgb(self.nav_spec, self.flow, self.trajectory, self._core.target[0],
                           float(self._core.time[0]))
+
+
+if UrbanFlowNav.__doc__:  # None under python -OO
+    UrbanFlowNav.__doc__ = UrbanFlowNav.__doc__.replace("{reward_terms}", K.reward_doc())

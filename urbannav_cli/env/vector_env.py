@@ -9,8 +9,10 @@ from gymnasium.vector.utils import batch_space
 
 from ..common.config import load_config
 from ..common.errors import fail
+from . import airspace as A
+from . import airspace_kernels as AK
 from . import kernels as K
-from .core import EPISODE_KEY, INFO_KEYS, BatchCore, action_space, episode_info, generator_from_state, observation_space
+from .core import EPISODE_KEY, BatchCore, action_space, episode_info, generator_from_state, observation_space
 from .episodes import make_flow
 from .params import env_spec
 from .render import RENDER_FPS, Frames
@@ -78,7 +80,7 @@ class UrbanFlowNavVec(VectorEnv):
 
     Info keys, the same at every reset and step (TorchRL's info readers take the first info's keys and
     need each of them at every step), each with a ``_key`` mask (the envs stepped or reset):
-    r_trans, r_obs, r_free, r_best, r_step, r_prox, r_energy, r_terminal, outcome, energy, path_length
+    every reward term (:data:`~urbannav_cli.env.kernels.TERM_NAMES`), outcome, energy, path_length
     and d_target (N,), flow_next (N, 3); the episode's snapshot (N,) int64, start (N, 3), target (N, 3)
     and heading (N, 2) (yaw, pitch as drawn or given to ``reset``, before the yaw wrap and pitch clip),
     constant through an episode. At a reset the step values are 0 (outcome 0, running), flow_next and
@@ -119,6 +121,20 @@ class UrbanFlowNavVec(VectorEnv):
 
     ``get_state()`` / ``set_state(state)``: the episode state (positions, clocks, running totals, the
     per-env RNGs, pending NEXT_STEP resets) as plain arrays and dicts, never the flow (checkpoints).
+
+    Shared airspace (``env.airspace.n_uavs`` = n > 1, docs/multi.md): ``num_envs`` is a multiple of n,
+    rows ``a·n`` .. ``a·n + n − 1`` are airspace a, whose UAVs start together on one snapshot (starts
+    at least ``env.airspace.separation`` h apart), see each other in their rays (spheres of that
+    radius) and, with ``env.airspace.neighbours`` = k, the k nearest in their observation. A step in
+    which two UAVs come within the separation charges each ``r_conflict`` =
+    ``env.airspace.conflict_penalty``; with ``on_conflict: end`` both episodes end (outcome 5,
+    conflict, terminated), with ``penalty`` they fly on. A UAV whose episode ended idles (reward 0, not
+    terminated or truncated again, ``info["active"]`` False) until every UAV of its airspace has ended;
+    the autoreset (and a ``reset_mask``) then restarts the whole airspace. Extra info keys:
+    ``r_conflict`` (N,), ``conflict`` (N,) bool, ``active`` (N,) bool (the rows this step flew), ``flying``
+    (N,) bool (the rows in an episode after the step, restarted airspaces included: those the next step
+    flies; what the PPO core masks idle rows by); ``episode_totals`` adds
+    ``conflicts`` (steps in conflict). With n = 1 (the default) none of this applies.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
@@ -176,7 +192,10 @@ class UrbanFlowNavVec(VectorEnv):
         core = self._core
         rngs = self._rngs
         assert rngs is not None  # reset seeds them first (_seed)
-        episodes = [core.draw_episode(rngs[i], options, i) for i in rows]
+        if core.airspace is None:
+            episodes = [core.draw_episode(rngs[i], options, i) for i in rows]
+        else:
+            episodes = A.draw_episodes(core, rngs, rows, options)
         core.start_episodes(rows, episodes)
         self._pending[rows] = False
         if self._path is not None:
@@ -185,7 +204,7 @@ class UrbanFlowNavVec(VectorEnv):
         mask = np.zeros(self.num_envs, np.bool_)
         mask[rows] = True
         info = core.reset_info()
-        for key in INFO_KEYS:
+        for key in core.info_keys:
             info[key][~mask] = 0  # 0 outside ``rows``, as SyncVectorEnv batches infos
             info["_" + key] = mask.copy()
         return info
@@ -200,8 +219,10 @@ class UrbanFlowNavVec(VectorEnv):
                 fail(f"reset options {key}: expected {self.num_envs} rows, got {len(np.asarray(options[key]))}")
         mask = options.pop("reset_mask", None)
         mask = self._all if mask is None else np.asarray(mask, np.bool_).reshape(self.num_envs)
+        if self._core.airspace is not None:
+            A.check_whole(self._core.airspace.n_uavs, mask, "reset options reset_mask")
         info = self._start(np.flatnonzero(mask), options)
-        if self.autoreset_mode == AutoresetMode.DISABLED:
+        if self.autoreset_mode == AutoresetMode.DISABLED or self._core.airspace is not None:
             info["active"] = self._core.active.copy()  # as at every step (there: the envs stepped)
         self._core.prefetch_next()
         return self._observation(), info
@@ -212,34 +233,38 @@ class UrbanFlowNavVec(VectorEnv):
         stepped = core.active.copy()
         core.step(actions)
         code = core.outcome
-        terminated = stepped & ((code == K.SUCCESS) | (code == K.CRASH) | (code == K.OUT_OF_BOUNDS))
+        terminated = stepped & ((code == K.SUCCESS) | (code == K.CRASH) | (code == K.OUT_OF_BOUNDS)
+                                | (code == AK.CONFLICT))
         truncated = stepped & (code == K.TIMEOUT)
         done = terminated | truncated
         rewards = core.reward.copy()
         if self._path is not None:
             self._record_positions(np.flatnonzero(stepped))
         info = core.step_info()
-        for key in INFO_KEYS:
+        for key in core.info_keys:
             info["_" + key] = stepped.copy()
         ended = np.flatnonzero(done)
         if ended.size:
             info[EPISODE_KEY], info["_" + EPISODE_KEY] = episode_info(core.episode_totals(), done), done.copy()
             if mode == AutoresetMode.SAME_STEP:
                 info["final_obs"], info["_final_obs"] = self._observation(), done.copy()
-                info["final_info"] = {k: info[k].copy() for k in INFO_KEYS}
+                info["final_info"] = {k: info[k].copy() for k in core.info_keys}
                 info["_final_info"] = done.copy()
             core.active[ended] = False
-            if mode == AutoresetMode.SAME_STEP:
-                self._start(ended, None)
+            restart = A.finished(core, ended)  # ended, or the rows of the airspaces now all ended
+            if mode == AutoresetMode.SAME_STEP and restart.size:
+                self._start(restart, None)
             elif mode == AutoresetMode.NEXT_STEP:
-                self._pending[ended] = True
+                self._pending[restart] = True
         if resetting is not None and resetting.size:
             reset_info = self._start(resetting, None)
-            for key in INFO_KEYS:  # not stepped: the new episode's reset info (as SyncVectorEnv)
+            for key in core.info_keys:  # not stepped: the new episode's reset info (as SyncVectorEnv)
                 info[key][resetting] = reset_info[key][resetting]
                 info["_" + key][resetting] = True
-        if mode == AutoresetMode.DISABLED:
+        if mode == AutoresetMode.DISABLED or core.airspace is not None:
             info["active"] = stepped
+        if core.airspace is not None:
+            info["flying"] = core.active.copy()  # in an episode after the step: the rows the next step flies
         core.prefetch_next()  # the next step's blocks, read while the caller's policy runs
         return self._observation(), rewards, terminated, truncated, info
 

@@ -1,10 +1,14 @@
 """numba kernels of the block path: block lookup, tricubic/cubic evaluation, IDW blend, cache.
 
-Packed parameters (so the scalar call pays for few arguments):
+Packed parameters (so the scalar call pays for few arguments), read and filled by their named slots
+(the ``F_*`` and ``I_*`` constants below, and :func:`pack_geometry`, :func:`pack_grid`):
 
 * ``fp`` float64: ``[ox, oy, oz, hx, hy, hz, t_first, dt, Q]`` — grid origin and spacing (h), time of
-  the split's first snapshot and snapshot spacing (h/U_inf), cache quantum ``Q = 10**precision``.
-* ``ip`` int64: ``[nx, ny, nz, nbx, nby, nbz, B, n_snap, linear, cache_on]``.
+  the split's first snapshot and snapshot spacing (h/U_inf), cache quantum ``Q = 10**precision``;
+  ``fg``, the flow geometry of the env's sources, is its first :data:`FG_SIZE` slots.
+* ``ip`` int64: ``[nx, ny, nz, nbx, nby, nbz, B, n_snap, linear, cache_on]`` — grid points and blocks
+  per axis, block size (cells), snapshots in the split, trilinear mode, cache on; ``gp``, the env's
+  block source's, is its first :data:`GP_SIZE` slots.
 * ``block_int`` (nb, 6) / ``block_float`` (nb, 9) / ``axis_bounds`` (2, 3, nbmax): see
   :class:`urbannav_cli.blocks.layout.BlockLayout`.
 * ``slot_table`` int32 (n_snap, nb): pool slot of (split-local snapshot, block), -1 if not resident.
@@ -28,8 +32,50 @@ import numpy as np
 from numba import njit, prange, types
 from numba.extending import overload
 
-from .kernels import NUMBA_OPTS, PARALLEL_MIN, UIDX, _cell, catmull_rom_weights, flat_view, grid_strides, \
+from ..common.jit import CHECKED, EXACT
+from .kernels import PARALLEL_MIN, UIDX, _cell, catmull_rom_weights, flat_view, grid_strides, \
     linear_weights, parallel_chunks, stencil_indices, stencil_sum, time_bracket, velocity_at
+
+# Slots of the packed parameter vectors (module constants, which numba freezes into the kernels).
+F_OX, F_OY, F_OZ = 0, 1, 2  # grid origin, h
+F_HX, F_HY, F_HZ = 3, 4, 5  # grid spacing, h
+F_T0, F_DT = 6, 7  # time of the split's first snapshot, snapshot spacing, h/U_inf
+FG_SIZE = 8  # fg ends here
+F_QUANTUM = 8  # fp only: the cache quantum Q = 10**precision
+FP_SIZE = 9
+I_NX, I_NY, I_NZ = 0, 1, 2  # grid points per axis
+I_NBX, I_NBY, I_NBZ = 3, 4, 5  # blocks per axis
+I_BLOCK, I_NSNAP = 6, 7  # block size B (cells), snapshots in the split
+GP_SIZE = 8  # gp ends here
+I_LINEAR, I_CACHE = 8, 9  # ip only: 1 for trilinear interpolation, 1 with the query cache on
+IP_SIZE = 10
+
+
+def pack_geometry(origin, spacing, t0: float, dt: float, quantum: float | None = None) -> np.ndarray:
+    """``fg`` float64 (FG_SIZE,): origin (3,) and spacing (3,) in h, t0 and dt in h/U_inf; with
+    ``quantum``, ``fp`` (FP_SIZE,)."""
+    out = np.empty(FG_SIZE if quantum is None else FP_SIZE, np.float64)
+    out[F_OX:F_OZ + 1] = origin
+    out[F_HX:F_HZ + 1] = spacing
+    out[F_T0], out[F_DT] = t0, dt
+    if quantum is not None:
+        out[F_QUANTUM] = quantum
+    return out
+
+
+def pack_grid(shape, blocks_per_axis, block_size: int, n_snap: int, linear: bool | None = None,
+              cache_on: bool | None = None) -> np.ndarray:
+    """``gp`` int64 (GP_SIZE,): grid points (3,) and blocks (3,) per axis, block size, snapshots; with
+    ``linear`` and ``cache_on``, ``ip`` (IP_SIZE,)."""
+    full = linear is not None
+    out = np.empty(IP_SIZE if full else GP_SIZE, np.int64)
+    out[I_NX:I_NZ + 1] = shape
+    out[I_NBX:I_NBZ + 1] = blocks_per_axis
+    out[I_BLOCK], out[I_NSNAP] = block_size, n_snap
+    if full:
+        out[I_LINEAR], out[I_CACHE] = int(bool(linear)), int(bool(cache_on))
+    return out
+
 
 COMPUTED, MISSING, CACHE_HIT = 0, 1, 2
 MAX_KEYS = 32  # 8 containing blocks × 4 time levels
@@ -37,12 +83,12 @@ EMPTY_KEY = np.iinfo(np.int64).min
 TIME_MARGIN = 1e-6  # snapshots: the residency time window's slack for rounding in the step's time sum
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _clampf(v, lo, hi):
     return lo if v < lo else (hi if v > hi else v)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _local(idx, start, count):
     """Global stencil indices → block-local, clamped to the stored points."""
     out0 = min(max(idx[0] - start, 0), count - 1)
@@ -52,40 +98,40 @@ def _local(idx, start, count):
     return (out0, out1, out2, out3)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def clamp_query(fp, ip, x, y, z, t):
     """Clamp (x, y, z) to the grid box and t to the split; snap to the cache bucket if the cache is on.
 
     Returns (x, y, z, t, qx, qy, qz, qt) with q* the integer bucket (0 when the cache is off).
     """
-    n_snap = ip[7]
-    lo_t = fp[6]
-    hi_t = fp[6] + (n_snap - 1) * fp[7]
-    x = _clampf(x, fp[0], fp[0] + (ip[0] - 1) * fp[3])
-    y = _clampf(y, fp[1], fp[1] + (ip[1] - 1) * fp[4])
-    z = _clampf(z, fp[2], fp[2] + (ip[2] - 1) * fp[5])
+    n_snap = ip[I_NSNAP]
+    lo_t = fp[F_T0]
+    hi_t = fp[F_T0] + (n_snap - 1) * fp[F_DT]
+    x = _clampf(x, fp[F_OX], fp[F_OX] + (ip[I_NX] - 1) * fp[F_HX])
+    y = _clampf(y, fp[F_OY], fp[F_OY] + (ip[I_NY] - 1) * fp[F_HY])
+    z = _clampf(z, fp[F_OZ], fp[F_OZ] + (ip[I_NZ] - 1) * fp[F_HZ])
     t = _clampf(t, lo_t, hi_t)
     qx = qy = qz = qt = 0
-    if ip[9]:
-        Q = fp[8]
+    if ip[I_CACHE]:
+        Q = fp[F_QUANTUM]
         qx = int(np.rint(x * Q))
         qy = int(np.rint(y * Q))
         qz = int(np.rint(z * Q))
         qt = int(np.rint(t * Q))
-        x = _clampf(qx / Q, fp[0], fp[0] + (ip[0] - 1) * fp[3])
-        y = _clampf(qy / Q, fp[1], fp[1] + (ip[1] - 1) * fp[4])
-        z = _clampf(qz / Q, fp[2], fp[2] + (ip[2] - 1) * fp[5])
+        x = _clampf(qx / Q, fp[F_OX], fp[F_OX] + (ip[I_NX] - 1) * fp[F_HX])
+        y = _clampf(qy / Q, fp[F_OY], fp[F_OY] + (ip[I_NY] - 1) * fp[F_HY])
+        z = _clampf(qz / Q, fp[F_OZ], fp[F_OZ] + (ip[I_NZ] - 1) * fp[F_HZ])
         t = _clampf(qt / Q, lo_t, hi_t)
     return x, y, z, t, qx, qy, qz, qt
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def cache_slot(qx, qy, qz, qt, size):
     h = (qt * 73856093) ^ (qx * 19349663) ^ (qy * 83492791) ^ (qz * 2654435761)
     return (h & 0x7FFFFFFFFFFFFFFF) % size
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _axis_candidates(f, coord, a, B, nb, axis_bounds):
     """Blocks along axis ``a`` whose owned closed interval contains ``coord`` (at most 2): (c0, c1, n)."""
     bi = min(int(f // B), nb - 1)
@@ -105,7 +151,7 @@ def _axis_candidates(f, coord, a, B, nb, axis_bounds):
     return c0, c1, n
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, wy, wz, s0, s1, s2, s3,
                  wt, single):
     """Evaluate block ``b`` at the 4 (or 1) time levels. Returns (u, v, w, ok)."""
@@ -136,7 +182,7 @@ def _block_value(pool, slot_table, stamps, stamp, block_int, b, ix, iy, iz, wx, 
     return u, v, w, True
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _space_weights(linear, sx, sy, sz):
     """Per-axis stencil weights (points -1, 0, 1, 2) of the fractions (sx, sy, sz): linear or Catmull-Rom."""
     if linear:
@@ -144,24 +190,24 @@ def _space_weights(linear, sx, sy, sz):
     return catmull_rom_weights(sx), catmull_rom_weights(sy), catmull_rom_weights(sz)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _layout_candidates(fp, ip, axis_bounds, x, y, z):
     """Containing-block candidates of a clamped query on the regular layout, per axis.
 
     Returns (ax0, ax1, nax, ay0, ay1, nay, az0, az1, naz): along each axis the (at most 2) block
     indices whose owned closed interval contains the coordinate, ascending, and how many there are.
     """
-    B = ip[6]
-    fx = (x - fp[0]) / fp[3]
-    fy = (y - fp[1]) / fp[4]
-    fz = (z - fp[2]) / fp[5]
-    ax0, ax1, nax = _axis_candidates(fx, x, 0, B, ip[3], axis_bounds)
-    ay0, ay1, nay = _axis_candidates(fy, y, 1, B, ip[4], axis_bounds)
-    az0, az1, naz = _axis_candidates(fz, z, 2, B, ip[5], axis_bounds)
+    B = ip[I_BLOCK]
+    fx = (x - fp[F_OX]) / fp[F_HX]
+    fy = (y - fp[F_OY]) / fp[F_HY]
+    fz = (z - fp[F_OZ]) / fp[F_HZ]
+    ax0, ax1, nax = _axis_candidates(fx, x, 0, B, ip[I_NBX], axis_bounds)
+    ay0, ay1, nay = _axis_candidates(fy, y, 1, B, ip[I_NBY], axis_bounds)
+    az0, az1, naz = _axis_candidates(fz, z, 2, B, ip[I_NBZ], axis_bounds)
     return ax0, ax1, nax, ay0, ay1, nay, az0, az1, naz
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _layout_block(m, ip, ax0, ax1, ay0, ay1, nay, az0, az1, naz):
     """Block id of the ``m``-th combination of the per-axis candidates (x slowest): ascending block ids."""
     ia = m // (nay * naz)
@@ -170,10 +216,10 @@ def _layout_block(m, ip, ax0, ax1, ay0, ay1, nay, az0, az1, naz):
     bx = ax0 if ia == 0 else ax1
     by = ay0 if ib == 0 else ay1
     bz = az0 if ic == 0 else az1
-    return (bx * ip[4] + by) * ip[5] + bz
+    return (bx * ip[I_NBY] + by) * ip[I_NBZ] + bz
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _tree_candidate_contains(b, nb_total, block_float, x, y, z):
     """Whether KD-tree neighbour ``b`` is a block id (not -1 padding) whose owned box contains (x, y, z)."""
     if b < 0 or b >= nb_total:
@@ -182,7 +228,7 @@ def _tree_candidate_contains(b, nb_total, block_float, x, y, z):
             and block_float[b, 2] <= z <= block_float[b, 5])
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _write_keys(keys, base, nb_total, b, s0, s1, s2, s3):
     """Write the 4 needed (snapshot * nb + block) keys of block ``b`` to ``keys[base:base + 4]``."""
     keys[base] = s0 * nb_total + b
@@ -191,7 +237,7 @@ def _write_keys(keys, base, nb_total, b, s0, s1, s2, s3):
     keys[base + 3] = s3 * nb_total + b
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                    cand, nearest, use_tree, x, y, z, t, keys):
     """Velocity at one clamped query (Algorithm 2 without the cache) → (u, v, w, status).
@@ -201,16 +247,16 @@ def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis
     visited in ascending id order on both paths, so both give identical numbers. If ``keys`` has
     room (MAX_KEYS) the needed (snapshot * nb + block) keys are written to it instead of evaluating.
     """
-    nx, ny, nz = ip[0], ip[1], ip[2]
-    linear = ip[8] != 0
-    i, sx = _cell(x, fp[0], fp[3], nx)
-    j, sy = _cell(y, fp[1], fp[4], ny)
-    k, sz = _cell(z, fp[2], fp[5], nz)
+    nx, ny, nz = ip[I_NX], ip[I_NY], ip[I_NZ]
+    linear = ip[I_LINEAR] != 0
+    i, sx = _cell(x, fp[F_OX], fp[F_HX], nx)
+    j, sy = _cell(y, fp[F_OY], fp[F_HY], ny)
+    k, sz = _cell(z, fp[F_OZ], fp[F_HZ], nz)
     wx, wy, wz = _space_weights(linear, sx, sy, sz)
     ix = stencil_indices(i, nx)
     iy = stencil_indices(j, ny)
     iz = stencil_indices(k, nz)
-    s0, s1, s2, s3, alpha = time_bracket(t, fp[6], fp[7], ip[7])
+    s0, s1, s2, s3, alpha = time_bracket(t, fp[F_T0], fp[F_DT], ip[I_NSNAP])
     single = alpha == 0.0
     wt = linear_weights(alpha) if linear else catmull_rom_weights(alpha)
     collect = keys.shape[0] >= MAX_KEYS
@@ -269,7 +315,7 @@ def point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis
     return su / swt, sv / swt, sw / swt, COMPUTED
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _evaluate_range(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                     cand, nearest, use_tree, ckeys, cvals, points, times, todo, lo, hi, out, status):
     """Serial body of :func:`evaluate_batch` for ``todo[lo:hi]``."""
@@ -278,7 +324,7 @@ def _evaluate_range(pool, slot_table, stamps, stamp, block_int, block_float, axi
     for q in range(lo, hi):
         p = todo[q]
         x, y, z, t, qx, qy, qz, qt = clamp_query(fp, ip, points[p, 0], points[p, 1], points[p, 2], times[p])
-        if ip[9]:
+        if ip[I_CACHE]:
             c = cache_slot(qx, qy, qz, qt, csize)
             if ckeys[c, 0] == qt and ckeys[c, 1] == qx and ckeys[c, 2] == qy and ckeys[c, 3] == qz:
                 out[p, 0] = cvals[c, 0]
@@ -297,7 +343,7 @@ def _evaluate_range(pool, slot_table, stamps, stamp, block_int, block_float, axi
             out[p, 2] = w
 
 
-@njit(parallel=True, **NUMBA_OPTS)
+@njit(parallel=True, **EXACT)
 def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                    cand, nearest, use_tree, ckeys, cvals, points, times, todo, out, status):
     """Evaluate the points ``todo`` (int64 indices) of ``points`` (n, 3), ``times`` (n,) into ``out``.
@@ -316,7 +362,7 @@ def evaluate_batch(pool, slot_table, stamps, stamp, block_int, block_float, axis
                         use_tree, ckeys, cvals, points, times, todo, c * chunk, min(n, (c + 1) * chunk), out, status)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def _needed_row(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo,
                 q, row_keys, mark, dummy_pool, dummy_slots, dummy_stamps):
     """Mark the (snapshot, block) keys query ``todo[q]`` needs (own function: keeps the stencil code
@@ -333,7 +379,7 @@ def _needed_row(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_
             mark[row_keys[m]] = 1  # benign race: every writer stores 1
 
 
-@njit(parallel=True, **NUMBA_OPTS)
+@njit(parallel=True, **EXACT)
 def _needed_chunk(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo,
                   lo, hi, keys, mark):
     dummy_pool = np.empty((1, 1, 1, 1, 3), np.float32)
@@ -344,7 +390,7 @@ def _needed_chunk(block_int, block_float, axis_bounds, fp, ip, cand, nearest, us
                     q, keys[q - lo], mark, dummy_pool, dummy_slots, dummy_stamps)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def mark_needed(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_tree, points, times, todo, mark):
     """Set ``mark[snapshot * nb + block] = 1`` (uint8, (n_snap * nb,)) for every pair the points ``todo`` need."""
     chunk = 1 << 15
@@ -355,7 +401,7 @@ def mark_needed(block_int, block_float, axis_bounds, fp, ip, cand, nearest, use_
                       lo, hi, keys, mark)
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def cache_insert(ckeys, cvals, fp, ip, points, times, out, status):
     """Store the freshly computed values (status COMPUTED) under their (t, position) bucket. Serial."""
     csize = ckeys.shape[0]
@@ -373,13 +419,13 @@ def cache_insert(ckeys, cvals, fp, ip, points, times, out, status):
         cvals[c, 2] = out[p, 2]
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip, ckeys, cvals,
                  counters, x, y, z, t):
     """Scalar query with the cache (regular block lookup) → (u, v, w, status). ``counters``: [hits, lookups]."""
     x, y, z, t, qx, qy, qz, qt = clamp_query(fp, ip, x, y, z, t)
     c = 0
-    if ip[9]:
+    if ip[I_CACHE]:
         counters[1] += 1
         c = cache_slot(qx, qy, qz, qt, ckeys.shape[0])
         if ckeys[c, 0] == qt and ckeys[c, 1] == qx and ckeys[c, 2] == qy and ckeys[c, 3] == qz:
@@ -389,7 +435,7 @@ def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_b
     no_cand = np.empty(0, np.int64)
     u, v, w, st = point_velocity(pool, slot_table, stamps, stamp, block_int, block_float, axis_bounds, fp, ip,
                                  no_cand, -1, False, x, y, z, t, no_keys)
-    if st == COMPUTED and ip[9]:
+    if st == COMPUTED and ip[I_CACHE]:
         ckeys[c, 0] = qt
         ckeys[c, 1] = qx
         ckeys[c, 2] = qy
@@ -397,7 +443,7 @@ def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_b
         cvals[c, 0] = u
         cvals[c, 1] = v
         cvals[c, 2] = w
-    if st == MISSING and ip[9]:
+    if st == MISSING and ip[I_CACHE]:
         counters[1] -= 1
     return u, v, w, st
 
@@ -412,22 +458,23 @@ def velocity_one(pool, slot_table, stamps, stamp, block_int, block_float, axis_b
 # and reruns). ``fg`` float64 ``[ox, oy, oz, hx, hy, hz, t0, dt]``: the DenseFlow geometry.
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _owning_block(i, B, nb):
     """Block along one axis that owns cell ``i`` (its stored points hold the cell's whole stencil)."""
     return min(i // B, nb - 1)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def block_velocity_at(pool, slot_table, block_int, gp, flag, fg, x, y, z, t):
     """Tricubic/cubic velocity at one point from the pool: bit-identical to ``kernels.velocity_at``
     on the assembled grid (same clamping, same weights, the same stencil core on a copy of the same
     values, read from the block that owns the point's cell). Returns (u, v, w)."""
-    nx, ny, nz, B = gp[0], gp[1], gp[2], gp[6]
-    i, sx = _cell(x, fg[0], fg[3], nx)
-    j, sy = _cell(y, fg[1], fg[4], ny)
-    k, sz = _cell(z, fg[2], fg[5], nz)
-    b = (_owning_block(i, B, gp[3]) * gp[4] + _owning_block(j, B, gp[4])) * gp[5] + _owning_block(k, B, gp[5])
+    nx, ny, nz, B = gp[I_NX], gp[I_NY], gp[I_NZ], gp[I_BLOCK]
+    i, sx = _cell(x, fg[F_OX], fg[F_HX], nx)
+    j, sy = _cell(y, fg[F_OY], fg[F_HY], ny)
+    k, sz = _cell(z, fg[F_OZ], fg[F_HZ], nz)
+    b = ((_owning_block(i, B, gp[I_NBX]) * gp[I_NBY] + _owning_block(j, B, gp[I_NBY])) * gp[I_NBZ]
+         + _owning_block(k, B, gp[I_NBZ]))
     ix = stencil_indices(i, nx)
     iy = stencil_indices(j, ny)
     iz = stencil_indices(k, nz)
@@ -439,7 +486,7 @@ def block_velocity_at(pool, slot_table, block_int, gp, flag, fg, x, y, z, t):
     wz = catmull_rom_weights(sz)
     stride_slot, stride_x, stride_y = grid_strides(pool)
     flat = flat_view(pool)
-    s0, s1, s2, s3, alpha = time_bracket(t, fg[6], fg[7], gp[7])
+    s0, s1, s2, s3, alpha = time_bracket(t, fg[F_T0], fg[F_DT], gp[I_NSNAP])
     if alpha == 0.0:
         k1 = slot_table[s1, b]
         if k1 < 0:
@@ -465,11 +512,12 @@ def flow_sample(data, fg, x, y, z, t):
 
 
 # numba passes jit_options on to jit, which takes cache; the stub of overload leaves cache out
-@overload(flow_sample, jit_options=dict(cache=True))  # type: ignore[typeddict-unknown-key]
+@overload(flow_sample, jit_options=CHECKED)  # type: ignore[arg-type]
 def _flow_sample_impl(data, fg, x, y, z, t):
     if isinstance(data, types.Array):
         def dense_impl(data, fg, x, y, z, t):
-            return velocity_at(data, fg[0], fg[1], fg[2], fg[3], fg[4], fg[5], fg[6], fg[7], x, y, z, t)
+            return velocity_at(data, fg[F_OX], fg[F_OY], fg[F_OZ], fg[F_HX], fg[F_HY], fg[F_HZ], fg[F_T0], fg[F_DT],
+                               x, y, z, t)
         return dense_impl
     if isinstance(data, types.BaseTuple):
         def block_impl(data, fg, x, y, z, t):
@@ -478,7 +526,7 @@ def _flow_sample_impl(data, fg, x, y, z, t):
     return None
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _axis_blocks(c, reach, o, h, n, B, nb):
     """Owning blocks [lo, hi] along one axis of the cells within ``reach`` of coordinate ``c``."""
     lo, _ = _cell(c - reach, o, h, n)
@@ -486,7 +534,7 @@ def _axis_blocks(c, reach, o, h, n, B, nb):
     return _owning_block(lo, B, nb), _owning_block(hi, B, nb)
 
 
-@njit(inline="always", **NUMBA_OPTS)
+@njit(inline="always", **EXACT)
 def _time_levels(ta, tb, t0, dt, n_snap):
     """Split-local snapshots [lo, hi] the cubic time stencil reads for any time in [ta, tb], widened by
     ``TIME_MARGIN`` snapshots each way: the step kernel reaches its end time by adding substeps, so it
@@ -501,7 +549,7 @@ def _time_levels(ta, tb, t0, dt, n_snap):
     return lo, hi
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_table, stamps, tick, seen,
                        missing):
     """The (snapshot * nb + block) keys the queries of ``rows`` (int64 (k,)) may read in the coming step.
@@ -518,16 +566,16 @@ def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_tab
     n_missing = 0
     for q in range(rows.shape[0]):
         r = rows[q]
-        bx0, bx1 = _axis_blocks(pos[r, 0], reach[r, 0], fg[0], fg[3], gp[0], gp[6], gp[3])
-        by0, by1 = _axis_blocks(pos[r, 1], reach[r, 1], fg[1], fg[4], gp[1], gp[6], gp[4])
-        bz0, bz1 = _axis_blocks(pos[r, 2], reach[r, 2], fg[2], fg[5], gp[2], gp[6], gp[5])
+        bx0, bx1 = _axis_blocks(pos[r, 0], reach[r, 0], fg[F_OX], fg[F_HX], gp[I_NX], gp[I_BLOCK], gp[I_NBX])
+        by0, by1 = _axis_blocks(pos[r, 1], reach[r, 1], fg[F_OY], fg[F_HY], gp[I_NY], gp[I_BLOCK], gp[I_NBY])
+        bz0, bz1 = _axis_blocks(pos[r, 2], reach[r, 2], fg[F_OZ], fg[F_HZ], gp[I_NZ], gp[I_BLOCK], gp[I_NBZ])
         ta = time[r] + t_ahead
-        s_lo, s_hi = _time_levels(ta, ta + t_span, fg[6], fg[7], gp[7])
+        s_lo, s_hi = _time_levels(ta, ta + t_span, fg[F_T0], fg[F_DT], gp[I_NSNAP])
         for s in range(s_lo, s_hi + 1):
             for bx in range(bx0, bx1 + 1):
                 for by in range(by0, by1 + 1):
                     for bz in range(bz0, bz1 + 1):
-                        b = (bx * gp[4] + by) * gp[5] + bz
+                        b = (bx * gp[I_NBY] + by) * gp[I_NBZ] + bz
                         key = s * nb + b
                         if seen[key] == tick:
                             continue
@@ -542,7 +590,7 @@ def neighbourhood_keys(rows, pos, time, fg, gp, reach, t_ahead, t_span, slot_tab
     return n_needed, n_missing
 
 
-@njit(**NUMBA_OPTS)
+@njit(**EXACT)
 def block_velocity_batch(pool, slot_table, block_int, gp, flag, fg, points, times, out):
     """:func:`block_velocity_at` at ``points`` (n, 3), ``times`` (n,) into ``out`` (n, 3). Serial."""
     for p in range(points.shape[0]):
@@ -553,7 +601,7 @@ def block_velocity_batch(pool, slot_table, block_int, gp, flag, fg, points, time
         out[p, 2] = w
 
 
-@njit(nogil=True, **NUMBA_OPTS)
+@njit(nogil=True, **EXACT)
 def scan_rows(rows, slots, peak):
     """The first q whose row ``rows[slots[q]]`` holds a non-finite value, or -1; a row is a block's
     points as consecutive (u, v, w) triples. Raises ``peak`` (float64 (4,)) in place to the largest

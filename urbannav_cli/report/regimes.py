@@ -19,7 +19,7 @@ import numpy as np
 
 from ..common.config import load_config
 from ..common.errors import fail
-from .metrics import display_names, learning_logs, read_eval_tables
+from .metrics import display_names, learning_logs, read_eval_tables, training_speed
 from .study import common_pair_difference, paper_difference, rate_summary, success_difference
 
 # The verdicts every studied regime gives (issue 30): (A, B) on the same pairs.
@@ -76,12 +76,25 @@ def regime_summary(profile: str | Path) -> dict:
         out["flow_vs_zeroed_common"] = common_pair_difference(tables, "flow-gtrxl", "flow-gtrxl-zeroflow",
                                                               float(cfg["env"]["dt"]))
     out["transfer"] = transfer_summary(cfg, results, tables)
-    out["flattening"] = flattening(learning_logs(results)) if (results / "train").is_dir() else {}
+    trained = (results / "train").is_dir()
+    out["flattening"] = flattening(learning_logs(results)) if trained else {}
+    speed = training_speed(results) if trained else {}
+    # what the committed runs were trained with (a profile's budget may be ahead of them while they extend)
+    out["budget_steps"] = sorted({run["steps"] for run in speed.values()})
+    out["train_wall_s"] = sorted(run["wall_s"] for run in speed.values())
     return out
 
 
 FLAT_SHARE = 0.2  # the learning-curve rule compares the training success of the last fifth of the steps ...
 FLAT_POINTS = 1.0  # ... with the fifth before it: flattened when it rose by less than this (points)
+RISING_SHARE = 0.5  # the budget rule: a regime's budget doubles when more than this share of its runs still rise
+
+
+def budget_short(flat: dict) -> bool:
+    """The budget rule of the regime study (fixed after the 1 M runs' learning curves were counted and
+    before any longer run): a regime's budget is too short, and doubles, when more than
+    :data:`RISING_SHARE` of its runs have not flattened at its end. ``flat``: :func:`flattening`."""
+    return bool(flat) and sum(not v["flattened"] for v in flat.values()) > RISING_SHARE * len(flat)
 
 
 def flattening(logs: dict) -> dict:
@@ -175,6 +188,16 @@ def _interval(stat: dict) -> str:
     return f"{stat['mean']:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
+def _budget_cell(regime: dict) -> str:
+    """The env steps of a regime's finished runs, in millions (a range while they differ), and whether
+    the budget rule finds them too short."""
+    steps = regime["budget_steps"]
+    if not steps:
+        return "–"
+    cell = "–".join(f"{round(n / 1e6, 1):g}" for n in sorted({steps[0], steps[-1]})) + " M"
+    return cell + (" (too short by the budget rule)" if budget_short(regime["flattening"]) else "")
+
+
 def markdown(regimes: list[dict], figure: str) -> str:
     """The regime-map page: the figure, the success table, the verdicts per regime and the transfer."""
     methods = list(dict.fromkeys(m for r in regimes for m in r["success"]))
@@ -195,11 +218,18 @@ def markdown(regimes: list[dict], figure: str) -> str:
     flat = ["| runs whose learning curve flattened | " + " | ".join(
         f"{sum(v['flattened'] for v in r['flattening'].values())} of {len(r['flattening'])}" if r["flattening"] else "–"
         for r in regimes) + " |"]
-    lines += spread + flat + ["", f"A run's learning curve has flattened when its training success over the last "
-                                  f"{FLAT_SHARE:.0%} of its steps rose by less than {FLAT_POINTS:g} point over the "
-                                  f"{FLAT_SHARE:.0%} before (the rule was fixed after the headwind runs and before "
-                                  "any tailwind run was looked at). Every run has the same budget, 1 M steps; "
-                                  "a run still rising is named here, not extended."]
+    budget = ["| training budget per run (env steps) | " + " | ".join(_budget_cell(r) for r in regimes) + " |",
+              "| training wall time per run (median [range], s) | " + " | ".join(
+                  f"{np.median(r['train_wall_s']):.0f} [{min(r['train_wall_s']):.0f}, {max(r['train_wall_s']):.0f}]"
+                  if r["train_wall_s"] else "–" for r in regimes) + " |"]
+    lines += spread + flat + budget + [
+        "", f"A run's learning curve has flattened when its training success over the last {FLAT_SHARE:.0%} of its "
+            f"steps rose by less than {FLAT_POINTS:g} point over the {FLAT_SHARE:.0%} before (the rule was fixed "
+            "after the headwind runs and before any tailwind run was looked at). Every run of a regime has the "
+            "same budget. The budget rule: a regime's budget doubles when more than half of its runs are still "
+            "rising at its end (fixed after the 1 M runs' curves were counted, before any longer run); the default "
+            "recipe has no schedule that reads the budget, so a run is extended by `urbannav train --resume` and "
+            "equals a run trained with the longer budget from the start."]
     late = [f"{r['regime']} {run} (+{v['rise']:.1f})" for r in regimes for run, v in r["flattening"].items()
             if not v["flattened"]]
     if late:
