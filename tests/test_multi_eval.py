@@ -89,6 +89,41 @@ def test_the_straight_line_alone_is_the_single_uav_evaluation_and_together_it_co
     assert trajectories["positions_n4"].shape[0] == 4 and trajectories["conflict_n4"].any()
 
 
+def test_near_others_is_the_distance_to_the_nearest_other_uav_flown_in_its_airspace():
+    from urbannav_cli.evaluate.runner import near_others
+
+    positions = np.array([[0, 0, 0], [3, 0, 0], [0, 4, 0], [9, 9, 9],  # airspace 0
+                          [0, 0, 0], [1, 0, 0], [5, 5, 5], [7, 5, 5]], float)  # airspace 1: UAVs 5 and 7 not flown
+    flown = np.array([1, 1, 1, 1, 1, 0, 1, 0], bool)
+    nearest = near_others(positions, flown, 4)
+    np.testing.assert_allclose(nearest[:4], [3, 3, 4, np.linalg.norm([9, 5, 9])])  # UAV 3: nearest is UAV 2
+    np.testing.assert_allclose(nearest[[4, 6]], [np.sqrt(75)] * 2)  # UAV 5 at 1 h of UAV 4 is not flown
+    assert np.isinf(nearest[[5, 7]]).all()
+
+
+def test_the_near_columns_agree_with_the_trajectories_of_the_kept_airspace(cfg, straight):
+    from urbannav_cli.evaluate.runner import NEAR_SEPARATIONS
+
+    table, trajectories, _ = straight
+    one, four = table["n_uavs"] == 1, table["n_uavs"] == 4
+    assert np.isinf(table["closest"][one]).all() and (table["near_steps"][one] == 0).all()
+    sep = float(cfg["env"]["airspace"]["separation"])
+    assert np.isfinite(table["closest"][four]).all()
+    assert (table["closest"][table["conflict"] == 1] < NEAR_SEPARATIONS * sep).all()
+    positions = trajectories["positions_n4"]  # airspace 0 of N = 4: its UAVs flown while not NaN
+    steps = positions.shape[1]
+    d = np.linalg.norm(positions[:, None, 1:] - positions[None, :, 1:], axis=-1)  # (4, 4, steps - 1)
+    d[np.eye(4, dtype=bool)] = np.inf
+    expected = np.nanmin(np.where(np.isnan(d), np.inf, d), axis=(1, 2))
+    np.testing.assert_allclose(table["closest"][four][:4], expected)
+    near = (np.where(np.isnan(d), np.inf, d).min(axis=1) < NEAR_SEPARATIONS * sep).sum(axis=1)
+    np.testing.assert_array_equal(table["near_steps"][four][:4], near)
+    assert steps == int(cfg["env"]["max_steps"]) + 1
+    thrust_near, was_near = table["thrust_near"][four], table["near_steps"][four] > 0
+    assert was_near.any() and np.isclose(thrust_near[was_near], float(cfg["env"]["speed_max"])).all()  # full thrust
+    assert np.isnan(thrust_near[~was_near]).all()
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, cfg):
     """lstm trained alone (the profile with one UAV) and together with one neighbour observed (two steps each)."""

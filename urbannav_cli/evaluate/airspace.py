@@ -156,8 +156,10 @@ def evaluate_airspace(cfg: dict, method: str, checkpoint=None, plans_dir=None, i
         table, traj = run_episodes(flown, flow, pairs, controller, obs_mode=obs_mode, n_trajectories=n,
                                    flow_input=flow_input)
         if n == 1:  # a UAV alone: the table has no conflict columns
-            table = {**table, "conflict": np.zeros(len(pairs["start"]), int),
-                     "conflicts": np.zeros(len(pairs["start"]), np.int64)}
+            m = len(pairs["start"])
+            table = {**table, "conflict": np.zeros(m, int), "conflicts": np.zeros(m, np.int64),
+                     "closest": np.full(m, np.inf), "near_steps": np.zeros(m, np.int64),
+                     "thrust_near": np.full(m, np.nan)}
             traj = {**traj, "conflict": np.zeros(traj["positions"].shape[:2], bool)}
         index = np.arange(len(pairs["start"]))
         tables.append({"n_uavs": np.full(len(index), n), "airspace": index // n, "uav": index % n, **table})

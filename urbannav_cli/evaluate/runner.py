@@ -9,9 +9,12 @@
   slice for the report's pictures.
 
 In a shared airspace (``cfg["env"]["airspace"]["n_uavs"]`` = N > 1, pairs in airspaces of N
-consecutive rows) the table adds the ``conflict`` flag and ``conflicts`` (steps in conflict)
-(:data:`AIRSPACE_COLUMNS`), and the trajectories ``conflict`` (k, max_steps + 1) bool, the steps
-ending in conflict.
+consecutive rows) the table adds the ``conflict`` flag and ``conflicts`` (steps in conflict), and
+what a UAV did near the others (:data:`AIRSPACE_COLUMNS`, :func:`near_others`): ``closest`` (h), its
+smallest distance at a step's end to another UAV flown in that step (inf: never another);
+``near_steps``, the steps ending within :data:`NEAR_SEPARATIONS` separations of another; and
+``thrust_near``, its mean commanded V over those steps (U_inf; NaN: none). The trajectories add
+``conflict`` (k, max_steps + 1) bool, the steps ending in conflict.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ COLUMNS = ("pair_id", "outcome", *RATE_COLUMNS, "steps", "energy", "path_length"
            "start_x", "start_y", "start_z", "target_x", "target_y", "target_z")
 # The table of a shared airspace: the conflict flag after the other rates, the steps in conflict after it.
 AIRSPACE_COLUMNS = ("pair_id", "outcome", *AIRSPACE_RATE_COLUMNS, "conflicts",
-                    *COLUMNS[COLUMNS.index(RATE_COLUMNS[-1]) + 1:])
+                    *COLUMNS[COLUMNS.index(RATE_COLUMNS[-1]) + 1:], "closest", "near_steps", "thrust_near")
+NEAR_SEPARATIONS = 2.0  # "near" another UAV: within this many env.airspace.separation of it at a step's end
 # thrust: mean commanded V over the episode's steps (U_inf); action_change: mean over its steps t >= 1 of
 # the mean over (V, Δψ, Δϑ) of |a_t − a_{t−1}| / (its bound) (0: constant control; NaN for a 1-step episode)
 
@@ -44,7 +48,10 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
     the env builds the onboard history; zero/shuffle wrap the env (shuffle seeded by ``evaluate.seed``);
     None or ``simulated``: the env's simulated flow inputs (every controller without a policy)."""
     n = len(pairs["start"])
-    shared = int(cfg["env"]["airspace"]["n_uavs"]) > 1
+    n_uavs = int(cfg["env"]["airspace"]["n_uavs"])
+    shared = n_uavs > 1
+    near_radius = NEAR_SEPARATIONS * float(cfg["env"]["airspace"]["separation"])
+    closest, near_steps, thrust_near = np.full(n, np.inf), np.zeros(n, np.int64), np.zeros(n)
     if flow_input in (None, "simulated"):
         venv = UrbanFlowNavVec(n, cfg=cfg, flow=flow, split="test", obs_mode=obs_mode, autoreset=False,
                                sensor_noise=sensor_noise)
@@ -84,6 +91,11 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
         wind[rows, step + 1] = np.linalg.norm(venv.batch.flow_now[rows], axis=1)
         if shared:
             conflict[rows, step + 1] = info["conflict"][rows]
+            nearest = near_others(venv.batch.state[:, :3], active, n_uavs)
+            closest = np.minimum(closest, nearest)
+            near = nearest < near_radius
+            near_steps += near
+            thrust_near[near] += applied[near, 0]
         running = int(venv.batch.active.sum())
         if on_step is not None:
             on_step(running)
@@ -106,8 +118,21 @@ def run_episodes(cfg: dict, flow, pairs: dict, controller, obs_mode: str = "flat
                     "outcome": outcome[:k], "steps": totals["l"][:k], **streamwise_slice(flow, int(pairs["snapshot"][0]))}
     if shared:
         table["conflicts"] = totals["conflicts"]
+        table["closest"], table["near_steps"] = closest, near_steps
+        table["thrust_near"] = np.where(near_steps > 0, thrust_near / np.maximum(near_steps, 1), np.nan)
         trajectories["conflict"] = conflict
     return table, trajectories
+
+
+def near_others(positions: np.ndarray, flown: np.ndarray, n_uavs: int) -> np.ndarray:
+    """(M,) distance (h) from each UAV flown in the step to the nearest other UAV of its airspace flown
+    in it, at the step's end; inf for a UAV not flown or with no other flown. ``positions`` (M, 3) in
+    h, ``flown`` (M,) bool, rows in airspaces of ``n_uavs`` consecutive rows (M = A · n_uavs)."""
+    pos = np.asarray(positions, np.float64).reshape(-1, n_uavs, 3)
+    mask = np.asarray(flown, bool).reshape(-1, n_uavs)
+    d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)  # (A, N, N)
+    pair = mask[:, :, None] & mask[:, None, :] & ~np.eye(n_uavs, dtype=bool)[None]
+    return np.where(pair, d, np.inf).min(axis=2).reshape(-1)
 
 
 def streamwise_slice(flow, snapshot: int) -> dict:
