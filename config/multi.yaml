@@ -24,7 +24,12 @@ env:
     # two differ only in having trained with others. (k neighbours observed need N >= k + 1 to be flown.)
     neighbours: 0
 agents:
-  variants:                   # shared-policy PPO, 1 M steps (the default budget), two seeds each
+  ppo:
+    # The regime's budget (config/regimes/tailwind-v1.yaml), fixed by the regime study's budget rule before
+    # any airspace run: 2 M steps (env rows x steps, idle UAVs included). A finished 1 M run continues by
+    # resume to the same bits as a 2 M run from the start (docs/architecture.md, "Reliability rules").
+    total_timesteps: 2000000
+  variants:                   # shared-policy PPO, two seeds each
     mlp: {arch: mlp, label: "PPO+MLP (no memory)", seeds: [0, 1]}
     gtrxl: {seeds: [0, 1]}
     flow-gtrxl: {seeds: [0, 1]}
