@@ -176,16 +176,33 @@ def test_the_report_section_has_the_table_against_n_and_the_picture(tmp_path, cf
     (results / "airspace" / "alone").mkdir(parents=True)
     write_table(results / "airspace" / "straight.csv", straight[0], TABLE_COLUMNS)
     np.savez(results / "airspace" / "straight_trajectories.npz", **straight[1])
+    (results / "airspace" / "together").mkdir()
     for seed in (0, 1):  # the same run twice: two "seeds" with no spread between them
         table, traj, _ = evaluate_airspace(cfg, "lstm", checkpoint=tmp / "alone" / "checkpoint.pt", alone=True)
         write_table(results / "airspace" / "alone" / f"lstm_s{seed}.csv", table, TABLE_COLUMNS)
+        # a stand-in "trained together" lstm: the straight line's table, so the difference is known
+        write_table(results / "airspace" / "together" / f"lstm_s{seed}.csv", straight[0], TABLE_COLUMNS)
     metrics = build_airspace_report(cfg, results, tmp_path)
     text = (tmp_path / "report.md").read_text()
     assert "| Method | N = 1 | N = 2 | N = 4 |" in text and "trained alone, zero-shot (2 seeds)" in text
+    four = straight[0]["n_uavs"] == 4
     row = metrics["airspace"]["rows"]["baseline/straight"]["rates"]["conflict"][4]
-    assert row["mean"] == pytest.approx(100 * straight[0]["conflict"][straight[0]["n_uavs"] == 4].mean())
+    assert row["mean"] == pytest.approx(100 * straight[0]["conflict"][four].mean())
     assert row["low"] <= row["mean"] <= row["high"]
     assert (tmp_path / "airspace_trajectories.png").stat().st_size > 10_000
+    # together minus alone: the straight line's success minus the lstm's, on the same UAV-episodes
+    diff = metrics["airspace"]["together_minus_alone"]["lstm"][4]
+    assert diff["difference"] == pytest.approx(100 * (straight[0]["success"][four].mean() - table["success"][four].mean()))
+    assert diff["low"] <= diff["difference"] <= diff["high"] and "Trained together minus trained alone" in text
+    # near each other: the flags of the table, and the straight line never changes its thrust
+    near = metrics["airspace"]["near"][4]["baseline/straight"]
+    came = straight[0]["near_steps"][four] > 0
+    assert near["near"]["mean"] == pytest.approx(100 * came.mean())
+    assert near["conflict_when_near"]["n"] == came.sum()
+    assert near["conflict_when_near"]["mean"] == pytest.approx(100 * straight[0]["conflict"][four][came].mean())
+    assert near["thrust_near_minus_mean"]["mean"] == pytest.approx(0.0, abs=1e-5)
+    assert near["closest_median"] == pytest.approx(np.median(straight[0]["closest"][four]), rel=1e-5)  # 6 digits
+    assert "Near each other, N = 4" in text and (tmp_path / "airspace_closest.png").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("change, key", [

@@ -8,6 +8,10 @@ Tables read (``urbannav evaluate-airspace``, one row per UAV-episode, :data:`urb
 ``<results>/airspace/<baseline>.csv`` (``zermelo``, ``straight``). Rates are in % of UAV-episodes;
 an agent's interval is :func:`urbannav_cli.common.stats.mean_interval` over its seeds and the
 UAV-episodes (as the regime study's), a baseline's (one run) Wilson's over the UAV-episodes.
+Trained together against trained alone is the paired difference of success over the same
+UAV-episodes (:func:`urbannav_cli.common.stats.paired_difference`). What the UAVs do near each other
+is read from the tables' ``closest``, ``near_steps`` and ``thrust_near`` columns (:func:`near_rows`,
+:func:`plot_closest`).
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..common.errors import fail
-from ..common.stats import mean_interval, wilson_interval
+from ..common.stats import difference_verdict, mean_interval, normal_quantile, paired_difference, wilson_interval
 from ..common.vocabulary import AIRSPACE_RATE_COLUMNS, OUTCOME_NAMES
 from .figures import EXTRA_COLORS, _pyplot
 
@@ -28,6 +32,8 @@ GROUP_WORDS = {"together": "trained together", "alone": "trained alone, zero-sho
 BASELINE_WORDS = {"zermelo": "Zermelo, plans made alone", "straight": "straight line"}
 RUN_NAME = re.compile(r"^(?P<method>.+)_s(?P<seed>\d+)$")
 FIGURE = "airspace_trajectories.png"
+CLOSEST_FIGURE = "airspace_closest.png"
+NEAR_COLUMNS = ("closest", "near_steps", "thrust_near", "thrust")  # floats; older tables lack them
 FIGURE_N = 4  # the picture's airspace size
 UAV_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", *EXTRA_COLORS)
 
@@ -44,6 +50,11 @@ def read_table(path: Path) -> dict[str, np.ndarray]:
         fail(f"{path}: not an airspace table (expected the columns {', '.join(need)})")
     out = {c: np.array([int(r[c]) for r in rows]) for c in ("n_uavs", *AIRSPACE_RATE_COLUMNS)}
     out["outcome"] = np.array([r["outcome"] for r in rows])
+    if all(c in rows[0] for c in NEAR_COLUMNS):
+        try:
+            out.update({c: np.array([float(r[c]) if r[c] != "" else np.nan for r in rows]) for c in NEAR_COLUMNS})
+        except ValueError as exc:
+            fail(f"{path}: a near-others column is not a number ({exc})")
     return out
 
 
@@ -71,6 +82,12 @@ def rate_interval(seeds: dict[int, dict], n_uavs: int, rate: str) -> dict | None
         return None
     if len({r.size for r in rows}) > 1:
         fail(f"rate {rate} at N = {n_uavs}: the runs flew sets of different sizes ({sorted({r.size for r in rows})})")
+    return percent_interval(rows)
+
+
+def percent_interval(rows: list[np.ndarray]) -> dict:
+    """The mean % of 0/1 flags ``rows`` (one (P,) array per seed, the same P UAV-episodes) with its 95 %
+    interval: :func:`mean_interval` over seeds and UAV-episodes, Wilson's for one run."""
     a = 100.0 * np.stack(rows).astype(np.float64)
     if len(rows) == 1:
         low, high = wilson_interval(int(rows[0].sum()), rows[0].size)
@@ -114,6 +131,114 @@ def breakdown_table(metrics: dict, n_uavs: int, labels: dict) -> tuple[list[str]
     rows = [[row_label(r, labels), *(_cell(r["rates"][c].get(n_uavs)) for c in AIRSPACE_RATE_COLUMNS)]
             for r in metrics["rows"].values()]
     return header, rows
+
+
+def together_minus_alone(tables: dict, n_values: list[int], labels: dict) -> tuple[list[str], list[list[str]], dict]:
+    """Success of each variant trained together minus the same variant trained alone (zero-shot), in
+    points at each N, over the same UAV-episodes: :func:`paired_difference` (seeds of either group,
+    the UAV-episodes paired), its verdict (:func:`difference_verdict`: "A above B": together above).
+    Header, rows and ``{variant: {N: difference}}``."""
+    header = ["Variant", *(f"N = {n}" for n in n_values)]
+    rows, out = [], {}
+    for (group, method), together in tables.items():
+        alone = tables.get(("alone", method))
+        if group != "together" or alone is None:
+            continue
+        cells, out[method] = [], {}
+        for n in n_values:
+            a = [t["success"][t["n_uavs"] == n] for _, t in sorted(together.items())]
+            b = [t["success"][t["n_uavs"] == n] for _, t in sorted(alone.items())]
+            if not all(x.size for x in a + b) or len({x.size for x in a + b}) > 1 or a[0].size < 2:
+                cells.append("–")
+                continue
+            d = paired_difference(100.0 * np.stack(a), 100.0 * np.stack(b))
+            out[method][n] = {**d, "verdict": difference_verdict(d["low"], d["high"])}
+            cells.append(f"{d['difference']:+.1f} [{d['low']:+.1f}, {d['high']:+.1f}]: {out[method][n]['verdict']}")
+        rows.append([labels.get(method, method), *cells])
+    return header, rows, out
+
+
+def near_rows(tables: dict, n_uavs: int, separation: float, labels: dict) -> tuple[list[str], list[list[str]], dict]:
+    """What the UAVs of each row did near the others at N = ``n_uavs``: the % of UAV-episodes that came
+    near another (``near_steps`` > 0: within ``NEAR_SEPARATIONS`` separations at a step's end; mean over
+    seeds, :func:`mean_interval`), the % of those that ended in conflict and the median closest approach
+    of all (h) (pooled over seeds; Wilson), and the mean commanded thrust near another minus the
+    episode's mean thrust (U∞; the near UAV-episodes pooled, normal 95 % interval). Rows whose tables
+    lack the near columns are left out. Header, rows, metrics."""
+    from ..evaluate.runner import NEAR_SEPARATIONS
+
+    header = ["Method", f"came within {NEAR_SEPARATIONS:g} s %", "of those, conflict %", "closest approach, median (h)",
+              "thrust near − episode mean (U∞)"]
+    rows, out = [], {}
+    z = normal_quantile(0.95)
+    for (group, method), seeds in tables.items():
+        flown = [t for _, t in sorted(seeds.items()) if "closest" in t and (t["n_uavs"] == n_uavs).any()]
+        if not flown:
+            continue
+        at = [{c: t[c][t["n_uavs"] == n_uavs] for c in (*NEAR_COLUMNS, "conflict")} for t in flown]
+        if len({len(x["closest"]) for x in at}) > 1:
+            fail(f"near-others at N = {n_uavs}: the runs of {group}/{method} flew sets of different sizes")
+        near = np.stack([x["near_steps"] > 0 for x in at])
+        came = percent_interval(list(near))
+        k, m = int(sum((x["conflict"][x["near_steps"] > 0] == 1).sum() for x in at)), int(near.sum())
+        low, high = wilson_interval(k, m) if m else (np.nan, np.nan)
+        closest = np.concatenate([x["closest"] for x in at])
+        dthrust = np.concatenate([(x["thrust_near"] - x["thrust"])[x["near_steps"] > 0] for x in at])
+        half = z * float(np.std(dthrust, ddof=1)) / np.sqrt(dthrust.size) if dthrust.size > 1 else np.nan
+        key = f"{group}/{method}"
+        out[key] = {"near": {k2: came[k2] for k2 in ("mean", "low", "high")},
+                    "conflict_when_near": {"mean": 100.0 * k / m if m else np.nan, "low": 100 * low, "high": 100 * high,
+                                           "n": m},
+                    "closest_median": float(np.median(closest)),
+                    "thrust_near_minus_mean": {"mean": float(dthrust.mean()) if dthrust.size else np.nan,
+                                               "low": float(dthrust.mean() - half) if dthrust.size else np.nan,
+                                               "high": float(dthrust.mean() + half) if dthrust.size else np.nan}}
+        o = out[key]
+        row = {"group": group, "method": method, "seeds": sorted(seeds)}
+        rows.append([row_label(row, labels), _cell(o["near"]),
+                     f"{o['conflict_when_near']['mean']:.1f} [{o['conflict_when_near']['low']:.1f}, "
+                     f"{o['conflict_when_near']['high']:.1f}] of {m}" if m else "–",
+                     f"{o['closest_median']:.2f}" if np.isfinite(o["closest_median"]) else "–",
+                     "–" if not dthrust.size else f"{o['thrust_near_minus_mean']['mean']:+.3f} "
+                     f"[{o['thrust_near_minus_mean']['low']:+.3f}, {o['thrust_near_minus_mean']['high']:+.3f}]"])
+    return header, rows, out
+
+
+def plot_closest(tables: dict, n_uavs: int, separation: float, out: Path, labels: dict) -> bool:
+    """The empirical distribution of each UAV-episode's closest approach to another UAV at N =
+    ``n_uavs`` (h, step ends), one curve per row (pooled over seeds; trained together solid, alone
+    dashed, baselines dotted), with the separation and the "near" radius marked. False when no table
+    has the near columns."""
+    from ..evaluate.runner import NEAR_SEPARATIONS
+
+    curves = []
+    for (group, method), seeds in tables.items():
+        values = [t["closest"][t["n_uavs"] == n_uavs] for _, t in sorted(seeds.items()) if "closest" in t]
+        values = [v for v in values if v.size]
+        if values:
+            row = {"group": group, "method": method, "seeds": sorted(seeds)}
+            curves.append((row_label(row, labels), group, np.sort(np.concatenate(values))))
+    if not curves:
+        return False
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8.5, 5.0))
+    style = {"together": "-", "alone": "--", "baseline": ":"}
+    for i, (label, group, x) in enumerate(curves):
+        y = np.arange(1, x.size + 1) / x.size
+        ax.step(x, 100 * y, where="post", ls=style[group], lw=1.8, color=UAV_COLORS[i % len(UAV_COLORS)], label=label)
+    ax.axvline(separation, color="red", lw=1, label=f"separation s = {separation:g} h (conflict)")
+    ax.axvline(NEAR_SEPARATIONS * separation, color="0.4", lw=1, ls="-.", label=f"{NEAR_SEPARATIONS:g} s (near)")
+    ax.set_xlim(0, max(4 * NEAR_SEPARATIONS * separation, 1.0))
+    ax.set_ylim(0, 100)
+    ax.set_xlabel("closest approach to another UAV over the episode (h)")
+    ax.set_ylabel("UAV-episodes with a closer approach (%)")
+    ax.set_title(f"How close the UAVs came, airspaces of {n_uavs} UAVs, test split")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return True
 
 
 def figure_source(results: Path) -> tuple[str, Path] | None:
@@ -223,6 +348,28 @@ def airspace_parts(cfg: dict, results: Path, out: Path, labels: dict) -> tuple[l
     for n in metrics["n_uavs"]:
         if n == FIGURE_N or n == max(metrics["n_uavs"]):
             parts += [("para", f"**Every outcome at N = {n}**"), ("table", breakdown_table(metrics, n, labels))]
+    header, rows, metrics["together_minus_alone"] = together_minus_alone(tables, metrics["n_uavs"], labels)
+    if rows:
+        parts += [("para", "**Trained together minus trained alone (zero-shot)**: success, points, paired 95 % "
+                           "interval over the seeds of both and the same UAV-episodes; \"A above B\": together above."),
+                  ("table", (header, rows))]
+    sep = float(air["separation"])
+    metrics["near"] = {}
+    for n in sorted({FIGURE_N, max(metrics["n_uavs"])}):
+        header, rows, metrics["near"][n] = near_rows(tables, n, sep, labels)
+        if rows:
+            parts += [("para", f"**Near each other, N = {n}**: UAV-episodes that came within two separations of "
+                               "another at a step's end (mean over seeds, 95 % interval), the share of those that "
+                               "ended in conflict (pooled over seeds, Wilson), the median closest approach, and the "
+                               "commanded thrust while near minus the episode's mean (pooled, normal 95 % interval)."),
+                      ("table", (header, rows))]
+    n_max = max(metrics["n_uavs"])
+    if plot_closest(tables, n_max, sep, out / CLOSEST_FIGURE, labels):
+        metrics["closest_figure"] = {"file": CLOSEST_FIGURE, "n_uavs": n_max}
+        parts += [("para", f"Closest approaches at N = {n_max}: the curve at the separation is the conflict rate "
+                           "of UAV-episodes at most (a conflict is read over the whole step, and the step ends of a "
+                           "conflict may lie farther apart)."),
+                  ("image", CLOSEST_FIGURE)]
     source = figure_source(results)
     if source is not None:
         facts = plot_airspace(source[1], cfg["domain"], out / FIGURE, source[0])
@@ -265,8 +412,7 @@ def build_airspace_report(cfg: dict, results: Path, out: Path) -> dict:
     if not section:
         fail(f"{results / 'airspace'}: no airspace tables (urbannav evaluate-airspace) to report")
     parts += section
-    if "figure" in metrics:
-        made.append(FIGURE)
+    made += [f for key, f in (("figure", FIGURE), ("closest_figure", CLOSEST_FIGURE)) if key in metrics]
     (out / "report.md").write_text(document.render_markdown(parts))
     (out / "report.html").write_text(document.render_html(parts))
     result = {"profile": cfg.get("profile"), "airspace": metrics, "figures": made, "methods": list(metrics["rows"]),
