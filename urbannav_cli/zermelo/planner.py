@@ -8,6 +8,7 @@ Public API::
     result = problem.solve(model, ..., warm=problem.shift(result.params, t))   # receding horizon
     actions = problem.actions(result.params)                            # (max_steps, 3) env actions
     results = plan_many(problem, models, states, targets, threads=2)
+    results = plan_many(problem, models, states, targets, obstacles=boxes)  # + boxes[i] (k_i, 3, 2) for row i
 
 ``state0`` is (x, y, z, ψ, ϑ) in h and rad; ``target`` (3,) in h; ``snapshot_grid`` one frozen
 snapshot (nx, ny, nz, 3) float32 of a :class:`~urbannav_cli.flow.dense.DenseFlow`. The gradient of
@@ -18,6 +19,7 @@ in its own model (replayed open loop there, it reaches the target without hittin
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -119,6 +121,15 @@ class ZermeloProblem:
             fallback_starts=int(z["fallback_starts"]),
             target_radius=float(env["target_radius"]),
         )
+
+    def with_obstacles(self, boxes: np.ndarray) -> "ZermeloProblem":
+        """This problem with the axis-aligned boxes ``boxes`` (k, 3, 2) in h ([[x0, x1], [y0, y1], [z0, z1]]
+        each) added after the buildings: the cost, its penalty and the feasibility replay treat them as
+        buildings. ``self`` itself when ``boxes`` is empty (k = 0)."""
+        boxes = np.asarray(boxes, np.float64).reshape(-1, 3, 2)
+        if not len(boxes):
+            return self
+        return dataclasses.replace(self, buildings=np.ascontiguousarray(np.concatenate([self.buildings, boxes])))
 
     # ---- decision vector ---------------------------------------------------------------------
     @property
@@ -318,15 +329,19 @@ class ZermeloProblem:
 
 
 def plan_many(problem: ZermeloProblem, models: list[Model], states: np.ndarray, targets: np.ndarray,
-              warm: np.ndarray | None = None, threads: int = 2, on_done=None, **solve_options) -> list[PlanResult]:
+              warm: np.ndarray | None = None, threads: int = 2, on_done=None, obstacles: list | None = None,
+              **solve_options) -> list[PlanResult]:
     """Solve one plan per row of ``states`` (m, 5) / ``targets`` (m, 3) in ``models[i]``, over
     ``threads`` threads (the compiled rollout releases the GIL). ``warm`` (m, n_params) optional;
-    ``on_done()`` is called after each plan (progress bars). BLAS runs single-threaded meanwhile
-    (:mod:`.blas`); call :meth:`ZermeloProblem.solve` directly inside ``single_threaded_blas()``.
-    Each plan is independent of the others, so the result does not depend on ``threads``."""
+    ``obstacles`` optional, m arrays (k_i, 3, 2) of boxes in h that row i plans around besides the
+    buildings (:meth:`ZermeloProblem.with_obstacles`; k_i = 0: none); ``on_done()`` is called after
+    each plan (progress bars). BLAS runs single-threaded meanwhile (:mod:`.blas`); call
+    :meth:`ZermeloProblem.solve` directly inside ``single_threaded_blas()``. Each plan is
+    independent of the others, so the result does not depend on ``threads``."""
 
     def one(i):
-        res = problem.solve(models[i], states[i], targets[i], None if warm is None else warm[i], **solve_options)
+        own = problem if obstacles is None else problem.with_obstacles(obstacles[i])
+        res = own.solve(models[i], states[i], targets[i], None if warm is None else warm[i], **solve_options)
         if on_done is not None:
             on_done()
         return res
