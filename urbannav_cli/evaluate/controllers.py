@@ -6,7 +6,8 @@ A controller has ``start(venv)`` (called once after the reset) and
 - :class:`PolicyController`: a trained agent (distribution mean).
 - :class:`StraightController`: point at the target at full thrust, ignoring flow and buildings.
 - :class:`OpenLoopController`: replay a fixed action table (the Zermelo plans).
-- :class:`RecedingHorizonController`: re-plan Zermelo every k steps on the current snapshot.
+- :class:`RecedingHorizonController`: re-plan Zermelo every k steps on the current snapshot (in a
+  shared airspace optionally around the other UAVs' present positions, :func:`neighbour_boxes`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,30 @@ def current_snapshot(flow, time: np.ndarray) -> np.ndarray:
     """Global index of the snapshot nearest to flow time ``time`` (N,), within the flow's split."""
     i = np.rint((np.asarray(time) - flow.t0) / flow.dt).astype(np.int64)
     return int(flow.first_snapshot) + np.clip(i, 0, flow.n_times - 1)
+
+
+def neighbour_boxes(position: np.ndarray, flying: np.ndarray, rows: np.ndarray, n_uavs: int,
+                    separation: float) -> tuple[list[np.ndarray], int]:
+    """The obstacles each UAV of ``rows`` re-plans around in a shared airspace (docs/multi.md).
+
+    ``position`` (M, 3) in h: every row's present position; ``flying`` (M,) bool: the rows still
+    flying; rows ``a n_uavs`` … ``a n_uavs + n_uavs − 1`` are airspace a. For row i, one
+    axis-aligned cube (3, 2) ``[[x − s, x + s], [y − s, y + s], [z − s, z + s]]`` (s =
+    ``separation`` in h) per other flying UAV of its airspace, centred at that UAV's position: it
+    holds the sphere of radius s of a conflict. A cube that holds row i's own position (closed:
+    Chebyshev distance ≤ s, which the planner's replay would count as a crash at the start) is left
+    out of that row's plan. Returns (one array (k_i, 3, 2) per row of ``rows``, the cubes left out)."""
+    position = np.asarray(position, np.float64)
+    out, left_out = [], 0
+    for i in rows:
+        first = int(i) - int(i) % n_uavs
+        others = [j for j in range(first, first + n_uavs) if j != i and flying[j]]
+        centres = position[others].reshape(-1, 3)
+        inside = np.abs(centres - position[i]).max(axis=1) <= separation
+        left_out += int(inside.sum())
+        kept = centres[~inside]
+        out.append(np.stack([kept - separation, kept + separation], axis=-1))
+    return out, left_out
 
 
 class PolicyController:
@@ -83,11 +108,18 @@ class RecedingHorizonController:
     """Zermelo in closed loop: every ``replan_every`` steps each running UAV re-plans from its
     current state on the current (frozen) snapshot, warm-started from its previous plan shifted by
     the time flown since (:meth:`ZermeloProblem.shift`), with one cold start added when the warm
-    one ends infeasible in that snapshot; between re-plans it replays the plan."""
+    one ends infeasible in that snapshot; between re-plans it replays the plan.
+
+    ``avoid`` = (n_uavs, separation): the env rows are airspaces of ``n_uavs`` consecutive UAVs, and
+    each re-plan also keeps out of the cubes of half-width ``separation`` (h) at the present positions
+    of the other flying UAVs of its airspace (:func:`neighbour_boxes`; ``cubes_left_out`` counts the
+    cubes left out because the UAV was inside them). None: the buildings only."""
 
     def __init__(self, problem: ZermeloProblem, flow, initial_params: np.ndarray, replan_every: int,
-                 threads: int = 2, on_replan=None):
+                 threads: int = 2, on_replan=None, avoid: tuple[int, float] | None = None):
         self.problem, self.flow = problem, flow
+        self.avoid = avoid
+        self.cubes_left_out = 0
         self.params = np.array(initial_params, np.float64)
         self.replan_every = max(1, int(replan_every))
         self.threads = threads
@@ -108,11 +140,16 @@ class RecedingHorizonController:
                   for s in np.unique(snaps)}
         elapsed = (step - self.plan_step[rows]) * self.problem.dt
         warm = np.array([self.problem.shift(self.params[i], e) for i, e in zip(rows, elapsed)])
+        obstacles = None
+        if self.avoid is not None:
+            flying = venv.batch.active & (venv.batch.outcome == K.RUNNING)
+            obstacles, left_out = neighbour_boxes(state[:, :3], flying, rows, *self.avoid)
+            self.cubes_left_out += left_out
         # warm start first; only when it ends infeasible, one cold start; every start gets the warm budget
         with single_threaded_blas():
             results = plan_many(self.problem, [models[int(s)] for s in snaps], state[rows], venv.batch.target[rows],
                                 warm=warm, threads=self.threads, n_starts=1,
-                                max_iterations=self.problem.warm_iterations)
+                                max_iterations=self.problem.warm_iterations, obstacles=obstacles)
         for i, res in zip(rows, results):
             self.params[i] = res.params
             self.actions[i] = self.problem.actions(res.params)
