@@ -116,10 +116,19 @@ def test_an_agent_observing_a_neighbour_is_flown_where_it_has_one(runs):
     assert extra["skipped_n_uavs"] == [1] and sorted(set(table["n_uavs"])) == [2, 4]
 
 
-def test_zermelo_plans_made_alone_fly_together_and_other_plans_are_refused(tmp_path, cfg):
-    config = write_profile(tmp_path, "multi", profile(tmp_path))
-    plans, single = tmp_path / "plans", tmp_path / "single"
-    assert invoke(["zermelo", "--config", config, "--airspace", "--out", plans]).exit_code == 0
+@pytest.fixture(scope="module")
+def airspace_plans(tmp_path_factory):
+    """(the profile's path, the plans ``urbannav zermelo --airspace`` made for its sets, each UAV alone)."""
+    tmp = tmp_path_factory.mktemp("plans")
+    config, plans = write_profile(tmp, "multi", profile(tmp)), tmp / "plans"
+    result = invoke(["zermelo", "--config", config, "--airspace", "--out", plans])
+    assert result.exit_code == 0, result.output
+    return config, plans
+
+
+def test_zermelo_plans_made_alone_fly_together_and_other_plans_are_refused(tmp_path, airspace_plans):
+    config, plans = airspace_plans
+    single = tmp_path / "single"
     out = tmp_path / "airspace" / "zermelo.csv"
     result = invoke(["evaluate-airspace", "--config", config, "--method", "zermelo", "--plans", plans, "--out", out])
     assert result.exit_code == 0, result.output
@@ -129,6 +138,37 @@ def test_zermelo_plans_made_alone_fly_together_and_other_plans_are_refused(tmp_p
     result = invoke(["evaluate-airspace", "--config", config, "--method", "zermelo", "--plans", single,
                      "--out", tmp_path / "other.csv"])
     assert isinstance(result.exception, UrbannavError) and "plans.npz" in str(result.exception)
+
+
+def test_zermelo_replanned_around_the_others_flies_from_the_cli_and_alone_is_the_single_uav_zermelo_mpc(
+        tmp_path, airspace_plans):
+    """zermelo-mpc: the plans made alone re-planned with the others as obstacles; at N = 1 there are no
+    others, and its rows are the single-UAV protocol's zermelo-mpc on the same (first) pairs."""
+    import json
+
+    from urbannav_cli.evaluate.runner import write_table
+
+    config, plans = airspace_plans
+    out = tmp_path / "airspace" / "zermelo-mpc.csv"
+    result = invoke(["evaluate-airspace", "--config", config, "--method", "zermelo-mpc", "--plans", plans,
+                     "--out", out])
+    assert result.exit_code == 0, result.output
+    rows = read(out)
+    assert len(rows) == 3 * (1 + 2 + 4) and {r["n_uavs"] for r in rows} == {"1", "2", "4"}
+    cfg = load_config(config)
+    record = Path(cfg["paths"]["manifest"]) / "smoke-multi" / "evaluate-airspace-zermelo-mpc.json"
+    params = json.loads(record.read_text())["params"]
+    by_n = params["replans_by_n"]
+    assert sorted(by_n) == ["1", "2", "4"] and params["replan_every"] == cfg["zermelo"]["replan_every"]
+    assert params["replans"] == sum(n["replans"] for n in by_n.values()) and by_n["4"]["replans"] >= 12
+    assert params["replan_seconds"] > 0
+    assert params["replan_seconds"] == pytest.approx(sum(n["replan_seconds"] for n in by_n.values()))
+    single, _, extra = evaluate_method(alone_config(cfg), "zermelo-mpc", plans_dir=plans)
+    assert by_n["1"]["replans"] == extra["replans"] and by_n["1"]["cubes_left_out"] == 0
+    write_table(tmp_path / "single.csv", single)
+    for together, alone in zip([r for r in rows if r["n_uavs"] == "1"], read(tmp_path / "single.csv"), strict=True):
+        for key in ("outcome", "steps", "return", "energy", "path_length", "d_target_final"):
+            assert together[key] == alone[key], key
 
 
 def test_the_report_section_has_the_table_against_n_and_the_picture(tmp_path, cfg, straight, runs):

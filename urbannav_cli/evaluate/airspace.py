@@ -14,7 +14,12 @@ separation, conflict rule and penalty, with the neighbour count the method was t
   one against the alone config, which differs from ``cfg`` only in ``env.airspace``.
 - **Zermelo** (``zermelo``): the plans of ``urbannav zermelo --airspace``, made for every UAV-episode
   of every set alone (:func:`all_sets`, planned under the alone config), replayed open loop together:
-  the conflicts plans made alone cause. **Straight** (``straight``): the straight line, together.
+  the conflicts plans made alone cause. **Zermelo receding horizon** (``zermelo-mpc``): the same plans
+  as the initial ones, re-planned every ``zermelo.replan_every`` steps on the current snapshot (as the
+  single-UAV ``zermelo-mpc``) with the others as obstacles: cubes of half-width
+  ``env.airspace.separation`` at the present positions of the other UAVs of the airspace still flying
+  (:func:`urbannav_cli.evaluate.controllers.neighbour_boxes`). With one UAV it is the single-UAV
+  ``zermelo-mpc``. **Straight** (``straight``): the straight line, together.
 
 The table (:data:`TABLE_COLUMNS`): one row per UAV-episode, ``n_uavs``, ``airspace`` (index in its
 set), ``uav`` (index in its airspace), then the columns of a shared airspace's evaluation table
@@ -30,11 +35,13 @@ from ..common.config import deep_merge, validate
 from ..common.errors import fail
 from ..env.episodes import make_flow, sample_episode, split_range
 from ..env.params import env_spec
-from .protocol import (ZERMELO_PLAN_MODEL, agent_methods, checked_plans, flown_by, zermelo_controller)
+from .controllers import RecedingHorizonController
+from .protocol import ZERMELO_PLAN_MODEL, agent_methods, checked_plans, flown_by, zermelo_controller
 from .runner import AIRSPACE_COLUMNS, run_episodes
 
 TABLE_COLUMNS = ("n_uavs", "airspace", "uav", *AIRSPACE_COLUMNS)
-BASELINES = ("zermelo", "straight")  # the baselines flown together (plans made alone; the straight line)
+# the baselines flown together: the plans made alone, replayed or re-planned around the others; the straight line
+BASELINES = ("zermelo", "zermelo-mpc", "straight")
 TRAJECTORY_KEYS = ("positions", "conflict", "start", "target", "outcome", "steps")
 START_DRAWS = 1000  # redraws of a UAV's episode until its start keeps the separation (as env/airspace.py)
 
@@ -138,7 +145,7 @@ def evaluate_airspace(cfg: dict, method: str, checkpoint=None, plans_dir=None, i
         if getattr(policy, "variant", method) != method:
             fail(f"{checkpoint}: a {policy.variant} checkpoint, but --method is {method}")
         extra = {"checkpoint": str(checkpoint), "arch": policy.arch, "alone": alone}
-    elif method == "zermelo":
+    elif method in ZERMELO_PLAN_MODEL:
         pairs, rows = all_sets(alone_config(cfg))
         plans = checked_plans(alone_config(cfg), plans_dir, pairs, ZERMELO_PLAN_MODEL[method])
     neighbours = int(trained_cfg["env"]["airspace"]["neighbours"])
@@ -155,6 +162,8 @@ def evaluate_airspace(cfg: dict, method: str, checkpoint=None, plans_dir=None, i
                                                        {k: v[rows[n]] for k, v in plans.items()}, plans_dir)
         table, traj = run_episodes(flown, flow, pairs, controller, obs_mode=obs_mode, n_trajectories=n,
                                    flow_input=flow_input)
+        if isinstance(controller, RecedingHorizonController):
+            extra = _with_replans(extra, n, controller)
         if n == 1:  # a UAV alone: the table has no conflict columns
             table = {**table, "conflict": np.zeros(len(pairs["start"]), int),
                      "conflicts": np.zeros(len(pairs["start"]), np.int64)}
@@ -171,9 +180,20 @@ def evaluate_airspace(cfg: dict, method: str, checkpoint=None, plans_dir=None, i
     return table, trajectories, {**extra, "n_uavs_list": values, "n_airspaces": count, "skipped_n_uavs": skipped}
 
 
+def _with_replans(extra: dict, n_uavs: int, controller) -> dict:
+    """``extra`` with the re-plans of the set of N = ``n_uavs`` flown by ``controller`` (a
+    :class:`RecedingHorizonController`) added: totals ``replans``, ``replan_seconds`` (s, summed over
+    the plans), ``cubes_left_out``, and the same per N under ``replans_by_n``."""
+    done = {"replans": controller.n_replans, "replan_seconds": controller.replan_seconds,
+            "cubes_left_out": controller.cubes_left_out}
+    out = {**extra, "replan_every": controller.replan_every,
+           "replans_by_n": {**extra.get("replans_by_n", {}), str(n_uavs): done}}
+    return {**out, **{k: extra.get(k, 0) + v for k, v in done.items()}}
+
+
 def _controller(flown: dict, method: str, flow, pairs: dict, policy, trained_cfg: dict, checkpoint, plans,
                 plans_dir):
-    """(controller, obs_mode, flow_input) of one set."""
+    """(controller, obs_mode, flow_input) of one set (``zermelo-mpc``: around the others of its airspace)."""
     from .controllers import PolicyController, StraightController
 
     if policy is not None:
@@ -181,4 +201,6 @@ def _controller(flown: dict, method: str, flow, pairs: dict, policy, trained_cfg
         return PolicyController(policy), policy.obs_mode, policy.flow_input
     if method == "straight":
         return StraightController(flown["env"]["speed_max"], flown["env"]["turn_max"]), "flat", None
-    return zermelo_controller(flown, method, flow, plans, plans_dir)[:2] + (None,)
+    air = flown["env"]["airspace"]
+    avoid = (int(air["n_uavs"]), float(air["separation"])) if method == "zermelo-mpc" else None
+    return zermelo_controller(flown, method, flow, plans, plans_dir, avoid=avoid)[:2] + (None,)

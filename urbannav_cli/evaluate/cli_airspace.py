@@ -27,7 +27,8 @@ def command(
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="checkpoint.pt of a training variant."),
     alone: bool = typer.Option(False, "--alone", help="The checkpoint was trained alone (one UAV an airspace, no "
                                                       "neighbours, the profile's env otherwise): flown zero-shot."),
-    plans: Optional[Path] = typer.Option(None, "--plans", help="Plans of `urbannav zermelo --airspace` (zermelo)."),
+    plans: Optional[Path] = typer.Option(None, "--plans", help="Plans of `urbannav zermelo --airspace` "
+                                                                   "(zermelo, zermelo-mpc)."),
     index: Optional[Path] = typer.Option(None, "--index", help="Flow index directory (default: the analytic flow)."),
     trained_index: Optional[Path] = typer.Option(None, "--trained-index",
                                                  help="Flow index the checkpoint was trained on (default: --index)."),

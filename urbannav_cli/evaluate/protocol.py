@@ -185,9 +185,12 @@ def make_controller(cfg: dict, method: str, flow, pairs: dict, checkpoint: Path 
                               plans_dir)
 
 
-def zermelo_controller(cfg: dict, method: str, flow, plans: dict, plans_dir: Path | None):
+def zermelo_controller(cfg: dict, method: str, flow, plans: dict, plans_dir: Path | None,
+                       avoid: tuple[int, float] | None = None):
     """(controller, obs_mode, extra manifest params) of Zermelo method ``method`` flying the rows of
-    ``plans`` (checked against the flown pairs: :func:`checked_plans`), one plan per env row."""
+    ``plans`` (checked against the flown pairs: :func:`checked_plans`), one plan per env row.
+    ``avoid`` = (n_uavs, separation in h): ``zermelo-mpc`` re-plans around the other UAVs of each
+    airspace of ``n_uavs`` rows (:class:`RecedingHorizonController`); None: the buildings only."""
     problem = ZermeloProblem.from_config(cfg)
     extra = {"plans": str(plans_dir), "plan_model": ZERMELO_PLAN_MODEL[method],
              "plan_snapshots": np.unique(plans["plan_snapshot"]).tolist()}
@@ -196,7 +199,7 @@ def zermelo_controller(cfg: dict, method: str, flow, plans: dict, plans_dir: Pat
         return OpenLoopController(actions), "flat", extra
     replan_every = int(cfg["zermelo"]["replan_every"])
     controller = RecedingHorizonController(problem, flow, plans["params"], replan_every,
-                                           threads=int(cfg["zermelo"]["threads"]))
+                                           threads=int(cfg["zermelo"]["threads"]), avoid=avoid)
     return controller, "flat", {**extra, "replan_every": replan_every}
 
 
