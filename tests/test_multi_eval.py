@@ -180,6 +180,7 @@ def test_the_report_section_has_the_table_against_n_and_the_picture(tmp_path, cf
     results = tmp_path / "results"
     (results / "airspace" / "alone").mkdir(parents=True)
     write_table(results / "airspace" / "straight.csv", straight[0], TABLE_COLUMNS)
+    write_table(results / "airspace" / "zermelo-mpc.csv", straight[0], TABLE_COLUMNS)  # a stand-in: its row
     np.savez(results / "airspace" / "straight_trajectories.npz", **straight[1])
     for seed in (0, 1):  # the same run twice: two "seeds" with no spread between them
         table, traj, _ = evaluate_airspace(cfg, "lstm", checkpoint=tmp / "alone" / "checkpoint.pt", alone=True)
@@ -187,6 +188,8 @@ def test_the_report_section_has_the_table_against_n_and_the_picture(tmp_path, cf
     metrics = build_airspace_report(cfg, results, tmp_path)
     text = (tmp_path / "report.md").read_text()
     assert "| Method | N = 1 | N = 2 | N = 4 |" in text and "trained alone, zero-shot (2 seeds)" in text
+    assert "| Zermelo receding horizon, others as obstacles |" in text
+    assert list(metrics["airspace"]["rows"])[-2:] == ["baseline/zermelo-mpc", "baseline/straight"]
     row = metrics["airspace"]["rows"]["baseline/straight"]["rates"]["conflict"][4]
     assert row["mean"] == pytest.approx(100 * straight[0]["conflict"][straight[0]["n_uavs"] == 4].mean())
     assert row["low"] <= row["mean"] <= row["high"]

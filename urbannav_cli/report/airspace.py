@@ -5,7 +5,7 @@ flown together (zero-shot), the baselines flown together, and a 3D picture of on
 Tables read (``urbannav evaluate-airspace``, one row per UAV-episode, :data:`urbannav_cli.evaluate.airspace.TABLE_COLUMNS`):
 ``<results>/airspace/together/<variant>_s<seed>.csv`` (trained under the profile),
 ``<results>/airspace/alone/<variant>_s<seed>.csv`` (trained alone, ``--alone``) and
-``<results>/airspace/<baseline>.csv`` (``zermelo``, ``straight``). Rates are in % of UAV-episodes;
+``<results>/airspace/<baseline>.csv`` (``zermelo``, ``zermelo-mpc``, ``straight``). Rates are in % of UAV-episodes;
 an agent's interval is :func:`urbannav_cli.common.stats.mean_interval` over its seeds and the
 UAV-episodes (as the regime study's), a baseline's (one run) Wilson's over the UAV-episodes.
 """
@@ -25,7 +25,9 @@ from .figures import EXTRA_COLORS, _pyplot
 
 GROUPS = ("together", "alone")  # trained under the profile; trained alone, flown zero-shot
 GROUP_WORDS = {"together": "trained together", "alone": "trained alone, zero-shot"}
-BASELINE_WORDS = {"zermelo": "Zermelo, plans made alone", "straight": "straight line"}
+# the baselines' labels, in report order (the tables of urbannav_cli.evaluate.airspace.BASELINES)
+BASELINE_WORDS = {"zermelo": "Zermelo, plans made alone", "zermelo-mpc": "Zermelo receding horizon, others as obstacles",
+                  "straight": "straight line"}
 RUN_NAME = re.compile(r"^(?P<method>.+)_s(?P<seed>\d+)$")
 FIGURE = "airspace_trajectories.png"
 FIGURE_N = 4  # the picture's airspace size
@@ -215,7 +217,10 @@ def airspace_parts(cfg: dict, results: Path, out: Path, labels: dict) -> tuple[l
                  "UAV-episodes (`common.stats.mean_interval`; Wilson over the UAV-episodes for a one-run "
                  "baseline). Trained together: under this profile; trained alone: one UAV an airspace, flown "
                  "with the others zero-shot (they see them in their rays only); Zermelo: plans made for each UAV "
-                 "alone, flown together. – : not flown at that N (an agent observing k neighbours needs N ≥ k + 1)."),
+                 "alone, flown together, replayed or (receding horizon) re-planned every "
+                 f"{cfg['zermelo']['replan_every']} steps in the current snapshot around cubes of half-width "
+                 f"{air['separation']:g} h at the others' present positions. – : not flown at that N (an agent "
+                 "observing k neighbours needs N ≥ k + 1)."),
     ]
     for rate, title in (("success", "Success % against N"), ("conflict", "Conflict % against N"),
                         ("crash", "Building crash % against N")):
