@@ -77,13 +77,14 @@ def test_dry_run_plans_all_stages(repo, configfile):
 @needs_snakemake
 def test_the_multi_profile_plans_the_airspace_study(repo):
     """config/multi.yaml: the variants trained together, every run and every run trained alone (the
-    regime study's, zero-shot) on the N-UAV sets, the Zermelo plans made alone and the straight line
-    flown together, and the airspace report; none of the single-UAV evaluations."""
+    regime study's, zero-shot) on the N-UAV sets, the Zermelo plans made alone (replayed, and
+    re-planned around the others) and the straight line flown together, and the airspace report;
+    none of the single-UAV evaluations."""
     proc = _run(repo, "-n", "--forceall", "--cores", "2", "--configfile", "config/multi.yaml")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     planned = _planned(proc.stdout)
     assert planned.count("train") == 6 and planned.count("evaluate_airspace_agent") == 12
-    assert planned.count("evaluate_airspace_baseline") == 2 and "zermelo_airspace" in planned and "report" in planned
+    assert planned.count("evaluate_airspace_baseline") == 3 and "zermelo_airspace" in planned and "report" in planned
     for rule in ("evaluate_agent", "evaluate_zermelo", "evaluate_straight", "influence", "zermelo"):
         assert rule not in planned, rule
     for name in ("mlp_s1", "gtrxl_s0", "flow-gtrxl_s1"):
@@ -93,6 +94,10 @@ def test_the_multi_profile_plans_the_airspace_study(repo):
     alone = _run(repo, "results/multi/airspace/alone/mlp_s0.csv", "-n", "-p", "--forceall", "--cores", "2",
                  "--configfile", "config/multi.yaml")
     assert "urbannav evaluate-airspace" in alone.stdout and " --alone " in alone.stdout, alone.stdout + alone.stderr
+    mpc = _run(repo, "results/multi/airspace/zermelo-mpc.csv", "-n", "-p", "--forceall", "--cores", "2",
+               "--configfile", "config/multi.yaml")
+    assert "rule zermelo_airspace:" in mpc.stdout, mpc.stdout + mpc.stderr
+    assert "--method zermelo-mpc --plans results/multi/zermelo_plans_airspace" in mpc.stdout, mpc.stdout
 
 
 @needs_snakemake

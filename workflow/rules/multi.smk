@@ -1,13 +1,15 @@
 # Several UAVs in one airspace (issue 35, docs/multi.md): a profile whose env.airspace.n_uavs > 1
 # (config/multi.yaml). The variants train together with rule train; every run, the agents trained
 # alone (evaluate.airspace.alone_runs: another profile's train folder, flown zero-shot), the Zermelo
-# plans made for each UAV alone and the straight line fly the fixed N-UAV sets of evaluate.airspace
-# (urbannav evaluate-airspace); the report is the airspace report (urbannav report). Tables:
+# plans made for each UAV alone (replayed open loop, zermelo; re-planned in receding horizon around the
+# others' present positions, zermelo-mpc) and the straight line fly the fixed N-UAV sets of
+# evaluate.airspace (urbannav evaluate-airspace); the report is the airspace report (urbannav report). Tables:
 #   {RESULTS}/airspace/together/<variant>_s<seed>.csv, {RESULTS}/airspace/alone/<variant>_s<seed>.csv,
-#   {RESULTS}/airspace/zermelo.csv, {RESULTS}/airspace/straight.csv
+#   {RESULTS}/airspace/zermelo.csv, {RESULTS}/airspace/zermelo-mpc.csv, {RESULTS}/airspace/straight.csv
 
 ALONE_RUNS = CFG["evaluate"]["airspace"].get("alone_runs")  # a train folder of runs made alone, or None
-AIRSPACE_BASELINES = ["zermelo", "straight"]
+AIRSPACE_BASELINES = ["zermelo", "zermelo-mpc", "straight"]  # urbannav_cli.evaluate.airspace.BASELINES
+AIRSPACE_PLANNED = ["zermelo", "zermelo-mpc"]  # the baselines flying the plans of rule zermelo_airspace
 AIRSPACE_TABLES = ([f"{RESULTS}/airspace/together/{name}.csv" for name in RUN_NAMES]
                    + ([f"{RESULTS}/airspace/alone/{name}.csv" for name in RUN_NAMES] if ALONE_RUNS else [])
                    + [f"{RESULTS}/airspace/{method}.csv" for method in AIRSPACE_BASELINES])
@@ -70,10 +72,11 @@ rule evaluate_airspace_agent:
 
 
 rule evaluate_airspace_baseline:
-    """The Zermelo plans made alone, and the straight line, flown together on the sets."""
+    """The Zermelo plans made alone, replayed or re-planned around the others, and the straight line,
+    flown together on the sets."""
     input:
         index=f"{DATA}/index",
-        plans=lambda w: [f"{RESULTS}/zermelo_plans_airspace"] if w.method == "zermelo" else [],
+        plans=lambda w: [f"{RESULTS}/zermelo_plans_airspace"] if w.method in AIRSPACE_PLANNED else [],
     output:
         table=f"{RESULTS}/airspace/{{method}}.csv",
     wildcard_constraints:
