@@ -75,12 +75,14 @@ def test_dry_run_plans_all_stages(repo, configfile):
 
 
 @needs_snakemake
-def test_the_multi_profile_plans_the_airspace_study(repo):
-    """config/multi.yaml: the variants trained together, every run and every run trained alone (the
-    regime study's, zero-shot) on the N-UAV sets, the Zermelo plans made alone (replayed, and
-    re-planned around the others) and the straight line flown together, and the airspace report;
-    none of the single-UAV evaluations."""
-    proc = _run(repo, "-n", "--forceall", "--cores", "2", "--configfile", "config/multi.yaml")
+@pytest.mark.parametrize("configfile, results, regime", [("config/multi.yaml", "results/multi", "tailwind-v1"),
+                                                       ("config/multi-paper.yaml", "results/multi-paper", "tailwind-v2")])
+def test_the_multi_profile_plans_the_airspace_study(repo, configfile, results, regime):
+    """config/multi.yaml and config/multi-paper.yaml: the variants trained together, every run and
+    every run trained alone (the regime study's, zero-shot) on the N-UAV sets, the Zermelo plans made
+    alone (replayed, and re-planned around the others) and the straight line flown together, and the
+    airspace report; none of the single-UAV evaluations."""
+    proc = _run(repo, "-n", "--forceall", "--cores", "2", "--configfile", configfile)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     planned = _planned(proc.stdout)
     assert planned.count("train") == 6 and planned.count("evaluate_airspace_agent") == 12
@@ -88,16 +90,16 @@ def test_the_multi_profile_plans_the_airspace_study(repo):
     for rule in ("evaluate_agent", "evaluate_zermelo", "evaluate_straight", "influence", "zermelo"):
         assert rule not in planned, rule
     for name in ("mlp_s1", "gtrxl_s0", "flow-gtrxl_s1"):
-        assert f"results/regimes/tailwind-v1/train/{name}" in proc.stdout  # the zero-shot runs' checkpoints
-        assert f"results/multi/airspace/alone/{name}.csv" in proc.stdout
-        assert f"results/multi/airspace/together/{name}.csv" in proc.stdout
-    alone = _run(repo, "results/multi/airspace/alone/mlp_s0.csv", "-n", "-p", "--forceall", "--cores", "2",
-                 "--configfile", "config/multi.yaml")
+        assert f"results/regimes/{regime}/train/{name}" in proc.stdout  # the zero-shot runs' checkpoints
+        assert f"{results}/airspace/alone/{name}.csv" in proc.stdout
+        assert f"{results}/airspace/together/{name}.csv" in proc.stdout
+    alone = _run(repo, f"{results}/airspace/alone/mlp_s0.csv", "-n", "-p", "--forceall", "--cores", "2",
+                 "--configfile", configfile)
     assert "urbannav evaluate-airspace" in alone.stdout and " --alone " in alone.stdout, alone.stdout + alone.stderr
-    mpc = _run(repo, "results/multi/airspace/zermelo-mpc.csv", "-n", "-p", "--forceall", "--cores", "2",
-               "--configfile", "config/multi.yaml")
+    mpc = _run(repo, f"{results}/airspace/zermelo-mpc.csv", "-n", "-p", "--forceall", "--cores", "2",
+               "--configfile", configfile)
     assert "rule zermelo_airspace:" in mpc.stdout, mpc.stdout + mpc.stderr
-    assert "--method zermelo-mpc --plans results/multi/zermelo_plans_airspace" in mpc.stdout, mpc.stdout
+    assert f"--method zermelo-mpc --plans {results}/zermelo_plans_airspace" in mpc.stdout, mpc.stdout
 
 
 @needs_snakemake
