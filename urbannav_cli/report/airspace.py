@@ -233,7 +233,7 @@ def plot_closest(tables: dict, n_uavs: int, separation: float, out: Path, labels
     ax.set_xlim(0, max(4 * NEAR_SEPARATIONS * separation, 1.0))
     ax.set_ylim(0, 100)
     ax.set_xlabel("closest approach to another UAV over the episode (h)")
-    ax.set_ylabel("UAV-episodes with a closer approach (%)")
+    ax.set_ylabel("UAV-episodes that came at least this close (%)")
     ax.set_title(f"How close the UAVs came, airspaces of {n_uavs} UAVs, test split")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
