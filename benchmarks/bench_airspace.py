@@ -8,14 +8,14 @@ airspace restarts once all its UAVs ended) and numba threads, as training steps 
 with seed 0 and stepped ``--steps`` steps, the best of ``--rounds`` passes alternating between the
 four (a loaded machine drifts). An env step is one row's step, idle UAVs waiting for their airspace
 included (as training's step budget counts them); the share of rows flown, and the flown UAV-steps
-per second, are printed beside. Then one more pass of each with the airspace hooks timed
-(``urbannav_cli.env.airspace``, wrapped from outside: ``before_step``/``after_step``, the step's
-conflicts, rays among the others and neighbours; ``draw_episodes``/``after_reset``/``finished``, the
-restarts): their share of a step's time. Without a pipeline index (``--index DIR``) the flow is the
-packaged analytic flow. Writes the record ``results/benchmarks/bench_airspace/``
-(``benchmarks/records.py``), its headline n_uavs 4, neighbours 0 against the reference, in env steps and
-in flown UAV-steps; ``--note`` goes into it (say there whether the machine was busy). Asserts nothing
-about time.
+per second, are printed beside. Then ``--rounds`` more alternating passes with the airspace hooks
+timed (``urbannav_cli.env.airspace``, wrapped from outside: ``before_step``/``after_step``, the
+step's conflicts, rays among the others and neighbours; ``draw_episodes``/``after_reset``/
+``finished``, the restarts): their share of a step's time in the fastest of these passes. Without a
+pipeline index (``--index DIR``) the flow is the packaged analytic flow. Writes the record
+``results/benchmarks/bench_airspace/`` (``benchmarks/records.py``), its headline n_uavs 4,
+neighbours 0 against the reference, in env steps and in flown UAV-steps; ``--note`` goes into it
+(say there whether the machine was busy). Asserts nothing about time.
 
     .venv/bin/python benchmarks/bench_airspace.py [--steps 200] [--rounds 3] [--index DIR] [--note TEXT] [--record PATH]
 """
@@ -131,7 +131,12 @@ def main() -> None:
         for name, venv in envs.items():
             venv.reset(seed=0)
             best[name] = max(best[name], steps_per_second(venv, actions))
-    profiles = {name: hook_profile(venv, actions) for name, venv in envs.items()}
+    profiles: dict = {}
+    for _ in range(args.rounds):  # the least disturbed pass of each (the shortest step) gives its shares
+        for name, venv in envs.items():
+            prof = hook_profile(venv, actions)
+            if name not in profiles or prof["step_ms"] < profiles[name]["step_ms"]:
+                profiles[name] = prof
 
     ref_sps = best[AIRSPACES[0][0]]
     ref_flown = ref_sps * profiles[AIRSPACES[0][0]]["flown_share"]
