@@ -32,15 +32,16 @@ from urbannav_cli.env import kernels as K
 from urbannav_cli.flow.kernels import velocity_at
 
 
-def steps_per_second(venv, actions, repeats=1) -> float:
-    """Best env steps (UAV-steps) per second over ``repeats`` passes of ``actions`` (steps, N, 3)."""
+def steps_per_second(venv, actions, repeats=1, clock=time.perf_counter) -> float:
+    """Best env steps (UAV-steps) per second over ``repeats`` passes of ``actions`` (steps, N, 3), in
+    seconds of ``clock`` (wall time; ``time.process_time`` for this process's CPU time)."""
     venv.step(actions[0])
     best = 0.0
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         for a in actions:
             venv.step(a)
-        best = max(best, actions.shape[0] * actions.shape[1] / (time.perf_counter() - t))
+        best = max(best, actions.shape[0] * actions.shape[1] / (clock() - t))
     return best
 
 
