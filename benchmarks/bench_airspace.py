@@ -178,7 +178,7 @@ def main() -> None:
     headline = []
     for mode, how in (("threads", f"{threads} numba threads, wall time"), ("serial", "parallel=False, CPU time")):
         f, ref = results[mode]["n4_k0"], results[mode][AIRSPACES[0][0]]
-        what = f"config/multi.yaml env, {source}, {how}; {passes}"
+        what = f"config/multi.yaml env, {source}; {passes}"
         headline.append(Headline.compare(f"{env}, {how} ({what}; idle rows counted)", f["sps"], "env steps/s",
                                          alone, ref["sps"]))
         headline.append(Headline.compare(f"{env}, {how}, flown UAV-steps ({what}; the idle rows, "
