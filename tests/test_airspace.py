@@ -5,6 +5,7 @@ observation, idle UAVs and whole-airspace resets."""
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -263,3 +264,33 @@ def test_the_airspace_gives_the_same_bits_on_any_thread_count():
         runs.append(out)
     for a, b in zip(*runs):
         np.testing.assert_array_equal(a, b)
+
+
+def test_rows_with_no_other_uav_in_reach_keep_the_step_kernels_fan_bit_for_bit():
+    """The airspace re-casts a UAV's fan only when another flying UAV's centre is within ray_max + s
+    (airspace_kernels._observe_row); every other row keeps the step kernel's rays and sensor terms. A
+    re-cast with the others as spheres (sense_among) must give those same bits for every flown row."""
+    from urbannav_cli.env import kernels as K
+    from urbannav_cli.env.airspace_kernels import sense_among
+
+    cfg = airspace_cfg(n_uavs=4, neighbours=0, separation=0.3)
+    env = UrbanFlowNavVec(16, cfg, flow=uniform_flow(cfg, (0.4, 0.0, 0.1)), parallel=False)
+    env.reset(seed=5)
+    core, spec = env.batch, env.batch.spec
+    rng = np.random.default_rng(1)
+    reach = float(cfg["env"]["ray_max_distance"]) + 0.3
+    counted = {True: 0, False: 0}
+    for _ in range(60):
+        _, _, _, _, info = env.step(rng.uniform(-1, 1, (16, 3)) * [2.0, 0.7, 0.7])
+        for i in np.flatnonzero(info["active"]):
+            lo = (i // 4) * 4
+            others = [j for j in range(lo, lo + 4) if j != i and info["active"][j]]
+            gaps = [np.linalg.norm(core.state[j, :3] - core.state[i, :3]) for j in others]
+            counted[bool(gaps) and min(gaps) <= reach] += 1
+            rays = np.empty(core.rays.shape[1])
+            d_min, free, bpsi, bth = sense_among(i, lo, lo + 4, info["active"], core.state, spec.buildings,
+                                                 spec.params, spec.elevations, spec.azimuths, 0.3, rays)
+            np.testing.assert_array_equal(rays, core.rays[i])
+            assert core.terms[i, K.T_OBS] == -spec.params[K.P_XI] * math.exp(-spec.params[K.P_BETA] * d_min)  # as the kernel
+            assert core.terms[i, K.T_FREE] == (spec.params[K.P_R_FREE] if free else 0.0)
+    assert counted[True] > 50 and counted[False] > 20  # both paths ran

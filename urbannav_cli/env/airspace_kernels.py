@@ -138,18 +138,34 @@ def write_neighbours(i, lo, hi, active, state, ground_velocity, p, k, obs_row, f
 
 
 @njit(inline="always", **EXACT)
+def _others_in_reach(i, lo, hi, active, state, reach):
+    """Whether a flying UAV of rows lo .. hi − 1 other than i has its centre within ``reach`` (h) of i."""
+    for j in range(lo, hi):
+        if j != i and active[j]:
+            rx, ry, rz = state[j, 0] - state[i, 0], state[j, 1] - state[i, 1], state[j, 2] - state[i, 2]
+            if math.sqrt(rx * rx + ry * ry + rz * rz) <= reach:
+                return True
+    return False
+
+
+@njit(inline="always", **EXACT)
 def _observe_row(i, n, active, state, ground_velocity, buildings, p, elevations, azimuths, radius, k, rays, obs):
-    """Rays with the other UAVs in view and the neighbour features of row i; returns sense's summary."""
+    """Rays with the other UAVs in view and the neighbour features of row i. Returns (sensed, and
+    sense's summary): when no other flying UAV's centre is within ray_max + radius, no ray can meet
+    its sphere before ray_max, so the fan the step (or reset) kernel cast is already the answer, bit
+    for bit: its rays and observation stay, and ``sensed`` is False (the summary is then unset)."""
     lo = (i // n) * n
     hi = lo + n
-    d_min, free, bpsi, bth = sense_among(i, lo, hi, active, state, buildings, p, elevations, azimuths, radius,
-                                         rays[i])
     n_rays = rays.shape[1]
-    for r in range(n_rays):
-        obs[i, K.N_PROPRIO + r] = rays[i, r]
     if k > 0:
         write_neighbours(i, lo, hi, active, state, ground_velocity, p, k, obs[i], K.N_PROPRIO + n_rays)
-    return d_min, free, bpsi, bth
+    if not _others_in_reach(i, lo, hi, active, state, p[K.P_RAY_MAX] + radius):
+        return False, 0.0, False, 0.0, 0.0
+    d_min, free, bpsi, bth = sense_among(i, lo, hi, active, state, buildings, p, elevations, azimuths, radius,
+                                         rays[i])
+    for r in range(n_rays):
+        obs[i, K.N_PROPRIO + r] = rays[i, r]
+    return True, d_min, free, bpsi, bth
 
 
 @njit(**EXACT)
@@ -165,11 +181,12 @@ def _step_row(i, n, active, pos0, state, ground_velocity, buildings, p, elevatio
     for j in range(lo, lo + n):
         if j != i and active[j] and _closest_approach(i, j, pos0, state) < separation:
             hit = True
-    d_min, free, bpsi, bth = _observe_row(i, n, active, state, ground_velocity, buildings, p, elevations,
-                                          azimuths, separation, k, rays, obs)
-    terms[i, T_OBS] = -p[K.P_XI] * math.exp(-p[K.P_BETA] * d_min)
-    terms[i, T_FREE] = p[K.P_R_FREE] if free else 0.0
-    terms[i, T_BEST] = 0.0 if free else -p[K.P_BEST_COEF] * (abs(bpsi) + abs(bth))
+    sensed, d_min, free, bpsi, bth = _observe_row(i, n, active, state, ground_velocity, buildings, p, elevations,
+                                                  azimuths, separation, k, rays, obs)
+    if sensed:  # else the step kernel's sensor terms stand: its fan saw what this one would
+        terms[i, T_OBS] = -p[K.P_XI] * math.exp(-p[K.P_BETA] * d_min)
+        terms[i, T_FREE] = p[K.P_R_FREE] if free else 0.0
+        terms[i, T_BEST] = 0.0 if free else -p[K.P_BEST_COEF] * (abs(bpsi) + abs(bth))
     conflict[i] = hit
     r_conflict[i] = penalty if hit else 0.0
     if hit:
