@@ -86,7 +86,7 @@ def test_the_straight_line_alone_is_the_single_uav_evaluation_and_together_it_co
     assert table["conflict"][four].sum() >= 2  # a conflict ends two episodes
     flagged = (table["outcome"] == "conflict").astype(int)
     np.testing.assert_array_equal(flagged, table["conflict"])
-    assert trajectories["positions_n4"].shape[0] == 4 and trajectories["conflict_n4"].any()
+    assert trajectories["positions_n4"].shape[0] == 3 * 4 and trajectories["conflict_n4"].any()  # all 3 airspaces kept
 
 
 def test_near_others_is_the_distance_to_the_nearest_other_uav_flown_in_its_airspace():
@@ -110,7 +110,7 @@ def test_the_near_columns_agree_with_the_trajectories_of_the_kept_airspace(cfg, 
     sep = float(cfg["env"]["airspace"]["separation"])
     assert np.isfinite(table["closest"][four]).all()
     assert (table["closest"][table["conflict"] == 1] < NEAR_SEPARATIONS * sep).all()
-    positions = trajectories["positions_n4"]  # airspace 0 of N = 4: its UAVs flown while not NaN
+    positions = trajectories["positions_n4"][:4]  # airspace 0 of N = 4: its UAVs flown while not NaN
     steps = positions.shape[1]
     d = np.linalg.norm(positions[:, None, 1:] - positions[None, :, 1:], axis=-1)  # (4, 4, steps - 1)
     d[np.eye(4, dtype=bool)] = np.inf
@@ -217,10 +217,12 @@ def test_the_report_section_has_the_table_against_n_and_the_picture(tmp_path, cf
     write_table(results / "airspace" / "straight.csv", straight[0], TABLE_COLUMNS)
     write_table(results / "airspace" / "zermelo-mpc.csv", straight[0], TABLE_COLUMNS)  # a stand-in: its row
     np.savez(results / "airspace" / "straight_trajectories.npz", **straight[1])
+    np.savez(results / "airspace" / "zermelo_trajectories.npz", **straight[1])  # a stand-in for the plans made alone
     (results / "airspace" / "together").mkdir()
     for seed in (0, 1):  # the same run twice: two "seeds" with no spread between them
         table, traj, _ = evaluate_airspace(cfg, "lstm", checkpoint=tmp / "alone" / "checkpoint.pt", alone=True)
         write_table(results / "airspace" / "alone" / f"lstm_s{seed}.csv", table, TABLE_COLUMNS)
+        np.savez(results / "airspace" / "alone" / f"lstm_s{seed}_trajectories.npz", **traj)
         # a stand-in "trained together" lstm: the straight line's table, so the difference is known
         write_table(results / "airspace" / "together" / f"lstm_s{seed}.csv", straight[0], TABLE_COLUMNS)
     metrics = build_airspace_report(cfg, results, tmp_path)
@@ -233,6 +235,12 @@ def test_the_report_section_has_the_table_against_n_and_the_picture(tmp_path, cf
     assert row["mean"] == pytest.approx(100 * straight[0]["conflict"][four].mean())
     assert row["low"] <= row["mean"] <= row["high"]
     assert (tmp_path / "airspace_trajectories.png").stat().st_size > 10_000
+    # the picture's airspace is the baseline's first with a conflict; both panels show its UAV-episodes
+    figure = metrics["airspace"]["figure"]
+    first = int(np.argmax(straight[1]["conflict_n4"].reshape(3, 4, -1).any(axis=(1, 2))))
+    assert figure["airspace"] == first and [f["label"] for f in figure["panels"]] == [
+        "Zermelo, plans made alone", "lstm_s0, trained alone, zero-shot"]
+    assert figure["panels"][0]["conflict_steps"] == straight[1]["conflict_n4"][4 * first:4 * first + 4].sum()
     # together minus alone: the straight line's success minus the lstm's, on the same UAV-episodes
     diff = metrics["airspace"]["together_minus_alone"]["lstm"][4]
     assert diff["difference"] == pytest.approx(100 * (straight[0]["success"][four].mean() - table["success"][four].mean()))

@@ -24,7 +24,8 @@ separation, conflict rule and penalty, with the neighbour count the method was t
 The table (:data:`TABLE_COLUMNS`): one row per UAV-episode, ``n_uavs``, ``airspace`` (index in its
 set), ``uav`` (index in its airspace), then the columns of a shared airspace's evaluation table
 (:data:`urbannav_cli.evaluate.runner.AIRSPACE_COLUMNS`; ``pair_id`` is the row in its set).
-The trajectories of the first airspace of each set are kept (``<key>_n<N>``).
+The trajectories of the first :data:`KEPT_AIRSPACES` airspaces of each set are kept (``<key>_n<N>``,
+rows a·N … a·N + N − 1 airspace a).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ TABLE_COLUMNS = ("n_uavs", "airspace", "uav", *AIRSPACE_COLUMNS)
 # the baselines flown together: the plans made alone, replayed or re-planned around the others; the straight line
 BASELINES = ("zermelo", "zermelo-mpc", "straight")
 TRAJECTORY_KEYS = ("positions", "conflict", "start", "target", "outcome", "steps")
+KEPT_AIRSPACES = 10  # the first airspaces of each set whose trajectories are kept (the report's picture)
 START_DRAWS = 1000  # redraws of a UAV's episode until its start keeps the separation (as env/airspace.py)
 
 
@@ -126,7 +128,7 @@ def check_airspace_method(cfg: dict, method: str, alone: bool) -> None:
 
 def evaluate_airspace(cfg: dict, method: str, checkpoint=None, plans_dir=None, index_dir=None,
                       trained_index=None, alone: bool = False, on_set=None) -> tuple[dict, dict, dict]:
-    """(table of every UAV-episode (:data:`TABLE_COLUMNS`), the first airspace's trajectories of each
+    """(table of every UAV-episode (:data:`TABLE_COLUMNS`), the first airspaces' trajectories of each
     set (``<key>_n<N>``), extra manifest params) of ``method`` on the sets of ``evaluate.airspace``,
     flown in the test split of ``index_dir`` (``trained_index``: where the checkpoint was trained,
     default ``index_dir``). ``alone``: the checkpoint was trained under :func:`alone_config` (zero-shot).
@@ -160,7 +162,7 @@ def evaluate_airspace(cfg: dict, method: str, checkpoint=None, plans_dir=None, i
         controller, obs_mode, flow_input = _controller(flown, method, flow, pairs, policy, trained_cfg, checkpoint,
                                                        None if plans is None else
                                                        {k: v[rows[n]] for k, v in plans.items()}, plans_dir)
-        table, traj = run_episodes(flown, flow, pairs, controller, obs_mode=obs_mode, n_trajectories=n,
+        table, traj = run_episodes(flown, flow, pairs, controller, obs_mode=obs_mode, n_trajectories=n * KEPT_AIRSPACES,
                                    flow_input=flow_input)
         if isinstance(controller, RecedingHorizonController):
             extra = _with_replans(extra, n, controller)

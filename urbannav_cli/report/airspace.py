@@ -94,8 +94,9 @@ def percent_interval(rows: list[np.ndarray]) -> dict:
     if len(rows) == 1:
         low, high = wilson_interval(int(rows[0].sum()), rows[0].size)
         return {"mean": float(a.mean()), "low": 100 * low, "high": 100 * high, "n_seeds": 1, "n_episodes": a.shape[1]}
-    s = mean_interval(a)
-    return {"mean": s["mean"], "low": s["low"], "high": s["high"], "n_seeds": len(rows), "n_episodes": a.shape[1]}
+    s = mean_interval(a)  # an interval of a mean %, shown within [0, 100], as the regime map does
+    return {"mean": s["mean"], "low": max(s["low"], 0.0), "high": min(s["high"], 100.0), "n_seeds": len(rows),
+            "n_episodes": a.shape[1]}
 
 
 def airspace_metrics(tables: dict) -> dict:
@@ -243,21 +244,40 @@ def plot_closest(tables: dict, n_uavs: int, separation: float, out: Path, labels
     return True
 
 
-def figure_source(results: Path) -> tuple[str, Path] | None:
-    """(label, trajectories file) of the picture: the first trained-together run (flow-aware first),
-    else the first zero-shot run, else the Zermelo baseline; None without one that flew N = 4."""
+def _trajectories(path: Path, n_uavs: int) -> dict | None:
+    """The kept trajectories of the N = ``n_uavs`` set in ``path`` (None: none kept there)."""
+    if not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as f:
+        if f"positions_n{n_uavs}" not in f.files:
+            return None
+        return {k: f[f"{k}_n{n_uavs}"] for k in ("positions", "conflict", "start", "target", "outcome")}
+
+
+def figure_sources(results: Path, n_uavs: int = FIGURE_N) -> tuple[list[tuple[str, dict]], int]:
+    """The picture's panels, (label, trajectories) each, and the airspace they show. Panels: the
+    Zermelo plans made alone, and the first trained-together run (flow-aware first; else the first
+    zero-shot run). The airspace is fixed by the baseline alone: the first kept airspace in which the
+    Zermelo plans made alone end in a conflict (0 when none does or the baseline is absent), so that
+    the learned agents are shown where plans that ignore each other fail."""
     root = results / "airspace"
-    candidates = []
+    panels = []
+    zermelo = _trajectories(root / "zermelo_trajectories.npz", n_uavs)
+    if zermelo is not None:
+        panels.append((BASELINE_WORDS["zermelo"], zermelo))
     for group in GROUPS:
         runs = sorted((root / group).glob("*_trajectories.npz"), key=lambda p: (not p.name.startswith("flow-"), p.name))
-        candidates += [(f"{p.name[:-len('_trajectories.npz')]}, {GROUP_WORDS[group]}", p) for p in runs]
-    candidates += [(BASELINE_WORDS[b], root / f"{b}_trajectories.npz") for b in BASELINE_WORDS]
-    for label, path in candidates:
-        if path.is_file():
-            with np.load(path, allow_pickle=False) as f:
-                if f"positions_n{FIGURE_N}" in f.files:
-                    return label, path
-    return None
+        found = [(p, _trajectories(p, n_uavs)) for p in runs]
+        found = [(p, t) for p, t in found if t is not None]
+        if found:
+            path, data = found[0]
+            panels.append((f"{path.name[:-len('_trajectories.npz')]}, {GROUP_WORDS[group]}", data))
+            break
+    airspace = 0
+    if zermelo is not None:
+        hit = zermelo["conflict"].reshape(-1, n_uavs, zermelo["conflict"].shape[1]).any(axis=(1, 2))
+        airspace = int(np.argmax(hit)) if hit.any() else 0
+    return panels, airspace
 
 
 def _boxes(ax, domain: dict) -> None:
@@ -272,23 +292,18 @@ def _boxes(ax, domain: dict) -> None:
                                              alpha=0.35, linewidths=0.5))
 
 
-def plot_airspace(path_npz: Path, domain: dict, out: Path, title: str, n_uavs: int = FIGURE_N) -> dict:
-    """3D trajectories of the first airspace of the N = ``n_uavs`` set: one colour per UAV (its
-    outcome in the legend), start (circle), target (star), the positions where a step ended in
-    conflict (red crosses), the buildings. Axes in h: x streamwise, z spanwise, y height.
-    Returns the picture's facts (outcomes, conflict steps)."""
-    plt = _pyplot()
+def _airspace_panel(ax, data: dict, airspace: int, n_uavs: int, domain: dict, title: str) -> dict:
+    """One 3D panel: the UAVs of ``airspace`` (rows a·N …) coloured by UAV, starts (circles), targets
+    (stars), step ends in conflict (red crosses), the buildings. Axes in h: x streamwise, z spanwise,
+    y height. Returns the legend handles, outcomes and conflict step ends."""
     from matplotlib.lines import Line2D
+    from matplotlib.ticker import MaxNLocator
 
-    with np.load(path_npz, allow_pickle=False) as f:
-        data = {k: f[f"{k}_n{n_uavs}"] for k in ("positions", "conflict", "start", "target", "outcome")}
-    fig = plt.figure(figsize=(9.5, 6.5))
-    ax = fig.add_subplot(projection="3d")
     _boxes(ax, domain)
-    handles = []
-    marked = 0
-    for i, (pos, hit, start, target, outcome) in enumerate(zip(data["positions"], data["conflict"], data["start"],
-                                                                data["target"], data["outcome"])):
+    rows = slice(airspace * n_uavs, (airspace + 1) * n_uavs)
+    handles, outcomes, marked = [], [], 0
+    for i, (pos, hit, start, target, outcome) in enumerate(zip(*(data[k][rows] for k in (
+            "positions", "conflict", "start", "target", "outcome")))):
         color = UAV_COLORS[i % len(UAV_COLORS)]
         pts = np.isfinite(pos[:, 0])
         ax.plot(pos[pts, 0], pos[pts, 2], pos[pts, 1], color=color, lw=1.8)
@@ -299,30 +314,47 @@ def plot_airspace(path_npz: Path, domain: dict, out: Path, title: str, n_uavs: i
             marked += int(where.sum())
             ax.scatter(pos[where, 0], pos[where, 2], pos[where, 1], color="red", marker="x", s=70, linewidths=2,
                        depthshade=False)
-        word = OUTCOME_NAMES[int(outcome)].replace("_", " ")
-        handles.append(Line2D([], [], color=color, lw=1.8, label=f"UAV {i}: {word}"))
-    handles += [Line2D([], [], color="k", marker="o", ls="", label="start"),
-                Line2D([], [], color="k", marker="*", ms=11, ls="", label="target"),
-                Line2D([], [], color="red", marker="x", ms=9, mew=2, ls="", label="conflict (step end)"),
-                Line2D([], [], color="0.6", lw=6, alpha=0.5, label="buildings")]
+        word = OUTCOME_NAMES[int(outcome)]
+        outcomes.append(word)
+        handles.append(Line2D([], [], color=color, lw=1.8, label=f"UAV {i}: {word.replace('_', ' ')}"))
     ax.set_xlim(*domain["x"])
     ax.set_ylim(*domain["z"])
     ax.set_zlim(*domain["y"])
-    spans = [domain[k][1] - domain[k][0] for k in ("x", "z", "y")]
-    ax.set_box_aspect(spans)
-    from matplotlib.ticker import MaxNLocator
-
+    ax.set_box_aspect([domain[k][1] - domain[k][0] for k in ("x", "z", "y")])
     ax.yaxis.set_major_locator(MaxNLocator(nbins=3))  # the narrow spanwise axis
     ax.set_xlabel("x / h (streamwise)", labelpad=8)
     ax.set_ylabel("z / h (spanwise)", labelpad=10)
     ax.set_zlabel("y / h (height)", labelpad=6)
     ax.view_init(elev=24, azim=-62)
-    fig.legend(handles=handles, loc="center right", fontsize=9, frameon=False)
-    fig.suptitle(f"{title}: one airspace of {n_uavs} UAVs, test split")
-    fig.subplots_adjust(left=0.0, right=0.78, top=0.95, bottom=0.02)
+    ax.set_title(title, fontsize=10)
+    ax.legend(handles=handles, loc="upper left", fontsize=8, frameon=False)
+    return {"outcomes": outcomes, "conflict_steps": marked}
+
+
+def plot_airspace(panels: list[tuple[str, dict]], airspace: int, domain: dict, out: Path,
+                  n_uavs: int = FIGURE_N) -> list[dict]:
+    """3D trajectories of airspace ``airspace`` of the N = ``n_uavs`` set, one panel per (label,
+    trajectories) of ``panels`` (:func:`figure_sources`), side by side, the same UAV-episodes in each.
+    Returns each panel's facts (label, outcomes, conflict step ends)."""
+    plt = _pyplot()
+    from matplotlib.lines import Line2D
+
+    fig = plt.figure(figsize=(7.5 * len(panels), 6.5))
+    facts = []
+    for k, (label, data) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), k + 1, projection="3d")
+        facts.append({"label": label, **_airspace_panel(ax, data, airspace, n_uavs, domain, label)})
+    common = [Line2D([], [], color="k", marker="o", ls="", label="start"),
+              Line2D([], [], color="k", marker="*", ms=11, ls="", label="target"),
+              Line2D([], [], color="red", marker="x", ms=9, mew=2, ls="", label="conflict (step end)"),
+              Line2D([], [], color="0.6", lw=6, alpha=0.5, label="buildings")]
+    fig.legend(handles=common, loc="lower center", ncol=4, fontsize=9, frameon=False)
+    fig.suptitle(f"Airspace {airspace} of the N = {n_uavs} set (test split): the same {n_uavs} UAV-episodes "
+                 "in each panel")
+    fig.subplots_adjust(left=0.0, right=1.0, top=0.93, bottom=0.06, wspace=0.02)
     fig.savefig(out, dpi=110)
     plt.close(fig)
-    return {"outcomes": [OUTCOME_NAMES[int(o)] for o in data["outcome"]], "conflict_steps": marked}
+    return facts
 
 
 def airspace_parts(cfg: dict, results: Path, out: Path, labels: dict) -> tuple[list[tuple], dict]:
@@ -375,12 +407,14 @@ def airspace_parts(cfg: dict, results: Path, out: Path, labels: dict) -> tuple[l
                            "of UAV-episodes at most (a conflict is read over the whole step, and the step ends of a "
                            "conflict may lie farther apart)."),
                   ("image", CLOSEST_FIGURE)]
-    source = figure_source(results)
-    if source is not None:
-        facts = plot_airspace(source[1], cfg["domain"], out / FIGURE, source[0])
-        metrics["figure"] = {"file": FIGURE, "source": source[0], **facts}
-        parts += [("para", f"One airspace of {FIGURE_N} UAVs ({source[0]}): outcomes "
-                           f"{', '.join(facts['outcomes'])}; {facts['conflict_steps']} step ends in conflict marked."),
+    panels, airspace = figure_sources(results)
+    if panels:
+        facts = plot_airspace(panels, airspace, cfg["domain"], out / FIGURE)
+        metrics["figure"] = {"file": FIGURE, "airspace": airspace, "panels": facts}
+        told = "; ".join(f"{f['label']}: {', '.join(f['outcomes'])}, {f['conflict_steps']} step ends in conflict"
+                         for f in facts)
+        parts += [("para", f"Airspace {airspace} of the N = {FIGURE_N} set, chosen by the baseline alone (the first "
+                           "kept airspace where the Zermelo plans made alone end in a conflict): " + told + "."),
                   ("image", FIGURE)]
     return parts, metrics
 
