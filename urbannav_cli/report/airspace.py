@@ -351,7 +351,7 @@ def plot_airspace(panels: list[tuple[str, dict]], airspace: int, domain: dict, o
     fig.legend(handles=common, loc="lower center", ncol=4, fontsize=9, frameon=False)
     fig.suptitle(f"Airspace {airspace} of the N = {n_uavs} set (test split): the same {n_uavs} UAV-episodes "
                  "in each panel")
-    fig.subplots_adjust(left=0.0, right=1.0, top=0.93, bottom=0.06, wspace=0.02)
+    fig.subplots_adjust(left=0.0, right=1.0, top=0.88, bottom=0.06, wspace=0.02)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return facts
