@@ -25,7 +25,7 @@ import numpy as np
 from ..common.errors import fail
 from ..common.stats import difference_verdict, mean_interval, normal_quantile, paired_difference, wilson_interval
 from ..common.vocabulary import AIRSPACE_RATE_COLUMNS, OUTCOME_NAMES
-from .figures import EXTRA_COLORS, _pyplot
+from .figures import EXTRA_COLORS, _pyplot, variant_colors
 
 GROUPS = ("together", "alone")  # trained under the profile; trained alone, flown zero-shot
 GROUP_WORDS = {"together": "trained together", "alone": "trained alone, zero-shot"}
@@ -220,18 +220,19 @@ def plot_closest(tables: dict, n_uavs: int, separation: float, out: Path, labels
         values = [v for v in values if v.size]
         if values:
             row = {"group": group, "method": method, "seeds": sorted(seeds)}
-            curves.append((row_label(row, labels), group, np.sort(np.concatenate(values))))
+            curves.append((row_label(row, labels), group, method, np.sort(np.concatenate(values))))
     if not curves:
         return False
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8.5, 5.0))
     style = {"together": "-", "alone": "--", "baseline": ":"}
-    for i, (label, group, x) in enumerate(curves):
+    colors = variant_colors(dict.fromkeys(c[2] for c in curves))  # one colour per method, in both groups
+    for label, group, method, x in curves:
         y = np.arange(1, x.size + 1) / x.size
-        ax.step(x, 100 * y, where="post", ls=style[group], lw=1.8, color=UAV_COLORS[i % len(UAV_COLORS)], label=label)
-    ax.axvline(separation, color="red", lw=1, label=f"separation s = {separation:g} h (conflict)")
+        ax.step(x, 100 * y, where="post", ls=style[group], lw=1.8, color=colors[method], label=label)
+    ax.axvline(separation, color="black", lw=1.2, label=f"separation s = {separation:g} h (conflict)")
     ax.axvline(NEAR_SEPARATIONS * separation, color="0.4", lw=1, ls="-.", label=f"{NEAR_SEPARATIONS:g} s (near)")
-    ax.set_xlim(0, max(4 * NEAR_SEPARATIONS * separation, 1.0))
+    ax.set_xlim(0, 5 * separation)
     ax.set_ylim(0, 100)
     ax.set_xlabel("closest approach to another UAV over the episode (h)")
     ax.set_ylabel("UAV-episodes that came at least this close (%)")
