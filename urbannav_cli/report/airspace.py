@@ -404,9 +404,10 @@ def airspace_parts(cfg: dict, results: Path, out: Path, labels: dict) -> tuple[l
     n_max = max(metrics["n_uavs"])
     if plot_closest(tables, n_max, sep, out / CLOSEST_FIGURE, labels):
         metrics["closest_figure"] = {"file": CLOSEST_FIGURE, "n_uavs": n_max}
-        parts += [("para", f"Closest approaches at N = {n_max}: the curve at the separation is the conflict rate "
-                           "of UAV-episodes at most (a conflict is read over the whole step, and the step ends of a "
-                           "conflict may lie farther apart)."),
+        parts += [("para", f"Closest approaches at N = {n_max}, at step ends: the curve at the separation is near "
+                           "the conflict rate, not equal to it (a conflict is read over the whole step, so its step "
+                           "ends may lie farther apart; a UAV that reaches its target, crashes or leaves the domain "
+                           "in the step it comes within s of another keeps that outcome)."),
                   ("image", CLOSEST_FIGURE)]
     panels, airspace = figure_sources(results)
     if panels:
