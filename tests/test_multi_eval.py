@@ -274,3 +274,24 @@ def test_bad_evaluate_airspace_keys_are_one_line_errors_naming_the_key(tmp_path,
     message = str(result.exception)
     assert "\n" not in message and key in message, message
     assert not out.exists()
+
+
+def test_the_learning_curves_of_airspace_runs_add_the_conflict_rate(tmp_path):
+    """episodes.csv of an airspace run has a conflict column: its moving average is a fourth panel."""
+    from urbannav_cli.report.figures import plot_learning_curves
+    from urbannav_cli.report.metrics import learning_curves
+
+    n = 400
+    flags = (np.arange(n) % 10 == 0).astype(float)  # one conflict in ten episodes
+    log = {"iteration": np.arange(n), "global_step": 64 * np.arange(n), "return": np.linspace(-50, 90, n),
+           "success": 1 - flags, "crash": np.zeros(n)}
+    alone = learning_curves({"mlp": {0: log}}, window=100)
+    together = learning_curves({"mlp": {0: {**log, "conflict": flags}}}, window=100)
+    assert "conflict" not in alone["mlp"][0]
+    np.testing.assert_allclose(together["mlp"][0]["conflict"][~np.isnan(together["mlp"][0]["conflict"])], 0.1)
+    import matplotlib.image
+
+    for name, curves in (("alone.png", alone), ("together.png", together)):
+        plot_learning_curves(curves, tmp_path / name, 100)
+    heights = [matplotlib.image.imread(tmp_path / name).shape[0] for name in ("alone.png", "together.png")]
+    assert heights[1] > heights[0] * 1.3  # four panels against three

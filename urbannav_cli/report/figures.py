@@ -53,15 +53,21 @@ def seed_band(curves: dict, key: str, n_points: int = 200) -> tuple[np.ndarray, 
 
 def plot_learning_curves(curves: dict, path: Path, window: int, labels: dict | None = None) -> None:
     """Figure 1 with seed bands: the training return (min–max normalised over every training episode of
-    every run: not the evaluation's normalised return), success and crash, ``window``-episode moving
-    averages (from the first full window on) against env steps; line: mean over seeds, band: min–max."""
+    every run: not the evaluation's normalised return), success and crash, and the conflict rate when
+    the runs flew shared airspaces, ``window``-episode moving averages (from the first full window on)
+    against env steps; line: mean over seeds, band: min–max."""
     plt = _pyplot()
     labels = DISPLAY if labels is None else labels
     colors = variant_colors(curves)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 10), sharex=True)
-    for ax, key, label in zip(axes, ("return", "success", "crash"),
-                              ("training return\n(min–max over training episodes)", "success rate", "crash rate")):
+    panels = [("return", "training return\n(min–max over training episodes)"), ("success", "success rate"),
+              ("crash", "crash rate")]
+    if any("conflict" in c for seeds in curves.values() for c in seeds.values()):
+        panels.append(("conflict", "conflict rate"))
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 10 * len(panels) / 3), sharex=True)
+    for ax, (key, label) in zip(axes, panels):
         for variant, seeds in curves.items():
+            if not all(key in c for c in seeds.values()):
+                continue  # a single-UAV run beside airspace runs has no conflict curve
             x, mean, low, high = seed_band(seeds, key)
             if not x.size:
                 continue

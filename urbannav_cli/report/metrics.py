@@ -231,7 +231,8 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
 
 def learning_curves(logs: dict, window: int = 200) -> dict:
     """Per variant and seed: iteration and the ``window``-episode moving averages of the normalised
-    return (min/max over every variant's training episodes), success and crash."""
+    return (min/max over every variant's training episodes), success and crash, and conflict where the
+    log has it (a shared airspace's episodes.csv)."""
     if not logs:
         return {}
     returns = np.concatenate([log["return"] for seeds in logs.values() for log in seeds.values()])
@@ -246,6 +247,7 @@ def learning_curves(logs: dict, window: int = 200) -> dict:
                 "return": moving_average((log["return"] - r_min) / span, window),
                 "success": moving_average(log["success"], window),
                 "crash": moving_average(log["crash"], window),
+                **({"conflict": moving_average(log["conflict"], window)} if "conflict" in log else {}),
             }
     return curves
 
