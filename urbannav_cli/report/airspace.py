@@ -161,7 +161,7 @@ def together_minus_alone(tables: dict, n_values: list[int], labels: dict) -> tup
     return header, rows, out
 
 
-def near_rows(tables: dict, n_uavs: int, separation: float, labels: dict) -> tuple[list[str], list[list[str]], dict]:
+def near_rows(tables: dict, n_uavs: int, labels: dict) -> tuple[list[str], list[list[str]], dict]:
     """What the UAVs of each row did near the others at N = ``n_uavs``: the % of UAV-episodes that came
     near another (``near_steps`` > 0: within ``NEAR_SEPARATIONS`` separations at a step's end; mean over
     seeds, :func:`mean_interval`), the % of those that ended in conflict and the median closest approach
@@ -394,7 +394,7 @@ def airspace_parts(cfg: dict, results: Path, out: Path, labels: dict) -> tuple[l
     sep = float(air["separation"])
     metrics["near"] = {}
     for n in sorted({FIGURE_N, max(metrics["n_uavs"])}):
-        header, rows, metrics["near"][n] = near_rows(tables, n, sep, labels)
+        header, rows, metrics["near"][n] = near_rows(tables, n, labels)
         if rows:
             parts += [("para", f"**Near each other, N = {n}**: UAV-episodes that came within two separations of "
                                "another at a step's end (mean over seeds, 95 % interval), the share of those that "
